@@ -286,8 +286,10 @@ def _reseal(data: bytearray) -> bytes:
 def inject_garbage(proxy: UdpProxy, seq: int) -> None:
     """Send malformed copies of STATE seq and replays of old and current states."""
     good = proxy.states[seq]
+    from delta_hw.protocol import PROTOCOL_VERSION
+
     wrong_version = bytearray(good)
-    wrong_version[4:6] = (2).to_bytes(2, 'little')
+    wrong_version[4:6] = (PROTOCOL_VERSION + 1).to_bytes(2, 'little')
     bad_crc = bytearray(good)
     bad_crc[40] ^= 0xFF
     bad_magic = bytearray(good)

@@ -16,7 +16,8 @@ Two pieces, both used from the bridge's hot paths and tested without ROS:
   answer a state the bridge received (never a made-up seq), be newer than the last one
   sent and not be stale at the next interrupt (the server's watchdog limit); torques are
   clamped to the servo peak and the finger velocity to the server's limit; a non-finite
-  value becomes a zero command with REQUEST_SAFE_STATE. It also holds the operator's mode
+  value becomes a zero command with REQUEST_SAFE_STATE (the server's safe state for that
+  command only, as sim_hardware's for a non-finite one). It also holds the operator's mode
   requests (the ARM level, a latched ESTOP, a RESET for a few commands) and builds the
   zero-torque command that carries an e-stop or reset when no controller is answering.
 """
@@ -66,7 +67,7 @@ _SAFE_STATE = int(StateFlag.SAFE_STATE)
 _TORQUE_CLAMPED = int(StateFlag.TORQUE_CLAMPED)
 _COMMAND_STALE = int(StateFlag.COMMAND_STALE)
 _COMMAND_INVALID = int(StateFlag.COMMAND_INVALID)
-_LATCHED = int(StateFlag.TRIPPED | StateFlag.ESTOP | StateFlag.FAULT)
+_LATCHED = int(StateFlag.ESTOP | StateFlag.FAULT)
 _ARM = int(CommandFlag.ARM)
 _REQ_ESTOP = int(CommandFlag.ESTOP)
 _RESET = int(CommandFlag.RESET)
@@ -78,8 +79,8 @@ def status_bits(now_flags: int, interval_flags: int) -> int:
 
     `now_flags` are those of STATE k (the drive mode from k on), `interval_flags` those of
     the STATE whose decision governed the interval ending at t_k (normally k - 1).
-    TRIPPED, FINGER_CLAMPED and COMMAND_MISSED have no STATUS bit (SAFE_STATE and
-    missed_commands carry them).
+    FINGER_CLAMPED and COMMAND_MISSED have no STATUS bit (missed_commands carries the
+    misses).
     """
     now_flags = int(now_flags)
     interval_flags = int(interval_flags)

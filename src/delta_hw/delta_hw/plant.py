@@ -4,16 +4,19 @@ ROS-free: the sim_hardware node and the servo_board_emulator both drive this cla
 two are the same robot by construction. One call of :meth:`SimulatedServoBoard.step`
 advances one sample period, exactly as one interrupt of the real motion-control board:
 
-* the torques applied over the interval [t_k, t_k+1] come from the newest command the
-  board holds (ideally the one that answered sample k-1: one sample of delay, as in the
-  paper, section 4);
+* what the drives do over the interval [t_k, t_k+1] is decided by the board's
+  :class:`delta_hw.safety.ServoSafety` (the one safety decision of the project, which the
+  servo-board server of the UDP protocol uses too) from the newest command the board
+  holds (ideally the one that answered sample k-1: one sample of delay, as in the paper,
+  section 4): a command that is stale (older than ``stale_samples``), non-finite or asks
+  for it, and any command while disarmed, e-stopped or faulted, gives the *safe state*
+  (zero drive torque, dynamic-brake damping ``-brake_damping * y_dot``) for as long as
+  the newest command is like that (only the e-stop and faults latch); otherwise each
+  torque is clamped to the servo peak (``STATUS_CLAMPED``) and the finger velocity to
+  ``finger_speed_limit``;
 * while disarmed the servos' electromagnetic holding brakes (the paper's HG-KR73B has
-  one) hold each shaft where it was when the board was disarmed, modelled as a stiff
-  spring-damper (``hold_stiffness``, ``hold_damping``);
-* that command is checked first: stale (older than ``stale_samples``), non-finite, sent
-  while disarmed or after an e-stop, or asking for it, gives the *safe state* (zero drive
-  torque, dynamic-brake damping ``-brake_damping * y_dot``); otherwise each torque is
-  clamped to the servo peak;
+  one) hold each shaft where it was when the drives were last disarmed, modelled as a
+  stiff spring-damper (``hold_stiffness``, ``hold_damping``);
 * the full constrained dynamics of delta_control (paper eq. 2, not the controller's model
   inverted) are integrated with RK4 in ``substeps`` steps; servo hard stops act as stiff
   spring-dampers; the world's contact force f on the gripper enters as tau_v = Jv^T f
@@ -26,7 +29,6 @@ advances one sample period, exactly as one interrupt of the real motion-control 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-import enum
 import math
 from typing import Any, Callable, Optional, Protocol
 
@@ -36,29 +38,29 @@ from numpy.typing import NDArray
 from delta_control import dynamics, kinematics
 from delta_control.errors import DeltaControlError
 from delta_control.model import DeltaParams
+from delta_hw.safety import (
+    Decision,
+    FLAG_REQUEST_SAFE_STATE,
+    Mode,
+    ServoSafety,
+    STATUS_ARMED,
+    STATUS_BAD_COMMAND,
+    STATUS_CLAMPED,
+    STATUS_ESTOP,
+    STATUS_FAULT,
+    STATUS_SAFE_STATE,
+    STATUS_SIMULATED,
+    STATUS_STALE,
+)
 
 FloatArray = NDArray[np.float64]
 
-# Status bits: the same values as delta_msgs/HardwareState.STATUS_* (checked by a test).
-STATUS_ARMED = 1
-STATUS_ESTOP = 2
-STATUS_SAFE_STATE = 4
-STATUS_FAULT = 8
-STATUS_CLAMPED = 16
-STATUS_STALE = 32
-STATUS_BAD_COMMAND = 64
-STATUS_SIMULATED = 128
-
-FLAG_REQUEST_SAFE_STATE = 1
-
-
-class Mode(enum.Enum):
-    """What the board does with the servos."""
-
-    DISARMED = 'disarmed'
-    ARMED = 'armed'
-    ESTOP = 'estop'
-    FAULT = 'fault'
+# The status bits, the command flag and Mode belong to the safety decision (delta_hw.safety);
+# they are re-exported here, where the rest of the project looks for them.
+__all__ = ['Command', 'Decision', 'FLAG_REQUEST_SAFE_STATE', 'Mode', 'Sample', 'SimConfig',
+           'SimulatedServoBoard', 'STATUS_ARMED', 'STATUS_BAD_COMMAND', 'STATUS_CLAMPED',
+           'STATUS_ESTOP', 'STATUS_FAULT', 'STATUS_SAFE_STATE', 'STATUS_SIMULATED',
+           'STATUS_STALE', 'WorldModel', 'WorldOutput']
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,10 @@ class SimConfig:
     substeps: int = 2
     """RK4 steps per sample (>= 2)."""
     stale_samples: int = 5
-    """A command older than this many samples gives the safe state."""
+    """A command older than this many samples gives the safe state (age 1 is normal)."""
+    finger_speed_limit: float = 0.05
+    """Finger velocity commands are clamped to +-this, m/s (the gripper's limit, which the
+    finger controller never exceeds and the world applies too; the protocol's default)."""
     brake_damping: float = 0.3
     """Dynamic-brake damping of each servo in the safe state, N m s/rad."""
     hold_stiffness: float = 300.0
@@ -98,6 +103,8 @@ class SimConfig:
             'substeps': isinstance(self.substeps, int) and 2 <= self.substeps <= 100,
             'stale_samples': isinstance(self.stale_samples, int) and self.stale_samples >= 1,
             'brake_damping': self.brake_damping >= 0.0 and math.isfinite(self.brake_damping),
+            'finger_speed_limit': self.finger_speed_limit > 0.0
+            and math.isfinite(self.finger_speed_limit),
             'servo_max': self.servo_min < self.servo_max,
             'stop_stiffness': self.stop_stiffness > 0.0,
             'stop_damping': self.stop_damping >= 0.0,
@@ -122,7 +129,7 @@ class Command:
     finger_velocity: float = 0.0
     """Commanded finger separation speed, m/s, positive opening."""
     flags: int = 0
-    """FLAG_* bits."""
+    """FLAG_* bits (FLAG_REQUEST_SAFE_STATE: the safe state while this is the newest)."""
 
 
 @dataclass
@@ -192,7 +199,13 @@ def _select(backend: str) -> tuple[Callable[..., Any], Callable[..., Any], Calla
 
 @dataclass
 class SimulatedServoBoard:
-    """Robot + servos + world, advanced one sample per :meth:`step` (module docstring)."""
+    """Robot + servos + world, advanced one sample per :meth:`step` (module docstring).
+
+    The mode, the newest command and the missed-command count live in ``safety`` (a
+    :class:`delta_hw.safety.ServoSafety` with the servo peak, ``stale_samples`` and
+    ``finger_speed_limit``); the servo-board emulator drives that same object through the
+    protocol's ``DriveSupervisor``.
+    """
 
     params: DeltaParams = field(default_factory=DeltaParams)
     config: SimConfig = field(default_factory=SimConfig)
@@ -201,63 +214,63 @@ class SimulatedServoBoard:
 
     def __post_init__(self) -> None:
         self._rk4, self._gripper_terms, self._plant_check = _select(self.backend)
+        self.safety = ServoSafety(self.params.tau_peak, self.config.stale_samples,
+                                  self.config.finger_speed_limit)
         self.q = kinematics.inverse_kinematics(np.asarray(self.config.start_position),
                                                self.params)
         self.v = np.zeros(9)
         self.seq = 0
         self.t = 0.0
-        self.mode = Mode.DISARMED
-        self.fault_message = ''
-        self.missed_commands = 0
-        self.command: Optional[Command] = None
-        self._ever_commanded = False
+        self.decision: Optional[Decision] = None
+        """The decision that governed the last interval (None before the first step)."""
         self._applied = np.zeros(3)
         self._flags = 0
         self._gripper = _GripperIdle()
         self._tactile = np.zeros(2)
         self._hold_y = self.y.copy()
+        self._holds = self.safety.holds
         self.world_output: Optional[WorldOutput] = None
         """The world's output of the latest substep (contact forces, fingers, tactile)."""
         self._no_stop = np.zeros(3)
         self._no_stop.setflags(write=False)
 
-    # --- modes ------------------------------------------------------------------------
+    # --- modes (delta_hw.safety.ServoSafety; the hold pose is taken at the next step) ----
+    @property
+    def mode(self) -> Mode:
+        """The board's mode."""
+        return self.safety.mode
+
+    @property
+    def fault_message(self) -> str:
+        """Why the simulation stopped ('' without a fault)."""
+        return self.safety.fault_message
+
+    @property
+    def missed_commands(self) -> int:
+        """Decisions at which the command answering the previous sample had not arrived."""
+        return self.safety.missed_commands
+
     def arm(self) -> tuple[bool, str]:
         """Enable drive torque; refused after an e-stop or fault until reset."""
-        if self.mode in (Mode.ESTOP, Mode.FAULT):
-            return False, f'refused: {self.mode.value} is latched; reset first'
-        self.mode = Mode.ARMED
-        return True, 'armed'
+        return self.safety.arm()
 
     def disarm(self) -> tuple[bool, str]:
-        """Go to the safe state (from any mode but a latched e-stop/fault, which stay)."""
-        if self.mode == Mode.ARMED:
-            self.mode = Mode.DISARMED
-            self._hold_y = self.y.copy()
-        return True, self.mode.value
+        """Go to the holding brakes (from armed; a latched e-stop/fault stays)."""
+        return self.safety.disarm()
 
     def estop(self) -> tuple[bool, str]:
         """Latch the e-stop: the safe state from the next sample until reset."""
-        if self.mode != Mode.FAULT:
-            self.mode = Mode.ESTOP
-        return True, self.mode.value
+        return self.safety.estop()
 
     def reset(self) -> tuple[bool, str]:
         """Clear a latched e-stop; a fault stays (the simulated robot cannot recover)."""
-        if self.mode == Mode.FAULT:
-            return False, f'refused: fault is latched ({self.fault_message})'
-        self.mode = Mode.DISARMED
-        self._hold_y = self.y.copy()
-        return True, 'disarmed'
+        return self.safety.reset()
 
     # --- commands -----------------------------------------------------------------------
     def submit(self, command: Command) -> bool:
         """Take a command if it is newer than the one held; return whether it was taken."""
-        if self.command is not None and command.seq <= self.command.seq:
-            return False
-        self.command = command
-        self._ever_commanded = True
-        return True
+        return self.safety.submit(command.seq, command.torque, command.finger_velocity,
+                                  bool(command.flags & FLAG_REQUEST_SAFE_STATE))
 
     # --- measurement --------------------------------------------------------------------
     @property
@@ -273,11 +286,12 @@ class SimulatedServoBoard:
     def status(self) -> int:
         """STATUS_* bits of the board now."""
         bits = STATUS_SIMULATED | self._flags
-        if self.mode == Mode.ARMED:
+        mode = self.safety.mode
+        if mode is Mode.ARMED:
             bits |= STATUS_ARMED
-        elif self.mode == Mode.ESTOP:
+        elif mode is Mode.ESTOP:
             bits |= STATUS_ESTOP
-        elif self.mode == Mode.FAULT:
+        elif mode is Mode.FAULT:
             bits |= STATUS_FAULT
         return bits
 
@@ -292,25 +306,9 @@ class SimulatedServoBoard:
         return kinematics.end_effector_position(self.q, self.params)
 
     # --- one interrupt --------------------------------------------------------------------
-    def decide_torque(self) -> tuple[FloatArray, int, bool]:
-        """Return (drive torque, status flags, safe) for the interval after sample seq."""
-        k = self.seq
-        cmd = self.command
-        if self._ever_commanded and (cmd is None or cmd.seq < k - 1):
-            self.missed_commands += 1
-        if self.mode != Mode.ARMED:
-            return np.zeros(3), STATUS_SAFE_STATE, True
-        if cmd is None or k - 1 - cmd.seq >= self.config.stale_samples:
-            return np.zeros(3), STATUS_SAFE_STATE | STATUS_STALE, True
-        values = (*cmd.torque, cmd.finger_velocity)
-        if not all(math.isfinite(x) for x in values):
-            return np.zeros(3), STATUS_SAFE_STATE | STATUS_BAD_COMMAND, True
-        if cmd.flags & FLAG_REQUEST_SAFE_STATE:
-            return np.zeros(3), STATUS_SAFE_STATE, True
-        limit = self.params.tau_peak
-        tau = np.clip(np.asarray(cmd.torque, dtype=np.float64), -limit, limit)
-        flags = STATUS_CLAMPED if np.any(np.abs(np.asarray(cmd.torque)) > limit) else 0
-        return tau, flags, False
+    def decide(self) -> Decision:
+        """Decide the drive output for the interval after sample seq (counts a miss)."""
+        return self.safety.decide(self.seq)
 
     def _stop_torque(self, q: FloatArray, v: FloatArray) -> FloatArray:
         """Hard-stop torques on the three servos (spring-damper beyond the limits)."""
@@ -326,25 +324,33 @@ class SimulatedServoBoard:
                 out[i] = -cfg.stop_stiffness * (q[j] - cfg.servo_min) - cfg.stop_damping * v[j]
         return out
 
-    def step(self) -> Sample:
-        """Advance one sample period; return the new sample (seq + 1)."""
-        if self.mode == Mode.FAULT:
-            self.seq += 1
-            self.t = self.seq * self.config.sample_period
-            self._applied = np.zeros(3)
-            self.v = np.zeros(9)
-            return self.measure()
-        tau, flags, safe = self.decide_torque()
-        finger_cmd = 0.0
-        if not safe and self.command is not None:
-            finger_cmd = float(self.command.finger_velocity)
-        self._flags = flags
+    def step(self, decision: Optional[Decision] = None) -> Sample:
+        """Advance one sample period; return the new sample (seq + 1).
+
+        The interval is driven by `decision`, which must have been decided at this
+        sample by this board's ``safety`` (the emulator's supervisor does that before it
+        sends the state), or by :meth:`decide` when None (sim_hardware).
+        """
+        if decision is None:
+            decision = self.safety.decide(self.seq)
+        elif decision.seq != self.seq:
+            raise ValueError(f'decision for sample {decision.seq} given at sample {self.seq}')
+        self.decision = decision
+        if self.safety.mode is Mode.FAULT:
+            return self._stopped()
+        if self.safety.holds != self._holds:  # the drives went to the holding brakes
+            self._holds = self.safety.holds
+            self._hold_y = self.y.copy()
+        safe = decision.safe
+        tau = np.array(decision.torque, dtype=np.float64)
+        finger_cmd = float(decision.finger_velocity)
+        self._flags = decision.status
         dt = self.config.sample_period / self.config.substeps
         q, v = self.q, self.v
         applied = np.zeros(3)
         try:
             cfg = self.config
-            holding = self.mode == Mode.DISARMED
+            holding = decision.mode is Mode.DISARMED
             for _ in range(cfg.substeps):
                 if holding:
                     drive = (-cfg.hold_stiffness * (q[[0, 3, 6]] - self._hold_y)
@@ -359,11 +365,19 @@ class SimulatedServoBoard:
             self._check(q, v)
         except (DeltaControlError, FloatingPointError, ValueError, np.linalg.LinAlgError) as exc:
             self._fault(f'simulation stopped at t={self.t:.4f} s, seq {self.seq}: {exc}')
-            return self.step()
+            return self._stopped()
         self.q, self.v = q, v
         self._applied = applied
         self.seq += 1
         self.t = self.seq * self.config.sample_period
+        return self.measure()
+
+    def _stopped(self) -> Sample:
+        """One sample of the stopped simulation (latched fault): nothing moves."""
+        self.seq += 1
+        self.t = self.seq * self.config.sample_period
+        self._applied = np.zeros(3)
+        self.v = np.zeros(9)
         return self.measure()
 
     def _world_torque(self, dt: float, q: FloatArray, v: FloatArray,
@@ -397,6 +411,5 @@ class SimulatedServoBoard:
                 f'at y = {np.round(q[[0, 3, 6]], 5).tolist()} rad')
 
     def _fault(self, message: str) -> None:
-        self.mode = Mode.FAULT
-        self.fault_message = message
+        self.safety.fault(message)
         self._flags = STATUS_SAFE_STATE

@@ -16,13 +16,32 @@ import time
 from typing import Callable, cast, Final, Self
 import zlib
 
+from delta_hw.safety import (
+    check_limits,
+    Decision,
+    is_stale,
+    limit_command,
+    Mode,
+    ServoSafety,
+    STATUS_BAD_COMMAND,
+    STATUS_CLAMPED,
+    STATUS_SAFE_STATE,
+    STATUS_STALE,
+)
+
 # --------------------------------------------------------------------------- constants
 
 MAGIC: Final = b'DLTA'
 """First four bytes of every packet (ASCII 'DLTA', 0x44 0x4C 0x54 0x41)."""
 
-PROTOCOL_VERSION: Final = 1
-"""The only version this module speaks; receivers require an exact match."""
+PROTOCOL_VERSION: Final = 2
+"""The only version this module speaks; receivers require an exact match.
+
+2: the safety semantic of delta_hw.safety (a stale, non-finite or REQUEST_SAFE_STATE
+command gives the safe state only while it is the newest; no latched trip, so TRIPPED is
+gone and bit 4 is reserved; ARMED is the mode, SAFE_STATE says whether the drives are off).
+1: the same layouts, with latched trips.
+"""
 
 DEFAULT_HOST: Final = '127.0.0.1'
 DEFAULT_PORT: Final = 47001
@@ -65,15 +84,13 @@ class StateFlag(enum.IntFlag):
     """Status bits of a state (and hello-ack) packet; unlisted bits are reserved (0)."""
 
     ARMED = 1 << 0
-    """Drives enabled and applying the commanded torques."""
+    """The drives are armed: they apply the newest command unless SAFE_STATE is set too."""
     ESTOP = 1 << 1
-    """E-stop active (hardware input or latched software request)."""
+    """The e-stop is latched (hardware input or software request) until a RESET."""
     SAFE_STATE = 1 << 2
-    """Drives in the safe state: zero drive torque, dynamic-brake damping (whenever not ARMED)."""
+    """Zero drive torque, dynamic-brake damping at this sample (always when not ARMED)."""
     FAULT = 1 << 3
-    """Amplifier or board fault; details in `fault_code`."""
-    TRIPPED = 1 << 4
-    """A safety trip is latched; only a RESET command clears it."""
+    """Amplifier or board fault, latched; details in `fault_code`."""
     TORQUE_CLAMPED = 1 << 5
     """At least one applied torque was saturated at the servo limit in this sample."""
     FINGER_CLAMPED = 1 << 6
@@ -81,9 +98,9 @@ class StateFlag(enum.IntFlag):
     COMMAND_MISSED = 1 << 7
     """The command answering sample k - 1 had not arrived at sample k."""
     COMMAND_STALE = 1 << 8
-    """The newest command is older than the watchdog limit (or there is none)."""
+    """Armed, in the safe state: the newest command is stale (or there is none)."""
     COMMAND_INVALID = 1 << 9
-    """The newest command held a non-finite value."""
+    """Armed, in the safe state: the newest command holds a non-finite value."""
     SIMULATED = 1 << 10
     """The server is an emulator or simulator, not the servo board."""
 
@@ -94,11 +111,11 @@ class CommandFlag(enum.IntFlag):
     ARM = 1 << 0
     """Level: the client wants the drives armed; a rising edge arms, clearing it disarms."""
     REQUEST_SAFE_STATE = 1 << 1
-    """Trip to the safe state now (latched)."""
+    """The safe state while this is the newest command (not latched)."""
     ESTOP = 1 << 2
-    """Software e-stop (latched)."""
+    """Software e-stop (latched until RESET)."""
     RESET = 1 << 3
-    """Clear a latched trip or software e-stop; the server returns to disarmed."""
+    """Clear a latched e-stop; the server returns to disarmed (a fault stays)."""
 
 
 # --------------------------------------------------------------------------- errors
@@ -161,7 +178,7 @@ class NonFiniteValueError(ProtocolError):
     reason = 'non_finite'
 
     def __init__(self, message: str, packet: object) -> None:
-        """Keep the decoded packet so a server can still act on it (trip the safe state)."""
+        """Keep the decoded packet so a server can still act on it (the safe state)."""
         super().__init__(message)
         self.packet = packet
 
@@ -408,7 +425,7 @@ def decode_state(buf: Buffer) -> StatePacket:
 def encode_command(packet: CommandPacket, out: bytearray | None = None) -> bytearray:
     """Encode a command packet into `out` (preallocated, reused) or a new buffer.
 
-    Non-finite values are encoded as given: on the wire they trip the server's safe state.
+    Non-finite values are encoded as given: on the wire they give the server's safe state.
     """
     buf = _out(out, COMMAND_SIZE, 'command')
     u = packet.servo_torques
@@ -426,7 +443,7 @@ def decode_command(buf: Buffer, *, allow_non_finite: bool = False) -> CommandPac
     """Decode and validate a command packet.
 
     With `allow_non_finite` a NaN/inf torque or velocity is returned instead of raised, so
-    that the server can hand it to `sanitize_command` and trip the safe state.
+    that the server's `DriveSupervisor` can give the safe state for it.
     """
     fields = _COMMAND.unpack_from(buf) if len(buf) == COMMAND_SIZE else ()
     _check_frame(buf, COMMAND_SIZE, _COMMAND_T, fields)
@@ -660,11 +677,14 @@ class SequenceFilter:
 
 
 # --------------------------------------------------------------------------- safety
+# The decision itself is delta_hw.safety (shared with the simulated servo board); this
+# section is the protocol's side of it: the watchdog and clamp rules for clients, and the
+# server's supervisor that turns request bits into mode changes and decisions into bits.
 
 
 @dataclasses.dataclass(slots=True, frozen=True)
 class CommandWatchdog:
-    """Stale-command decision: at sample k a command echoing e is k - e samples old.
+    """Stale-command rule (`delta_hw.safety.is_stale`): a command echoing e is k - e old.
 
     Nominally the command answering k - 1 is applied at k (age 1). It is stale when its
     age exceeds `max_age_samples`, when there is none, or when it claims a sample the
@@ -685,10 +705,7 @@ class CommandWatchdog:
 
     def is_stale(self, sample: int, echo_seq: int | None) -> bool:
         """Return True if the command must not be applied at `sample` (safe state)."""
-        if echo_seq is None:
-            return True
-        age = sample - echo_seq
-        return age < 0 or age > self.max_age_samples
+        return echo_seq is None or is_stale(sample, echo_seq, self.max_age_samples)
 
 
 @dataclasses.dataclass(slots=True, frozen=True)
@@ -704,34 +721,24 @@ class SanitizedCommand:
     finger_clamped: bool
     """The finger velocity was saturated."""
     safe_state: bool
-    """A value was NaN or infinite: the server must enter the safe state."""
-
-
-def _clamp(value: float, limit: float) -> float:
-    return limit if value > limit else -limit if value < -limit else value
+    """A value was NaN or infinite: the command gives the safe state."""
 
 
 def sanitize_command(torques: Vector3, finger_velocity: float, tau_peak: float,
                      finger_speed_limit: float) -> SanitizedCommand:
     """Saturate each torque at +-tau_peak and the finger velocity at +-finger_speed_limit.
 
-    Any non-finite value makes the whole command unusable: the result is zero torque and
-    zero finger velocity with `safe_state` set (the server then applies zero drive torque
-    with dynamic-brake damping).
+    The server's own rule (`delta_hw.safety.limit_command`), for a client that checks its
+    commands before sending (hardware_bridge does). Any non-finite value makes the whole
+    command unusable: the result is zero torque and zero finger velocity with
+    `safe_state` set (the server gives the safe state for such a command).
     """
-    if not (math.isfinite(tau_peak) and tau_peak > 0.0):
-        raise ValueError(f'tau_peak must be finite and positive, got {tau_peak}')
-    if not (math.isfinite(finger_speed_limit) and finger_speed_limit > 0.0):
-        raise ValueError(
-            f'finger_speed_limit must be finite and positive, got {finger_speed_limit}')
-    t0, t1, t2 = torques
-    if not (math.isfinite(t0) and math.isfinite(t1) and math.isfinite(t2)
-            and math.isfinite(finger_velocity)):
+    check_limits(tau_peak, finger_speed_limit)
+    limited = limit_command(torques, finger_velocity, tau_peak, finger_speed_limit)
+    if limited is None:
         return SanitizedCommand((0.0, 0.0, 0.0), 0.0, False, False, True)
-    c0, c1, c2 = _clamp(t0, tau_peak), _clamp(t1, tau_peak), _clamp(t2, tau_peak)
-    fv = _clamp(finger_velocity, finger_speed_limit)
-    return SanitizedCommand((c0, c1, c2), fv, c0 != t0 or c1 != t1 or c2 != t2,
-                            fv != finger_velocity, False)
+    out, fv, torque_clamped, finger_clamped = limited
+    return SanitizedCommand(out, fv, torque_clamped, finger_clamped, False)
 
 
 @dataclasses.dataclass(slots=True, frozen=True)
@@ -748,6 +755,8 @@ class DriveDecision:
     """Echo seq of the command applied, or `NO_COMMAND`."""
     commands_missed: int
     """Cumulative missed-command count to report."""
+    safety: Decision
+    """The shared decision it was made from (a simulated board integrates with it)."""
 
     @property
     def safe_state(self) -> bool:
@@ -755,113 +764,151 @@ class DriveDecision:
         return bool(self.flags & StateFlag.SAFE_STATE)
 
 
-class DriveSupervisor:
-    """The server-side safety decision of PROTOCOL.md, ROS-free and clock-free.
+# Plain ints: an IntFlag operation costs about a microsecond, and these run per interrupt.
+_REQ_ARM: Final = int(CommandFlag.ARM)
+_REQ_SAFE: Final = int(CommandFlag.REQUEST_SAFE_STATE)
+_REQ_ESTOP: Final = int(CommandFlag.ESTOP)
+_REQ_RESET: Final = int(CommandFlag.RESET)
+_F_ARMED: Final = int(StateFlag.ARMED)
+_F_ESTOP: Final = int(StateFlag.ESTOP)
+_F_SAFE: Final = int(StateFlag.SAFE_STATE)
+_F_FAULT: Final = int(StateFlag.FAULT)
+_F_TORQUE_CLAMPED: Final = int(StateFlag.TORQUE_CLAMPED)
+_F_FINGER_CLAMPED: Final = int(StateFlag.FINGER_CLAMPED)
+_F_MISSED: Final = int(StateFlag.COMMAND_MISSED)
+_F_STALE: Final = int(StateFlag.COMMAND_STALE)
+_F_INVALID: Final = int(StateFlag.COMMAND_INVALID)
+_MODE_FLAGS: Final = {Mode.DISARMED: 0, Mode.ARMED: _F_ARMED, Mode.ESTOP: _F_ESTOP,
+                      Mode.FAULT: _F_FAULT}
 
+
+def decision_flags(decision: Decision, mode: Mode) -> int:
+    """Return the `StateFlag` bits of a shared decision, with the board's mode now."""
+    status = decision.status
+    flags = _MODE_FLAGS[mode]
+    if status & STATUS_SAFE_STATE:
+        flags |= _F_SAFE
+    if status & STATUS_STALE:
+        flags |= _F_STALE
+    if status & STATUS_BAD_COMMAND:
+        flags |= _F_INVALID
+    if status & STATUS_CLAMPED:
+        flags |= _F_TORQUE_CLAMPED
+    if decision.finger_clamped:
+        flags |= _F_FINGER_CLAMPED
+    if decision.missed:
+        flags |= _F_MISSED
+    return flags
+
+
+class DriveSupervisor:
+    """The server side of the safety semantic of PROTOCOL.md, ROS-free and clock-free.
+
+    The decision is `delta_hw.safety.ServoSafety`, the very class the simulated servo
+    board decides with (`over` wraps a board's own); this class adds what the wire needs.
     Call `submit` with every command the sequence filter accepts and `step` once per
-    interrupt k, before writing the amplifiers. Arming needs a rising edge of the ARM bit
-    in a fresh command; a stale command, a non-finite value, REQUEST_SAFE_STATE, an e-stop
-    or a fault while armed trips the safe state, which stays latched until a fresh command
-    with RESET (and no ESTOP/REQUEST_SAFE_STATE) arrives with the e-stop input released
-    and no fault; the ARM bit must then be cleared and set again.
+    interrupt k, before writing the amplifiers. `step` first acts on the request bits of
+    the newest command, once per command and only if it is fresh (the bits of a stale
+    command never act): ESTOP latches the e-stop; otherwise RESET clears it and disarms;
+    then a rising edge of the ARM level arms (refused while an e-stop or a fault is
+    latched) and ARM cleared while armed disarms. REQUEST_SAFE_STATE stays with its
+    command: the safe state while that command is the newest. The e-stop input latches the
+    e-stop and the fault input a fault. Then `ServoSafety.decide(k)`: stale, non-finite and
+    safe-request commands give the safe state only while they are the newest; nothing but
+    the e-stop and faults latches.
     """
 
-    __slots__ = ('tau_peak', 'finger_speed_limit', 'watchdog', 'newest', 'commands_missed',
-                 'tripped', 'estop_latched', 'armed', '_arm_prev', '_trip_cause')
+    __slots__ = ('safety', 'newest', '_acted', '_arm_prev')
 
     def __init__(self, tau_peak: float = DEFAULT_TAU_PEAK,
                  finger_speed_limit: float = DEFAULT_FINGER_SPEED_LIMIT,
                  max_command_age: int = DEFAULT_MAX_COMMAND_AGE) -> None:
         """Create a disarmed supervisor with the server's limits."""
-        sanitize_command((0.0, 0.0, 0.0), 0.0, tau_peak, finger_speed_limit)  # validates
-        self.tau_peak = tau_peak
-        self.finger_speed_limit = finger_speed_limit
-        self.watchdog = CommandWatchdog(max_command_age)
+        self._bind(ServoSafety(tau_peak, max_command_age, finger_speed_limit))
+
+    @classmethod
+    def over(cls, shared: ServoSafety) -> 'DriveSupervisor':
+        """Return a supervisor that decides with `shared` (e.g. a simulated board's)."""
+        supervisor = cls.__new__(cls)
+        supervisor._bind(shared)
+        return supervisor
+
+    def _bind(self, shared: ServoSafety) -> None:
+        self.safety = shared
+        """The shared safety decision (mode, newest command, missed count)."""
         self.newest: CommandPacket | None = None
-        self.commands_missed = 0
-        self.tripped = False
-        self.estop_latched = False
-        self.armed = False
+        """The newest command submitted in this session."""
+        self._acted: int | None = None
         self._arm_prev = False
-        self._trip_cause = 0
+
+    @property
+    def tau_peak(self) -> float:
+        """Torque limit, N m."""
+        return self.safety.tau_peak
+
+    @property
+    def finger_speed_limit(self) -> float:
+        """Finger velocity limit, m/s."""
+        return self.safety.finger_speed_limit
+
+    @property
+    def max_command_age(self) -> int:
+        """Watchdog limit N in samples."""
+        return self.safety.max_age
+
+    @property
+    def mode(self) -> Mode:
+        """The drives' mode."""
+        return self.safety.mode
+
+    @property
+    def commands_missed(self) -> int:
+        """Missed commands counted in this session."""
+        return self.safety.missed_commands
 
     def submit(self, command: CommandPacket) -> None:
         """Make `command` the newest (it must have passed the sequence filter)."""
-        self.newest = command
+        if self.safety.submit(command.seq, command.servo_torques, command.finger_velocity,
+                              bool(command.flags & _REQ_SAFE)):
+            self.newest = command
 
     def new_session(self) -> None:
         """Disarm and forget the command stream (a new client said hello)."""
         self.newest = None
-        self.armed = False
+        self._acted = None
         self._arm_prev = False
-        self.commands_missed = 0
+        self.safety.forget()
+        self.safety.disarm()
+
+    def _act(self, req: int) -> None:
+        shared = self.safety
+        if req & _REQ_ESTOP:
+            shared.estop()
+        elif req & _REQ_RESET:
+            shared.reset()
+        arm = bool(req & _REQ_ARM)
+        if arm and not self._arm_prev:
+            shared.arm()
+        elif not arm and shared.mode is Mode.ARMED:
+            shared.disarm()
+        self._arm_prev = arm
 
     def step(self, sample: int, *, estop: bool = False, fault: bool = False) -> DriveDecision:
         """Decide the drive outputs for interrupt `sample` (k)."""
+        shared = self.safety
         cmd = self.newest
-        flags = 0
-        if cmd is not None and cmd.seq < sample - 1:
-            self.commands_missed += 1
-            flags |= StateFlag.COMMAND_MISSED
-        stale = self.watchdog.is_stale(sample, None if cmd is None else cmd.seq)
-        if stale:
-            flags |= StateFlag.COMMAND_STALE
-        if cmd is None:
-            san = SanitizedCommand((0.0, 0.0, 0.0), 0.0, False, False, False)
-            req = 0
-        else:
-            san = sanitize_command(cmd.servo_torques, cmd.finger_velocity, self.tau_peak,
-                                   self.finger_speed_limit)
-            req = cmd.flags if not stale else 0
-            if san.safe_state:
-                flags |= StateFlag.COMMAND_INVALID
-        if req & CommandFlag.ESTOP:
-            self.estop_latched = True
-        if (req & CommandFlag.RESET and not req & (CommandFlag.ESTOP
-                                                   | CommandFlag.REQUEST_SAFE_STATE)
-                and not san.safe_state and not estop and not fault):
-            self.tripped = False
-            self.estop_latched = False
-            self._trip_cause = 0
-        if self.armed:
-            cause = 0
-            if stale:
-                cause |= StateFlag.COMMAND_STALE
-            if san.safe_state:
-                cause |= StateFlag.COMMAND_INVALID
-            if estop or self.estop_latched:
-                cause |= StateFlag.ESTOP
-            if fault:
-                cause |= StateFlag.FAULT
-            if cause or req & CommandFlag.REQUEST_SAFE_STATE:
-                self.tripped = True
-                self._trip_cause = cause
-                self.armed = False
-            elif not req & CommandFlag.ARM:
-                self.armed = False
-        else:
-            rising = bool(req & CommandFlag.ARM) and not self._arm_prev
-            if (rising and not stale and not san.safe_state and not self.tripped
-                    and not self.estop_latched and not estop and not fault):
-                self.armed = True
-        if not stale:
-            self._arm_prev = bool(req & CommandFlag.ARM)
-        if estop or self.estop_latched:
-            flags |= StateFlag.ESTOP
+        if cmd is not None and cmd.seq != self._acted:
+            self._acted = cmd.seq
+            if not is_stale(sample, cmd.seq, shared.max_age):
+                self._act(cmd.flags)
+        if estop:
+            shared.estop()
         if fault:
-            flags |= StateFlag.FAULT
-        if self.tripped:
-            flags |= StateFlag.TRIPPED | self._trip_cause
-        if self.armed and cmd is not None:
-            flags |= StateFlag.ARMED
-            if san.torque_clamped:
-                flags |= StateFlag.TORQUE_CLAMPED
-            if san.finger_clamped:
-                flags |= StateFlag.FINGER_CLAMPED
-            return DriveDecision(san.torques, san.finger_velocity, flags, cmd.seq,
-                                 self.commands_missed)
-        return DriveDecision((0.0, 0.0, 0.0), 0.0, flags | StateFlag.SAFE_STATE, NO_COMMAND,
-                             self.commands_missed)
+            shared.fault('fault input of the servo board')
+        d = shared.decide(sample)
+        return DriveDecision(d.torque, d.finger_velocity, decision_flags(d, shared.mode),
+                             NO_COMMAND if d.applied_seq is None else d.applied_seq,
+                             d.missed_commands, d)
 
 
 # --------------------------------------------------------------------------- UDP endpoints
@@ -984,13 +1031,14 @@ class ServerEndpoint(_Endpoint):
         self._on_hello: Callable[[HelloPacket, tuple[str, int]], None] | None = None
 
     def on_hello(self, callback: Callable[[HelloPacket, tuple[str, int]], None]) -> None:
-        """Call `callback(hello, address)` after each new session (e.g. to reset safety)."""
+        """Call `callback(hello, address)` after each new session (e.g. to disarm)."""
         self._on_hello = callback
 
     def receive_command(self, timeout: float = 0.0) -> CommandPacket | None:
         """Return the next accepted command within `timeout` s, answering hellos meanwhile.
 
-        Non-finite commands are returned (not dropped), for `DriveSupervisor` to trip on.
+        Non-finite commands are returned (not dropped): `DriveSupervisor` gives the safe
+        state for them.
         """
         return cast(CommandPacket | None, self._receive(timeout, self._handle))
 

@@ -4,10 +4,14 @@ A stand-alone process (no ROS) that speaks the protocol of PROTOCOL.md exactly a
 server on the control PC does, so that hardware_bridge can be tested end to end without
 hardware. Behind the protocol it runs the same :class:`delta_hw.plant.SimulatedServoBoard`
 as sim_hardware (with the same ``--world``: none, table or jenga; default table, as
-sim_hardware); the safety decision is the protocol's :class:`DriveSupervisor` (ARM as a
-level with a rising edge, latched trips, RESET), whose output drives the board: armed, the
-board applies the supervisor's clamped torques; tripped, it is in its safe state (zero
-drive torque, dynamic-brake damping); disarmed, its holding brakes keep the servos still.
+sim_hardware). The protocol's :class:`DriveSupervisor` is built over the board's own
+:class:`delta_hw.safety.ServoSafety`, so there is one safety decision, the simulator's:
+the supervisor turns the request bits of the commands into the board's mode changes (a
+rising edge of ARM arms, ARM cleared disarms, ESTOP latches the e-stop, RESET clears it)
+and the board integrates each interval with the very decision the supervisor reported in
+the state (armed: the clamped torques; stale, non-finite or safe-request command, e-stop,
+fault: the safe state, zero drive torque and dynamic-brake damping, while the cause lasts;
+disarmed: the holding brakes).
 
 Interrupt k (PROTOCOL.md, "Timing"): take the newest accepted command, decide the drive
 outputs (normally from the command echoing k - 1), send STATE k (the measurement at t_k
@@ -33,7 +37,7 @@ import sys
 import threading
 import time
 from types import FrameType
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 from delta_control.model import DeltaParams
 from delta_hw import plant
@@ -59,9 +63,7 @@ FAULT_SIMULATION_STOPPED = 1
 MAX_WAIT_S = 0.1
 """Longest blocking wait, so a stop request is seen within this time."""
 
-_ARMED = int(StateFlag.ARMED)  # plain ints: IntFlag operations cost about 1 µs each
-_SIMULATED = int(StateFlag.SIMULATED)
-_TRIPPED = int(StateFlag.TRIPPED)
+_SIMULATED = int(StateFlag.SIMULATED)  # a plain int: an IntFlag operation costs ~1 µs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,10 +76,6 @@ class EmulatorConfig:
     """Lockstep: wall time to wait for the command echoing k before sending k + 1, s."""
     max_samples: int = 0
     """Stop after this many interrupts (0: run until stopped)."""
-    max_command_age: int = DEFAULT_MAX_COMMAND_AGE
-    """Watchdog limit N in samples (reported in the hello-ack)."""
-    finger_speed_limit: float = DEFAULT_FINGER_SPEED_LIMIT
-    """Finger velocity limit, m/s."""
     name: str = 'servo_board_emu'
     """Server name in the hello-ack (up to 16 ASCII characters)."""
     stats_period: float = 0.0
@@ -93,16 +91,28 @@ class EmulatorConfig:
             raise ValueError('max_samples and stats_period must be >= 0')
 
 
+def sim_config(max_command_age: int = DEFAULT_MAX_COMMAND_AGE,
+               finger_speed_limit: float = DEFAULT_FINGER_SPEED_LIMIT,
+               **changes: Any) -> plant.SimConfig:
+    """Return the SimConfig of an emulated board: the protocol's limits, else sim_hardware's.
+
+    The watchdog limit N and the finger speed limit are the board's (``stale_samples``,
+    ``finger_speed_limit``): the emulator decides with the board's own safety.
+    """
+    return plant.SimConfig(stale_samples=max_command_age,
+                           finger_speed_limit=finger_speed_limit, **changes)
+
+
 def server_info(board: plant.SimulatedServoBoard, config: EmulatorConfig) -> ServerInfo:
-    """Return the hello-ack facts of an emulator running `board`."""
+    """Return the hello-ack facts of an emulator running `board` (its safety's limits)."""
+    safety = board.safety
     return ServerInfo(sample_period_ns=round(board.config.sample_period * 1e9),
-                      tau_peak=board.params.tau_peak,
-                      finger_speed_limit=config.finger_speed_limit,
-                      max_command_age=config.max_command_age, name=config.name)
+                      tau_peak=safety.tau_peak, finger_speed_limit=safety.finger_speed_limit,
+                      max_command_age=safety.max_age, name=config.name)
 
 
 class ServoBoardEmulator:
-    """The server loop: protocol endpoint + DriveSupervisor + SimulatedServoBoard."""
+    """The server loop: protocol endpoint + DriveSupervisor over the board's safety."""
 
     def __init__(self, endpoint: ServerEndpoint, board: plant.SimulatedServoBoard,
                  config: EmulatorConfig = EmulatorConfig(),
@@ -112,8 +122,7 @@ class ServoBoardEmulator:
         self.board = board
         self.config = config
         self.log = log
-        self.supervisor = DriveSupervisor(board.params.tau_peak, config.finger_speed_limit,
-                                          config.max_command_age)
+        self.supervisor = DriveSupervisor.over(board.safety)
         self.calibration = (TactileCalibration(), TactileCalibration())
         self.interrupts = 0
         self.overruns = 0
@@ -124,9 +133,8 @@ class ServoBoardEmulator:
         self._new_peer = False
         self._fault_logged = False
         self._next_stats = 0.0
-        # Before the first interrupt: disarmed, no command yet.
-        endpoint.status_flags = int(StateFlag.SAFE_STATE | StateFlag.COMMAND_STALE
-                                    | StateFlag.SIMULATED)
+        # Before the first interrupt: disarmed (the safe state, no reason bits).
+        endpoint.status_flags = int(StateFlag.SAFE_STATE | StateFlag.SIMULATED)
         endpoint.on_hello(self._on_hello)
 
     # --- protocol events ----------------------------------------------------------------
@@ -153,9 +161,9 @@ class ServoBoardEmulator:
         sample = self._pending
         board = self.board
         k = sample.seq
+        decision = self.supervisor.step(k)  # the board's own safety decides
         fault = board.mode is plant.Mode.FAULT
-        decision = self.supervisor.step(k, fault=fault)
-        flags = int(decision.flags) | _SIMULATED
+        flags = decision.flags | _SIMULATED
         self.endpoint.status_flags = flags
         y, yd, tf = sample.y, sample.y_dot, sample.tactile_force
         cal = self.calibration
@@ -167,36 +175,12 @@ class ServoBoardEmulator:
             FAULT_SIMULATION_STOPPED if fault else 0, decision.commands_missed,
             decision.applied_seq)
         self.endpoint.send_state(state)
-        if not fault:
-            self._drive(board, k, flags, decision.torques, decision.finger_velocity)
-        self._pending = board.step()
+        self._pending = board.step(decision.safety)
         if board.mode is plant.Mode.FAULT and not self._fault_logged:
             self._fault_logged = True
             print(f'servo_board_emulator: {board.fault_message}', file=sys.stderr, flush=True)
         self.interrupts += 1
         return state
-
-    @staticmethod
-    def _drive(board: plant.SimulatedServoBoard, k: int, flags: int,
-               torques: tuple[float, float, float], finger_velocity: float) -> None:
-        """Set the board for [t_k, t_k+1] from the supervisor's decision at k.
-
-        Armed: the supervisor's clamped torques, as a fresh command (the board clamps them
-        again, which changes nothing). Tripped: the protocol's safe state, which is the
-        board's armed safe state (zero drive torque, dynamic-brake damping). Otherwise
-        (disarmed, also with a latched e-stop): the board's disarmed state, whose holding
-        brakes keep the servos where they were when the drives went off.
-        """
-        if flags & _ARMED:
-            board.arm()
-            board.submit(plant.Command(k - 1, torques, finger_velocity))
-        elif flags & _TRIPPED:
-            board.arm()
-            board.submit(plant.Command(k - 1, (0.0, 0.0, 0.0), 0.0,
-                                       plant.FLAG_REQUEST_SAFE_STATE))
-        else:
-            board.disarm()
-            board.submit(plant.Command(k - 1, (0.0, 0.0, 0.0), 0.0))
 
     # --- loops --------------------------------------------------------------------------
     def wait_for_peer(self, stop: threading.Event) -> bool:
@@ -306,9 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
                     metavar=('X', 'Y'), help='jenga world: block centre on the surface, m')
     ap.add_argument('--backend', choices=('fast', 'reference'), default='fast',
                     help='dynamics implementation (default %(default)s)')
-    ap.add_argument('--max-command-age', type=int, default=emu.max_command_age,
-                    help='watchdog limit N in samples (default %(default)s)')
-    ap.add_argument('--finger-speed-limit', type=float, default=emu.finger_speed_limit,
+    ap.add_argument('--max-command-age', type=int, default=DEFAULT_MAX_COMMAND_AGE,
+                    help="watchdog limit N in samples, the board's stale_samples (default "
+                         "%(default)s, the protocol's)")
+    ap.add_argument('--finger-speed-limit', type=float, default=DEFAULT_FINGER_SPEED_LIMIT,
                     help='finger velocity limit, m/s (default %(default)s)')
     ap.add_argument('--session', type=lambda s: int(s, 0), default=None,
                     help='session id (default: random non-zero uint32)')
@@ -325,12 +310,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         config = EmulatorConfig(mode=args.mode, lockstep_timeout=args.lockstep_timeout,
                                 max_samples=args.max_samples,
-                                max_command_age=args.max_command_age,
-                                finger_speed_limit=args.finger_speed_limit,
                                 stats_period=args.stats_period)
-        sim = plant.SimConfig(sample_period=args.sample_period, substeps=args.substeps,
-                              brake_damping=args.brake_damping,
-                              start_position=tuple(args.start_position))
+        sim = sim_config(args.max_command_age, args.finger_speed_limit,
+                         sample_period=args.sample_period, substeps=args.substeps,
+                         brake_damping=args.brake_damping,
+                         start_position=tuple(args.start_position))
         world = world_mod.make_world(args.world, args.surface_z, args.block_position)
         board = plant.SimulatedServoBoard(DeltaParams(), sim, world=world, backend=args.backend)
         info = server_info(board, config)

@@ -60,7 +60,8 @@ def test_status_bits_take_the_mode_now_and_the_decision_of_the_last_interval() -
     assert status_bits(0, interval) == (plant.STATUS_SAFE_STATE | plant.STATUS_CLAMPED
                                         | plant.STATUS_STALE | plant.STATUS_BAD_COMMAND)
     # The other way round nothing carries over; bits without a STATUS bit are dropped.
-    assert status_bits(interval | StateFlag.TRIPPED | StateFlag.COMMAND_MISSED, now) == 0
+    assert status_bits(interval | StateFlag.FINGER_CLAMPED | StateFlag.COMMAND_MISSED,
+                       now) == 0
 
 
 def test_mapper_fills_every_field_with_the_torque_of_the_previous_state() -> None:
@@ -103,10 +104,11 @@ def test_mapper_reports_the_bridges_own_clamp_on_the_interval_it_governed() -> N
     assert msg.status & plant.STATUS_CLAMPED
     mapper.fill(msg, state(13))
     assert not msg.status & plant.STATUS_CLAMPED
-    # A non-finite command trips the server (no command applied): found by seq - 1.
+    # A non-finite command goes out as a safe-state request; the server applies no
+    # command at that sample, so the bridge's bit is found by seq - 1.
     gate.observe(state(13))
     assert gate.prepare(13, (math.nan, 0.0, 0.0), 0.0) is not None
-    mapper.fill(msg, state(14, flags=int(StateFlag.TRIPPED | StateFlag.SAFE_STATE),
+    mapper.fill(msg, state(14, flags=int(StateFlag.ARMED | StateFlag.SAFE_STATE),
                            applied_seq=NO_COMMAND))
     mapper.fill(msg, state(15, flags=int(StateFlag.SAFE_STATE), applied_seq=NO_COMMAND))
     assert msg.status & plant.STATUS_BAD_COMMAND and msg.status & plant.STATUS_SAFE_STATE
@@ -205,14 +207,22 @@ def test_arm_is_a_level_carried_by_the_controllers_commands() -> None:
     assert ok and cmd is not None and cmd.flags == 0
 
 
-def test_arm_is_refused_with_a_latched_trip_but_not_before_the_first_state() -> None:
+def test_arm_is_refused_with_a_latched_estop_or_fault_but_not_before_the_first_state() -> None:
     gate = bound_gate(None)
     ok, text = gate.request_mode(bridge_core.MODE_ARM)
     assert ok and 'no state received yet' in text and gate.arm
     gate.arm = False
-    gate.observe(state(3, flags=int(StateFlag.TRIPPED | StateFlag.COMMAND_STALE)))
+    gate.observe(state(3, flags=int(StateFlag.ESTOP | StateFlag.SAFE_STATE)))
     ok, text = gate.request_mode(bridge_core.MODE_ARM)
-    assert not ok and 'tripped' in text and 'reset first' in text and not gate.arm
+    assert not ok and 'estop' in text and 'reset first' in text and not gate.arm
+    gate.observe(state(4, flags=int(StateFlag.FAULT | StateFlag.SAFE_STATE)))
+    ok, text = gate.request_mode(bridge_core.MODE_ARM)
+    assert not ok and 'fault' in text and not gate.arm
+    # A safe state that latches nothing (a stale command while armed) does not refuse.
+    gate.observe(state(5, flags=int(StateFlag.ARMED | StateFlag.SAFE_STATE
+                                    | StateFlag.COMMAND_STALE)))
+    ok, _ = gate.request_mode(bridge_core.MODE_ARM)
+    assert ok and gate.arm
     ok, text = gate.request_mode(0)
     assert not ok and 'unknown set_mode command 0' in text
 

@@ -28,9 +28,13 @@ from delta_hw.protocol import (
     StatePacket,
     TactileCalibration,
 )
+from delta_hw.safety import Mode
 
 HOST = '127.0.0.1'
 SESSION = 0x0BADCAFE
+V = p.PROTOCOL_VERSION
+OTHER = V + 1
+"""A protocol version this module does not speak."""
 
 
 def make_state(seq: int = 41, **changes: Any) -> StatePacket:
@@ -104,7 +108,7 @@ def test_state_field_offsets_match_protocol_md() -> None:
     """Every documented offset of the state packet holds the field it names."""
     s = make_state(seq=2**40 + 3)
     buf = p.encode_state(s)
-    table = [(0, '4s', p.MAGIC), (4, 'H', 1), (6, 'B', 3), (7, 'B', 0), (8, 'I', SESSION),
+    table = [(0, '4s', p.MAGIC), (4, 'H', V), (6, 'B', 3), (7, 'B', 0), (8, 'I', SESSION),
              (12, 'I', s.flags), (16, 'Q', s.seq), (24, 'q', s.server_time_ns),
              (32, 'd', s.servo_angles[0]), (40, 'd', s.servo_angles[1]),
              (48, 'd', s.servo_angles[2]), (56, 'd', s.servo_velocities[0]),
@@ -121,10 +125,10 @@ def test_command_and_hello_offsets_match_protocol_md() -> None:
     """Documented offsets of command, hello and hello-ack packets."""
     c = p.encode_command(make_command(seq=99))
     assert struct.unpack_from('<4sHBBIIQ3ddI', c) == (
-        p.MAGIC, 1, 4, 0, SESSION, 1, 99, -1.1, 0.25, 6.5, 0.0125, zlib.crc32(bytes(c[:56])))
+        p.MAGIC, V, 4, 0, SESSION, 1, 99, -1.1, 0.25, 6.5, 0.0125, zlib.crc32(bytes(c[:56])))
     h = p.encode_hello(HelloPacket(5, 'bridge'))
     assert struct.unpack_from('<4sHBBIIQ16sI', h)[:8] == (
-        p.MAGIC, 1, 1, 0, 0, 0, 5, b'bridge'.ljust(16, b'\0'))
+        p.MAGIC, V, 1, 0, 0, 0, 5, b'bridge'.ljust(16, b'\0'))
     a = p.encode_hello_ack(make_ack(seq=5))
     assert struct.unpack_from('<QqddI16s', a, 24) == (
         880_000, 123_456_789, 7.2, 0.05, 3, b'emulator'.ljust(16, b'\0'))
@@ -234,11 +238,11 @@ def test_unsupported_version(codec: Codec) -> None:
     """Another version is an UnsupportedVersionError naming got and expected."""
     _, packet, encode, decode = codec
     buf = encode(packet)
-    struct.pack_into('<H', buf, 4, 2)
+    struct.pack_into('<H', buf, 4, OTHER)
     with pytest.raises(p.UnsupportedVersionError,
-                       match='unsupported protocol version 2, expected 1') as info:
+                       match=f'unsupported protocol version {OTHER}, expected {V}') as info:
         decode(bytes(reseal(buf)))
-    assert (info.value.got, info.value.expected) == (2, 1)
+    assert (info.value.got, info.value.expected) == (OTHER, V)
 
 
 def test_wrong_packet_type() -> None:
@@ -355,9 +359,9 @@ def test_decode_packet_dispatch_and_peek() -> None:
     """decode_packet picks the decoder by type; version is checked before size."""
     for _, packet, encode, _ in CODECS:
         assert p.decode_packet(bytes(encode(packet))) == packet
-    assert p.peek_header(p.encode_command(make_command())) == (1, 4)
-    future = bytearray(p.encode_state(make_state())) + b'\0' * 16  # a longer v2 state
-    struct.pack_into('<H', future, 4, 2)
+    assert p.peek_header(p.encode_command(make_command())) == (V, 4)
+    future = bytearray(p.encode_state(make_state())) + b'\0' * 16  # a longer future state
+    struct.pack_into('<H', future, 4, OTHER)
     with pytest.raises(p.UnsupportedVersionError):
         p.decode_packet(bytes(future))
     with pytest.raises(p.OversizedPacketError):
@@ -547,14 +551,17 @@ def cmd(seq: int, flags: int = CommandFlag.ARM, torques: p.Vector3 = (1.0, -2.0,
 
 
 def armed_supervisor() -> tuple[DriveSupervisor, int]:
-    """Return a supervisor armed at sample 2 (ARM clear at 0, set at 1) and that sample."""
+    """Return a supervisor armed at sample 2 (ARM clear at 0, set at 1) and the next, 3.
+
+    Sample 2 applied the command echoing 1; a command echoing 2 is the next one.
+    """
     sup = DriveSupervisor(7.2, 0.05, max_command_age=3)
     sup.submit(cmd(0, flags=0))
     assert not sup.step(1).flags & StateFlag.ARMED
     sup.submit(cmd(1))
     d = sup.step(2)
     assert d.flags & StateFlag.ARMED
-    return sup, 2
+    return sup, 3
 
 
 def test_supervisor_starts_in_safe_state() -> None:
@@ -562,8 +569,9 @@ def test_supervisor_starts_in_safe_state() -> None:
     sup = DriveSupervisor()
     d = sup.step(0)
     assert d.torques == (0.0, 0.0, 0.0) and d.finger_velocity == 0.0 and d.safe_state
-    assert d.flags == StateFlag.SAFE_STATE | StateFlag.COMMAND_STALE
+    assert d.flags == StateFlag.SAFE_STATE  # disarmed: no reason bits
     assert d.applied_seq == p.NO_COMMAND and d.commands_missed == 0
+    assert sup.mode is Mode.DISARMED and d.safety.seq == 0
 
 
 def test_supervisor_applies_command_one_sample_later() -> None:
@@ -578,56 +586,82 @@ def test_supervisor_applies_command_one_sample_later() -> None:
     assert sup.commands_missed == 0
 
 
-def test_supervisor_holds_through_misses_then_trips_at_watchdog_boundary() -> None:
-    """Missed commands are counted and the last one held until it is N samples old."""
-    sup, k = armed_supervisor()  # newest echo is k - 1 = 1
-    d = sup.step(k + 1)  # age 2
+def test_supervisor_holds_through_misses_then_is_safe_while_the_command_is_stale() -> None:
+    """Misses are counted and the last command held until N samples old; then safe, no latch."""
+    sup, k = armed_supervisor()  # newest echo is k - 2 = 1
+    d = sup.step(k)  # age 2
     assert d.flags & StateFlag.ARMED and d.flags & StateFlag.COMMAND_MISSED
     assert d.torques == (1.0, -2.0, 3.0) and d.applied_seq == 1
-    d = sup.step(k + 2)  # age 3 == N: still fresh
+    d = sup.step(k + 1)  # age 3 == N: still fresh
     assert d.flags & StateFlag.ARMED and d.commands_missed == 2
-    d = sup.step(k + 3)  # age 4 > N: stale -> safe state within this sample
-    assert d.safe_state and d.torques == (0.0, 0.0, 0.0)
-    assert d.flags & StateFlag.TRIPPED and d.flags & StateFlag.COMMAND_STALE
-    assert not d.flags & StateFlag.ARMED and d.commands_missed == 3
+    d = sup.step(k + 2)  # age 4 > N: stale -> safe state within this sample
+    assert d.safe_state and d.torques == (0.0, 0.0, 0.0) and d.applied_seq == p.NO_COMMAND
+    assert d.flags == (StateFlag.ARMED | StateFlag.SAFE_STATE | StateFlag.COMMAND_STALE
+                       | StateFlag.COMMAND_MISSED)
+    assert d.commands_missed == 3
+    # Still armed: the next fresh command drives again, with no reset and no new ARM edge.
+    sup.submit(cmd(k + 2))
+    d = sup.step(k + 3)
+    assert d.flags == StateFlag.ARMED and d.torques == (1.0, -2.0, 3.0)
+    assert d.applied_seq == k + 2 and d.commands_missed == 3
 
 
-def test_supervisor_trip_latches_until_reset_and_rearm() -> None:
-    """After a trip: fresh ARM does nothing, RESET disarms cleanly, a new ARM edge arms."""
+def test_supervisor_safe_request_holds_only_while_it_is_the_newest_command() -> None:
+    """REQUEST_SAFE_STATE: the safe state for that command; the next one drives again."""
     sup, k = armed_supervisor()
     sup.submit(cmd(k - 1, flags=CommandFlag.ARM | CommandFlag.REQUEST_SAFE_STATE))
-    assert sup.step(k).flags & StateFlag.TRIPPED
+    d = sup.step(k)
+    assert d.flags == StateFlag.ARMED | StateFlag.SAFE_STATE and d.torques == (0.0, 0.0, 0.0)
+    d = sup.step(k + 1)  # no new command: the request still holds (and one miss)
+    assert d.safe_state and d.flags & StateFlag.COMMAND_MISSED
+    sup.submit(cmd(k + 1))
+    d = sup.step(k + 2)
+    assert d.flags == StateFlag.ARMED and d.torques == (1.0, -2.0, 3.0)
+
+
+def test_supervisor_reset_then_rearm_needs_a_new_arm_edge() -> None:
+    """After an e-stop: ARM held does nothing, RESET disarms cleanly, a new ARM edge arms."""
+    sup, k = armed_supervisor()
+    sup.submit(cmd(k - 1, flags=CommandFlag.ARM | CommandFlag.ESTOP))
+    assert sup.step(k).flags == StateFlag.ESTOP | StateFlag.SAFE_STATE
     sup.submit(cmd(k))
     d = sup.step(k + 1)
-    assert d.flags & StateFlag.TRIPPED and d.safe_state
+    assert d.flags & StateFlag.ESTOP and d.safe_state  # latched
     sup.submit(cmd(k + 1, flags=CommandFlag.ARM | CommandFlag.RESET))
     d = sup.step(k + 2)
-    assert not d.flags & StateFlag.TRIPPED and d.safe_state  # reset, still no ARM edge
+    assert d.flags == StateFlag.SAFE_STATE and sup.mode is Mode.DISARMED  # no ARM edge
     sup.submit(cmd(k + 2, flags=0))
-    assert sup.step(k + 3).safe_state
+    assert sup.step(k + 3).flags == StateFlag.SAFE_STATE
     sup.submit(cmd(k + 3))
-    assert sup.step(k + 4).flags & StateFlag.ARMED
+    assert sup.step(k + 4).flags == StateFlag.ARMED
 
 
-def test_supervisor_non_finite_command_trips() -> None:
-    """A NaN torque from an armed client trips the safe state in the same sample."""
+def test_supervisor_non_finite_command_gives_the_safe_state_for_that_command() -> None:
+    """A NaN torque from an armed client: the safe state in the same sample, not latched."""
     sup, k = armed_supervisor()
     sup.submit(cmd(k - 1, torques=(0.0, math.nan, 0.0)))
     d = sup.step(k)
-    assert d.safe_state and d.torques == (0.0, 0.0, 0.0)
-    assert d.flags & StateFlag.COMMAND_INVALID and d.flags & StateFlag.TRIPPED
+    assert d.safe_state and d.torques == (0.0, 0.0, 0.0) and d.finger_velocity == 0.0
+    assert d.flags == StateFlag.ARMED | StateFlag.SAFE_STATE | StateFlag.COMMAND_INVALID
+    sup.submit(cmd(k, finger=math.inf))
+    assert sup.step(k + 1).flags & StateFlag.COMMAND_INVALID
+    sup.submit(cmd(k + 1))
+    assert sup.step(k + 2).flags == StateFlag.ARMED
 
 
-def test_supervisor_estop_and_fault() -> None:
-    """E-stop (input or command) and faults trip; reset is refused while they persist."""
+def test_supervisor_estop_and_fault_latch() -> None:
+    """The e-stop (input or command) latches until a reset; a fault latches for good."""
     sup, k = armed_supervisor()
     sup.submit(cmd(k - 1))
     d = sup.step(k, estop=True)
-    assert d.safe_state and d.flags & StateFlag.ESTOP and d.flags & StateFlag.TRIPPED
+    assert d.safe_state and d.flags == StateFlag.ESTOP | StateFlag.SAFE_STATE
     sup.submit(cmd(k, flags=CommandFlag.RESET))
-    assert sup.step(k + 1, estop=True).flags & StateFlag.TRIPPED
-    sup.submit(cmd(k + 1, flags=CommandFlag.RESET))
-    assert not sup.step(k + 2).flags & (StateFlag.TRIPPED | StateFlag.ESTOP)
+    assert sup.step(k + 1, estop=True).flags & StateFlag.ESTOP  # input still active
+    sup.submit(cmd(k + 1, flags=CommandFlag.ARM))
+    assert sup.step(k + 2).flags & StateFlag.ESTOP  # released, but latched: ARM refused
+    sup.submit(cmd(k + 2, flags=CommandFlag.RESET))
+    d = sup.step(k + 3)
+    assert d.flags == StateFlag.SAFE_STATE and sup.mode is Mode.DISARMED
 
     sup, k = armed_supervisor()
     sup.submit(cmd(k - 1, flags=CommandFlag.ARM | CommandFlag.ESTOP))
@@ -639,15 +673,47 @@ def test_supervisor_estop_and_fault() -> None:
     sup, k = armed_supervisor()
     sup.submit(cmd(k - 1))
     d = sup.step(k, fault=True)
-    assert d.flags & StateFlag.FAULT and d.flags & StateFlag.TRIPPED and d.safe_state
+    assert d.flags == StateFlag.FAULT | StateFlag.SAFE_STATE
+    sup.submit(cmd(k, flags=CommandFlag.RESET))
+    assert sup.step(k + 1).flags & StateFlag.FAULT and sup.mode is Mode.FAULT
 
 
-def test_supervisor_disarm_without_trip() -> None:
-    """Clearing ARM disarms into the safe state without latching a trip."""
+def test_supervisor_disarm_and_rearm_by_the_arm_level() -> None:
+    """Clearing ARM disarms into the safe state; setting it again arms (nothing latched)."""
     sup, k = armed_supervisor()
     sup.submit(cmd(k - 1, flags=0))
     d = sup.step(k)
-    assert d.safe_state and not d.flags & StateFlag.TRIPPED
+    assert d.flags == StateFlag.SAFE_STATE and sup.mode is Mode.DISARMED
+    sup.submit(cmd(k))
+    assert sup.step(k + 1).flags == StateFlag.ARMED
+
+
+def test_supervisor_requests_act_once_and_never_from_a_stale_command() -> None:
+    """An old RESET or ARM never acts; a held RESET does not clear a later e-stop."""
+    sup = DriveSupervisor(max_command_age=3)
+    sup.submit(cmd(0))  # ARM, but 5 samples old when first seen: stale
+    d = sup.step(5)
+    assert d.flags == StateFlag.SAFE_STATE | StateFlag.COMMAND_MISSED
+    assert sup.mode is Mode.DISARMED
+    sup.submit(cmd(5, flags=CommandFlag.RESET))
+    assert sup.step(6).flags == StateFlag.SAFE_STATE
+    d = sup.step(7, estop=True)  # the e-stop input, while the RESET is still the newest
+    assert d.flags & StateFlag.ESTOP
+    assert sup.step(8).flags & StateFlag.ESTOP  # the RESET acted once, at 6
+
+
+def test_supervisor_new_session_disarms_and_forgets_the_stream() -> None:
+    """A new session: disarmed, miss count 0, no command; a latched e-stop stays."""
+    sup, k = armed_supervisor()
+    sup.step(k + 1)
+    assert sup.commands_missed == 1 and sup.mode is Mode.ARMED
+    sup.new_session()
+    assert sup.mode is Mode.DISARMED and sup.commands_missed == 0 and sup.newest is None
+    assert sup.step(k + 5).flags == StateFlag.SAFE_STATE
+    sup.submit(cmd(k + 5, flags=CommandFlag.ESTOP))
+    sup.step(k + 6)
+    sup.new_session()
+    assert sup.mode is Mode.ESTOP
 
 
 # --------------------------------------------------------------------------- loopback UDP
@@ -750,7 +816,7 @@ def test_loopback_server_counts_malformed_foreign_and_old_session() -> None:
 
 
 def test_loopback_server_passes_non_finite_commands_to_safety() -> None:
-    """A NaN command is delivered by the server endpoint so the supervisor can trip."""
+    """A NaN command is delivered by the server endpoint, for the supervisor's safe state."""
     with ServerEndpoint(HOST, 0, session=SESSION) as server:
         thread = serve_until_peer(server)
         with ClientEndpoint(*server.address) as client:
@@ -782,28 +848,28 @@ def test_client_reports_server_version_mismatch() -> None:
         def answer() -> None:
             data, addr = fake.recvfrom(p.MAX_DATAGRAM)
             ack = p.encode_hello_ack(make_ack(seq=p.decode_hello(data).seq))
-            struct.pack_into('<H', ack, 4, 2)
+            struct.pack_into('<H', ack, 4, OTHER)
             fake.sendto(bytes(reseal(ack)), addr)
 
         thread = threading.Thread(target=answer, daemon=True)
         thread.start()
         with ClientEndpoint(*fake.getsockname()) as client:
-            with pytest.raises(ConnectionError, match='speaks protocol version 2, '
-                                                      'this client speaks 1'):
+            with pytest.raises(ConnectionError, match=f'speaks protocol version {OTHER}, '
+                                                      f'this client speaks {V}'):
                 client.handshake(timeout=2.0)
         thread.join(3.0)
 
 
 def test_server_answers_other_version_hello_without_adopting_peer() -> None:
-    """A v2 hello gets a v1 hello-ack (so the client can say why) and no states."""
+    """A hello of another version gets a hello-ack of ours (so the client can say why)."""
     with ServerEndpoint(HOST, 0, session=SESSION) as server, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as old:
         old.settimeout(1.0)
-        hello = p.encode_hello(HelloPacket(1, 'v2-client')) + b'\0' * 8
-        struct.pack_into('<H', hello, 4, 2)
+        hello = p.encode_hello(HelloPacket(1, 'other-client')) + b'\0' * 8
+        struct.pack_into('<H', hello, 4, OTHER)
         old.sendto(bytes(hello), server.address)
         assert server.receive_command(timeout=0.5) is None
-        assert p.peek_header(old.recv(p.MAX_DATAGRAM)) == (1, p.PacketType.HELLO_ACK)
+        assert p.peek_header(old.recv(p.MAX_DATAGRAM)) == (V, p.PacketType.HELLO_ACK)
         assert server.peer is None and server.stats.malformed == {'version': 1}
 
 

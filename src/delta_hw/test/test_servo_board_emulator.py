@@ -27,7 +27,12 @@ from delta_hw.protocol import (
     StateFlag,
     StatePacket,
 )
-from delta_hw.servo_board_emulator import EmulatorConfig, server_info, ServoBoardEmulator
+from delta_hw.servo_board_emulator import (
+    EmulatorConfig,
+    server_info,
+    ServoBoardEmulator,
+    sim_config,
+)
 
 HOST = '127.0.0.1'
 TAU_G = (-1.1001022, -1.1001022, -1.1001022)  # about gravity compensation at the start pose
@@ -44,8 +49,12 @@ def torque(k: int) -> tuple[float, float, float]:
 
 @contextlib.contextmanager
 def emulator(**config: Any) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int]]]:
-    """Run an emulator (reference dynamics) in a thread on a free loopback port."""
-    sim = config.pop('sim', plant.SimConfig())
+    """Run an emulator (reference dynamics) in a thread on a free loopback port.
+
+    Its board has the protocol's limits (`sim_config`: watchdog N = 3, 0.05 m/s), as the
+    emulator process by default.
+    """
+    sim = config.pop('sim', sim_config())
     board = plant.SimulatedServoBoard(config=sim, backend='reference')
     cfg = EmulatorConfig(**config)
     endpoint = ServerEndpoint(HOST, 0, info=server_info(board, cfg), session=0x5EED)
@@ -83,7 +92,7 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
             client.send_command(command_for(state, torque(state.seq), 0.0, CommandFlag.ARM))
     # sim_hardware armed through set_mode after its first tick: the interval before the
     # first command is disarmed (holding brakes), as the emulator's before its first ARM.
-    ref_board = plant.SimulatedServoBoard(backend='reference')
+    ref_board = plant.SimulatedServoBoard(config=sim_config(), backend='reference')
     ref = [ref_board.measure()]
     for k in range(n + 2):
         ref.append(ref_board.step())
@@ -120,31 +129,34 @@ def test_arm_estop_reset_travel_in_the_command_flags() -> None:
         state = answer(CommandFlag.ARM)
         assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
         state = answer(CommandFlag.ARM | CommandFlag.ESTOP)
-        assert state.flags & StateFlag.ESTOP and state.flags & StateFlag.TRIPPED
-        assert not state.flags & StateFlag.ARMED and state.applied_torques == (0.0, 0.0, 0.0)
+        assert state.flags == StateFlag.ESTOP | StateFlag.SAFE_STATE | StateFlag.SIMULATED
+        assert state.applied_torques == (0.0, 0.0, 0.0)
+        # The board decides with the supervisor's safety: the mode is set before the state
+        # goes out (e-stopped: the dynamic-brake safe state).
+        assert emu.board.mode is plant.Mode.ESTOP
         state = answer(CommandFlag.ARM)  # the e-stop stays latched
         assert state.flags & StateFlag.ESTOP and not state.flags & StateFlag.ARMED
         state = answer(CommandFlag.ARM | CommandFlag.RESET)
-        assert not state.flags & (StateFlag.ESTOP | StateFlag.TRIPPED | StateFlag.ARMED)
+        assert not state.flags & (StateFlag.ESTOP | StateFlag.ARMED)
+        assert emu.board.mode is plant.Mode.DISARMED  # the holding brakes
         state = answer(CommandFlag.ARM)  # ARM held through the reset: no rising edge
         assert not state.flags & StateFlag.ARMED
         state = answer(0)
         state = answer(CommandFlag.ARM)
         assert state.flags & StateFlag.ARMED
+        # A safe-state request holds for its own command only: still armed, and the next
+        # command drives again without a reset.
         state = answer(CommandFlag.ARM | CommandFlag.REQUEST_SAFE_STATE)
-        assert state.flags & StateFlag.TRIPPED and state.flags & StateFlag.SAFE_STATE
-        # The board follows the supervisor (checked once it was set, i.e. a state later):
-        # tripped, the dynamic-brake safe state; after a reset, the holding brakes.
+        assert state.flags == StateFlag.ARMED | StateFlag.SAFE_STATE | StateFlag.SIMULATED
+        assert state.applied_torques == (0.0, 0.0, 0.0) and emu.board.mode is plant.Mode.ARMED
         state = answer(CommandFlag.ARM)
-        held = emu.board.command
-        assert emu.board.mode is plant.Mode.ARMED and held is not None
-        assert held.flags & plant.FLAG_REQUEST_SAFE_STATE and held.torque == (0.0, 0.0, 0.0)
-        state = answer(CommandFlag.RESET)
+        assert state.flags == StateFlag.ARMED | StateFlag.SIMULATED
+        assert state.applied_torques == TAU_G
         state = answer(0)
-        assert not state.flags & StateFlag.TRIPPED and emu.board.mode is plant.Mode.DISARMED
+        assert not state.flags & StateFlag.ARMED and emu.board.mode is plant.Mode.DISARMED
 
 
-def test_lockstep_timeout_counts_a_miss_and_three_trip_the_safe_state() -> None:
+def test_lockstep_timeout_counts_a_miss_and_three_give_the_safe_state() -> None:
     # Answers must come within the timeout, unanswered states cost one timeout each.
     with emulator(mode='lockstep', lockstep_timeout=0.25) as (emu, addr), \
             ClientEndpoint(*addr) as client:
@@ -162,18 +174,25 @@ def test_lockstep_timeout_counts_a_miss_and_three_trip_the_safe_state() -> None:
         # Two more unanswered: the command of 2 is 3 samples old at 5, stale at 6.
         states = [next_state(client) for _ in range(2)]
         assert states[-1].seq == 6 and states[-1].flags & StateFlag.COMMAND_STALE
-        assert states[-1].flags & StateFlag.TRIPPED and not states[-1].flags & StateFlag.ARMED
+        assert states[-1].flags & StateFlag.SAFE_STATE and states[-1].applied_seq == NO_COMMAND
+        assert states[-1].flags & StateFlag.ARMED  # still armed: nothing latched
         assert emu.lockstep_timeouts >= 3
+        # A fresh answer drives again at the next interrupt, with no reset.
+        client.send_command(command_for(states[-1], TAU_G, 0.0, CommandFlag.ARM))
+        state = next_state(client)
+        assert state.seq == 7 and state.flags & StateFlag.ARMED
+        assert not state.flags & (StateFlag.SAFE_STATE | StateFlag.COMMAND_STALE)
+        assert state.applied_seq == 6 and state.applied_torques == TAU_G
 
 
 def test_realtime_emulator_interrupts_on_the_wall_clock() -> None:
-    """Without answers the states keep coming, stale; answering arms (period 5 ms)."""
-    sim = plant.SimConfig(sample_period=0.005)
+    """Without answers the states keep coming, disarmed; answering arms (period 5 ms)."""
+    sim = sim_config(sample_period=0.005)
     with emulator(mode='realtime', sim=sim) as (emu, addr), ClientEndpoint(*addr) as client:
         client.handshake(timeout=2.0)
         first = [next_state(client) for _ in range(5)]
         assert [s.seq for s in first] == list(range(5))
-        assert all(s.flags & StateFlag.COMMAND_STALE for s in first)
+        assert all(s.flags == StateFlag.SAFE_STATE | StateFlag.SIMULATED for s in first)
         armed = None
         deadline = time.monotonic() + 10.0
         while armed is None and time.monotonic() < deadline:
@@ -222,7 +241,8 @@ def _src_env() -> dict[str, str]:
 def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int) -> None:
     proc = subprocess.Popen(
         [sys.executable, '-m', 'delta_hw.servo_board_emulator', '--port', '0', '--mode',
-         'lockstep', '--backend', 'reference'], stdout=subprocess.PIPE,
+         'lockstep', '--backend', 'reference', '--max-command-age', '4'],
+        stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, env=_src_env())
     try:
         assert proc.stdout is not None
@@ -230,7 +250,8 @@ def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int) -> None:
         match = re.search(r'listening on ([\d.]+):(\d+)', line)
         assert match, line
         with ClientEndpoint(match.group(1), int(match.group(2))) as client:
-            client.handshake(timeout=5.0)
+            ack = client.handshake(timeout=5.0)
+            assert ack.max_command_age == 4 and ack.finger_speed_limit == 0.05
             assert next_state(client, 5.0).seq == 0
         t0 = time.monotonic()
         proc.send_signal(sig)
@@ -244,9 +265,11 @@ def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int) -> None:
             proc.wait(timeout=5.0)
 
 
-def test_bad_arguments_exit_with_status_2() -> None:
+@pytest.mark.parametrize('args,name', [(['--lockstep-timeout', '0'], 'lockstep_timeout'),
+                                       (['--finger-speed-limit', '0'], 'finger_speed_limit')])
+def test_bad_arguments_exit_with_status_2(args: list[str], name: str) -> None:
     result = subprocess.run(
-        [sys.executable, '-m', 'delta_hw.servo_board_emulator', '--lockstep-timeout', '0'],
+        [sys.executable, '-m', 'delta_hw.servo_board_emulator', *args],
         capture_output=True, text=True, env=_src_env(), timeout=60)
     assert result.returncode == 2
-    assert 'lockstep_timeout' in result.stderr
+    assert name in result.stderr
