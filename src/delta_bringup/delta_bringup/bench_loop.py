@@ -1,5 +1,10 @@
 """Loop-timing benchmark of the node graph: realtime on-time fraction, lockstep speed.
 
+Baseline first, in the same run: the transport alone (delta_bringup.pingpong: the loop's
+message types and QoS between two processes, no physics, no control law) through the C
+path and through rclpy, which bounds what the graph can reach on this machine; then the
+graph with the controller on each hot path.
+
 Realtime: sim_hardware (1.1 kHz wall clock), impedance_controller and trajectory_generator
 as separate processes, armed, moving back and forth between two points for the whole
 run; sim_hardware measures, per sample, the wall time from publishing the sample to the
@@ -13,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+import signal
 import tempfile
 import time
 from typing import Any
@@ -23,19 +29,47 @@ MOVE_A = (0.04, 0.0, 0.45)
 MOVE_B = (-0.04, 0.02, 0.47)
 
 
-def _graph_run(mode: str, seconds: float, out: Path, moves: bool) -> dict[str, Any]:
+def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
+    """Run the ping-pong (echo and clock as two processes) and return the clock's summary."""
+    import subprocess
+    import sys
+
+    result = out / f'floor_{path}.json'
+    cmd = [sys.executable, '-m', 'delta_bringup.pingpong']
+    echo = subprocess.Popen(cmd + ['echo', '--path', path, '--seconds', str(seconds + 15.0)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        clock = subprocess.run(cmd + ['clock', '--path', path, '--seconds', str(seconds),
+                                      '--out', str(result)],
+                               capture_output=True, text=True, timeout=seconds + 60.0)
+        if clock.returncode != 0:
+            return {'path': path, 'error': clock.stderr.strip()[-500:]}
+    finally:
+        if echo.poll() is None:          # stop by PID: SIGINT, then SIGKILL
+            echo.send_signal(signal.SIGINT)
+            try:
+                echo.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                echo.kill()
+                echo.wait(timeout=5.0)
+    return json.loads(result.read_text())
+
+
+def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
+               hot_path: str = 'rt') -> dict[str, Any]:
     """Run the graph for `seconds` of wall time; return sim_hardware's timing summary."""
     from delta_bringup.demo import DemoClient
     from delta_bringup.graph import Graph, sim_graph
     from delta_bringup.ops import OperatorNode
     from delta_msgs.msg import PathWaypoint
 
-    stats = out / f'timing_{mode}.json'
+    stats = out / f'timing_{mode}_{hot_path}.json'
     if stats.exists():
         stats.unlink()
     extra: dict[str, dict[str, object]] = {
-        'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2}}
-    graph = Graph(sim_graph(mode, 'table', extra), out / f'logs_{mode}')
+        'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2},
+        'impedance_controller': {'hot_path': hot_path}}
+    graph = Graph(sim_graph(mode, 'table', extra), out / f'logs_{mode}_{hot_path}')
     client = None
     moves_done = 0
     failures: list[str] = []
@@ -82,28 +116,45 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool) -> dict[str, A
     return summary
 
 
-def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0) -> dict[str, Any]:
+def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
+        floor_s: float = 10.0, baseline_s: float = 20.0) -> dict[str, Any]:
     """Measure both modes, print and return the numbers (see the module docstring)."""
     seconds = float(os.environ.get('DELTA_BENCH_REALTIME_S', realtime_s))
     work = Path(tempfile.mkdtemp(prefix='bench_loop_', dir=out_dir))
     result: dict[str, Any] = {'machine_before': machine_load()}
+    result['transport_floor'] = {path: transport_floor(path, floor_s, work)
+                                 for path in ('rt', 'rclpy')}
     rt = _graph_run('realtime', seconds, work, moves=True)
     result['realtime'] = rt
+    result['realtime_rclpy_hot_path'] = _graph_run('realtime', min(seconds, baseline_s), work,
+                                                   moves=True, hot_path='rclpy')
     result['machine_mid'] = machine_load()
     ls = _graph_run('lockstep', lockstep_s, work, moves=True)
     period = 1.0 / 1100.0
     ls['speed_vs_realtime'] = ls['rate_hz'] * period if 'rate_hz' in ls else float('nan')
     result['lockstep'] = ls
     result['machine_after'] = machine_load()
-    lat = rt.get('latency_us', {})
-    print(f'realtime {seconds:.0f} s: {rt.get("samples")} samples at {rt.get("rate_hz", 0):.1f} '
-          f'Hz, on time {100 * rt.get("on_time_fraction", 0):.2f} % (target >= 99.9 %), '
-          f'missed {rt.get("missed_commands")}, overruns {rt.get("overruns")}, '
-          f'{rt.get("moves")} moves, {len(rt.get("failed_moves", []))} failed')
-    for text in rt.get('failed_moves', [])[:3]:
-        print(f'  failed move: {text}')
-    print(f'  sample-to-command latency p50 {lat.get("p50", 0):.0f} us, p99 '
-          f'{lat.get("p99", 0):.0f} us, max {lat.get("max", 0):.0f} us')
+    for path, floor in result['transport_floor'].items():
+        if 'error' in floor:
+            print(f'transport floor ({path}): failed: {floor["error"]}')
+            continue
+        fl = floor['latency_us']
+        print(f'transport floor ({path} ping-pong, {floor_s:.0f} s, no work): on time '
+              f'{100 * floor["on_time_fraction"]:.2f} %, answered '
+              f'{100 * floor["answered_fraction"]:.2f} %, latency p50 {fl["p50"]:.0f} us, '
+              f'p99 {fl["p99"]:.0f} us')
+    for label, run_ in (('realtime', rt), ('realtime, rclpy hot path (baseline)',
+                                           result['realtime_rclpy_hot_path'])):
+        lat = run_.get('latency_us', {})
+        print(f'{label} {run_.get("armed_wall_s", 0):.0f} s: {run_.get("samples")} samples at '
+              f'{run_.get("rate_hz", 0):.1f} Hz, on time '
+              f'{100 * run_.get("on_time_fraction", 0):.2f} % (target >= 99.9 %), missed '
+              f'{run_.get("missed_commands")}, overruns {run_.get("overruns")}, '
+              f'{run_.get("moves")} moves, {len(run_.get("failed_moves", []))} failed')
+        for text in run_.get('failed_moves', [])[:3]:
+            print(f'  failed move: {text}')
+        print(f'  sample-to-command latency p50 {lat.get("p50", 0):.0f} us, p99 '
+              f'{lat.get("p99", 0):.0f} us, max {lat.get("max", 0):.0f} us')
     print(f'lockstep: {ls.get("rate_hz", 0):.0f} samples per wall second = '
           f'{ls["speed_vs_realtime"]:.2f}x real time (target >= 3x)')
     print(f'load average before/after: {result["machine_before"]["load_1min"]:.2f} / '

@@ -4,6 +4,11 @@ Event-driven by hardware/state: each sample is answered from its own callback wi
 hardware/command echoing its sequence number (the hardware applies it at the next sample).
 All timing comes from the hardware stamps; the wall clock is read only to report the
 compute time. The per-sample logic is delta_control.loop.ImpedanceLoop (ROS-free).
+
+The sample is taken and the command published by a dedicated thread, outside the executor:
+by default through rcl directly (delta_control.rt, parameter hot_path:=rt), or through
+rclpy's own take/publish (hot_path:=rclpy, the slower baseline the loop benchmark compares
+it with). Both read and write the same topics with the same types and QoS.
 """
 
 import sys
@@ -16,9 +21,9 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from delta_control import topics
+from delta_control import rt, topics
 from delta_control.control import ControllerCore
-from delta_control.hot_path import HotSubscription
+from delta_control.hot_path import _OutsideExecutor, HotSubscription
 from delta_control.kinematics import end_effector_position
 from delta_control.loop import (
     GainBounds,
@@ -73,7 +78,113 @@ PARAMS = [
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
     ParamSpec('joint_state_rate', 100.0, 'sensor_msgs/JointState rate, Hz of hardware time',
               1.0, 1100.0, read_only=True),
+    ParamSpec('hot_path', 'rt', 'how the 1.1 kHz sample is taken and answered: rt (rcl '
+              'directly, delta_control.rt) or rclpy (rclpy take/publish, the baseline)',
+              read_only=True, choices=('rt', 'rclpy')),
+    ParamSpec('hot_path_priority', 0, 'SCHED_FIFO priority of the hot-path thread (0: '
+              'normal scheduling; needs root or CAP_SYS_NICE)', 0, 99, read_only=True),
 ]
+
+
+class Sample:
+    """The fields of one hardware sample the controller uses (from either hot path)."""
+
+    __slots__ = ('seq', 'sec', 'nanosec', 'servo_angle', 'servo_velocity', 'tactile_force',
+                 'finger_position', 'status')
+
+    def __init__(self) -> None:
+        self.seq = 0
+        self.sec = 0
+        self.nanosec = 0
+        self.servo_angle = np.zeros(3)
+        self.servo_velocity = np.zeros(3)
+        self.tactile_force = np.zeros(2)
+        self.finger_position = 0.0
+        self.status = 0
+
+    @property
+    def t(self) -> float:
+        """Hardware time of the sample, s."""
+        return self.sec + 1e-9 * self.nanosec
+
+
+class RtHotPath:
+    """The hot path through delta_control.rt: C waits, takes and publishes; Python computes.
+
+    One thread loops: wait (in C, the GIL released) for the next hardware/state, decode its
+    CDR into a Sample, run the callback (which fills the command record), publish the
+    record's CDR. Nothing is allocated per sample.
+    """
+
+    def __init__(self, node: Node, publisher, callback, priority: int = 0) -> None:
+        self._node = node
+        self.subscription = node.create_subscription(
+            HardwareState, topics.HARDWARE_STATE, lambda _msg: None, topics.LOOP_QOS,
+            callback_group=_OutsideExecutor())
+        self.channel = rt.Channel(node, self.subscription, rt.STATE_DTYPE, log_slots=1)
+        self.command = rt.record(rt.COMMAND_DTYPE)
+        self._publisher = rt.RawPublisher(publisher)
+        self._callback = callback
+        self._priority = priority
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        self.error: Optional[BaseException] = None
+
+    def start(self) -> None:
+        """Start the thread."""
+        self._thread = threading.Thread(target=self._run, name='hot_path_rt', daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """End the thread (it wakes every 50 ms at least), then free the channel."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                return          # never free a channel a live thread still waits on
+        self.channel.close()
+
+    def _run(self) -> None:
+        if self._priority > 0:
+            rc = rt.set_thread_fifo(self._priority)
+            if rc != 0:
+                self._node.get_logger().warning(
+                    f'hot_path_priority {self._priority}: SCHED_FIFO refused (errno {rc}); '
+                    'running with normal scheduling')
+        ch = self.channel
+        rec = ch.view[0]
+        sample = Sample()
+        angle, velocity, tactile = rec['servo_angle'], rec['servo_velocity'], rec['tactile_force']
+        context = self._node.context
+        try:
+            while not self._stop.is_set() and context.ok():
+                if ch.next(0.05) == 0:
+                    continue
+                sample.seq = int(rec['seq'])
+                sample.sec = int(rec['sec'])
+                sample.nanosec = int(rec['nanosec'])
+                sample.servo_angle[:] = angle
+                sample.servo_velocity[:] = velocity
+                sample.tactile_force[:] = tactile
+                sample.finger_position = float(rec['finger_position'])
+                sample.status = int(rec['status'])
+                self._callback(sample)
+        except BaseException as exc:  # noqa: BLE001 - reported by the node, not lost
+            if context.ok() and not self._stop.is_set():
+                self.error = exc
+                self._node.get_logger().fatal(f'hot path stopped: {exc!r}')
+
+    def publish(self, seq: int, sec: int, nanosec: int, torque, finger_velocity: float,
+                flags: int) -> None:
+        """Publish the command (called from the callback)."""
+        c = self.command
+        c['seq'] = seq
+        c['sec'] = sec
+        c['nanosec'] = nanosec
+        c['servo_torque'][0] = torque
+        c['finger_velocity'] = finger_velocity
+        c['flags'] = flags
+        self._publisher.publish(c)
 
 
 class ImpedanceController(Node):
@@ -108,11 +219,21 @@ class ImpedanceController(Node):
                                                 topics.STATUS_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, topics.GAINS_STATUS,
                                                  topics.STATUS_QOS)
-        # The 1.1 kHz sample is taken by a dedicated thread (hot_path.py); everything else
-        # runs on the executor. The lock keeps a command from landing mid-sample.
+        # The 1.1 kHz sample is taken by a dedicated thread (RtHotPath, or hot_path.py's
+        # HotSubscription); everything else runs on the executor. The lock keeps a command
+        # from landing mid-sample.
         self._lock = threading.Lock()
-        self._hot = HotSubscription(self, HardwareState, topics.HARDWARE_STATE,
-                                    topics.LOOP_QOS, self._on_sample_locked)
+        self.hot_path = p['hot_path']
+        self._sample = Sample()
+        self._hot: 'RtHotPath | HotSubscription'
+        if self.hot_path == 'rt':
+            self._hot = RtHotPath(self, self._cmd_pub, self._on_sample_locked,
+                                  int(p['hot_path_priority']))
+            self._send = self._hot.publish
+        else:
+            self._hot = HotSubscription(self, HardwareState, topics.HARDWARE_STATE,
+                                        topics.LOOP_QOS, self._on_msg)
+            self._send = self._publish_cmd
         self.create_subscription(ImpedanceGains, topics.GAINS, self._on_gains,
                                  topics.COMMAND_QOS)
         self.create_subscription(GainSchedule, topics.GAIN_SCHEDULE, self._on_schedule,
@@ -125,7 +246,8 @@ class ImpedanceController(Node):
         self._count = 0
         self.get_logger().info(
             f'mode {self.mode}, backend {core.backend}, kp {p["kp"]}, kv {p["kv"]}, '
-            f'k* {p["k_star"]}; disarmed until controller/set_mode ARM')
+            f'k* {p["k_star"]}, hot path {self.hot_path}; disarmed until controller/set_mode '
+            'ARM')
 
     def start(self) -> None:
         """Start answering samples."""
@@ -137,25 +259,44 @@ class ImpedanceController(Node):
         super().destroy_node()
 
     # --- the hot path ---------------------------------------------------------------------
-    def _on_sample_locked(self, msg: HardwareState) -> None:
-        with self._lock:
-            self._on_sample(msg)
+    def _on_msg(self, msg: HardwareState) -> None:
+        """Rclpy hot path: copy the message into a Sample."""
+        sample = self._sample
+        sample.seq = msg.seq
+        sample.sec = msg.stamp.sec
+        sample.nanosec = msg.stamp.nanosec
+        sample.servo_angle[:] = msg.servo_angle
+        sample.servo_velocity[:] = msg.servo_velocity
+        sample.tactile_force[:] = msg.tactile_force
+        sample.finger_position = msg.finger_position
+        sample.status = msg.status
+        self._on_sample_locked(sample)
 
-    def _on_sample(self, msg: HardwareState) -> None:
+    def _publish_cmd(self, seq: int, sec: int, nanosec: int, torque, finger_velocity: float,
+                     flags: int) -> None:
+        cmd = self._cmd
+        cmd.seq = seq
+        cmd.stamp.sec = sec
+        cmd.stamp.nanosec = nanosec
+        cmd.servo_torque = torque
+        cmd.finger_velocity = finger_velocity
+        cmd.flags = flags
+        self._cmd_pub.publish(cmd)
+
+    def _on_sample_locked(self, sample: Sample) -> None:
+        with self._lock:
+            self._on_sample(sample)
+
+    def _on_sample(self, msg: Sample) -> None:
         t0 = time.perf_counter()
-        t = msg.stamp.sec + 1e-9 * msg.stamp.nanosec
+        t = msg.t
         prev_state = self.loop.state
         out = self.loop.on_sample(int(msg.seq), t, msg.servo_angle, msg.servo_velocity,
                                   float(msg.tactile_force[0]), float(msg.tactile_force[1]),
                                   float(msg.finger_position),
                                   bool(msg.status & HardwareState.STATUS_ESTOP))
-        cmd = self._cmd
-        cmd.seq = msg.seq
-        cmd.stamp = msg.stamp
-        cmd.servo_torque = out.torque
-        cmd.finger_velocity = out.finger_velocity
-        cmd.flags = HardwareCommand.FLAG_REQUEST_SAFE_STATE if out.safe else 0
-        self._cmd_pub.publish(cmd)
+        self._send(msg.seq, msg.sec, msg.nanosec, out.torque, out.finger_velocity,
+                   HardwareCommand.FLAG_REQUEST_SAFE_STATE if out.safe else 0)
         compute_us = (time.perf_counter() - t0) * 1e6
         if out.state != prev_state and out.state in (LoopState.ERROR, LoopState.ESTOP):
             self.get_logger().error(f'{out.state.name}: {out.message}')
@@ -166,11 +307,11 @@ class ImpedanceController(Node):
             self._next_joint_t = t + self.joint_period
             self._publish_joints(msg, out)
 
-    def _publish_state(self, msg: HardwareState, out, compute_us: float,
-                       finger: float) -> None:
+    def _publish_state(self, msg: Sample, out, compute_us: float, finger: float) -> None:
         s = self._state
         s.seq = msg.seq
-        s.stamp = msg.stamp
+        s.stamp.sec = msg.sec
+        s.stamp.nanosec = msg.nanosec
         res = out.result
         if res is not None:
             s.z = res.z
@@ -199,16 +340,17 @@ class ImpedanceController(Node):
         s.trajectory_done = out.trajectory_done
         self._state_pub.publish(s)
 
-    def _publish_joints(self, msg: HardwareState, out) -> None:
+    def _publish_joints(self, msg: Sample, out) -> None:
         res = out.result
         js = JointState()
-        js.header.stamp = msg.stamp
+        js.header.stamp.sec = msg.sec
+        js.header.stamp.nanosec = msg.nanosec
         js.header.frame_id = 'delta_base'
         js.name = JOINT_NAMES
         js.position = res.q.tolist()
         qdot = np.zeros(9)
         qdot[[0, 3, 6]] = msg.servo_velocity
-        qdot[[1, 2, 4, 5, 7, 8]] = res.dgdy @ np.asarray(msg.servo_velocity)
+        qdot[[1, 2, 4, 5, 7, 8]] = res.dgdy @ msg.servo_velocity
         js.velocity = qdot.tolist()
         effort = [0.0] * 9
         effort[0], effort[3], effort[6] = (float(x) for x in out.torque)

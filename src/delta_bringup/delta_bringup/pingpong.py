@@ -1,0 +1,184 @@
+"""The loop's transport alone: a 1.1 kHz HardwareState -> HardwareCommand ping-pong.
+
+The baseline of the loop benchmark: the same topics' types and QoS as the control loop,
+two processes, no physics and no control law, so its on-time fraction is what the DDS
+path itself allows on this machine. `--path rt` goes through delta_control.rt (C), `--path
+rclpy` through rclpy's take/publish (delta_control.hot_path), on both sides.
+
+    python -m delta_bringup.pingpong echo --path rt --seconds 12
+    python -m delta_bringup.pingpong clock --path rt --seconds 10 --out floor.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import sys
+import threading
+import time
+from typing import Any, Optional
+
+import numpy as np
+
+PERIOD = 1.0 / 1100.0
+TOPIC_STATE = 'pingpong/state'
+TOPIC_COMMAND = 'pingpong/command'
+
+
+def _echo(node: Any, path: str, seconds: float) -> None:
+    from delta_control import rt, topics
+    from delta_control.hot_path import _OutsideExecutor, HotSubscription
+    from delta_msgs.msg import HardwareCommand, HardwareState
+
+    pub = node.create_publisher(HardwareCommand, TOPIC_COMMAND, topics.LOOP_QOS)
+    end = time.monotonic() + seconds
+    if path == 'rt':
+        sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
+                                       topics.LOOP_QOS, callback_group=_OutsideExecutor())
+        ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
+        raw = rt.RawPublisher(pub)
+        out = rt.record(rt.COMMAND_DTYPE)
+        rec = ch.view
+        try:
+            while time.monotonic() < end and node.context.ok():
+                if ch.next(0.05):
+                    out['seq'] = rec['seq']
+                    out['sec'] = rec['sec']
+                    out['nanosec'] = rec['nanosec']
+                    raw.publish(out)
+        finally:
+            ch.close()
+        return
+    cmd = HardwareCommand()
+
+    def answer(msg: HardwareState) -> None:
+        cmd.seq = msg.seq
+        cmd.stamp = msg.stamp
+        pub.publish(cmd)
+
+    hot = HotSubscription(node, HardwareState, TOPIC_STATE, topics.LOOP_QOS, answer)
+    hot.start()
+    try:
+        while time.monotonic() < end and node.context.ok():
+            time.sleep(0.05)
+    finally:
+        hot.stop()
+
+
+def _clock(node: Any, path: str, seconds: float, warmup: float) -> dict[str, Any]:
+    from delta_control import rt, topics
+    from delta_control.hot_path import _OutsideExecutor, HotSubscription
+    from delta_msgs.msg import HardwareCommand, HardwareState
+
+    n = int(round(seconds / PERIOD))
+    published = np.zeros(n, dtype=np.int64)
+    answered = np.zeros(n, dtype=np.int64)
+    pub = node.create_publisher(HardwareState, TOPIC_STATE, topics.LOOP_QOS)
+    ch: Optional[rt.Channel] = None
+    hot: Optional[HotSubscription] = None
+    if path == 'rt':
+        sub = node.create_subscription(HardwareCommand, TOPIC_COMMAND, lambda _m: None,
+                                       topics.LOOP_QOS, callback_group=_OutsideExecutor())
+        ch = rt.Channel(node, sub, rt.COMMAND_DTYPE)
+        ch.start_thread()
+    else:
+        def arrived(msg: HardwareCommand) -> None:
+            if 0 <= msg.seq < n:
+                answered[msg.seq] = time.monotonic_ns()
+
+        hot = HotSubscription(node, HardwareCommand, TOPIC_COMMAND, topics.LOOP_QOS, arrived)
+        hot.start()
+    deadline = time.monotonic() + 30.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    msg = HardwareState()
+    seq = 0
+    t_start = time.monotonic()
+    next_t = t_start
+    # Warm-up samples first (discovery of the way back, caches); they get seq >= n.
+    while time.monotonic() - t_start < warmup:
+        msg.seq = n + seq
+        pub.publish(msg)
+        seq += 1
+        next_t += PERIOD
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    if ch is not None:
+        ch.drain()
+    next_t = time.monotonic()
+    for k in range(n):
+        msg.seq = k
+        published[k] = time.monotonic_ns()
+        pub.publish(msg)
+        next_t += PERIOD
+        left = next_t - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+    time.sleep(0.1)
+    if ch is not None:
+        seqs, times = ch.drain()
+        keep = seqs < n
+        answered[seqs[keep].astype(np.int64)] = times[keep]
+        ch.close()
+    if hot is not None:
+        hot.stop()
+    ok = answered > 0
+    lat = (answered - published) * 1e-3
+    on_time = ok & (lat < PERIOD * 1e6)
+    lat_ok = lat[ok]
+
+    def pct(q: float) -> float:
+        return float(np.percentile(lat_ok, q)) if lat_ok.size else float('nan')
+
+    return {'path': path, 'samples': n, 'answered_fraction': float(ok.mean()),
+            'on_time_fraction': float(on_time.mean()),
+            'latency_us': {'p50': pct(50), 'p90': pct(90), 'p99': pct(99), 'max': pct(100)}}
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """Run one side of the ping-pong (see the module docstring)."""
+    parser = argparse.ArgumentParser(prog='python -m delta_bringup.pingpong',
+                                     description=__doc__.split('\n')[0])
+    parser.add_argument('role', choices=('echo', 'clock'))
+    parser.add_argument('--path', choices=('rt', 'rclpy'), default='rt')
+    parser.add_argument('--seconds', type=float, default=10.0)
+    parser.add_argument('--warmup', type=float, default=1.0, help='clock: warm-up, s')
+    parser.add_argument('--out', type=Path, help='clock: write the summary JSON here')
+    args = parser.parse_args(argv)
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init()
+    executor = SingleThreadedExecutor()
+    node = rclpy.create_node(f'pingpong_{args.role}')
+    executor.add_node(node)
+
+    def spin() -> None:
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    try:
+        if args.role == 'echo':
+            _echo(node, args.path, args.seconds)
+            return 0
+        result = _clock(node, args.path, args.seconds, args.warmup)
+        text = json.dumps(result, indent=2)
+        if args.out is not None:
+            args.out.write_text(text)
+        print(text)
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        executor.shutdown(timeout_sec=0.5)
+        spinner.join(1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,255 @@
+"""The 1.1 kHz loop's DDS path in C (csrc/delta_rt.c), with CDR codecs of its two messages.
+
+rclpy's own path (an executor, or a Python wait-set loop converting message objects on
+every take and publish) was measured on these 2-core machines at about 420 us of round
+trip (p50) and 94-95 % of answers within one sample period, before any work was done; the
+same ping-pong through this module answered 97-98 % within the period (README, "Loop
+timing"). The C library waits, takes and publishes serialized messages through rcl on the
+very subscriptions and publishers rclpy created, so topics, types and QoS do not change.
+
+The two loop messages are fixed-size, so their CDR (XCDR1, little endian, 4-byte
+encapsulation header) is a fixed byte layout: STATE_DTYPE and COMMAND_DTYPE describe it
+as numpy structured types, and the tests check them against rclpy's serialization.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.machinery
+import os
+from pathlib import Path
+import sys
+from typing import Any, Optional
+
+import numpy as np
+
+#: CDR of delta_msgs/HardwareState (132 bytes).
+STATE_DTYPE = np.dtype({
+    'names': ['encapsulation', 'seq', 'sec', 'nanosec', 'servo_angle', 'servo_velocity',
+              'servo_torque', 'finger_position', 'finger_velocity', 'tactile_force', 'status',
+              'missed_commands'],
+    'formats': ['<u4', '<u8', '<i4', '<u4', ('<f8', 3), ('<f8', 3), ('<f8', 3), '<f8', '<f8',
+                ('<f8', 2), '<u4', '<u4'],
+    'offsets': [0, 4, 12, 16, 20, 44, 68, 92, 100, 108, 124, 128],
+    'itemsize': 132})
+
+#: CDR of delta_msgs/HardwareCommand (56 bytes).
+COMMAND_DTYPE = np.dtype({
+    'names': ['encapsulation', 'seq', 'sec', 'nanosec', 'servo_torque', 'finger_velocity',
+              'flags'],
+    'formats': ['<u4', '<u8', '<i4', '<u4', ('<f8', 3), '<f8', '<u4'],
+    'offsets': [0, 4, 12, 16, 20, 44, 52],
+    'itemsize': 56})
+
+#: The encapsulation header of little-endian plain CDR (0x00 0x01 0x00 0x00).
+CDR_LE = 0x00000100
+
+#: Byte offset of the uint64 seq in both messages (after the 4-byte header).
+SEQ_OFFSET = 4
+
+
+class RtError(RuntimeError):
+    """The C path failed (the message names the rcl call and rcl's error string)."""
+
+
+def record(dtype: np.dtype) -> np.ndarray:
+    """Return a zeroed 1-element structured array of `dtype` with the CDR header set."""
+    rec = np.zeros(1, dtype=dtype)
+    rec['encapsulation'] = CDR_LE
+    return rec
+
+
+_LIB: Optional[ctypes.CDLL] = None
+
+
+def _find_library() -> Path:
+    """Return the built library: beside this module, else in an installed delta_control.
+
+    The second case is a source checkout on sys.path (the tests import src/) with the
+    workspace built by colcon into an install prefix on AMENT_PREFIX_PATH.
+    """
+    names = ['_delta_rt' + s for s in importlib.machinery.EXTENSION_SUFFIXES]
+    folders = [Path(__file__).resolve().parent]
+    pyver = f'python{sys.version_info.major}.{sys.version_info.minor}'
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        if prefix:
+            folders.append(Path(prefix) / 'lib' / pyver / 'site-packages' / 'delta_control')
+    for folder in folders:
+        for name in names:
+            if (folder / name).exists():
+                return folder / name
+    raise RtError(f'the C library {names[0]} is neither beside {__file__} nor in an '
+                  'installed delta_control on AMENT_PREFIX_PATH: build the workspace '
+                  '(make setup)')
+
+
+def library() -> ctypes.CDLL:
+    """Load the C library (built next to this module by setup.py) once; RtError if absent."""
+    global _LIB
+    if _LIB is not None:
+        return _LIB
+    path = _find_library()
+    lib = ctypes.CDLL(str(path))
+    vp, sz, i64, u64 = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int64, ctypes.c_uint64
+    sigs: dict[str, tuple[Any, list[Any]]] = {
+        'rt_now_ns': (i64, []),
+        'rt_channel_create': (vp, [vp, vp, sz, ctypes.c_long, sz, ctypes.c_char_p, sz]),
+        'rt_channel_destroy': (None, [vp]),
+        'rt_channel_error': (ctypes.c_char_p, [vp]),
+        'rt_channel_next': (ctypes.c_long, [vp, vp, sz, i64, i64, ctypes.POINTER(i64)]),
+        'rt_channel_start_thread': (ctypes.c_int, [vp, ctypes.c_int]),
+        'rt_channel_thread_priority': (ctypes.c_int, [vp]),
+        'rt_channel_thread_alive': (ctypes.c_int, [vp]),
+        'rt_channel_latest': (sz, [vp, vp, sz, ctypes.POINTER(i64), ctypes.POINTER(u64)]),
+        'rt_channel_drain': (sz, [vp, vp, vp, sz]),
+        'rt_channel_log_dropped': (u64, [vp]),
+        'rt_channel_wait_seq': (ctypes.c_int, [vp, u64, i64]),
+        'rt_publish': (ctypes.c_int, [vp, vp, sz, ctypes.c_char_p, sz]),
+        'rt_set_thread_fifo': (ctypes.c_int, [ctypes.c_int]),
+    }
+    for name, (res, args) in sigs.items():
+        fn = getattr(lib, name)
+        fn.restype = res
+        fn.argtypes = args
+    _LIB = lib
+    return lib
+
+
+def now_ns() -> int:
+    """CLOCK_MONOTONIC in ns (the clock of every arrival stamp; = time.monotonic_ns())."""
+    return int(library().rt_now_ns())
+
+
+def set_thread_fifo(priority: int) -> int:
+    """SCHED_FIFO at `priority` for the calling thread (0: SCHED_OTHER); return 0 or errno."""
+    return int(library().rt_set_thread_fifo(int(priority)))
+
+
+class Channel:
+    """One rclpy subscription read by C: in the calling thread (`next`) or a C thread."""
+
+    def __init__(self, node: Any, subscription: Any, dtype: np.dtype,
+                 log_slots: int = 1 << 16) -> None:
+        lib = library()
+        self._lib = lib
+        self.dtype = dtype
+        self._buf = np.zeros(max(256, dtype.itemsize), dtype=np.uint8)
+        self.view = self._buf[:dtype.itemsize].view(dtype)
+        """The last message read (a 1-element structured array over the buffer)."""
+        self._arrival = ctypes.c_int64(0)
+        self._count = ctypes.c_uint64(0)
+        self._node = node
+        self._subscription = subscription
+        err = ctypes.create_string_buffer(1200)
+        with node.context.handle, subscription.handle:
+            handle = lib.rt_channel_create(node.context.handle.pointer,
+                                           subscription.handle.pointer, self._buf.size,
+                                           SEQ_OFFSET, log_slots, err, len(err))
+        if not handle:
+            raise RtError(f'channel on {subscription.topic_name}: {err.value.decode()}')
+        self._handle: Optional[int] = handle
+        self._seqs = np.zeros(4096, dtype=np.uint64)
+        self._times = np.zeros(4096, dtype=np.int64)
+
+    def _h(self) -> int:
+        if self._handle is None:
+            raise RtError('channel closed')
+        return self._handle
+
+    def next(self, timeout_s: float, spin_s: float = 0.0) -> int:
+        """Wait up to timeout_s (the GIL released) for a message into `view`.
+
+        Return its arrival time (CLOCK_MONOTONIC ns), or 0 on timeout. RtError on an rcl
+        error or a message of the wrong size (it is dropped).
+        """
+        n = self._lib.rt_channel_next(self._h(), self._buf.ctypes.data, self._buf.size,
+                                      int(timeout_s * 1e9), int(spin_s * 1e9),
+                                      ctypes.byref(self._arrival))
+        if n == 0:
+            return 0
+        if n < 0 or n != self.dtype.itemsize:
+            raise RtError(self._describe(n))
+        return int(self._arrival.value)
+
+    def _describe(self, n: int) -> str:
+        if n == -2 or n > 0:
+            return (f'{self._subscription.topic_name}: message of {n if n > 0 else "> 256"} '
+                    f'bytes, expected {self.dtype.itemsize}')
+        return f'{self._subscription.topic_name}: {self._lib.rt_channel_error(self._h()).decode()}'
+
+    def start_thread(self, fifo_priority: int = 0) -> None:
+        """Take every message in a C thread from now on (see `latest`, `drain`, `wait_seq`)."""
+        if self._lib.rt_channel_start_thread(self._h(), int(fifo_priority)) != 0:
+            raise RtError(self._lib.rt_channel_error(self._h()).decode())
+
+    @property
+    def thread_priority(self) -> int:
+        """SCHED_FIFO priority of the C thread, 0 none, -errno if the kernel refused it."""
+        return int(self._lib.rt_channel_thread_priority(self._h()))
+
+    @property
+    def thread_alive(self) -> bool:
+        """Whether the C thread runs (False after an rcl error: see `error`)."""
+        return bool(self._lib.rt_channel_thread_alive(self._h()))
+
+    @property
+    def error(self) -> str:
+        """The last rcl error of this channel ('' if none)."""
+        return self._lib.rt_channel_error(self._h()).decode()
+
+    def latest(self) -> tuple[int, int]:
+        """Copy the newest message into `view`; return (arrival ns, messages so far).
+
+        (0, 0) when nothing has arrived; a message of the wrong size is never stored.
+        """
+        n = self._lib.rt_channel_latest(self._h(), self._buf.ctypes.data, self._buf.size,
+                                        ctypes.byref(self._arrival), ctypes.byref(self._count))
+        if n == 0:
+            return 0, int(self._count.value)
+        if n != self.dtype.itemsize:
+            raise RtError(self._describe(int(n)))
+        return int(self._arrival.value), int(self._count.value)
+
+    def drain(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the (seq, arrival ns) of every message since the last drain."""
+        seqs, times = [], []
+        while True:
+            n = self._lib.rt_channel_drain(self._h(), self._seqs.ctypes.data,
+                                           self._times.ctypes.data, self._seqs.size)
+            seqs.append(self._seqs[:n].copy())
+            times.append(self._times[:n].copy())
+            if n < self._seqs.size:
+                break
+        return np.concatenate(seqs), np.concatenate(times)
+
+    @property
+    def log_dropped(self) -> int:
+        """Arrivals the log overwrote before a drain."""
+        return int(self._lib.rt_channel_log_dropped(self._h()))
+
+    def wait_seq(self, want: int, timeout_s: float) -> bool:
+        """Wait (GIL released) until a message with seq >= want has arrived (C thread mode)."""
+        return bool(self._lib.rt_channel_wait_seq(self._h(), int(want), int(timeout_s * 1e9)))
+
+    def close(self) -> None:
+        """Stop the C thread (within 20 ms) and free the channel; idempotent."""
+        if self._handle is not None:
+            handle, self._handle = self._handle, None
+            self._lib.rt_channel_destroy(handle)
+
+
+class RawPublisher:
+    """Publish CDR bytes (a structured record) on an rclpy publisher, through rcl."""
+
+    def __init__(self, publisher: Any) -> None:
+        self._lib = library()
+        self._publisher = publisher
+        self._err = ctypes.create_string_buffer(1200)
+
+    def publish(self, rec: np.ndarray) -> None:
+        """Publish the record's bytes; RtError naming the topic on failure."""
+        with self._publisher.handle:
+            rc = self._lib.rt_publish(self._publisher.handle.pointer, rec.ctypes.data,
+                                      rec.nbytes, self._err, len(self._err))
+        if rc != 0:
+            raise RtError(f'{self._publisher.topic_name}: {self._err.value.decode()}')

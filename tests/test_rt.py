@@ -1,0 +1,191 @@
+"""delta_control.rt: the C take/publish path and its CDR layouts, against rclpy itself."""
+
+from __future__ import annotations
+
+import time
+
+from harness import spin_until
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from delta_control import rt, topics  # noqa: E402
+from delta_control.hot_path import _OutsideExecutor  # noqa: E402
+from delta_msgs.msg import HardwareCommand, HardwareState  # noqa: E402
+
+
+def _state(seq: int, rng: np.random.Generator) -> HardwareState:
+    m = HardwareState()
+    m.seq = seq
+    m.stamp.sec = int(rng.integers(0, 2**31 - 1))
+    m.stamp.nanosec = int(rng.integers(0, 10**9))
+    m.servo_angle = rng.normal(size=3).tolist()
+    m.servo_velocity = rng.normal(size=3).tolist()
+    m.servo_torque = rng.normal(size=3).tolist()
+    m.finger_position = float(rng.uniform(0, 0.05))
+    m.finger_velocity = float(rng.normal())
+    m.tactile_force = rng.uniform(0, 5, size=2).tolist()
+    m.status = int(rng.integers(0, 256))
+    m.missed_commands = int(rng.integers(0, 2**32 - 1))
+    return m
+
+
+def _command(seq: int, rng: np.random.Generator) -> HardwareCommand:
+    c = HardwareCommand()
+    c.seq = seq
+    c.stamp.sec = int(rng.integers(0, 2**31 - 1))
+    c.stamp.nanosec = int(rng.integers(0, 10**9))
+    c.servo_torque = rng.normal(size=3).tolist()
+    c.finger_velocity = float(rng.normal())
+    c.flags = int(rng.integers(0, 2))
+    return c
+
+
+def _same_state(rec: np.ndarray, m: HardwareState) -> bool:
+    return bool(rec['seq'] == m.seq and rec['sec'] == m.stamp.sec
+                and rec['nanosec'] == m.stamp.nanosec
+                and np.array_equal(rec['servo_angle'], m.servo_angle)
+                and np.array_equal(rec['servo_velocity'], m.servo_velocity)
+                and np.array_equal(rec['servo_torque'], m.servo_torque)
+                and rec['finger_position'] == m.finger_position
+                and rec['finger_velocity'] == m.finger_velocity
+                and np.array_equal(rec['tactile_force'], m.tactile_force)
+                and rec['status'] == m.status and rec['missed_commands'] == m.missed_commands)
+
+
+def test_cdr_layouts_match_rclpy_serialization() -> None:
+    rng = np.random.default_rng(1)
+    for seq in (0, 1, 2**40 + 3, 2**64 - 1):
+        m = _state(seq, rng)
+        data = serialize_message(m)
+        # rclpy may append bytes that are not CDR (ENVIRONMENT.md): compare the prefix.
+        rec = np.frombuffer(data[:rt.STATE_DTYPE.itemsize], dtype=rt.STATE_DTYPE)[0]
+        assert rec['encapsulation'] == rt.CDR_LE
+        assert _same_state(rec, m)
+        ours = rt.record(rt.STATE_DTYPE)
+        ours[0] = rec
+        back = deserialize_message(ours.tobytes(), HardwareState)
+        assert back == m
+
+        c = _command(seq, rng)
+        data = serialize_message(c)
+        crec = rt.record(rt.COMMAND_DTYPE)
+        crec['seq'] = c.seq
+        crec['sec'] = c.stamp.sec
+        crec['nanosec'] = c.stamp.nanosec
+        crec['servo_torque'][0] = c.servo_torque
+        crec['finger_velocity'] = c.finger_velocity
+        crec['flags'] = c.flags
+        assert crec.tobytes() == data[:rt.COMMAND_DTYPE.itemsize]
+        assert deserialize_message(crec.tobytes(), HardwareCommand) == c
+
+
+def _endpoints(node, msg_type, topic):
+    pub = node.create_publisher(msg_type, topic, topics.LOOP_QOS)
+    sub = node.create_subscription(msg_type, topic, lambda _m: None, topics.LOOP_QOS,
+                                   callback_group=_OutsideExecutor())
+    deadline = time.monotonic() + 10.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pub.get_subscription_count() >= 1, 'publisher and subscription never matched'
+    time.sleep(0.2)     # matched on one side; give the other side a moment too
+    return pub, sub
+
+
+def test_next_takes_what_rclpy_published(ros_node) -> None:
+    pub, sub = _endpoints(ros_node, HardwareState, 'rt_test/state')
+    ch = rt.Channel(ros_node, sub, rt.STATE_DTYPE)
+    try:
+        assert ch.next(0.05) == 0           # nothing yet: a timeout, not an error
+        rng = np.random.default_rng(2)
+        for seq in range(3):
+            m = _state(seq, rng)
+            before = time.monotonic_ns()
+            pub.publish(m)
+            arrival = ch.next(2.0)
+            assert before <= arrival <= time.monotonic_ns()
+            assert _same_state(ch.view[0], m)
+    finally:
+        ch.close()
+        ch.close()                          # idempotent
+    with pytest.raises(rt.RtError, match='closed'):
+        ch.next(0.01)
+
+
+def test_raw_publish_reaches_an_rclpy_subscription(ros_node) -> None:
+    got: list[HardwareCommand] = []
+    pub = ros_node.create_publisher(HardwareCommand, 'rt_test/cmd', topics.LOOP_QOS)
+    ros_node.create_subscription(HardwareCommand, 'rt_test/cmd', got.append, topics.LOOP_QOS)
+    assert spin_until(ros_node, lambda: pub.get_subscription_count() > 0, 10.0)
+    raw = rt.RawPublisher(pub)
+    rec = rt.record(rt.COMMAND_DTYPE)
+    rec['seq'] = 42
+    rec['servo_torque'][0] = (0.5, -1.25, 7.0)
+    rec['finger_velocity'] = -0.02
+    rec['flags'] = HardwareCommand.FLAG_REQUEST_SAFE_STATE
+
+    def received() -> bool:
+        raw.publish(rec)
+        return bool(got)
+
+    assert spin_until(ros_node, received, 10.0)
+    c = got[-1]
+    assert c.seq == 42 and list(c.servo_torque) == [0.5, -1.25, 7.0]
+    assert c.finger_velocity == -0.02 and c.flags == HardwareCommand.FLAG_REQUEST_SAFE_STATE
+
+
+def test_thread_mode_keeps_the_newest_and_logs_every_arrival(ros_node) -> None:
+    pub, sub = _endpoints(ros_node, HardwareCommand, 'rt_test/thread')
+    ch = rt.Channel(ros_node, sub, rt.COMMAND_DTYPE)
+    try:
+        assert ch.latest() == (0, 0)
+        ch.start_thread()
+        assert ch.thread_alive and ch.thread_priority == 0
+        rng = np.random.default_rng(3)
+        sent = []
+        for seq in range(1, 6):
+            c = _command(seq, rng)
+            sent.append(c)
+            pub.publish(c)
+            assert ch.wait_seq(seq, 2.0), f'command {seq} never arrived'
+        assert not ch.wait_seq(100, 0.05)   # a timeout, returned in time
+        arrival, count = ch.latest()
+        assert count == 5 and arrival > 0
+        assert int(ch.view[0]['seq']) == 5
+        assert list(ch.view[0]['servo_torque']) == list(sent[-1].servo_torque)
+        seqs, times = ch.drain()
+        assert seqs.tolist() == [1, 2, 3, 4, 5]
+        assert np.all(np.diff(times) >= 0) and times[-1] == arrival
+        assert ch.drain()[0].size == 0      # drained
+        assert ch.log_dropped == 0
+    finally:
+        ch.close()
+    assert ch._handle is None
+
+
+def test_a_message_of_the_wrong_layout_is_an_error_naming_the_sizes(ros_node) -> None:
+    pub, sub = _endpoints(ros_node, HardwareState, 'rt_test/size')
+    ch = rt.Channel(ros_node, sub, rt.COMMAND_DTYPE)    # wrong layout for this topic
+    try:
+        pub.publish(HardwareState())
+        with pytest.raises(rt.RtError, match='132 bytes, expected 56'):
+            ch.next(2.0)
+    finally:
+        ch.close()
+
+
+@pytest.mark.parametrize('path', ['rt', 'rclpy'])
+def test_transport_floor_benchmark_answers_samples(path: str, tmp_path) -> None:
+    """The loop benchmark's baseline runs and measures (no timing asserted: shared machine)."""
+    from delta_bringup.bench_loop import transport_floor
+
+    result = transport_floor(path, 2.0, tmp_path)
+    assert 'error' not in result, result.get('error')
+    assert result['path'] == path and result['samples'] == 2200
+    assert result['answered_fraction'] > 0.5          # the echo answered most samples
+    assert 0.0 <= result['on_time_fraction'] <= result['answered_fraction']
+    lat = result['latency_us']
+    assert 0.0 < lat['p50'] <= lat['p99'] <= lat['max']
