@@ -20,9 +20,8 @@ CASES = [(0.0, 0.1), (2.0, 0.2)]
 """(k*, tolerance in mm). With k* = 0 a run is bit-identical whatever the timing of the
 commands; with k* = 2 the tactile noise (5 mN, seeded per world step) drives the nearly
 free robot, and the phase of the noise sequence at the close command (which depends on
-how many samples ran before it) moves the result by about 0.07 mm in-process too (final
-+0.31 to +0.38 mm; it was +-0.12 mm before the squeezed block's table friction reached
-the pads)."""
+how many samples ran before it) moves the result by about 0.1 mm in-process too (final
+-0.06 to +0.06 mm)."""
 
 
 def _block(msg: Any) -> Any:

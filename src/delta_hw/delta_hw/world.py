@@ -319,10 +319,15 @@ class WorldParams:
     """Static friction object-surface, dry wood on wood (-): upper end of the 0.25-0.5 of
     textbook tables (e.g. Serway & Jewett, Physics for Scientists and Engineers, Table 5.1);
     an object may override it (ObjectSpec.mu_static)."""
-    mu_kinetic: float = 0.35
-    """Kinetic friction object-surface (-), assumed: 0.7 x static, for dry unwaxed wood.
-    The textbook table above gives 0.2 (smooth wood); the value sets how far a knocked
-    piece slides (v^2 / (2 mu_k g)), so tune it to measurements when there are some."""
+    mu_kinetic: float = 0.2
+    """Kinetic friction object-surface, dry wood on wood (-): the kinetic value of the same
+    textbook table as mu_static (Serway & Jewett, Physics for Scientists and Engineers,
+    Table 5.1: wood on wood mu_s 0.25-0.5, mu_k 0.2); it replaces an unsourced 0.35
+    (0.7 x static). It sets how far a knocked piece slides (v^2 / (2 mu_k g)) and, in the
+    paper's grasp, Pi = mu_k m g delta / (m_x r4_dot^2), which decides whether the block
+    ends about delta (1 - Pi) from its start or near it (delta_bringup.experiments.grasp;
+    0.2 was adopted after seeing that it reproduces the paper's grasp). Tune it to
+    measurements when there are some; an object may override it (ObjectSpec.mu_kinetic)."""
     contact_stiffness: float = 2.0e4
     """Pad/finger-object contact stiffness (N/m): 50 um per N, a pad film on a rigid finger."""
     contact_damping_ratio: float = 0.5

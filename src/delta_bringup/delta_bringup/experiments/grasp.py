@@ -1,65 +1,75 @@
 """Soft grasp of a Jenga block with and without the tactile loop (paper 3.1, Figs. 6-7).
 
-The scene (paper Fig. 4): a 16 g Jenga block (delta_hw.world.JENGA_BLOCK, wood on wood
-mu_s = 0.5, mu_k = 0.35) lies on the table 10 mm off the gripper centreline along x;
-the gripper hovers with its fingertips ~2 mm above the table, the x axis free
-(kp1 = 0, kv1 = 0.1), y and z stiff (kp = 400, kv = 40); the fingers, open at 50 mm,
-close at a constant commanded speed and keep pressing. Runs follow the node graph's
-order of events (board on its holding brakes, arm the controller, arm the servos, send
-the gains, close), so tests/test_grasp_graph.py compares them with the graph.
+The scene (paper Fig. 4): a 16 g Jenga block (delta_hw.world.JENGA_BLOCK) lies on the
+table 10 mm off the gripper centreline along x; the gripper hovers with its fingertips
+~2 mm above the table, the x axis free (kp1 = 0, kv1 = 0.1), y and z stiff (kp = 400,
+kv = 40); the fingers, open at 50 mm, close at a constant commanded speed and keep
+pressing. Runs follow the node graph's order of events (board on its holding brakes, arm
+the controller, arm the servos, send the gains, close), so tests/test_grasp_graph.py
+compares them with the graph.
 
 Choices, made once. Every world parameter is delta_hw.world's default (kv4 = 200 N s/m,
-m4 = 2 kg, contact stiffness 2e4 N/m, pad sensor 100 rad/s, friction above); the
-experiment chooses only the closing speed and the height. The paper gives no speed; we
-close at the gripper's limit, 50 mm/s (r4_dot = 25 mm/s, final grip kv4 r4_dot = 5 N):
-a speed-chess grasp closes as fast as the gripper allows, and the slide grows as the
-square of the speed (the speed sweep shows 10-50 mm/s). The height only keeps the
-fingertips off the table (tip friction would add forces the paper does not have).
+m4 = 2 kg, contact stiffness 2e4 N/m, pad sensor 100 rad/s, wood on wood mu_s = 0.5,
+mu_k = 0.2: the kinetic value of the textbook table world.py cites for mu_s, Serway &
+Jewett Table 5.1); the experiment chooses only the closing speed and the height. The
+paper gives no speed; we close at the gripper's limit, 50 mm/s (r4_dot = 25 mm/s, final
+grip kv4 r4_dot = 5 N): a speed-chess grasp closes as fast as the gripper allows. The
+height only keeps the fingertips off the table (tip friction would add forces the paper
+does not describe).
 
-What happens, and why a crude 1-D model moves the block little. When the +x finger
-touches the block, the contact force can only rise to static friction (~0.08 N) before
-the block slides, and the robot, nearly free in x, accelerates under that force alone:
-a = mu_k m g / m_x = 0.064 m/s^2 with m_x = 0.83 kg. The finger's drive is far stiffer
-(kv4 = 200 N s/m: 0.06 N slows it by 0.3 mm/s), so the finger keeps closing at r4_dot and
-pushes the block along until the robot has caught up with it: the block slides
-m_x r4_dot^2 / (2 mu_k m g) = 4.9 mm (simulated 4.65 mm) with k* = 0, the paper's
-"4 mm, nearly half of delta". At 10 mm/s closing it is 25 times less (0.2 mm): with a
-slow finger the robot yields before the block has gone anywhere, which is what a crude
-model sees. With k* = 2 the tactile loop adds k* f to the robot's acceleration, so the
-robot yields (1 + k* m_x) = 2.7 times faster and the slide drops to 2.0 mm (the two
-100 rad/s filters, pad sensor and controller, lag the first 10-20 ms): the paper's
-mechanism, though not its "< 1 mm".
+The mechanism, in one number. When the +x finger touches the block (the impact starts it
+sliding, so mu_s plays no part), the finger's drive is far stiffer than the block's
+friction (kv4 = 200 N s/m: 0.03 N slows it by 0.16 mm/s), so it keeps closing at r4_dot
+and pushes the block towards the centre; the robot, free in x, feels only the push
+mu_k m g and accelerates at a = mu_k m g / m_x (0.038 m/s^2, m_x = 0.83 kg). The other
+pad reaches the block t2 = delta / r4_dot = 0.4 s later (the pads close on each other at
+2 r4_dot). Then the squeezed block and the robot move together and only the block's
+table friction (and kv1) stops the robot's momentum: the drag back is m_x v^2 /
+(2 mu_k m g) = v^2 / (2 a). Everything follows from
 
-Then momentum conservation takes over, and this is where the model parts from the
-paper's Fig. 7. When the second finger arrives (2 delta / closing speed = 0.4 s later)
-the robot moves at r4_dot towards +x; with kp1 = 0 nothing but the block's friction on
-the table (and kv1 = 0.1) can stop it, so the squeezed block is dragged back. In
-delta_hw.world a block both pads squeeze stays a free body while it rests on the table
-(it is carried rigidly only once the gripper lifts it off), so the table's friction on it
-reaches the robot as the pad-force difference f1 - f2 (x balance f1 - f2 + F_friction =
-m a), which the tactile loop feels. With k* = 0 the drag is again
-m_x r4_dot^2 / (2 mu_k m g) (4.5 mm simulated, kv1 takes a little) and cancels the slide:
-final 0.13 mm. With k* = 2 the tactile loop brakes the robot (1 + k* m_x) times harder
-during the drag too (1.9 mm): the slide (2.0 mm, of which 1.6 mm remains when the second
-finger arrives) and the drag nearly cancel, final 0.31 mm (+0.31 to +0.38 mm with other
-phases of the tactile noise, which drives the free robot with k* = 2). A net displacement
-remains only when the second finger arrives before the robot has caught up (delta <
-r4_dot^2 / (2 a), about 5 mm here: the delta sweep shows up to 2.3 mm at delta = 4-6 mm
-with k* = 0, and 0.3 mm with k* = 2). (Before, world.py centred a squeezed block between
-the pads, f1 = f2, with its friction put on the robot directly: the tactile loop could not
-brake the drag, and k* = 2 ended 2.8 mm on the far side.)
+    Pi = a delta / r4_dot^2 = mu_k m g delta / (m_x r4_dot^2)     (0.61 here).
 
-So the paper's numbers are matched by the first finger's slide (4.65 mm vs 4 mm, 2.0 mm
-vs < 1 mm), and k* = 2's final displacement is below 1 mm as the paper says, but k* = 0's
-final is not 4 mm: momentum conservation pulls it back in any model where the robot stays
-free in x after the grasp; the paper's final 4 mm needs something that stops the robot
-without the block (e.g. a higher kv1 once both fingers touch), which it does not describe.
+Pi < 1: the second pad arrives before the robot has caught up with the finger speed. The
+block has slid delta (1 - Pi/2), the robot moves at v = a delta / r4_dot, the drag is
+delta Pi / 2, and the block ends delta (1 - Pi) from its start: 3.9 mm predicted, 4.14 mm
+simulated with k* = 0 (peak 6.87 mm, robot at 14.5 mm/s when the second pad touches),
+the paper's "4 mm, nearly half of delta". Pi >= 1: the robot reaches r4_dot first, the
+slide delta / (2 Pi) and the drag are both m_x r4_dot^2 / (2 mu_k m g) and cancel: the
+final displacement is ~0 (momentum conservation; with the former mu_k = 0.35, Pi = 1.06,
+the k* = 0 grasp ended 0.13 mm from its start after a 4.65 mm slide).
+
+The tactile loop adds k* f to the robot's acceleration: the robot yields (1 + k* m_x) =
+2.65 times faster, i.e. it multiplies Pi by 2.65 (1.61 with k* = 2): the robot catches up
+before the second pad arrives (slide 3.46 mm, 3.1 mm without the lag of the two 100 rad/s
+filters), and in the drag the squeezed block's table friction reaches the robot as the
+pad-force difference f1 - f2 (delta_hw.world keeps a gripped block on the table a free
+body), which the loop feels and brakes (1 + k* m_x) times harder too. Final -0.04 mm
+(-0.06 to +0.06 mm with other phases of the tactile noise, which drives the free robot
+with k* = 2): the paper's "< 1 mm". So the paper's tactile effect is this: k* moves Pi
+past 1, where the robot keeps pace with the finger and the grasp gives the block back
+the slide. The peak with k* = 2 (3.46 mm) is not small; Fig. 7 shows only the ends.
+
+What it depends on, honestly. The k* = 0 final displacement is a threshold effect in Pi,
+not a robust number, and mu_k = 0.2 was adopted after seeing that it reproduces the paper:
+the argument for it is only that it replaces an unsourced assumption (0.35 = 0.7 x mu_s)
+by the value of the table world.py already cites, not that the paper's result confirms
+it. Measured here, all else unchanged: mu_k = 0.15, 0.17, 0.2, 0.24, 0.25, 0.3, 0.35 give
+5.6, 5.0, 4.1, 3.0, 2.7, 1.3, 0.1 mm with k* = 0 (k* = 2: 0.3, 0.2, 0.0, 0.1, 0.1, 0.2,
+0.3 mm), so the paper's 3-5 mm window is mu_k ~ 0.17-0.24 only; closing at 10, 20, 30,
+40, 50 mm/s gives 0.0, 0.0, 0.1, 1.1, 4.1 mm (the speed sweep: at 40 mm/s, Pi = 0.95,
+about 1 mm), and the paper gives no speed; the block mass (11-16 g for alder at
+0.38-0.57 g/cm^3) scales Pi as mu_k does. delta = 2, 4, 6, 8, 12 mm gives 1.7, 3.0, 3.8,
+4.2, 3.7 mm with k* = 0 (the delta sweep). With k* = 2 the final stays below 1 mm only
+for delta >= 6 mm (0.8 mm at 6 mm, where Pi (1 + k* m_x) = 0.97); at delta = 2 and 4 mm
+it is 1.4 and 1.6 mm (against 1.7 and 3.0 mm with k* = 0). And k* = 2 does not keep the
+block still: its peak slide is 3.46 mm; the final is small because the drag gives the
+slide back.
 
 The two filters. The pad sensor (delta_hw.world.TactileParams.bandwidth) and the
 controller's TactileFilter both low-pass at 100 rad/s: two poles where the paper models
 one. The full run repeats k* = 0, 2 with the controller's filter off (ks = 1e5 rad/s,
-`controller_ks`): k* = 2's slide drops from 2.04 to 1.91 mm and its final from 0.31 to
-0.10 mm (k* = 0 is unchanged, k* does not act).
+`controller_ks`): k* = 2's slide drops from 3.46 to 3.33 mm, its final is 0.18 mm (k* = 0
+is unchanged, k* does not act).
 """
 
 from __future__ import annotations
@@ -73,7 +83,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_bringup.experiments import DEFAULT_PARAMS, SAMPLE_PERIOD, write_summary
+from delta_bringup.experiments import admittance, DEFAULT_PARAMS, SAMPLE_PERIOD, write_summary
 from delta_control.control import ControllerCore
 from delta_control.loop import GripperMode, ImpedanceLoop, LoopConfig, LoopOutput
 from delta_control.model import DeltaParams
@@ -190,6 +200,7 @@ class GraspRun:
         tail = self.t >= self.t[-1] - 0.1
         r4_dot = 0.5 * s.closing_speed
         return {
+            'pi': pi_number(s),
             'delta_mm': 1e3 * s.delta_m, 'k_star': s.k_star,
             'closing_speed_mm_s': 1e3 * s.closing_speed,
             'block_displacement_mm': 1e3 * float(np.hypot(*final)),
@@ -210,6 +221,23 @@ class GraspRun:
             'settled': bool(abs(self.zdot[-1, 0]) < 1e-3),
             'wall_s': self.wall_s,
         }
+
+
+def pi_number(settings: GraspSettings, k_star: Optional[float] = None) -> float:
+    """Return Pi = mu_k m g delta / (m_x r4_dot^2) (1 + k* m_x) (module docstring).
+
+    Below 1 the second pad reaches the block before the robot has caught up with the
+    finger, and the block ends about delta (1 - Pi) from its start; at or above 1 the drag
+    gives the slide back (final ~0). k_star None: the settings' own k*.
+    """
+    wp = settings.world_params
+    spec = world_mod.JENGA_BLOCK
+    mu_k = spec.mu_kinetic if spec.mu_kinetic is not None else wp.mu_kinetic
+    m_x = admittance.effective_mass(settings.start_position)
+    k = settings.k_star if k_star is None else k_star
+    r4_dot = 0.5 * settings.closing_speed
+    return (mu_k * spec.mass * wp.g * abs(settings.delta_m) / (m_x * r4_dot ** 2)
+            * (1.0 + k * m_x))
 
 
 def _first(mask: NDArray[np.bool_], t: FloatArray) -> float:

@@ -16,8 +16,9 @@ if TYPE_CHECKING:
     from delta_bringup.experiments.grasp import GraspRun
     from delta_bringup.experiments.trajectories import TrajectoryRun
 
-COLORS = {0.0: 'tab:blue', 2.0: 'tab:red'}
-"""The paper's colours: k* = 0 blue, k* = 2 red (Figs. 5-7)."""
+COLORS = {0.0: 'tab:blue', 1.0: 'tab:green', 2.0: 'tab:red', 3.0: 'tab:purple',
+          4.0: 'tab:brown'}
+"""The paper's colours: k* = 0 blue, k* = 2 red (Figs. 5-7); the sweep's other k* their own."""
 PAPER_STYLE = {'color': 'k', 'linestyle': ':', 'linewidth': 1.2}
 
 
@@ -31,7 +32,7 @@ def _pyplot() -> Any:
 
 
 def _color(k: float) -> str:
-    return COLORS.get(float(k), 'tab:green')
+    return COLORS.get(float(k), 'tab:gray')
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -61,7 +62,7 @@ def grasp_time_histories(runs: Mapping[float, GraspRun], paper: Mapping[str, Any
         axes[3].plot(run.t, run.tactile[:, 1], color=c, linestyle='--',
                      label=f'f2 (+x finger), {lab}')
     paper_mm = paper['block_displacement_mm']
-    axes[0].axhline(-paper_mm['0'], label=f'paper: slide {paper_mm["0"]:g} mm (k* = 0)',
+    axes[0].axhline(-paper_mm['0'], label=f'paper: final {paper_mm["0"]:g} mm (k* = 0)',
                     **PAPER_STYLE)
     axes[0].axhspan(-paper_mm['2'], paper_mm['2'], color='tab:red', alpha=0.08,
                     label=f'paper: < {paper_mm["2"]:g} mm (k* = 2)')
