@@ -1236,6 +1236,19 @@ def _reference_rk4(q: ArrayLike, v: ArrayLike, dt: float, u: ArrayLike,
     return qa, va
 
 
+def _reference_gripper_terms(q: FloatArray, v: FloatArray, params: DeltaParams
+                             ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return gripper_terms by the reference kinematics: (z, z_dot = Jv v, Jv)."""
+    jv = kin.virtual_jacobian(q, params)
+    return kin.end_effector_position(q, params), jv @ v, jv
+
+
+def _reference_plant_check(q: FloatArray, params: DeltaParams) -> tuple[float, float]:
+    """Return plant_check by the reference kinematics: (|h(q)|_inf, rcond_1(dh/dx))."""
+    h = float(np.max(np.abs(kin.constraint(q, params))))
+    return h, kin.rcond_1(kin.constraint_jacobian(q, params)[:, kin.X_INDEX])
+
+
 @dataclasses.dataclass(frozen=True)
 class BackendFunctions:
     """The functions a simulator or controller needs, from one backend."""
@@ -1256,6 +1269,10 @@ class BackendFunctions:
     """rk4_step(q, v, dt, u, tau_v, params, tau_u=None, n_steps=1)."""
     control_step: Callable[..., ctl.ControlStepResult]
     """control_step(y, ydot, q_prev, r, rdot, rddot, kp, kv, params, **options)."""
+    gripper_terms: Callable[..., tuple[FloatArray, FloatArray, FloatArray]]
+    """gripper_terms(q, v, params): (z, z_dot, Jv), the simulator's world coupling."""
+    plant_check: Callable[..., tuple[float, float]]
+    """plant_check(q, params): (|h|_inf, rcond_1(dh/dx)), the simulator's health check."""
 
 
 def select(backend: str = 'fast') -> BackendFunctions:
@@ -1264,12 +1281,13 @@ def select(backend: str = 'fast') -> BackendFunctions:
     if backend == 'fast' and AVAILABLE:
         return BackendFunctions('fast', forward_kinematics, control_jacobian,
                                 gravity_compensation, reduced_inertia, dae_acceleration,
-                                rk4_step, control_step)
+                                rk4_step, control_step, gripper_terms, plant_check)
     if backend == 'fast':
         _warn_fallback()
     return BackendFunctions('reference', kin.forward_kinematics, kin.control_jacobian,
                             ctl.gravity_compensation, ctl.reduced_inertia,
-                            dyn.dae_acceleration, _reference_rk4, ctl.control_step)
+                            dyn.dae_acceleration, _reference_rk4, ctl.control_step,
+                            _reference_gripper_terms, _reference_plant_check)
 
 
 def warm_up(params: DeltaParams | None = None) -> float:

@@ -1,7 +1,6 @@
-"""Tests of the ROS-free part of trajectory_generator: validation, points, gains, stop, stats.
+"""Tests of generator_core, trajectory_generator's ROS-free logic (nothing here imports ROS).
 
-Nothing here starts ROS; the module imports rclpy and delta_msgs for its node, so the
-test needs the built workspace (it is skipped without it).
+Validation, segment plans, points, gains, stop, progress and statistics.
 """
 
 from __future__ import annotations
@@ -12,21 +11,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-pytest.importorskip('rclpy')
-pytest.importorskip('delta_msgs')
-
-from delta_control import kinematics as kin  # noqa: E402
-from delta_control.control import GainSchedule  # noqa: E402
-from delta_control.errors import ParameterError  # noqa: E402
-from delta_control.model import DeltaParams  # noqa: E402
-from delta_control.trajectory import (  # noqa: E402
-    GainProfile,
-    GripperCommand,
-    plan_path,
-    SegmentLimits,
-    Waypoint,
-)
-from delta_control.trajectory_generator import (  # noqa: E402
+from delta_control import kinematics as kin
+from delta_control.control import GainSchedule
+from delta_control.errors import ParameterError
+from delta_control.generator_core import (
     ErrorStats,
     GainPlan,
     GainsRequest,
@@ -38,12 +26,23 @@ from delta_control.trajectory_generator import (  # noqa: E402
     GRIPPER_OPEN,
     GRIPPER_WAIT,
     path_progress,
+    plan_segment,
     point_times,
     requests_from_msgs,
+    schedule_from,
     segment_arrays,
     stop_arrays,
     validate_goal,
     WaypointRequest,
+)
+from delta_control.model import DeltaParams
+from delta_control.trajectory import (
+    GainProfile,
+    GripperCommand,
+    PathError,
+    plan_path,
+    SegmentLimits,
+    Waypoint,
 )
 
 PERIOD = 1.0 / 1100.0
@@ -172,6 +171,32 @@ def test_requests_from_messages_and_goal_key() -> None:
     assert key != goal_key([reqs[1], reqs[0]], False)
     nan_key = goal_key([wp(math.nan, 0.0, 0.45)], False)
     assert nan_key == goal_key([wp(math.nan, 0.0, 0.45)], False)
+
+
+# --- segment plans and the gain schedule ---------------------------------------------------
+
+def test_a_segment_is_checked_again_only_when_the_reference_moved() -> None:
+    # Both ends reachable, the straight line between them is not (as above).
+    start, end = (0.153, 0.083, 0.337), (0.072, -0.174, 0.369)
+    target = Waypoint(end, LIMITS.default)
+    plan = plan_segment(start, target, start, LIMITS.default, PARAMS)
+    assert plan.segments[0].start_position == start and plan.end == end
+    with pytest.raises(PathError, match='segment'):
+        plan_segment(start, target, (0.15, 0.08, 0.337), LIMITS.default, PARAMS)
+
+
+def test_schedule_from_parameter_values() -> None:
+    values = {'board_z': 0.55, 'schedule_near_height': 0.01, 'schedule_far_height': 0.08,
+              'schedule_near_kp': [100.0] * 3, 'schedule_near_kv': [20.0] * 3,
+              'schedule_far_kp': [400.0] * 3, 'schedule_far_kv': [40.0] * 3}
+    schedule = schedule_from(values)
+    expected = GainSchedule.near_far(0.55, [100.0] * 3, [20.0] * 3, [400.0] * 3, [40.0] * 3,
+                                     0.01, 0.08)
+    for z in (0.40, 0.50, 0.52, 0.545):
+        for a, b in zip(schedule.evaluate(z), expected.evaluate(z)):
+            assert np.array_equal(a, b)
+    with pytest.raises(ParameterError, match='must be > schedule_near_height = 0.08'):
+        schedule_from({**values, 'schedule_near_height': 0.08})
 
 
 # --- points -------------------------------------------------------------------------------

@@ -30,12 +30,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import Any, Callable, Optional, Protocol
+from typing import Any, Optional, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_control import dynamics, kinematics
+from delta_control import kinematics
 from delta_control.errors import DeltaControlError
 from delta_control.model import DeltaParams
 from delta_hw.safety import (
@@ -174,29 +174,6 @@ class _GripperIdle:
     velocity: float = 0.0
 
 
-def _reference_gripper_terms(q: FloatArray, v: FloatArray,
-                             params: DeltaParams) -> tuple[FloatArray, FloatArray, FloatArray]:
-    jv = kinematics.virtual_jacobian(q, params)
-    return kinematics.end_effector_position(q, params), jv @ v, jv
-
-
-def _reference_plant_check(q: FloatArray, params: DeltaParams) -> tuple[float, float]:
-    h = float(np.max(np.abs(kinematics.constraint(q, params))))
-    return h, kinematics.rcond_1(kinematics.constraint_jacobian(q, params)[:, kinematics.X_INDEX])
-
-
-def _select(backend: str) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
-    """Return (rk4_step, gripper_terms, plant_check) of the chosen backend."""
-    if backend == 'fast':
-        from delta_control import fast
-
-        if fast.AVAILABLE:
-            return fast.rk4_step, fast.gripper_terms, fast.plant_check
-    elif backend != 'reference':
-        raise ValueError(f"backend must be 'fast' or 'reference', got {backend!r}")
-    return dynamics.rk4_step, _reference_gripper_terms, _reference_plant_check
-
-
 @dataclass
 class SimulatedServoBoard:
     """Robot + servos + world, advanced one sample per :meth:`step` (module docstring).
@@ -213,7 +190,12 @@ class SimulatedServoBoard:
     backend: str = 'fast'
 
     def __post_init__(self) -> None:
-        self._rk4, self._gripper_terms, self._plant_check = _select(self.backend)
+        from delta_control import fast  # imported (with numba) once a board is built
+
+        functions = fast.select(self.backend)
+        self._rk4 = functions.rk4_step
+        self._gripper_terms = functions.gripper_terms
+        self._plant_check = functions.plant_check
         self.safety = ServoSafety(self.params.tau_peak, self.config.stale_samples,
                                   self.config.finger_speed_limit)
         self.q = kinematics.inverse_kinematics(np.asarray(self.config.start_position),
