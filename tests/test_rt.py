@@ -13,7 +13,7 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 from delta_control import rt, topics  # noqa: E402
-from delta_control.hot_path import _OutsideExecutor  # noqa: E402
+from delta_control.hot_path import OutsideExecutor  # noqa: E402
 from delta_msgs.msg import HardwareCommand, HardwareState  # noqa: E402
 
 
@@ -86,7 +86,7 @@ def test_cdr_layouts_match_rclpy_serialization() -> None:
 def _endpoints(node, msg_type, topic):
     pub = node.create_publisher(msg_type, topic, topics.LOOP_QOS)
     sub = node.create_subscription(msg_type, topic, lambda _m: None, topics.LOOP_QOS,
-                                   callback_group=_OutsideExecutor())
+                                   callback_group=OutsideExecutor())
     deadline = time.monotonic() + 10.0
     while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
         time.sleep(0.01)

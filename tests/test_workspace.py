@@ -138,3 +138,20 @@ def test_setup_names_a_failed_wheel_download(tmp_path: Path) -> None:
     assert result.returncode != 0
     assert 'pip could not install the pinned wheels' in result.stderr, result.stderr
     assert 'ruckig' in result.stderr, result.stderr
+
+
+def test_with_fifo_prefixes_only_the_loop_processes_with_chrt() -> None:
+    from delta_bringup.graph import sim_graph, with_fifo
+
+    specs = sim_graph('realtime', 'table')
+    assert with_fifo(specs, 0) == specs
+    fifo = with_fifo(specs, 50)
+    for spec in fifo:
+        argv = spec.argv()
+        if spec.executable in ('sim_hardware', 'impedance_controller'):
+            assert argv[:3] == ['chrt', '-f', '50'] and argv[3].endswith(spec.executable)
+        else:
+            assert argv[0].endswith(spec.executable)
+    for bad in (-1, 100):
+        with pytest.raises(ValueError, match=f'priority {bad} is outside 0..99'):
+            with_fifo(specs, bad)

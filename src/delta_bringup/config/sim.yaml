@@ -6,13 +6,13 @@
     block_position: [0.05, 0.03]
 /delta/impedance_controller:
   ros__parameters:
-    # controller/state at 275 Hz: the generator needs no more, and each subscriber to the
-    # full 1.1 kHz stream costs a Python process about 0.4 core on a 2-core machine.
+    # controller/state at 100 Hz: the generator's feedback and tracking statistics need no
+    # more, and each Python subscriber costs about 0.2 core per 275 Hz on a 2-core machine.
     mode: projected
     kp: [400.0, 400.0, 400.0]
     kv: [40.0, 40.0, 40.0]
     board_z: 0.55
-    state_decimation: 4
+    state_decimation: 11
 /delta/trajectory_generator:
   ros__parameters:
     # Points 5 ms apart: the controller interpolates them (quintic Hermite, C2), and the

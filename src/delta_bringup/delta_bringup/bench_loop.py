@@ -3,7 +3,8 @@
 Baseline first, in the same run: the transport alone (delta_bringup.pingpong: the loop's
 message types and QoS between two processes, no physics, no control law) through the C
 path and through rclpy, which bounds what the graph can reach on this machine; then the
-graph with the controller on each hot path.
+graph with the controller on each hot path, and with sim_hardware and impedance_controller
+under SCHED_FIFO (whole processes, `chrt -f`), in both modes.
 
 Realtime: sim_hardware (1.1 kHz wall clock), impedance_controller and trajectory_generator
 as separate processes, armed, moving back and forth between two points for the whole
@@ -24,6 +25,10 @@ import time
 from typing import Any
 
 from delta_bringup.bench import machine_load
+
+FIFO_PRIORITY = 50
+"""SCHED_FIFO priority of the sim_hardware and impedance_controller processes in the
+benchmark's real-time-priority runs."""
 
 MOVE_A = (0.04, 0.0, 0.45)
 MOVE_B = (-0.04, 0.02, 0.47)
@@ -56,20 +61,24 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
 
 
 def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
-               hot_path: str = 'rt') -> dict[str, Any]:
+               hot_path: str = 'rt', priority: int = 0,
+               process_priority: int = 0) -> dict[str, Any]:
     """Run the graph for `seconds` of wall time; return sim_hardware's timing summary."""
     from delta_bringup.demo import DemoClient
-    from delta_bringup.graph import Graph, sim_graph
+    from delta_bringup.graph import Graph, sim_graph, with_fifo
     from delta_bringup.ops import OperatorNode
     from delta_msgs.msg import PathWaypoint
 
-    stats = out / f'timing_{mode}_{hot_path}.json'
+    label = f'{mode}_{hot_path}_prio{priority}_proc{process_priority}'
+    stats = out / f'timing_{label}.json'
     if stats.exists():
         stats.unlink()
     extra: dict[str, dict[str, object]] = {
-        'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2},
-        'impedance_controller': {'hot_path': hot_path}}
-    graph = Graph(sim_graph(mode, 'table', extra), out / f'logs_{mode}_{hot_path}')
+        'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2,
+                         'clock_priority': priority},
+        'impedance_controller': {'hot_path': hot_path, 'hot_path_priority': priority}}
+    graph = Graph(with_fifo(sim_graph(mode, 'table', extra), process_priority),
+                  out / f'logs_{label}')
     client = None
     moves_done = 0
     failures: list[str] = []
@@ -128,11 +137,21 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     result['realtime'] = rt
     result['realtime_rclpy_hot_path'] = _graph_run('realtime', min(seconds, baseline_s), work,
                                                    moves=True, hot_path='rclpy')
+    # Real-time priority, measured too: the loop's two processes (every thread, DDS's
+    # included) under SCHED_FIFO, as `chrt -f` or launch_ros's prefix would start them. It
+    # needs root or CAP_SYS_NICE (chrt fails otherwise and the run reports the error).
+    result['realtime_fifo'] = _graph_run('realtime', seconds, work, moves=True,
+                                         process_priority=FIFO_PRIORITY)
+    result['realtime_fifo']['process_priority'] = FIFO_PRIORITY
     result['machine_mid'] = machine_load()
     ls = _graph_run('lockstep', lockstep_s, work, moves=True)
     period = 1.0 / 1100.0
     ls['speed_vs_realtime'] = ls['rate_hz'] * period if 'rate_hz' in ls else float('nan')
     result['lockstep'] = ls
+    lf = _graph_run('lockstep', lockstep_s, work, moves=True, process_priority=FIFO_PRIORITY)
+    lf['speed_vs_realtime'] = lf['rate_hz'] * period if 'rate_hz' in lf else float('nan')
+    lf['process_priority'] = FIFO_PRIORITY
+    result['lockstep_fifo'] = lf
     result['machine_after'] = machine_load()
     for path, floor in result['transport_floor'].items():
         if 'error' in floor:
@@ -144,7 +163,9 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
               f'{100 * floor["answered_fraction"]:.2f} %, latency p50 {fl["p50"]:.0f} us, '
               f'p99 {fl["p99"]:.0f} us')
     for label, run_ in (('realtime', rt), ('realtime, rclpy hot path (baseline)',
-                                           result['realtime_rclpy_hot_path'])):
+                                           result['realtime_rclpy_hot_path']),
+                        (f'realtime, sim and controller under SCHED_FIFO {FIFO_PRIORITY}',
+                         result['realtime_fifo'])):
         lat = run_.get('latency_us', {})
         print(f'{label} {run_.get("armed_wall_s", 0):.0f} s: {run_.get("samples")} samples at '
               f'{run_.get("rate_hz", 0):.1f} Hz, on time '
@@ -155,8 +176,12 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
             print(f'  failed move: {text}')
         print(f'  sample-to-command latency p50 {lat.get("p50", 0):.0f} us, p99 '
               f'{lat.get("p99", 0):.0f} us, max {lat.get("max", 0):.0f} us')
-    print(f'lockstep: {ls.get("rate_hz", 0):.0f} samples per wall second = '
-          f'{ls["speed_vs_realtime"]:.2f}x real time (target >= 3x)')
+    for label, run_ in (('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf)):
+        print(f'{label}: {run_.get("rate_hz", 0):.0f} samples per wall second = '
+              f'{run_["speed_vs_realtime"]:.2f}x real time (target >= 3x), '
+              f'{run_.get("moves")} moves, {len(run_.get("failed_moves", []))} failed')
+        for text in run_.get('failed_moves', [])[:2]:
+            print(f'  failed move: {text}')
     print(f'load average before/after: {result["machine_before"]["load_1min"]:.2f} / '
           f'{result["machine_after"]["load_1min"]:.2f} on {os.cpu_count()} CPUs')
     (out_dir / 'loop_timing.json').write_text(json.dumps(result, indent=2))

@@ -6,7 +6,7 @@ launch/sim.launch.py starts the same nodes with the same parameters.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import os
 from pathlib import Path
 import signal
@@ -28,10 +28,14 @@ class NodeSpec:
     executable: str
     params: dict[str, object] = field(default_factory=dict)
     ros_args: tuple[str, ...] = ()
+    prefix: tuple[str, ...] = ()
+    """Command words before the executable, as launch_ros's Node(prefix=...): e.g.
+    ('chrt', '-f', '50') runs the whole process, DDS threads included, under SCHED_FIFO
+    (chrt execs it: the PID stays the node's)."""
 
     def argv(self) -> list[str]:
         """Return the command line, as `ros2 run PKG EXE --ros-args -p k:=v ...`."""
-        args = [str(find_executable(self.package, self.executable))]
+        args = [*self.prefix, str(find_executable(self.package, self.executable))]
         ros = list(self.ros_args)
         for key, value in self.params.items():
             ros += ['-p', f'{key}:={_param_text(value)}']
@@ -74,6 +78,27 @@ def sim_graph(mode: str = 'realtime', world: str = 'jenga',
         NodeSpec('delta_control', 'trajectory_generator',
                  dict(extra.get('trajectory_generator', {})), files),
     ]
+
+
+LOOP_EXECUTABLES = ('sim_hardware', 'hardware_bridge', 'impedance_controller')
+"""The processes on the 1.1 kHz loop's path."""
+
+
+def with_fifo(specs: Sequence[NodeSpec], priority: int) -> list[NodeSpec]:
+    """Run the loop's processes (LOOP_EXECUTABLES), every thread, under SCHED_FIFO.
+
+    Measured on a 2-core machine (README, Performance): whole processes under SCHED_FIFO
+    keep the 1.1 kHz clock and answer far more samples in time; raising only the loop's
+    own threads starves the DDS threads that carry its messages and measured worse. Needs
+    root or CAP_SYS_NICE (chrt then fails at start with the reason). 0: unchanged.
+    """
+    if not 0 <= priority <= 99:
+        raise ValueError(f'SCHED_FIFO priority {priority} is outside 0..99')
+    if priority == 0:
+        return list(specs)
+    chrt = ('chrt', '-f', str(priority))
+    return [replace(s, prefix=chrt) if s.executable in LOOP_EXECUTABLES else s
+            for s in specs]
 
 
 @dataclass

@@ -127,7 +127,7 @@ def cmd_gains(argv: Sequence[str]) -> int:
 
 def cmd_launch(argv: Sequence[str]) -> int:
     """`delta launch [--mode realtime|lockstep] [--world ...]`: the simulated graph."""
-    from delta_bringup.graph import Graph, run_until_interrupted, sim_graph
+    from delta_bringup.graph import Graph, run_until_interrupted, sim_graph, with_fifo
 
     parser = argparse.ArgumentParser(
         prog='delta launch', description='start sim_hardware, impedance_controller and '
@@ -136,8 +136,14 @@ def cmd_launch(argv: Sequence[str]) -> int:
     parser.add_argument('--world', choices=('none', 'table', 'jenga'), default='jenga')
     parser.add_argument('--log-dir', type=Path, default=None,
                         help="write each node's output to a file here (default: terminal)")
+    parser.add_argument('--fifo', type=int, default=0, metavar='PRIORITY',
+                        help='run sim_hardware and impedance_controller under SCHED_FIFO at '
+                        'this priority (1-99; needs root or CAP_SYS_NICE; 0: off, default)')
     args = parser.parse_args(argv)
-    graph = Graph(sim_graph(args.mode, args.world), args.log_dir, echo=args.log_dir is None)
+    if not 0 <= args.fifo <= 99:
+        parser.error(f'--fifo {args.fifo}: the priority must be 0..99')
+    graph = Graph(with_fifo(sim_graph(args.mode, args.world), args.fifo), args.log_dir,
+                  echo=args.log_dir is None)
     graph.start()
     print('delta launch: ' + ', '.join(f'{n.name} (pid {n.popen.pid})' for n in graph.nodes)
           + '; Ctrl-C to stop', flush=True)

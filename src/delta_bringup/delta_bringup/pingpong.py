@@ -28,14 +28,14 @@ TOPIC_COMMAND = 'pingpong/command'
 
 def _echo(node: Any, path: str, seconds: float) -> None:
     from delta_control import rt, topics
-    from delta_control.hot_path import _OutsideExecutor, HotSubscription
+    from delta_control.hot_path import HotSubscription, OutsideExecutor
     from delta_msgs.msg import HardwareCommand, HardwareState
 
     pub = node.create_publisher(HardwareCommand, TOPIC_COMMAND, topics.LOOP_QOS)
     end = time.monotonic() + seconds
     if path == 'rt':
         sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
-                                       topics.LOOP_QOS, callback_group=_OutsideExecutor())
+                                       topics.LOOP_QOS, callback_group=OutsideExecutor())
         ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
         raw = rt.RawPublisher(pub)
         out = rt.record(rt.COMMAND_DTYPE)
@@ -68,7 +68,7 @@ def _echo(node: Any, path: str, seconds: float) -> None:
 
 def _clock(node: Any, path: str, seconds: float, warmup: float) -> dict[str, Any]:
     from delta_control import rt, topics
-    from delta_control.hot_path import _OutsideExecutor, HotSubscription
+    from delta_control.hot_path import HotSubscription, OutsideExecutor
     from delta_msgs.msg import HardwareCommand, HardwareState
 
     n = int(round(seconds / PERIOD))
@@ -79,7 +79,7 @@ def _clock(node: Any, path: str, seconds: float, warmup: float) -> dict[str, Any
     hot: Optional[HotSubscription] = None
     if path == 'rt':
         sub = node.create_subscription(HardwareCommand, TOPIC_COMMAND, lambda _m: None,
-                                       topics.LOOP_QOS, callback_group=_OutsideExecutor())
+                                       topics.LOOP_QOS, callback_group=OutsideExecutor())
         ch = rt.Channel(node, sub, rt.COMMAND_DTYPE)
         ch.start_thread()
     else:

@@ -238,8 +238,9 @@ static void * channel_thread(void * arg)
   rt_channel * ch = (rt_channel *)arg;
   if (ch->fifo_priority > 0) {
     struct sched_param sp = {.sched_priority = ch->fifo_priority};
-    if (pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp) != 0) {
-      ch->fifo_priority = -errno;
+    int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp);
+    if (rc != 0) {
+      ch->fifo_priority = -rc;
     }
   }
   while (!ch->stop) {

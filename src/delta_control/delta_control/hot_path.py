@@ -16,17 +16,19 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 
-class _OutsideExecutor(CallbackGroup):
+class OutsideExecutor(CallbackGroup):
     """A callback group the executor never executes (nor waits on)."""
 
     def can_execute(self, entity: Any) -> bool:
+        """Refuse: the executor then leaves the entity out of its wait set."""
         return False
 
     def beginning_execution(self, entity: Any) -> bool:
+        """Refuse (never reached: can_execute refuses first)."""
         return False
 
     def ending_execution(self, entity: Any) -> None:
-        pass
+        """Nothing to release."""
 
 
 class HotSubscription:
@@ -38,7 +40,7 @@ class HotSubscription:
         self._callback = callback
         self._stop = threading.Event()
         self.subscription = node.create_subscription(
-            msg_type, topic, callback, qos, callback_group=_OutsideExecutor())
+            msg_type, topic, callback, qos, callback_group=OutsideExecutor())
         self._thread: Optional[threading.Thread] = None
         self._name = name
         self.error: Optional[BaseException] = None

@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 
 from delta_control import rt, topics
 from delta_control.control import ControllerCore
-from delta_control.hot_path import _OutsideExecutor, HotSubscription
+from delta_control.hot_path import HotSubscription, OutsideExecutor
 from delta_control.kinematics import end_effector_position
 from delta_control.loop import (
     GainBounds,
@@ -120,7 +120,7 @@ class RtHotPath:
         self._node = node
         self.subscription = node.create_subscription(
             HardwareState, topics.HARDWARE_STATE, lambda _msg: None, topics.LOOP_QOS,
-            callback_group=_OutsideExecutor())
+            callback_group=OutsideExecutor())
         self.channel = rt.Channel(node, self.subscription, rt.STATE_DTYPE, log_slots=1)
         self.command = rt.record(rt.COMMAND_DTYPE)
         self._publisher = rt.RawPublisher(publisher)

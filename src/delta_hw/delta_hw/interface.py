@@ -2,32 +2,49 @@
 
 Both nodes build their endpoints here, so their topic names, types and QoS are the same
 by construction; a graph test checks it from outside too.
+
+The two loop messages also have fixed CDR layouts (delta_control.rt.STATE_DTYPE and
+COMMAND_DTYPE): :func:`pack_state` and :func:`command_from_cdr` convert a board sample and
+a command to and from those bytes directly, for a node whose loop goes through rcl in C
+(sim_hardware), with the same values as :func:`fill_state` and :func:`to_command`.
 """
 
-from typing import Callable, Optional
+import struct
+from typing import Any, Callable, Optional
 
 from rclpy.node import Node
 from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
 
-from delta_control import topics
-from delta_control.hot_path import HotSubscription
+from delta_control import rt, topics
+from delta_control.hot_path import HotSubscription, OutsideExecutor
 from delta_hw import plant
 from delta_msgs.msg import HardwareCommand, HardwareState
 from delta_msgs.srv import SetMode
 
 
 def create_hardware_endpoints(
-        node: Node, on_command: Callable[[HardwareCommand], None],
+        node: Node, on_command: Optional[Callable[[HardwareCommand], None]],
         on_set_mode: Callable[[int], tuple[bool, str]],
-        hot: Optional[list[HotSubscription]] = None) -> Publisher:
+        hot: Optional[list[HotSubscription]] = None,
+        taken_in_c: Optional[list[Subscription]] = None) -> Publisher:
     """Create hardware/state, hardware/command and hardware/set_mode; return the publisher.
 
-    With `hot` (a list), the command subscription is served by a dedicated thread
-    (delta_control.hot_path) appended to it, which the caller starts and stops; the
-    endpoints are the same either way.
+    The command subscription is served, by default, by the node's executor (on_command);
+    with `hot` (a list), by a dedicated thread (delta_control.hot_path) appended to it,
+    which the caller starts and stops; with `taken_in_c` (a list), nobody in Python: it is
+    created in a callback group the executor never runs and appended to the list, and the
+    caller takes its messages through delta_control.rt.Channel (on_command may be None).
+    The endpoints (names, types, QoS) are the same in every case.
     """
     state_pub = node.create_publisher(HardwareState, topics.HARDWARE_STATE, topics.LOOP_QOS)
-    if hot is None:
+    if taken_in_c is not None:
+        taken_in_c.append(node.create_subscription(
+            HardwareCommand, topics.HARDWARE_COMMAND, _never_called, topics.LOOP_QOS,
+            callback_group=OutsideExecutor()))
+    elif on_command is None:
+        raise ValueError('create_hardware_endpoints: on_command is needed unless taken_in_c')
+    elif hot is None:
         node.create_subscription(HardwareCommand, topics.HARDWARE_COMMAND, on_command,
                                  topics.LOOP_QOS)
     else:
@@ -45,6 +62,10 @@ def create_hardware_endpoints(
 
     node.create_service(SetMode, topics.HARDWARE_MODE, serve)
     return state_pub
+
+
+def _never_called(msg: HardwareCommand) -> None:
+    """Stand in for the callback of a subscription whose messages C takes."""
 
 
 def apply_mode(board: 'plant.SimulatedServoBoard', command: int) -> tuple[bool, str]:
@@ -77,3 +98,46 @@ def to_command(msg: HardwareCommand) -> 'plant.Command':
     return plant.Command(int(msg.seq), (float(msg.servo_torque[0]), float(msg.servo_torque[1]),
                                         float(msg.servo_torque[2])),
                          float(msg.finger_velocity), int(msg.flags))
+
+
+#: delta_msgs/HardwareState as CDR (delta_control.rt.STATE_DTYPE): header, seq, stamp,
+#: angle[3], velocity[3], torque[3], finger position and velocity, tactile[2], status,
+#: missed commands.
+STATE_CDR = struct.Struct('<IQiI3d3d3ddd2dII')
+
+#: delta_msgs/HardwareCommand as CDR (delta_control.rt.COMMAND_DTYPE): the first two
+#: bytes of the encapsulation header (0x00 0x01: little-endian plain CDR), seq, (stamp
+#: skipped), torque[3], finger velocity, flags.
+COMMAND_CDR = struct.Struct('<H2xQ8x3ddI')
+
+_CDR_LE_ID = 0x0100
+"""The header's representation identifier 0x00 0x01 read as a little-endian uint16."""
+
+assert STATE_CDR.size == rt.STATE_DTYPE.itemsize
+assert COMMAND_CDR.size == rt.COMMAND_DTYPE.itemsize
+
+
+def pack_state(buffer: Any, sample: 'plant.Sample') -> None:
+    """Write a board sample as HardwareState CDR into `buffer` (the bytes of fill_state)."""
+    ns = round(sample.t * 1e9)
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    y0, y1, y2 = sample.y.tolist()
+    v0, v1, v2 = sample.y_dot.tolist()
+    t0, t1, t2 = sample.torque.tolist()
+    f0, f1 = sample.tactile_force.tolist()
+    STATE_CDR.pack_into(buffer, 0, rt.CDR_LE, sample.seq, sec, nanosec, y0, y1, y2, v0, v1,
+                        v2, t0, t1, t2, float(sample.finger_position),
+                        float(sample.finger_velocity), f0, f1, int(sample.status),
+                        int(sample.missed_commands))
+
+
+def command_from_cdr(buffer: Any) -> Optional['plant.Command']:
+    """Decode HardwareCommand CDR into the value to_command gives for the same message.
+
+    Every value passes unchanged (NaN, infinities, any seq or flags: the board's safety
+    decides on them); None only when the bytes are not little-endian plain CDR.
+    """
+    ident, seq, t0, t1, t2, finger, flags = COMMAND_CDR.unpack_from(buffer)
+    if ident != _CDR_LE_ID:
+        return None
+    return plant.Command(seq, (t0, t1, t2), finger, flags)

@@ -2,34 +2,49 @@
 
 The loop's clock. Each tick publishes sample k on hardware/state, then integrates the
 interval [t_k, t_k+1] with the newest command held (the one answering sample k-1: one
-sample of delay, as on the robot). Two modes:
+sample of delay, as on the robot). Two modes, each a dedicated thread (``sim_clock``):
 
-* ``realtime``: ticks on the wall clock at 1/sample_period (a dedicated thread with
-  absolute deadlines, so the mean rate does not drift); counts its own overruns;
-* ``lockstep``: the tick for sample k+1 happens when the command echoing k arrives (or
-  after ``lockstep_timeout`` s of wall time, which the board counts as a miss). A
-  lockstep run is deterministic and as fast as the machine allows.
+* ``realtime``: ticks on the wall clock at 1/sample_period (absolute deadlines, so the
+  mean rate does not drift); at each tick the newest command that has arrived is handed
+  to the board before it steps; counts its own overruns;
+* ``lockstep``: after publishing sample k and integrating [t_k, t_k+1], the clock waits
+  for the command echoing k (or ``lockstep_timeout`` s of wall time: the board counts it
+  as a miss at the next decision), hands it to the board and ticks again. A lockstep run
+  is deterministic and as fast as the machine allows.
 
-Stamps are simulated time (seq * sample_period), never the wall clock.
+hardware/command is taken in C (delta_control.rt.Channel): a C thread takes each command
+as it arrives and stamps it with CLOCK_MONOTONIC; no Python runs per command. The clock
+reads the newest (decoded to exactly the plant.Command that interface.to_command builds,
+non-finite values included: the board's safety decides on them) and publishes the sample
+as CDR through rcl (rt.RawPublisher). The loop timing statistics pair each sample's
+publish time with the C thread's arrival stamp of the command echoing it (one clock).
+Should the C thread stop (an rcl error) the node logs it as an error and submits nothing
+more: the board's watchdog then gives the stale safe state, as for a silent controller.
+``clock_priority`` > 0 runs the clock thread and the C thread under SCHED_FIFO.
+
+The executor (main thread) serves only set_mode and world/set_object. Stamps are
+simulated time (seq * sample_period), never the wall clock.
 """
 
 import gc
 import json
+import os
 import sys
 import threading
 import time
-from typing import Optional
+from typing import Any, Callable, Optional
 
+import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from delta_control import topics
+from delta_control import rt, topics
 from delta_control.model import DeltaParams
 from delta_control.ros_params import declare, ParamSpec
 from delta_hw import interface, plant
 from delta_hw import world as world_mod
-from delta_msgs.msg import HardwareCommand, HardwareState, WorldObject, WorldState
+from delta_msgs.msg import WorldObject, WorldState
 from delta_msgs.srv import SetObject
 
 PARAMS = [
@@ -63,6 +78,9 @@ PARAMS = [
               read_only=True),
     ParamSpec('max_samples', 0, 'stop after this many samples (0: run until stopped)', 0,
               10**9, read_only=True),
+    ParamSpec('clock_priority', 0, 'SCHED_FIFO priority of the clock thread and of the C '
+              'thread taking hardware/command (0: normal scheduling; needs root or '
+              'CAP_SYS_NICE)', 0, 99, read_only=True),
 ]
 
 
@@ -75,53 +93,178 @@ only 21 % of commands on time (bursts look like gaps to depth-1 subscribers, and
 controller latched errors), moving the deadlines gave 1007.6 Hz and 43.8 % on time.
 """
 
+DRAIN_EVERY = 128
+"""Ticks between two reads of the channel's arrival log into the timing statistics."""
+
 
 class LoopTiming:
-    """Sample-to-command latency per sequence number (wall clock: diagnostics only)."""
+    """Sample-to-command latency per sequence number (CLOCK_MONOTONIC ns: diagnostics only).
+
+    The clock notes when it publishes each sample (:meth:`published`); the arrival stamps
+    of the commands, taken by the C thread as each arrived, come in batches from the
+    channel's log (:meth:`answered`). The first command echoing a sample counts.
+    """
 
     RING = 4096
 
     def __init__(self) -> None:
-        self._sent = [0.0] * self.RING
-        self._seq = [-1] * self.RING
-        self.latencies: list[float] = []
-        self.first_wall: Optional[float] = None
-        self.last_wall = 0.0
+        self._sent = np.zeros(self.RING, dtype=np.int64)
+        self._seq = np.full(self.RING, -1, dtype=np.int64)
+        self._latencies: list[np.ndarray] = []
+        self.first_ns: Optional[int] = None
+        self.last_ns = 0
         self.samples = 0
 
-    def published(self, seq: int, now: float) -> None:
-        """Note that sample seq went out at wall time now (s)."""
+    def published(self, seq: int, now_ns: int) -> None:
+        """Note that sample seq went out at now_ns (time.monotonic_ns())."""
         i = seq % self.RING
-        self._sent[i], self._seq[i] = now, seq
+        self._sent[i] = now_ns
+        self._seq[i] = seq
         self.samples += 1
-        if self.first_wall is None:
-            self.first_wall = now
-        self.last_wall = now
+        if self.first_ns is None:
+            self.first_ns = now_ns
+        self.last_ns = now_ns
 
-    def answered(self, seq: int, now: float) -> None:
-        """Note that a command echoing seq arrived at wall time now (s)."""
-        i = seq % self.RING
-        if self._seq[i] == seq:
-            self.latencies.append(now - self._sent[i])
-            self._seq[i] = -1           # count the first answer only
+    def answered(self, seqs: np.ndarray, arrivals_ns: np.ndarray) -> None:
+        """Note commands echoing seqs[i] that arrived at arrivals_ns[i] (same clock)."""
+        if len(seqs) == 0:
+            return
+        seqs = seqs.astype(np.int64)        # a uint64 beyond int64 wraps: it matches nothing
+        idx = seqs % self.RING
+        hit = self._seq[idx] == seqs
+        if not hit.any():
+            return
+        seqs, times, idx = seqs[hit], arrivals_ns[hit], idx[hit]
+        _, first = np.unique(seqs, return_index=True)    # the first answer only
+        self._latencies.append(times[first] - self._sent[idx[first]])
+        self._seq[idx[first]] = -1
+
+    @property
+    def latencies_ns(self) -> np.ndarray:
+        """Every latency so far, ns."""
+        return (np.concatenate(self._latencies) if self._latencies
+                else np.zeros(0, dtype=np.int64))
 
     def summary(self, period: float, missed: int, overruns: int) -> dict:
         """Return rate, on-time fraction and latency percentiles (us)."""
-        lat = sorted(self.latencies)
-        wall = (self.last_wall - self.first_wall) if self.first_wall is not None else 0.0
+        lat = np.sort(self.latencies_ns) * 1e-3
+        wall = (self.last_ns - self.first_ns) * 1e-9 if self.first_ns is not None else 0.0
 
         def pct(q: float) -> float:
-            return lat[min(len(lat) - 1, int(q * len(lat)))] * 1e6 if lat else float('nan')
+            return float(lat[min(len(lat) - 1, int(q * len(lat)))]) if len(lat) else float('nan')
 
-        on_time = sum(1 for x in lat if x < period)
+        on_time = int(np.count_nonzero(lat < period * 1e6))
         return {
-            'samples': self.samples, 'answered': len(lat), 'missed_commands': missed,
+            'samples': self.samples, 'answered': int(len(lat)), 'missed_commands': missed,
             'overruns': overruns, 'wall_s': wall,
             'rate_hz': (self.samples - 1) / wall if wall > 0 else float('nan'),
             'on_time_fraction': on_time / self.samples if self.samples else float('nan'),
             'latency_us': {'p50': pct(0.5), 'p90': pct(0.9), 'p99': pct(0.99),
-                           'p999': pct(0.999), 'max': lat[-1] * 1e6 if lat else float('nan')},
+                           'p999': pct(0.999), 'max': pct(1.0)},
         }
+
+
+class CommandInput:
+    """hardware/command as the C thread of a delta_control.rt.Channel takes it.
+
+    The clock asks for the newest command (:meth:`newest`, decoded only when one arrived
+    since the last call) and, in lockstep, waits for one (:meth:`wait`). If the C thread
+    stops while the node runs (an rcl error), that is logged as an error once and no
+    command is returned from then on (`failed`): the board's watchdog then gives the
+    stale safe state. A command whose bytes are not a HardwareCommand is never applied
+    (logged once per run of them).
+    """
+
+    WAIT_SLICE_S = 0.05
+    """Lockstep waits are cut into slices this long, so a stop request is seen."""
+
+    def __init__(self, channel: Any, logger: Any, stopping: Callable[[], bool]) -> None:
+        self.channel = channel
+        self._logger = logger
+        self._stopping = stopping
+        self._count = 0
+        self.failed = False
+        self.malformed = 0
+        self._in_malformed = False
+
+    @property
+    def received(self) -> int:
+        """Commands the C thread had taken at the last look (all of them after close)."""
+        return self._count
+
+    def close(self) -> None:
+        """Stop the C thread and free the channel (after the clock has stopped)."""
+        try:
+            self._count = self.channel.latest()[1]
+        except rt.RtError:
+            pass
+        self.channel.close()
+
+    def newest(self) -> Optional[plant.Command]:
+        """Return the newest command if one arrived since the last call, else None."""
+        if self.failed:
+            return None
+        try:
+            _, count = self.channel.latest()
+        except rt.RtError as exc:             # the newest has the wrong size
+            self._malformed(str(exc))
+            return None
+        if count == self._count:
+            self._check_alive()
+            return None
+        self._count = count
+        command = interface.command_from_cdr(self.channel.view)
+        if command is None:
+            self._malformed('hardware/command: not little-endian plain CDR')
+            return None
+        self._in_malformed = False
+        return command
+
+    def wait(self, want: int, timeout_s: float, stop: threading.Event) -> bool:
+        """Wait until a command with seq >= want has arrived; False on timeout or stop.
+
+        After a failure of the C thread every wait lasts its timeout (as for a silent
+        controller), never returning at once.
+        """
+        deadline = time.monotonic() + timeout_s
+        while not stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return False
+            if self.failed or not self.channel.thread_alive:
+                self._check_alive()
+                stop.wait(min(left, self.WAIT_SLICE_S))
+                continue
+            if self.channel.wait_seq(want, min(left, self.WAIT_SLICE_S)):
+                return True
+        return False
+
+    def _check_alive(self) -> None:
+        if self.failed or self.channel.thread_alive or self._stopping():
+            return
+        self.failed = True
+        self._logger.error(
+            f'hardware/command: the C thread taking commands stopped '
+            f'({self.channel.error or "no error reported"}) after {self._count} commands; '
+            'no command is applied from now on: the board goes to the stale safe state')
+
+    def _malformed(self, why: str) -> None:
+        if not self._in_malformed:
+            self._in_malformed = True
+            self.malformed += 1
+            self._logger.error(f'{why}; not applied')
+
+
+def apply_fifo(priority: int, what: str, logger: Any) -> None:
+    """Put the calling thread under SCHED_FIFO at priority (> 0); warn if refused."""
+    if priority <= 0:
+        return
+    rc = rt.set_thread_fifo(priority)
+    if rc != 0:
+        logger.warning(
+            f'clock_priority {priority}: the kernel refused SCHED_FIFO for {what} '
+            f'({os.strerror(rc)}: needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of at least '
+            f'{priority}); it runs with normal scheduling')
 
 
 class SimHardware(Node):
@@ -141,58 +284,121 @@ class SimHardware(Node):
         self.mode = p['mode']
         self.max_samples = int(p['max_samples'])
         self.lockstep_timeout = float(p['lockstep_timeout'])
+        self.clock_priority = int(p['clock_priority'])
         # Compile the fast path (numba, cached on disk) before the clock starts.
         plant.SimulatedServoBoard(DeltaParams(), config, backend=p['backend']).step()
         if p['arm_on_start']:
             self.board.arm()
         self._lock = threading.Lock()
-        self._msg = HardwareState()
         self._pending = self.board.measure()
         self._last_fault = ''
         self.overruns = 0
         self.slips = 0
         self.finished = threading.Event()
-        self._hot: list = []
-        self._state_pub = interface.create_hardware_endpoints(self, self._on_command,
-                                                              self._on_set_mode, self._hot)
+        self.clock_error: Optional[BaseException] = None
+        taken: list = []
+        state_pub = interface.create_hardware_endpoints(self, None, self._on_set_mode,
+                                                        taken_in_c=taken)
+        self._state_out = rt.RawPublisher(state_pub)
+        self._state_rec = rt.record(rt.STATE_DTYPE)
+        self._state_buf = self._state_rec.view(np.uint8)
+        self.commands = CommandInput(
+            rt.Channel(self, taken[0], rt.COMMAND_DTYPE), self.get_logger(),
+            lambda: self.finished.is_set() or not self.context.ok())
         self._world_pub = None
         if self.world is not None:
             self._world_pub = self.create_publisher(WorldState, topics.WORLD_STATE,
                                                     topics.STATUS_QOS)
             self.create_service(SetObject, topics.WORLD_SET_OBJECT, self._on_set_object)
-        self._last_tick_wall = time.monotonic()
+        self._channel_closed = False
         self._thread: Optional[threading.Thread] = None
         self.stats_file = str(p['stats_file'])
         self.timing = LoopTiming()
-        if self.mode == 'lockstep':
-            self.create_timer(self.lockstep_timeout / 4, self._lockstep_watchdog)
         self.get_logger().info(
             f'{self.mode} at {1.0 / config.sample_period:.1f} Hz, {config.substeps} RK4 '
             f'substeps, backend {p["backend"]}, start {list(config.start_position)} m; '
-            f'{"armed" if p["arm_on_start"] else "disarmed (call hardware/set_mode)"}')
+            f'{"armed" if p["arm_on_start"] else "disarmed (call hardware/set_mode)"}'
+            + (f'; SCHED_FIFO {self.clock_priority}' if self.clock_priority else ''))
 
-    # --- ticks --------------------------------------------------------------------------
-    def _tick(self) -> None:
-        """Publish the pending sample, then integrate the next interval."""
+    # --- the clock ----------------------------------------------------------------------
+    def start(self) -> None:
+        """Start taking commands (the C thread) and the clock thread of the mode."""
+        channel = self.commands.channel
+        channel.start_thread(self.clock_priority)
+        if self.clock_priority > 0:
+            time.sleep(0.02)            # the C thread sets its own scheduling first thing
+            got = channel.thread_priority
+            if got != self.clock_priority:     # -errno, or 0 when C could not tell why
+                why = os.strerror(-got) if got < 0 else 'no reason given'
+                self.get_logger().warning(
+                    f'clock_priority {self.clock_priority}: the kernel refused SCHED_FIFO '
+                    f'for the command thread ({why}); it runs with normal scheduling')
+        loop = self._realtime_loop if self.mode == 'realtime' else self._lockstep_loop
+        self._thread = threading.Thread(target=self._run_clock, args=(loop,),
+                                        name='sim_clock', daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """Stop the clock, read the last arrivals, then stop and free the C channel."""
+        self.finished.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                # Never free a channel (nor, after it, the node) under a running clock.
+                self.get_logger().error('the clock thread did not stop; channel left open')
+                return
+        if not self._channel_closed:
+            self._drain()
+            self.commands.close()
+            self._channel_closed = True
+
+    def destroy_node(self) -> None:
+        """Stop the clock and close the C channel first (it reads the subscription)."""
+        self.stop()
+        if self._thread is not None and self._thread.is_alive():
+            return              # the channel is still open: leave the node to the exit
+        super().destroy_node()
+
+    def _run_clock(self, loop: Callable[[], None]) -> None:
+        apply_fifo(self.clock_priority, 'the clock thread', self.get_logger())
+        try:
+            loop()
+        except Exception as exc:  # noqa: BLE001 - reported, and the node stops
+            if self.context.ok() and not self.finished.is_set():
+                self.clock_error = exc
+                self.get_logger().fatal(f'the clock stopped: {exc!r}')
+        finally:
+            self.finished.set()
+
+    def _tick(self, submit: bool) -> None:
+        """Publish the pending sample, take the newest command (if submit), step."""
+        commands = self.commands
         with self._lock:
             sample = self._pending
-            self._state_pub.publish(interface.fill_state(self._msg, sample))
-            self.timing.published(sample.seq, time.perf_counter())
+            interface.pack_state(self._state_buf, sample)
+            self.timing.published(sample.seq, time.monotonic_ns())
+            self._state_out.publish(self._state_rec)
+            if submit:
+                command = commands.newest()
+                if command is not None:
+                    self.board.submit(command)
             self._pending = self.board.step()
-            self._last_tick_wall = time.monotonic()
             if self._world_pub is not None and sample.seq % self._world_every == 0:
                 self._world_pub.publish(world_msg(self.world.state(), sample.t))
+        if sample.seq % DRAIN_EVERY == 0:
+            self._drain()
         if self.board.mode == plant.Mode.FAULT and self.board.fault_message != self._last_fault:
             self._last_fault = self.board.fault_message
             self.get_logger().error(self._last_fault)
         if self.max_samples and sample.seq + 1 >= self.max_samples:
             self.finished.set()
 
-    def start_realtime(self) -> None:
-        """Start the wall-clock tick thread (realtime mode)."""
-        self._thread = threading.Thread(target=self._realtime_loop, name='sim_clock',
-                                        daemon=True)
-        self._thread.start()
+    def _drain(self) -> None:
+        seqs, arrivals = self.commands.channel.drain()
+        self.timing.answered(seqs, arrivals)
+
+    def _running(self) -> bool:
+        return not self.finished.is_set() and self.context.ok()
 
     def _realtime_loop(self) -> None:
         """Tick on absolute deadlines k * period, as the servo board's interrupt does.
@@ -202,43 +408,56 @@ class SimHardware(Node):
         until the clock is back on its deadlines; beyond it the deadlines move (a slip,
         counted), so the mean rate falls below 1/period by the time lost.
         """
-        period = self.board.config.sample_period
-        deadline = time.monotonic()
-        while not self.finished.is_set() and rclpy.ok():
-            now = time.monotonic()
+        period = round(self.board.config.sample_period * 1e9)
+        max_lag = round(MAX_LAG_S * 1e9)
+        deadline = time.monotonic_ns()
+        while self._running():
+            now = time.monotonic_ns()
             late = now - deadline
             if late > period:
                 self.overruns += 1
                 if self.overruns in (1, 10, 100) or self.overruns % 1000 == 0:
                     self.get_logger().warning(
-                        f'overrun: tick {self._pending.seq} late by {late * 1e3:.2f} ms '
+                        f'overrun: tick {self._pending.seq} late by {late * 1e-6:.2f} ms '
                         f'({self.overruns} overruns so far)')
-                if late > MAX_LAG_S:
+                if late > max_lag:
                     self.slips += 1
                     deadline = now
-            try:
-                self._tick()
-            except Exception:  # noqa: BLE001 - a tick racing shutdown publishes no more
-                if rclpy.ok() and not self.finished.is_set():
-                    raise
+            if not self._guarded_tick(True):
                 return
             deadline += period
-            remaining = deadline - time.monotonic()
+            remaining = deadline - time.monotonic_ns()
             if remaining > 0:
-                time.sleep(remaining)
+                time.sleep(remaining * 1e-9)
 
-    def _lockstep_watchdog(self) -> None:
-        if time.monotonic() - self._last_tick_wall >= self.lockstep_timeout:
-            self._tick()
+    def _lockstep_loop(self) -> None:
+        """Publish sample k and integrate [t_k, t_k+1]; wait for the command echoing k.
+
+        The wait ends after lockstep_timeout without it (the board counts the miss at its
+        next decision); the newest command is handed to the board before the next tick.
+        """
+        commands = self.commands
+        while self._running():
+            k = self._pending.seq
+            if not self._guarded_tick(False):
+                return
+            commands.wait(k, self.lockstep_timeout, self.finished)
+            command = commands.newest()
+            if command is not None:
+                with self._lock:
+                    self.board.submit(command)
+
+    def _guarded_tick(self, submit: bool) -> bool:
+        """Tick; False when a tick raced shutdown (nothing more is published)."""
+        try:
+            self._tick(submit)
+        except Exception:  # noqa: BLE001 - a tick racing shutdown publishes no more
+            if self._running():
+                raise
+            return False
+        return True
 
     # --- endpoints ----------------------------------------------------------------------
-    def _on_command(self, msg: HardwareCommand) -> None:
-        self.timing.answered(int(msg.seq), time.perf_counter())
-        with self._lock:
-            self.board.submit(interface.to_command(msg))
-        if self.mode == 'lockstep' and msg.seq == self._pending.seq - 1:
-            self._tick()
-
     def _on_set_object(self, request: SetObject.Request,
                        response: SetObject.Response) -> SetObject.Response:
         obj = request.object
@@ -269,6 +488,9 @@ class SimHardware(Node):
                                       self.board.missed_commands, self.overruns)
         summary['mode'] = self.mode
         summary['slips'] = self.slips
+        summary['clock_priority'] = self.clock_priority
+        summary['commands_received'] = self.commands.received
+        summary['command_path_failed'] = self.commands.failed
         with open(self.stats_file, 'w') as fh:
             json.dump(summary, fh, indent=2)
 
@@ -300,23 +522,19 @@ def main(args: Optional[list[str]] = None) -> None:
     """Run sim_hardware until SIGINT/SIGTERM (or max_samples)."""
     rclpy.init(args=args)
     node = None
+    failed = False
     try:
         # The executor first: a signal that arrives while the node starts must find it
         # whole (rclpy's handler shuts the executors down).
         executor = SingleThreadedExecutor()
         node = SimHardware()
-        # Hand the GIL between the tick, command and executor threads every 0.2 ms, not
-        # every 5 ms (Python's default), so a sample or a command never waits long for it.
+        # Hand the GIL between the clock and executor threads every 0.2 ms, not every
+        # 5 ms (Python's default), so a tick never waits long for a service call.
         sys.setswitchinterval(2e-4)
         gc.collect()
         gc.freeze()      # a full collection of start-up objects takes milliseconds
         executor.add_node(node)
-        for hot in node._hot:
-            hot.start()
-        if node.mode == 'realtime':
-            node.start_realtime()
-        else:
-            node._tick()
+        node.start()
         while rclpy.ok() and not node.finished.is_set():
             executor.spin_once(timeout_sec=0.1)
         node.get_logger().info(
@@ -332,14 +550,13 @@ def main(args: Optional[list[str]] = None) -> None:
             raise
     finally:
         if node is not None:
-            node.finished.set()
-            for hot in node._hot:
-                hot.stop()
-            if node._thread is not None:
-                node._thread.join(timeout=1.0)
+            node.stop()          # the C channel is closed before the node is destroyed
             node.write_stats()
+            failed = node.clock_error is not None
             node.destroy_node()
         rclpy.try_shutdown()
+    if failed:
+        sys.exit(1)
 
 
 if __name__ == '__main__':
