@@ -310,7 +310,7 @@ def stop_cleanly(sim, sig: int = signal.SIGINT) -> float:
 
 
 def applied_ok(r: Responder, k: int) -> Optional[bool]:
-    """Whether sample k+2 reports the command answering k (or k+1) as applied, clamped.
+    """Whether sample k+2 reports the command answering k as applied, clamped.
 
     None when that cannot be judged: a sample not received, a miss at the decision after
     k+1 (an older command held), or a NaN/over-limit command involved.
@@ -323,7 +323,7 @@ def applied_ok(r: Responder, k: int) -> Optional[bool]:
     status, torque, missed = r.samples[k + 2]
     if missed != r.samples[k + 1][2] or status & plant.STATUS_SAFE_STATE:
         return None
-    return any(np.allclose(torque, clamp(r.sent[j]), rtol=0, atol=1e-12) for j in (k, k + 1))
+    return bool(np.allclose(torque, clamp(r.sent[k]), rtol=0, atol=1e-12))
 
 
 def check_nan_and_clamp(r: Responder, exact: bool) -> int:
@@ -336,14 +336,17 @@ def check_nan_and_clamp(r: Responder, exact: bool) -> int:
         if not (exact or no_miss):
             continue
         status, torque, _ = r.samples[k + 2]
+
         if k % CYCLE == NAN_PHASE:
             judged += 1
             assert status & plant.STATUS_SAFE_STATE and status & plant.STATUS_BAD_COMMAND, (
                 f'NaN command answering {k}: sample {k + 2} status {status}')
-            # no drive torque: only the dynamic brake acts (-brake_damping * servo velocity)
-            np.testing.assert_allclose(torque, -BRAKE * np.asarray(r.velocity[k + 1]),
-                                       rtol=0.2, atol=1e-3)
             if exact:
+                # No drive torque: only the dynamic brake acts (-brake_damping * servo
+                # velocity; the velocity changes within the interval, hence rtol). In
+                # realtime the interval's motion depends on earlier misses: status only.
+                np.testing.assert_allclose(torque, -BRAKE * np.asarray(r.velocity[k + 1]),
+                                           rtol=0.2, atol=1e-3)
                 assert not r.samples[k + 3][0] & plant.STATUS_SAFE_STATE
         elif k % CYCLE == OVER_PHASE:
             assert status & plant.STATUS_CLAMPED, f'sample {k + 2} status {status}'
@@ -382,7 +385,8 @@ def test_realtime_applies_commands_reports_latency_and_stops_on_sigterm(
     wait_until(lambda: responder.last > first + 3 * CYCLE + 10, 30.0, sim)
     stop_cleanly(sim, signal.SIGTERM)
     judged = [applied_ok(responder, k) for k in sorted(responder.sent)]
-    assert judged.count(True) > CYCLE, f'{judged.count(True)} judged samples'
+    # How many can be judged depends on the load (misses are not judged): at least 100.
+    assert judged.count(True) > 100, f'{judged.count(True)} judged samples'
     assert judged.count(False) == 0
     check_nan_and_clamp(responder, exact=False)
     summary = json.loads(stats.read_text())

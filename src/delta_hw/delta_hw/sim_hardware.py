@@ -371,17 +371,22 @@ class SimHardware(Node):
             self.finished.set()
 
     def _tick(self, submit: bool) -> None:
-        """Publish the pending sample, take the newest command (if submit), step."""
+        """Take the newest command (if submit), publish the pending sample, step.
+
+        The command is read first, at the tick as the board's interrupt reads it: so it
+        is never the answer to the sample this tick publishes (which a preempted clock
+        thread could otherwise see arrive between publishing and reading).
+        """
         commands = self.commands
         with self._lock:
-            sample = self._pending
-            interface.pack_state(self._state_buf, sample)
-            self.timing.published(sample.seq, time.monotonic_ns())
-            self._state_out.publish(self._state_rec)
             if submit:
                 command = commands.newest()
                 if command is not None:
                     self.board.submit(command)
+            sample = self._pending
+            interface.pack_state(self._state_buf, sample)
+            self.timing.published(sample.seq, time.monotonic_ns())
+            self._state_out.publish(self._state_rec)
             self._pending = self.board.step()
             if self._world_pub is not None and sample.seq % self._world_every == 0:
                 self._world_pub.publish(world_msg(self.world.state(), sample.t))
