@@ -30,6 +30,9 @@ FIFO_PRIORITY = 50
 """SCHED_FIFO priority of the sim_hardware and impedance_controller processes in the
 benchmark's real-time-priority runs."""
 
+FIFO_MAX_LAG_S = 0.005
+"""sim_hardware's max_lag in the benchmark's catch-up run, s."""
+
 MOVE_A = (0.04, 0.0, 0.45)
 MOVE_B = (-0.04, 0.02, 0.47)
 
@@ -62,7 +65,7 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
 
 def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
                hot_path: str = 'rt', priority: int = 0,
-               process_priority: int = 0) -> dict[str, Any]:
+               process_priority: int = 0, max_lag: float = 0.0) -> dict[str, Any]:
     """Run the graph for `seconds` of wall time; return sim_hardware's timing summary."""
     from delta_bringup.demo import DemoClient
     from delta_bringup.graph import Graph, sim_graph, with_fifo
@@ -75,7 +78,7 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
         stats.unlink()
     extra: dict[str, dict[str, object]] = {
         'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2,
-                         'clock_priority': priority},
+                         'clock_priority': priority, 'max_lag': max_lag},
         'impedance_controller': {'hot_path': hot_path, 'hot_path_priority': priority}}
     graph = Graph(with_fifo(sim_graph(mode, 'table', extra), process_priority),
                   out / f'logs_{label}')
@@ -143,6 +146,12 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     result['realtime_fifo'] = _graph_run('realtime', seconds, work, moves=True,
                                          process_priority=FIFO_PRIORITY)
     result['realtime_fifo']['process_priority'] = FIFO_PRIORITY
+    # ... and with the clock allowed to catch up FIFO_MAX_LAG_S instead of slipping.
+    result['realtime_fifo_catch_up'] = _graph_run('realtime', seconds, work, moves=True,
+                                                  process_priority=FIFO_PRIORITY,
+                                                  max_lag=FIFO_MAX_LAG_S)
+    result['realtime_fifo_catch_up'].update(process_priority=FIFO_PRIORITY,
+                                            max_lag=FIFO_MAX_LAG_S)
     result['machine_mid'] = machine_load()
     ls = _graph_run('lockstep', lockstep_s, work, moves=True)
     period = 1.0 / 1100.0
@@ -165,7 +174,9 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     for label, run_ in (('realtime', rt), ('realtime, rclpy hot path (baseline)',
                                            result['realtime_rclpy_hot_path']),
                         (f'realtime, sim and controller under SCHED_FIFO {FIFO_PRIORITY}',
-                         result['realtime_fifo'])):
+                         result['realtime_fifo']),
+                        (f'realtime, SCHED_FIFO {FIFO_PRIORITY} and catching up '
+                         f'{1e3 * FIFO_MAX_LAG_S:g} ms', result['realtime_fifo_catch_up'])):
         lat = run_.get('latency_us', {})
         print(f'{label} {run_.get("armed_wall_s", 0):.0f} s: {run_.get("samples")} samples at '
               f'{run_.get("rate_hz", 0):.1f} Hz, on time '

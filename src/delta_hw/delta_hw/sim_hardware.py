@@ -81,17 +81,19 @@ PARAMS = [
     ParamSpec('clock_priority', 0, 'SCHED_FIFO priority of the clock thread and of the C '
               'thread taking hardware/command (0: normal scheduling; needs root or '
               'CAP_SYS_NICE)', 0, 99, read_only=True),
+    # Realtime: how far behind its deadlines the clock may fall and still catch up, s.
+    #
+    # 0 (default): a tick later than one period moves the deadlines (a slip, counted) instead of
+    # sending the missed samples back to back, so the mean rate falls by the time lost. Measured
+    # on 2 cores with the whole graph (README, Performance): under normal scheduling, catching
+    # up 5 ms gave bursts that depth-1 subscribers see as gaps (the controller latched errors);
+    # with the loop's processes under SCHED_FIFO it kept the rate within 0.5 % of 1.1 kHz, at
+    # a few points of on-time fraction.
+    ParamSpec('max_lag', 0.0, 'realtime: how far behind its deadlines the clock may fall '
+              'and catch up by ticking back to back, s (0: a late tick moves the deadlines)',
+              0.0, 0.1, read_only=True),
 ]
 
-
-MAX_LAG_S = 0.0
-"""Realtime: how far behind its deadlines the clock may fall and still catch up, s.
-
-0: a late tick moves the deadlines (a slip) instead of sending the missed samples back
-to back. Measured on 2 cores with the whole graph: catching up 5 ms gave 1037.8 Hz but
-only 21 % of commands on time (bursts look like gaps to depth-1 subscribers, and the
-controller latched errors), moving the deadlines gave 1007.6 Hz and 43.8 % on time.
-"""
 
 DRAIN_EVERY = 128
 """Ticks between two reads of the channel's arrival log into the timing statistics."""
@@ -285,6 +287,7 @@ class SimHardware(Node):
         self.max_samples = int(p['max_samples'])
         self.lockstep_timeout = float(p['lockstep_timeout'])
         self.clock_priority = int(p['clock_priority'])
+        self.max_lag = float(p['max_lag'])
         # Compile the fast path (numba, cached on disk) before the clock starts.
         plant.SimulatedServoBoard(DeltaParams(), config, backend=p['backend']).step()
         if p['arm_on_start']:
@@ -409,12 +412,12 @@ class SimHardware(Node):
         """Tick on absolute deadlines k * period, as the servo board's interrupt does.
 
         A tick that starts more than one period late is an overrun (counted, logged at
-        1, 10, 100 and every 1000th). Within MAX_LAG_S the next ticks run without sleeping
+        1, 10, 100 and every 1000th). Within max_lag the next ticks run without sleeping
         until the clock is back on its deadlines; beyond it the deadlines move (a slip,
         counted), so the mean rate falls below 1/period by the time lost.
         """
         period = round(self.board.config.sample_period * 1e9)
-        max_lag = round(MAX_LAG_S * 1e9)
+        max_lag = round(self.max_lag * 1e9)
         deadline = time.monotonic_ns()
         while self._running():
             now = time.monotonic_ns()
