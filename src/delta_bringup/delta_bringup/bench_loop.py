@@ -63,6 +63,16 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
     return json.loads(result.read_text())
 
 
+def _rearm_if_latched(client: Any, ops: Any) -> None:
+    """Reset and re-arm a controller that left ARMED (a latched sample gap, say)."""
+    from delta_msgs.msg import ControllerState
+
+    client.spin_for(0.1)
+    if client.state is not None and client.state.state != ControllerState.STATE_ARMED:
+        for command in (4, 1):            # RESET, ARM
+            ops.set_mode('controller', command, 10.0)
+
+
 def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
                hot_path: str = 'rt', priority: int = 0,
                process_priority: int = 0, max_lag: float = 0.0) -> dict[str, Any]:
@@ -72,7 +82,7 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
     from delta_bringup.ops import OperatorNode
     from delta_msgs.msg import PathWaypoint
 
-    label = f'{mode}_{hot_path}_prio{priority}_proc{process_priority}'
+    label = f'{mode}_{hot_path}_prio{priority}_proc{process_priority}_lag{max_lag:g}'
     stats = out / f'timing_{label}.json'
     if stats.exists():
         stats.unlink()
@@ -106,15 +116,15 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
             remaining = max(5.0, seconds - (time.monotonic() - t_armed) + 30.0)
             try:
                 result = client.execute([wp], remaining)
-            except RuntimeError as exc:       # rejected: e.g. right after a re-arm
+            except RuntimeError as exc:       # rejected: e.g. the controller latched an error
                 failures.append(str(exc))
+                _rearm_if_latched(client, ops)
                 client.spin_for(0.5)
                 continue
             if not result.success:
                 # Record it and carry on: the timing over the whole run is the measurement.
                 failures.append(result.message)
-                for target, command in (('controller', 4), ('controller', 1)):
-                    ops.set_mode(target, command, 10.0)
+                _rearm_if_latched(client, ops)
                 continue
             moves_done += 1
     finally:
