@@ -177,7 +177,7 @@ def test_a_message_of_the_wrong_layout_is_an_error_naming_the_sizes(ros_node) ->
         ch.close()
 
 
-@pytest.mark.parametrize('path', ['rt', 'rclpy'])
+@pytest.mark.parametrize('path', ['rt', 'rclpy', 'udp'])
 def test_transport_floor_benchmark_answers_samples(path: str, tmp_path) -> None:
     """The loop benchmark's baseline runs and measures (no timing asserted: shared machine)."""
     from delta_bringup.bench_loop import transport_floor

@@ -145,7 +145,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     work = Path(tempfile.mkdtemp(prefix='bench_loop_', dir=out_dir))
     result: dict[str, Any] = {'machine_before': machine_load()}
     result['transport_floor'] = {path: transport_floor(path, floor_s, work)
-                                 for path in ('rt', 'rclpy')}
+                                 for path in ('rt', 'rclpy', 'udp')}
     rt = _graph_run('realtime', seconds, work, moves=True)
     result['realtime'] = rt
     result['realtime_rclpy_hot_path'] = _graph_run('realtime', min(seconds, baseline_s), work,

@@ -3,7 +3,9 @@
 The baseline of the loop benchmark: the same topics' types and QoS as the control loop,
 two processes, no physics and no control law, so its on-time fraction is what the DDS
 path itself allows on this machine. `--path rt` goes through delta_control.rt (C), `--path
-rclpy` through rclpy's take/publish (delta_control.hot_path), on both sides.
+rclpy` through rclpy's take/publish (delta_control.hot_path), on both sides; `--path udp`
+sends the same bytes over a plain loopback UDP socket, without DDS (what the machine
+allows below the middleware).
 
     python -m delta_bringup.pingpong echo --path rt --seconds 12
     python -m delta_bringup.pingpong clock --path rt --seconds 10 --out floor.json
@@ -22,8 +24,108 @@ from typing import Any, Optional
 import numpy as np
 
 PERIOD = 1.0 / 1100.0
+UDP_PORT = 47311
+"""Loopback port of the udp path's echo."""
 TOPIC_STATE = 'pingpong/state'
 TOPIC_COMMAND = 'pingpong/command'
+
+
+def _udp_echo(seconds: float) -> None:
+    import socket
+
+    from delta_control import rt
+
+    out = rt.record(rt.COMMAND_DTYPE)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(('127.0.0.1', UDP_PORT))
+        sock.settimeout(0.05)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, peer = sock.recvfrom(256)
+            except socket.timeout:
+                continue
+            out['seq'] = np.frombuffer(data, dtype=np.uint64, count=1, offset=4)[0]
+            sock.sendto(out.tobytes(), peer)
+
+
+def _udp_clock(seconds: float, warmup: float) -> dict[str, Any]:
+    import socket
+
+    from delta_control import rt
+
+    n = int(round(seconds / PERIOD))
+    published = np.zeros(n, dtype=np.int64)
+    answered = np.zeros(n, dtype=np.int64)
+    state = rt.record(rt.STATE_DTYPE)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(0.05)
+    stop = threading.Event()
+
+    def receive() -> None:
+        while not stop.is_set():
+            try:
+                data = sock.recv(256)
+            except (socket.timeout, OSError):
+                continue
+            seq = int(np.frombuffer(data, dtype=np.uint64, count=1, offset=4)[0])
+            if 0 <= seq < n and answered[seq] == 0:
+                answered[seq] = time.monotonic_ns()
+
+    sock.sendto(state.tobytes(), ('127.0.0.1', UDP_PORT))      # bind a local port first
+    receiver = threading.Thread(target=receive, daemon=True)
+    receiver.start()
+    def send(seq: int) -> None:
+        state['seq'] = seq
+        sock.sendto(state.tobytes(), ('127.0.0.1', UDP_PORT))
+
+    _pace(n, warmup, published, send)
+    time.sleep(0.1)
+    stop.set()
+    receiver.join(1.0)
+    sock.close()
+    return _summary('udp', published, answered)
+
+
+def _pace(n: int, warmup: float, published: np.ndarray, send: Any,
+          after_warmup: Any = None) -> None:
+    """Send warm-up samples (seq >= n) for `warmup` s, then samples 0..n-1 at 1.1 kHz.
+
+    after_warmup() runs between the two (the C path forgets the warm-up's arrivals).
+    """
+    t_start = time.monotonic()
+    next_t = t_start
+    seq = 0
+    while time.monotonic() - t_start < warmup:
+        send(n + seq)
+        seq += 1
+        next_t += PERIOD
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    if after_warmup is not None:
+        after_warmup()
+    next_t = time.monotonic()
+    for k in range(n):
+        published[k] = time.monotonic_ns()
+        send(k)
+        next_t += PERIOD
+        left = next_t - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+
+
+def _summary(path: str, published: np.ndarray, answered: np.ndarray) -> dict[str, Any]:
+    ok = answered > 0
+    lat = (answered - published) * 1e-3
+    on_time = ok & (lat < PERIOD * 1e6)
+    lat_ok = lat[ok]
+
+    def pct(q: float) -> float:
+        return float(np.percentile(lat_ok, q)) if lat_ok.size else float('nan')
+
+    return {'path': path, 'samples': int(published.size),
+            'answered_fraction': float(ok.mean()),
+            'on_time_fraction': float(on_time.mean()),
+            'latency_us': {'p50': pct(50), 'p90': pct(90), 'p99': pct(99), 'max': pct(100)}}
 
 
 def _echo(node: Any, path: str, seconds: float) -> None:
@@ -93,27 +195,12 @@ def _clock(node: Any, path: str, seconds: float, warmup: float) -> dict[str, Any
     while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
         time.sleep(0.01)
     msg = HardwareState()
-    seq = 0
-    t_start = time.monotonic()
-    next_t = t_start
-    # Warm-up samples first (discovery of the way back, caches); they get seq >= n.
-    while time.monotonic() - t_start < warmup:
-        msg.seq = n + seq
+
+    def send(seq: int) -> None:
+        msg.seq = seq
         pub.publish(msg)
-        seq += 1
-        next_t += PERIOD
-        time.sleep(max(0.0, next_t - time.monotonic()))
-    if ch is not None:
-        ch.drain()
-    next_t = time.monotonic()
-    for k in range(n):
-        msg.seq = k
-        published[k] = time.monotonic_ns()
-        pub.publish(msg)
-        next_t += PERIOD
-        left = next_t - time.monotonic()
-        if left > 0:
-            time.sleep(left)
+
+    _pace(n, warmup, published, send, after_warmup=ch.drain if ch is not None else None)
     time.sleep(0.1)
     if ch is not None:
         seqs, times = ch.drain()
@@ -122,17 +209,7 @@ def _clock(node: Any, path: str, seconds: float, warmup: float) -> dict[str, Any
         ch.close()
     if hot is not None:
         hot.stop()
-    ok = answered > 0
-    lat = (answered - published) * 1e-3
-    on_time = ok & (lat < PERIOD * 1e6)
-    lat_ok = lat[ok]
-
-    def pct(q: float) -> float:
-        return float(np.percentile(lat_ok, q)) if lat_ok.size else float('nan')
-
-    return {'path': path, 'samples': n, 'answered_fraction': float(ok.mean()),
-            'on_time_fraction': float(on_time.mean()),
-            'latency_us': {'p50': pct(50), 'p90': pct(90), 'p99': pct(99), 'max': pct(100)}}
+    return _summary(path, published, answered)
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -140,11 +217,24 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m delta_bringup.pingpong',
                                      description=__doc__.split('\n')[0])
     parser.add_argument('role', choices=('echo', 'clock'))
-    parser.add_argument('--path', choices=('rt', 'rclpy'), default='rt')
+    parser.add_argument('--path', choices=('rt', 'rclpy', 'udp'), default='rt')
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--warmup', type=float, default=1.0, help='clock: warm-up, s')
     parser.add_argument('--out', type=Path, help='clock: write the summary JSON here')
     args = parser.parse_args(argv)
+    if args.path == 'udp':
+        try:
+            if args.role == 'echo':
+                _udp_echo(args.seconds)
+                return 0
+            result = _udp_clock(args.seconds, args.warmup)
+        except KeyboardInterrupt:
+            return 0
+        text = json.dumps(result, indent=2)
+        if args.out is not None:
+            args.out.write_text(text)
+        print(text)
+        return 0
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
