@@ -71,6 +71,10 @@ def _rearm_if_latched(client: Any, ops: Any) -> None:
     if client.state is not None and client.state.state != ControllerState.STATE_ARMED:
         for command in (4, 1):            # RESET, ARM
             ops.set_mode('controller', command, 10.0)
+        try:
+            client.wait_armed(5.0)
+        except RuntimeError:
+            pass                          # the next goal's rejection says why
 
 
 def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
@@ -105,6 +109,7 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
             ok, message = ops.set_mode(target, 1, 10.0)
             if not ok:
                 raise RuntimeError(f'arm {target}: {message}')
+        client.wait_armed()
         t_armed = time.monotonic()
         while time.monotonic() - t_armed < seconds:
             if not moves:

@@ -112,6 +112,21 @@ class DemoClient:
             self.rclpy.spin_once(self.node, timeout_sec=0.05)
         raise RuntimeError(f'timed out after {timeout:.0f} s waiting for {what}')
 
+    def wait_armed(self, timeout: float = 10.0) -> None:
+        """Spin until controller/state says ARMED (RuntimeError naming it after timeout).
+
+        controller/state comes at 100 Hz: a goal sent right after the arm service answers
+        could meet a trajectory generator whose newest state still says DISARMED. The
+        generator gets the same message as this client; a further 50 ms covers its own
+        delivery.
+        """
+        from delta_msgs.msg import ControllerState
+
+        self.wait(lambda: self.state is not None
+                  and self.state.state == ControllerState.STATE_ARMED, timeout,
+                  'controller/state to report ARMED')
+        self.spin_for(0.05)
+
     def has_block(self) -> bool:
         """Return whether the world state has arrived with the block in it."""
         return self.world is not None and any(o.name == 'jenga' for o in self.world.objects)
@@ -145,7 +160,7 @@ class DemoClient:
 
 def main(argv: Optional[list[str]] = None) -> int:
     """Run the demo; return 0 when the block was moved and placed within 5 mm."""
-    from delta_bringup.graph import Graph, sim_graph
+    from delta_bringup.graph import Graph, sim_graph, with_fifo
     from delta_bringup.ops import OperatorNode
 
     parser = argparse.ArgumentParser(prog='delta demo', description=__doc__,
@@ -155,6 +170,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument('--out', type=Path, default=None,
                         help='folder for node logs and summary.json (default: a temp dir)')
     parser.add_argument('--timeout', type=float, default=240.0, help='wall-clock limit, s')
+    parser.add_argument('--fifo', type=int, default=0, metavar='PRIORITY',
+                        help='run sim_hardware and impedance_controller under SCHED_FIFO at '
+                        'this priority (1-99; needs root or CAP_SYS_NICE; 0: off, default)')
     args = parser.parse_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix='delta_demo_'))
     out.mkdir(parents=True, exist_ok=True)
@@ -165,7 +183,9 @@ def main(argv: Optional[list[str]] = None) -> int:
         'trajectory_generator': {'board_z': SURFACE_Z},
         'impedance_controller': {'board_z': SURFACE_Z},
     }
-    graph = Graph(sim_graph(args.mode, 'jenga', extra), out / 'logs')
+    if not 0 <= args.fifo <= 99:
+        parser.error(f'--fifo {args.fifo}: the priority must be 0..99')
+    graph = Graph(with_fifo(sim_graph(args.mode, 'jenga', extra), args.fifo), out / 'logs')
     print(f'delta demo: {args.mode} simulation; logs in {out / "logs"}', flush=True)
     t_start = time.monotonic()
     summary: dict[str, Any] = {'mode': args.mode}
@@ -182,6 +202,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             print(f'  arm {target}: {message}')
             if not ok:
                 raise RuntimeError(f'could not arm the {target}: {message}')
+        client.wait_armed()
         start = client.block()
         start_xy = (start.position.x, start.position.y)
         print(f'  block at ({start_xy[0]:+.4f}, {start_xy[1]:+.4f}) m; moving it to '
