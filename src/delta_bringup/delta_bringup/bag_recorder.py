@@ -540,14 +540,10 @@ def _bench_one(mode: str, out_dir: Path, seconds: float, domain_id: int) -> dict
         recorder.send_signal(signal.SIGINT)
         recorder.wait(timeout=10.0)
     finally:
+        from delta_bringup.graph import stop_process
+
         for proc in reversed(procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=3.0)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(timeout=5.0)
+            stop_process(proc, 3.0)
         for fh in logs.values():
             fh.close()
     info = bagfile.bag_info(path)

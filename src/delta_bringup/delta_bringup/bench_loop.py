@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-import signal
 import tempfile
 import time
 from typing import Any
@@ -42,6 +41,8 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
     import subprocess
     import sys
 
+    from delta_bringup.graph import stop_process
+
     result = out / f'floor_{path}.json'
     cmd = [sys.executable, '-m', 'delta_bringup.pingpong']
     echo = subprocess.Popen(cmd + ['echo', '--path', path, '--seconds', str(seconds + 15.0)],
@@ -53,13 +54,7 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
         if clock.returncode != 0:
             return {'path': path, 'error': clock.stderr.strip()[-500:]}
     finally:
-        if echo.poll() is None:          # stop by PID: SIGINT, then SIGKILL
-            echo.send_signal(signal.SIGINT)
-            try:
-                echo.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                echo.kill()
-                echo.wait(timeout=5.0)
+        stop_process(echo)
     return json.loads(result.read_text())
 
 

@@ -116,14 +116,19 @@ class RunningNode:
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> tuple[int, str]:
         """SIGINT, then SIGKILL after grace_s; return (exit code, how it was stopped)."""
-        if self.popen.poll() is not None:
-            return self.popen.returncode, 'exited'
-        self.popen.send_signal(signal.SIGINT)
-        try:
-            return self.popen.wait(timeout=grace_s), 'SIGINT'
-        except subprocess.TimeoutExpired:
-            self.popen.kill()
-            return self.popen.wait(timeout=5.0), 'SIGKILL'
+        return stop_process(self.popen, grace_s)
+
+
+def stop_process(popen: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> tuple[int, str]:
+    """Stop a process by PID: SIGINT, SIGKILL after grace_s; return (exit code, how)."""
+    if popen.poll() is not None:
+        return popen.returncode, 'exited'
+    popen.send_signal(signal.SIGINT)
+    try:
+        return popen.wait(timeout=grace_s), 'SIGINT'
+    except subprocess.TimeoutExpired:
+        popen.kill()
+        return popen.wait(timeout=5.0), 'SIGKILL'
 
 
 class Graph:
