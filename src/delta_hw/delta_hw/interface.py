@@ -17,7 +17,7 @@ from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 
 from delta_control import rt, topics
-from delta_control.hot_path import HotSubscription, OutsideExecutor
+from delta_control.hot_path import OutsideExecutor
 from delta_hw import plant
 from delta_msgs.msg import HardwareCommand, HardwareState
 from delta_msgs.srv import SetMode
@@ -26,15 +26,13 @@ from delta_msgs.srv import SetMode
 def create_hardware_endpoints(
         node: Node, on_command: Optional[Callable[[HardwareCommand], None]],
         on_set_mode: Callable[[int], tuple[bool, str]],
-        hot: Optional[list[HotSubscription]] = None,
         taken_in_c: Optional[list[Subscription]] = None) -> Publisher:
     """Create hardware/state, hardware/command and hardware/set_mode; return the publisher.
 
     The command subscription is served, by default, by the node's executor (on_command);
-    with `hot` (a list), by a dedicated thread (delta_control.hot_path) appended to it,
-    which the caller starts and stops; with `taken_in_c` (a list), nobody in Python: it is
-    created in a callback group the executor never runs and appended to the list, and the
-    caller takes its messages through delta_control.rt.Channel (on_command may be None).
+    with `taken_in_c` (a list), by nobody in Python: it is created in a callback group the
+    executor never runs and appended to the list, and the caller takes its messages
+    through delta_control.rt.Channel (on_command may be None).
     The endpoints (names, types, QoS) are the same in every case.
     """
     state_pub = node.create_publisher(HardwareState, topics.HARDWARE_STATE, topics.LOOP_QOS)
@@ -44,12 +42,9 @@ def create_hardware_endpoints(
             callback_group=OutsideExecutor()))
     elif on_command is None:
         raise ValueError('create_hardware_endpoints: on_command is needed unless taken_in_c')
-    elif hot is None:
+    else:
         node.create_subscription(HardwareCommand, topics.HARDWARE_COMMAND, on_command,
                                  topics.LOOP_QOS)
-    else:
-        hot.append(HotSubscription(node, HardwareCommand, topics.HARDWARE_COMMAND,
-                                   topics.LOOP_QOS, on_command, name='command_path'))
 
     def serve(request: SetMode.Request, response: SetMode.Response) -> SetMode.Response:
         response.success, response.message = on_set_mode(int(request.command))
