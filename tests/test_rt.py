@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import threading
 import time
 
 from harness import spin_until
@@ -166,6 +168,52 @@ def test_thread_mode_keeps_the_newest_and_logs_every_arrival(ros_node) -> None:
     assert ch._handle is None
 
 
+def test_listener_mode_takes_in_the_middlewares_thread_and_runs_the_handler(ros_node) -> None:
+    pub, sub = _endpoints(ros_node, HardwareCommand, 'rt_test/listen')
+    ch = rt.Channel(ros_node, sub, rt.COMMAND_DTYPE)
+    seen: list[tuple[int, int, int]] = []
+
+    def handler(_user, buf, length, arrival_ns) -> None:
+        rt.keep_thread_state()
+        seq = int(np.frombuffer(ctypes.string_at(buf, length), dtype=rt.COMMAND_DTYPE)[0]['seq'])
+        seen.append((seq, arrival_ns, threading.get_ident()))
+
+    keep = rt.HANDLER(handler)
+    try:
+        assert ch.next_listened(0.02) == 0              # nothing yet: a timeout
+        ch.listen(keep)
+        with pytest.raises(rt.RtError, match='already has a reader'):
+            ch.start_thread()
+        rng = np.random.default_rng(4)
+        sent = []
+        for seq in range(1, 6):
+            c = _command(seq, rng)
+            sent.append(c)
+            before = time.monotonic_ns()
+            pub.publish(c)
+            assert ch.wait_seq(seq, 2.0), f'command {seq} never arrived'
+            arrival = ch.next_listened(1.0)
+            assert before <= arrival <= time.monotonic_ns()
+            assert int(ch.view[0]['seq']) == seq
+        assert ch.next_listened(0.02) == 0              # each message is handed out once
+        assert list(ch.view[0]['servo_torque']) == list(sent[-1].servo_torque)
+        deadline = time.monotonic() + 2.0
+        while len(seen) < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [s[0] for s in seen] == [1, 2, 3, 4, 5]
+        # (Which thread ran it is the middleware's choice: within one process Fast DDS
+        # delivers in the publishing thread, across processes in its receive thread.)
+        seqs, times = ch.drain()
+        assert seqs.tolist() == [1, 2, 3, 4, 5] and times.tolist() == [s[1] for s in seen]
+        assert ch.listen_errors == 0
+    finally:
+        ch.close()
+    # After close no callback runs: a message now reaches nobody, nothing crashes.
+    pub.publish(_command(99, np.random.default_rng(5)))
+    time.sleep(0.2)
+    assert [s[0] for s in seen] == [1, 2, 3, 4, 5]
+
+
 def test_a_message_of_the_wrong_layout_is_an_error_naming_the_sizes(ros_node) -> None:
     pub, sub = _endpoints(ros_node, HardwareState, 'rt_test/size')
     ch = rt.Channel(ros_node, sub, rt.COMMAND_DTYPE)    # wrong layout for this topic
@@ -177,7 +225,7 @@ def test_a_message_of_the_wrong_layout_is_an_error_naming_the_sizes(ros_node) ->
         ch.close()
 
 
-@pytest.mark.parametrize('path', ['rt', 'rclpy', 'udp'])
+@pytest.mark.parametrize('path', ['rt', 'rt_listen', 'rt_inline', 'rt_c', 'rclpy', 'udp'])
 def test_transport_floor_benchmark_answers_samples(path: str, tmp_path) -> None:
     """The loop benchmark's baseline runs and measures (no timing asserted: shared machine)."""
     from delta_bringup.bench_loop import transport_floor

@@ -73,21 +73,24 @@ def _rearm_if_latched(client: Any, ops: Any) -> None:
 
 
 def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
-               hot_path: str = 'rt', thread_priority: int = 0,
-               process_priority: int = 0, max_lag: float = 0.0) -> dict[str, Any]:
+               hot_path: str = 'listener', thread_priority: int = 0,
+               process_priority: int = 0, max_lag: float = 0.0,
+               command_reader: str = 'listener') -> dict[str, Any]:
     """Run the graph for `seconds` of wall time; return sim_hardware's timing summary."""
     from delta_bringup.demo import DemoClient
     from delta_bringup.graph import Graph, sim_graph, with_fifo
     from delta_bringup.ops import OperatorNode
     from delta_msgs.msg import PathWaypoint
 
-    label = f'{mode}_{hot_path}_thread{thread_priority}_proc{process_priority}_lag{max_lag:g}'
+    label = (f'{mode}_{hot_path}_{command_reader}_thread{thread_priority}_'
+             f'proc{process_priority}_lag{max_lag:g}')
     stats = out / f'timing_{label}.json'
     if stats.exists():
         stats.unlink()
     extra: dict[str, dict[str, object]] = {
         'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2,
-                         'clock_priority': thread_priority, 'max_lag': max_lag},
+                         'clock_priority': thread_priority, 'max_lag': max_lag,
+                         'command_reader': command_reader},
         'impedance_controller': {'hot_path': hot_path,
                                  'hot_path_priority': thread_priority}}
     graph = Graph(with_fifo(sim_graph(mode, 'table', extra), process_priority),

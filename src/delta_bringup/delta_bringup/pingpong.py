@@ -2,10 +2,19 @@
 
 The baseline of the loop benchmark: the same topics' types and QoS as the control loop,
 two processes, no physics and no control law, so its on-time fraction is what the DDS
-path itself allows on this machine. `--path rt` goes through delta_control.rt (C), `--path
-rclpy` through rclpy's take/publish (delta_control.hot_path), on both sides; `--path udp`
-sends the same bytes over a plain loopback UDP socket, without DDS (what the machine
-allows below the middleware).
+path itself allows on this machine. The clock side paces and publishes from Python and
+stamps each answer's arrival in C; `--path` picks how both sides take and answer:
+
+- `rt`: delta_control.rt, the echo in a Python thread waiting in an rcl wait set, the
+  clock's arrivals taken by a C thread of its own (one wake-up more on each side);
+- `rt_listen`: the same, but taken in the middleware's receive thread (rcl's
+  on-new-message callback), which wakes the echo's Python thread;
+- `rt_inline`: the echo's Python runs in the middleware's receive thread itself (as
+  impedance_controller's hot_path:=listener);
+- `rt_c`: the echo answered in C in that thread, no Python at all: the middleware alone;
+- `rclpy`: rclpy's take/publish (delta_control.hot_path) on both sides;
+- `udp`: the same bytes over a plain loopback UDP socket, without DDS (what the machine
+  allows below the middleware).
 
     python -m delta_bringup.pingpong echo --path rt --seconds 12
     python -m delta_bringup.pingpong clock --path rt --seconds 10 --out floor.json
@@ -14,6 +23,7 @@ allows below the middleware).
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 from pathlib import Path
 import sys
@@ -22,6 +32,9 @@ import time
 from typing import Any, Optional
 
 import numpy as np
+
+PATHS = ('rt', 'rt_listen', 'rt_inline', 'rt_c', 'rclpy', 'udp')
+"""The transports measured (module docstring)."""
 
 PERIOD = 1.0 / 1100.0
 UDP_PORT = 47311
@@ -135,16 +148,56 @@ def _echo(node: Any, path: str, seconds: float) -> None:
 
     pub = node.create_publisher(HardwareCommand, TOPIC_COMMAND, topics.LOOP_QOS)
     end = time.monotonic() + seconds
-    if path == 'rt':
+    if path == 'rt_c':
+        sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
+                                       topics.LOOP_QOS, callback_group=OutsideExecutor())
+        ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
+        lib = rt.library()
+        with pub.handle:
+            lib.rt_channel_listen(ch._h(), ctypes.cast(lib.rt_echo_handler, ctypes.c_void_p),
+                                  ctypes.c_void_p(pub.handle.pointer))
+        try:
+            while time.monotonic() < end and node.context.ok():
+                time.sleep(0.05)
+        finally:
+            ch.close()
+        return
+    if path == 'rt_inline':
         sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
                                        topics.LOOP_QOS, callback_group=OutsideExecutor())
         ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
         raw = rt.RawPublisher(pub)
         out = rt.record(rt.COMMAND_DTYPE)
         rec = ch.view
+
+        def inline(_user: Any, buf: Any, length: int, _arrival: int) -> None:
+            ctypes.memmove(rec.ctypes.data, buf, min(length, rec.nbytes))
+            out['seq'] = rec['seq']
+            out['sec'] = rec['sec']
+            out['nanosec'] = rec['nanosec']
+            raw.publish(out)
+
+        handler = rt.HANDLER(inline)
+        ch.listen(handler)
         try:
             while time.monotonic() < end and node.context.ok():
-                if ch.next(0.05):
+                time.sleep(0.05)
+        finally:
+            ch.close()
+        return
+    if path in ('rt', 'rt_listen'):
+        sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
+                                       topics.LOOP_QOS, callback_group=OutsideExecutor())
+        ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
+        if path == 'rt_listen':
+            ch.listen()
+        wait = ch.next_listened if path == 'rt_listen' else ch.next
+        raw = rt.RawPublisher(pub)
+        out = rt.record(rt.COMMAND_DTYPE)
+        rec = ch.view
+        try:
+            while time.monotonic() < end and node.context.ok():
+                if wait(0.05):
                     out['seq'] = rec['seq']
                     out['sec'] = rec['sec']
                     out['nanosec'] = rec['nanosec']
@@ -179,11 +232,14 @@ def _clock(node: Any, path: str, seconds: float, warmup: float) -> dict[str, Any
     pub = node.create_publisher(HardwareState, TOPIC_STATE, topics.LOOP_QOS)
     ch: Optional[rt.Channel] = None
     hot: Optional[HotSubscription] = None
-    if path == 'rt':
+    if path.startswith('rt'):
         sub = node.create_subscription(HardwareCommand, TOPIC_COMMAND, lambda _m: None,
                                        topics.LOOP_QOS, callback_group=OutsideExecutor())
         ch = rt.Channel(node, sub, rt.COMMAND_DTYPE)
-        ch.start_thread()
+        if path == 'rt':
+            ch.start_thread()
+        else:
+            ch.listen()
     else:
         def arrived(msg: HardwareCommand) -> None:
             if 0 <= msg.seq < n:
@@ -217,7 +273,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m delta_bringup.pingpong',
                                      description=__doc__.split('\n')[0])
     parser.add_argument('role', choices=('echo', 'clock'))
-    parser.add_argument('--path', choices=('rt', 'rclpy', 'udp'), default='rt')
+    parser.add_argument('--path', choices=PATHS, default='rt')
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--warmup', type=float, default=1.0, help='clock: warm-up, s')
     parser.add_argument('--out', type=Path, help='clock: write the summary JSON here')

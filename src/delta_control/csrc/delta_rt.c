@@ -49,6 +49,13 @@ typedef struct rt_channel
   long seq_offset; /* byte offset of a little-endian uint64 sequence number, or -1 */
   char error[RT_ERR_LEN];
 
+  /* listener mode: taken in the middleware's thread (rcl on-new-message callback) */
+  int listening;
+  void (*handler)(void * user, const uint8_t * buf, size_t len, int64_t arrival_ns);
+  void * handler_user;
+  uint64_t read_count; /* rt_channel_next_listened: the count already handed out */
+  uint64_t listen_errors;
+
   /* background-thread mode */
   pthread_t thread;
   int thread_started;
@@ -233,6 +240,33 @@ long rt_channel_next(
   }
 }
 
+/* Keep the message just taken (ch->msg) as the newest, log its arrival, wake waiters. */
+static void stash(rt_channel * ch, int64_t now)
+{
+  size_t len = ch->msg.buffer_length;
+  uint64_t seq = read_seq(ch, ch->msg.buffer, len);
+  pthread_mutex_lock(&ch->mutex);
+  if (len <= ch->capacity) {
+    memcpy(ch->latest, ch->msg.buffer, len);
+    ch->latest_len = len;
+    ch->latest_arrival_ns = now;
+    ch->latest_seq = seq;
+    ch->count++;
+  } else {
+    ch->oversize++;
+  }
+  size_t next = (ch->log_head + 1) % ch->log_slots;
+  if (next == ch->log_tail) {
+    ch->log_tail = (ch->log_tail + 1) % ch->log_slots;
+    ch->log_dropped++;
+  }
+  ch->log_seq[ch->log_head] = seq;
+  ch->log_ns[ch->log_head] = now;
+  ch->log_head = next;
+  pthread_cond_broadcast(&ch->cond);
+  pthread_mutex_unlock(&ch->mutex);
+}
+
 static void * channel_thread(void * arg)
 {
   rt_channel * ch = (rt_channel *)arg;
@@ -255,29 +289,7 @@ static void * channel_thread(void * arg)
       }
       continue;
     }
-    int64_t now = rt_now_ns();
-    size_t len = ch->msg.buffer_length;
-    uint64_t seq = read_seq(ch, ch->msg.buffer, len);
-    pthread_mutex_lock(&ch->mutex);
-    if (len <= ch->capacity) {
-      memcpy(ch->latest, ch->msg.buffer, len);
-      ch->latest_len = len;
-      ch->latest_arrival_ns = now;
-      ch->latest_seq = seq;
-      ch->count++;
-    } else {
-      ch->oversize++;
-    }
-    size_t next = (ch->log_head + 1) % ch->log_slots;
-    if (next == ch->log_tail) {
-      ch->log_tail = (ch->log_tail + 1) % ch->log_slots;
-      ch->log_dropped++;
-    }
-    ch->log_seq[ch->log_head] = seq;
-    ch->log_ns[ch->log_head] = now;
-    ch->log_head = next;
-    pthread_cond_broadcast(&ch->cond);
-    pthread_mutex_unlock(&ch->mutex);
+    stash(ch, rt_now_ns());
   }
   pthread_mutex_lock(&ch->mutex);
   ch->thread_running = 0;
@@ -286,9 +298,120 @@ static void * channel_thread(void * arg)
   return NULL;
 }
 
+/*
+ * Listener mode: rcl's on-new-message callback runs in the middleware's own receive
+ * thread (Fast DDS's shared-memory or UDP listener) as the message is delivered; it
+ * takes every message there, stamps it, keeps it as the newest, logs it and wakes anyone
+ * waiting, then hands it to `handler` (if any) on that same thread. Compared with a
+ * thread of ours woken through the wait set, it saves one thread wake-up per message.
+ * The handler must be short and must not block: it holds up the middleware's delivery.
+ */
+static void on_new_message(const void * user_data, size_t number_of_events)
+{
+  (void)number_of_events;
+  rt_channel * ch = (rt_channel *)user_data;
+  for (;;) {
+    int got = take_one(ch);
+    if (got <= 0) {
+      if (got < 0) {
+        pthread_mutex_lock(&ch->mutex);
+        ch->listen_errors++;
+        pthread_mutex_unlock(&ch->mutex);
+      }
+      return;
+    }
+    int64_t now = rt_now_ns();
+    stash(ch, now);
+    if (ch->handler != NULL && ch->msg.buffer_length <= ch->capacity) {
+      ch->handler(ch->handler_user, ch->msg.buffer, ch->msg.buffer_length, now);
+    }
+  }
+}
+
+/* Take messages in the middleware's thread from now on (handler may be NULL). 0 or -1. */
+int rt_channel_listen(
+  rt_channel * ch, void (*handler)(void *, const uint8_t *, size_t, int64_t), void * user)
+{
+  if (ch->thread_started || ch->listening) {
+    snprintf(ch->error, RT_ERR_LEN, "channel already has a reader");
+    return -1;
+  }
+  ch->handler = handler;
+  ch->handler_user = user;
+  pthread_mutex_lock(&ch->mutex);
+  ch->thread_running = 1; /* rt_channel_wait_seq waits while messages can come */
+  pthread_mutex_unlock(&ch->mutex);
+  ch->listening = 1;
+  if (rcl_subscription_set_on_new_message_callback(ch->subscription, on_new_message, ch) !=
+    RCL_RET_OK)
+  {
+    ch->listening = 0;
+    set_error(ch, "rcl_subscription_set_on_new_message_callback");
+    return -1;
+  }
+  return 0;
+}
+
+/* rcl errors seen by the listener since the start (the message was dropped). */
+uint64_t rt_channel_listen_errors(rt_channel * ch)
+{
+  pthread_mutex_lock(&ch->mutex);
+  uint64_t n = ch->listen_errors;
+  pthread_mutex_unlock(&ch->mutex);
+  return n;
+}
+
+/*
+ * Listener mode: wait up to timeout_ns for a message newer than the last one this call
+ * returned and copy the newest into buf (older ones not handed out are skipped: the
+ * count tells how many). Returns its length, 0 on timeout, -2 if larger than cap.
+ */
+long rt_channel_next_listened(
+  rt_channel * ch, uint8_t * buf, size_t cap, int64_t timeout_ns, int64_t * arrival_ns,
+  uint64_t * count)
+{
+  int64_t deadline_ns = rt_now_ns() + timeout_ns;
+  struct timespec abs_ts;
+  long len = 0;
+  pthread_mutex_lock(&ch->mutex);
+  for (;;) {
+    if (ch->count > ch->read_count) {
+      if (ch->latest_len > cap) {
+        len = -2;
+      } else {
+        memcpy(buf, ch->latest, ch->latest_len);
+        len = (long)ch->latest_len;
+      }
+      ch->read_count = ch->count;
+      if (arrival_ns != NULL) {
+        *arrival_ns = ch->latest_arrival_ns;
+      }
+      break;
+    }
+    int64_t left = deadline_ns - rt_now_ns();
+    if (left <= 0) {
+      break;
+    }
+    clock_gettime(CLOCK_REALTIME, &abs_ts);
+    int64_t t = (int64_t)abs_ts.tv_sec * 1000000000LL + abs_ts.tv_nsec + left;
+    abs_ts.tv_sec = t / 1000000000LL;
+    abs_ts.tv_nsec = t % 1000000000LL;
+    pthread_cond_timedwait(&ch->cond, &ch->mutex, &abs_ts);
+  }
+  if (count != NULL) {
+    *count = ch->count;
+  }
+  pthread_mutex_unlock(&ch->mutex);
+  return len;
+}
+
 /* Start the background thread (fifo_priority > 0: SCHED_FIFO). 0 ok, -1 error. */
 int rt_channel_start_thread(rt_channel * ch, int fifo_priority)
 {
+  if (ch->thread_started || ch->listening) {
+    snprintf(ch->error, RT_ERR_LEN, "channel already has a reader");
+    return -1;
+  }
   ch->stop = 0;
   ch->fifo_priority = fifo_priority;
   ch->thread_running = 1;
@@ -400,6 +523,15 @@ void rt_channel_destroy(rt_channel * ch)
     ch->stop = 1;
     pthread_join(ch->thread, NULL);
   }
+  if (ch->listening) {
+    /* rmw serializes this with a running callback: none runs after it returns */
+    if (rcl_subscription_set_on_new_message_callback(ch->subscription, NULL, NULL) !=
+      RCL_RET_OK)
+    {
+      rcl_reset_error();
+    }
+    ch->listening = 0;
+  }
   if (rcl_wait_set_fini(&ch->wait_set) != RCL_RET_OK) {
     rcl_reset_error();
   }
@@ -442,4 +574,23 @@ int rt_set_thread_fifo(int priority)
   struct sched_param sp = {.sched_priority = priority};
   int rc = pthread_setschedparam(pthread_self(), priority > 0 ? SCHED_FIFO : SCHED_OTHER, &sp);
   return rc;
+}
+
+/*
+ * A listener handler for the transport benchmark (delta_bringup.pingpong --path rt_c):
+ * answers a HardwareState with a HardwareCommand echoing its seq and stamp, published
+ * on the rcl publisher `user`, without Python: what the middleware alone costs.
+ */
+void rt_echo_handler(void * user, const uint8_t * buf, size_t len, int64_t arrival_ns)
+{
+  (void)arrival_ns;
+  uint8_t out[56] = {0x00, 0x01, 0x00, 0x00};
+  if (len < 20) {
+    return;
+  }
+  memcpy(out + 4, buf + 4, 16); /* seq (u64), stamp sec (i32), nanosec (u32) */
+  char err[256];
+  if (rt_publish(user, out, sizeof(out), err, sizeof(err)) != 0) {
+    rcl_reset_error();
+  }
 }

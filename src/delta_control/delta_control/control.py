@@ -506,6 +506,18 @@ class ControllerCore:
         self.schedule = None
         self.ramp.set_target(kp, kv, t, ramp_time, start)
 
+    def hold_gains(self, kp: FloatArray, kv: FloatArray) -> None:
+        """Use these gains from now on, without a ramp; this ends any schedule.
+
+        For values checked once beforehand (a trajectory's gain profile, finite and >= 0):
+        the per-sample twin of set_gains(kp, kv, t, 0.0), without its validation.
+        """
+        self.schedule = None
+        ramp = self.ramp
+        ramp.kp_from = ramp.kp_to = kp
+        ramp.kv_from = ramp.kv_to = kv
+        ramp.duration = 0.0
+
     def set_schedule(self, schedule: GainSchedule | None, t: float,
                      ramp_time: float = 0.0) -> None:
         """Follow a height schedule, blending onto it over ramp_time (s) from t."""

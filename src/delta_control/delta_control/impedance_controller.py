@@ -5,12 +5,19 @@ hardware/command echoing its sequence number (the hardware applies it at the nex
 All timing comes from the hardware stamps; the wall clock is read only to report the
 compute time. The per-sample logic is delta_control.loop.ImpedanceLoop (ROS-free).
 
-The sample is taken and the command published by a dedicated thread, outside the executor:
-by default through rcl directly (delta_control.rt, parameter hot_path:=rt), or through
-rclpy's own take/publish (hot_path:=rclpy, the slower baseline the loop benchmark compares
-it with). Both read and write the same topics with the same types and QoS.
+The sample is taken and the command published outside the executor, in one of three ways
+(parameter hot_path), all on the same topics with the same types and QoS:
+
+* ``listener`` (default): through rcl directly (delta_control.rt), answered from rcl's
+  on-new-message callback, i.e. in the middleware's receive thread as the sample is
+  delivered: no thread of ours has to be woken;
+* ``rt``: through rcl directly, by a thread of ours waiting in a wait set (one wake-up
+  more per sample);
+* ``rclpy``: rclpy's own take/publish in a thread of ours (the slowest; the baseline the
+  loop benchmark compares the others with).
 """
 
+import ctypes
 import sys
 import threading
 import time
@@ -78,11 +85,13 @@ PARAMS = [
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
     ParamSpec('joint_state_rate', 100.0, 'sensor_msgs/JointState rate, Hz of hardware time',
               1.0, 1100.0, read_only=True),
-    ParamSpec('hot_path', 'rt', 'how the 1.1 kHz sample is taken and answered: rt (rcl '
-              'directly, delta_control.rt) or rclpy (rclpy take/publish, the baseline)',
-              read_only=True, choices=('rt', 'rclpy')),
-    ParamSpec('hot_path_priority', 0, 'SCHED_FIFO priority of the hot-path thread (0: '
-              'normal scheduling; needs root or CAP_SYS_NICE)', 0, 99, read_only=True),
+    ParamSpec('hot_path', 'listener', 'how the 1.1 kHz sample is taken and answered: '
+              "listener (rcl directly, in the middleware's receive thread), rt (rcl "
+              'directly, in a thread of ours) or rclpy (rclpy take/publish, the baseline)',
+              read_only=True, choices=('listener', 'rt', 'rclpy')),
+    ParamSpec('hot_path_priority', 0, 'SCHED_FIFO priority of the hot-path thread of '
+              'hot_path rt or rclpy (0: normal scheduling; needs root or CAP_SYS_NICE)', 0,
+              99, read_only=True),
 ]
 
 
@@ -109,40 +118,86 @@ class Sample:
 
 
 class RtHotPath:
-    """The hot path through delta_control.rt: C waits, takes and publishes; Python computes.
+    """The hot path through delta_control.rt: C takes and publishes; Python computes.
 
-    One thread loops: wait (in C, the GIL released) for the next hardware/state, decode its
-    CDR into a Sample, run the callback (which fills the command record), publish the
-    record's CDR. Nothing is allocated per sample.
+    ``inline=False``: one thread of ours loops: wait (in C, the GIL released) for the next
+    hardware/state, decode its CDR into a Sample, run the callback (which fills the
+    command record), publish the record's CDR. ``inline=True``: the same decode and
+    callback run from rcl's on-new-message callback, in the middleware's receive thread,
+    as the sample is delivered. Nothing is allocated per sample. An exception in the
+    callback stops the answers (the hardware's watchdog then gives its safe state), is
+    kept in `error` and logged as fatal.
     """
 
-    def __init__(self, node: Node, publisher, callback, priority: int = 0) -> None:
+    def __init__(self, node: Node, publisher, callback, priority: int = 0,
+                 inline: bool = False) -> None:
         self._node = node
         self.subscription = node.create_subscription(
             HardwareState, topics.HARDWARE_STATE, lambda _msg: None, topics.LOOP_QOS,
             callback_group=OutsideExecutor())
         self.channel = rt.Channel(node, self.subscription, rt.STATE_DTYPE, log_slots=1)
-        self.command = rt.record(rt.COMMAND_DTYPE)
+        self.command = np.zeros(rt.COMMAND_DTYPE.itemsize, dtype=np.uint8)
+        """The command's CDR bytes (rt.COMMAND_STRUCT)."""
         self._publisher = rt.RawPublisher(publisher)
         self._callback = callback
         self._priority = priority
+        self._inline = inline
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
+        self._handler = rt.HANDLER(self._on_delivered) if inline else None
+        self._sample = Sample()
         self.error: Optional[BaseException] = None
 
     def start(self) -> None:
-        """Start the thread."""
+        """Start answering (the thread, or the listener)."""
+        if self._inline:
+            self.channel.listen(self._handler)
+            return
         self._thread = threading.Thread(target=self._run, name='hot_path_rt', daemon=True)
         self._thread.start()
 
     def stop(self, timeout: float = 1.0) -> None:
-        """End the thread (it wakes every 50 ms at least), then free the channel."""
+        """End the thread (it wakes every 50 ms at least) or the listener; free the channel."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
             if self._thread.is_alive():
                 return          # never free a channel a live thread still waits on
-        self.channel.close()
+        self.channel.close()    # a listener: returns once no callback runs
+
+    def _decode(self) -> Sample:
+        (_, seq, sec, nanosec, a0, a1, a2, v0, v1, v2, _, _, _, finger, _, f0, f1, status,
+         _) = rt.STATE_STRUCT.unpack_from(self.channel.buffer)
+        sample = self._sample
+        sample.seq = seq
+        sample.sec = sec
+        sample.nanosec = nanosec
+        angle, velocity, tactile = sample.servo_angle, sample.servo_velocity, sample.tactile_force
+        angle[0], angle[1], angle[2] = a0, a1, a2
+        velocity[0], velocity[1], velocity[2] = v0, v1, v2
+        tactile[0], tactile[1] = f0, f1
+        sample.finger_position = finger
+        sample.status = status
+        return sample
+
+    def _failed(self, exc: BaseException) -> None:
+        if self._node.context.ok() and not self._stop.is_set():
+            self.error = exc
+            self._node.get_logger().fatal(f'hot path stopped: {exc!r}')
+
+    def _on_delivered(self, _user, buf, length: int, _arrival_ns: int) -> None:
+        if self.error is not None or self._stop.is_set():
+            return
+        rt.keep_thread_state()
+        try:
+            into = self.channel.buffer
+            if length != into.nbytes:
+                raise rt.RtError(f'{topics.HARDWARE_STATE}: message of {length} bytes, '
+                                 f'expected {into.nbytes}')
+            ctypes.memmove(into.ctypes.data, buf, length)
+            self._callback(self._decode())
+        except BaseException as exc:  # noqa: BLE001 - a ctypes callback must not raise
+            self._failed(exc)
 
     def _run(self) -> None:
         if self._priority > 0:
@@ -152,39 +207,22 @@ class RtHotPath:
                     f'hot_path_priority {self._priority}: SCHED_FIFO refused (errno {rc}); '
                     'running with normal scheduling')
         ch = self.channel
-        rec = ch.view[0]
-        sample = Sample()
-        angle, velocity, tactile = rec['servo_angle'], rec['servo_velocity'], rec['tactile_force']
         context = self._node.context
         try:
             while not self._stop.is_set() and context.ok():
                 if ch.next(0.05) == 0:
                     continue
-                sample.seq = int(rec['seq'])
-                sample.sec = int(rec['sec'])
-                sample.nanosec = int(rec['nanosec'])
-                sample.servo_angle[:] = angle
-                sample.servo_velocity[:] = velocity
-                sample.tactile_force[:] = tactile
-                sample.finger_position = float(rec['finger_position'])
-                sample.status = int(rec['status'])
-                self._callback(sample)
+                self._callback(self._decode())
         except BaseException as exc:  # noqa: BLE001 - reported by the node, not lost
-            if context.ok() and not self._stop.is_set():
-                self.error = exc
-                self._node.get_logger().fatal(f'hot path stopped: {exc!r}')
+            self._failed(exc)
 
     def publish(self, seq: int, sec: int, nanosec: int, torque, finger_velocity: float,
                 flags: int) -> None:
         """Publish the command (called from the callback)."""
-        c = self.command
-        c['seq'] = seq
-        c['sec'] = sec
-        c['nanosec'] = nanosec
-        c['servo_torque'][0] = torque
-        c['finger_velocity'] = finger_velocity
-        c['flags'] = flags
-        self._publisher.publish(c)
+        t0, t1, t2 = torque.tolist()
+        rt.COMMAND_STRUCT.pack_into(self.command, 0, rt.CDR_LE, seq, sec, nanosec, t0, t1, t2,
+                                    finger_velocity, flags)
+        self._publisher.publish(self.command)
 
 
 class ImpedanceController(Node):
@@ -226,9 +264,10 @@ class ImpedanceController(Node):
         self.hot_path = p['hot_path']
         self._sample = Sample()
         self._hot: 'RtHotPath | HotSubscription'
-        if self.hot_path == 'rt':
+        if self.hot_path in ('rt', 'listener'):
             self._hot = RtHotPath(self, self._cmd_pub, self._on_sample_locked,
-                                  int(p['hot_path_priority']))
+                                  int(p['hot_path_priority']),
+                                  inline=self.hot_path == 'listener')
             self._send = self._hot.publish
         else:
             self._hot = HotSubscription(self, HardwareState, topics.HARDWARE_STATE,
@@ -402,8 +441,12 @@ class ImpedanceController(Node):
             self._report(False, 'trajectory', f'rejected: controller is '
                          f'{self.loop.state.name.lower()}')
             return
-        with self._lock:
-            self.loop.set_trajectory(track)
+        try:
+            with self._lock:
+                self.loop.set_trajectory(track)
+        except GainError as exc:
+            self._report(False, 'trajectory', f'rejected: {exc}')
+            return
         self.get_logger().debug(f'trajectory {msg.id}: {len(msg.points)} points')
 
     def _on_gripper(self, msg: GripperCommand) -> None:

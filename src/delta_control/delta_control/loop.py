@@ -118,7 +118,19 @@ class ReferenceTrack:
             raise ValueError('trajectory has a non-finite value')
         if n > 1 and np.any(np.diff(self.t) <= 0.0):
             raise ValueError('trajectory times must be strictly increasing')
+        for name in ('kp', 'kv'):
+            a = getattr(self, name)
+            if a is not None and (a.shape != (n, 3) or np.any(a < 0.0)):
+                raise ValueError(f'trajectory {name} profile must be ({n}, 3) and >= 0')
+        if self.k_star is not None and (self.k_star.shape != (n,) or np.any(self.k_star < 0.0)):
+            raise ValueError(f'trajectory k_star profile must be ({n},) and >= 0')
         self._t = self.t.tolist()
+        # Per interval i, the six vectors the quintic Hermite basis weighs (quintic_hermite):
+        # r_i, h v_i, h^2 a_i, h^2 a_i+1, h v_i+1, r_i+1, so that sample() is one product.
+        h = np.diff(self.t)[:, None]
+        self._h = h[:, 0].tolist()
+        self._stack = np.stack([self.r[:-1], h * self.rd[:-1], h * h * self.rdd[:-1],
+                                h * h * self.rdd[1:], h * self.rd[1:], self.r[1:]], axis=1)
 
     @classmethod
     def from_planned(cls, planned: Any, spacing: float = 0.01, start: Optional[float] = None,
@@ -156,11 +168,35 @@ class ReferenceTrack:
             zero = np.zeros(3)
             return self.r[-1], zero, zero, True, len(ts) - 1, 0.0
         i = bisect.bisect_right(ts, t_rel) - 1
-        h = ts[i + 1] - ts[i]
+        h = self._h[i]
         s = (t_rel - ts[i]) / h
-        r, rd, rdd = quintic_hermite(self.r[i], self.rd[i], self.rdd[i], self.r[i + 1],
-                                     self.rd[i + 1], self.rdd[i + 1], h, s)
-        return r, rd, rdd, False, i, s
+        prv = _hermite_rows(s, h) @ self._stack[i]
+        return prv[0], prv[1], prv[2], False, i, s
+
+
+def _hermite_rows(s: float, h: float) -> FloatArray:
+    """Return the quintic Hermite basis at s as a (3, 6) matrix: rows give r, r_dot, r_ddot.
+
+    Columns weigh (p0, h v0, h^2 a0, h^2 a1, h v1, p1), as in quintic_hermite.
+    """
+    s2 = s * s
+    s3 = s2 * s
+    s4 = s3 * s
+    s5 = s4 * s
+    ih = 1.0 / h
+    ih2 = ih * ih
+    return np.array((
+        (1.0 - 10.0 * s3 + 15.0 * s4 - 6.0 * s5, s - 6.0 * s3 + 8.0 * s4 - 3.0 * s5,
+         0.5 * (s2 - 3.0 * s3 + 3.0 * s4 - s5), 0.5 * (s3 - 2.0 * s4 + s5),
+         -4.0 * s3 + 7.0 * s4 - 3.0 * s5, 10.0 * s3 - 15.0 * s4 + 6.0 * s5),
+        (ih * (-30.0 * s2 + 60.0 * s3 - 30.0 * s4), ih * (1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s4),
+         ih * 0.5 * (2.0 * s - 9.0 * s2 + 12.0 * s3 - 5.0 * s4),
+         ih * 0.5 * (3.0 * s2 - 8.0 * s3 + 5.0 * s4), ih * (-12.0 * s2 + 28.0 * s3 - 15.0 * s4),
+         ih * (30.0 * s2 - 60.0 * s3 + 30.0 * s4)),
+        (ih2 * (-60.0 * s + 180.0 * s2 - 120.0 * s3), ih2 * (-36.0 * s + 96.0 * s2 - 60.0 * s3),
+         ih2 * 0.5 * (2.0 - 18.0 * s + 36.0 * s2 - 20.0 * s3),
+         ih2 * 0.5 * (6.0 * s - 24.0 * s2 + 20.0 * s3), ih2 * (-24.0 * s + 84.0 * s2 - 60.0 * s3),
+         ih2 * (60.0 * s - 180.0 * s2 + 120.0 * s3))))
 
 
 def quintic_hermite(p0: FloatArray, v0: FloatArray, a0: FloatArray, p1: FloatArray,
@@ -351,7 +387,17 @@ class ImpedanceLoop:
         self._override_profile = True
 
     def set_trajectory(self, track: ReferenceTrack) -> None:
-        """Follow a new reference from now on (replacing any other)."""
+        """Follow a new reference from now on (replacing any other).
+
+        GainError if its gain profile leaves the bounds (nothing changes then).
+        """
+        b = self.config.bounds
+        for name, prof, high in (('kp', track.kp, b.kp_max), ('kv', track.kv, b.kv_max),
+                                 ('k_star', track.k_star, b.k_star_max)):
+            if prof is not None and prof.size and float(prof.max()) > high:
+                row = int(np.argmax(prof.max(axis=1) if prof.ndim == 2 else prof))
+                raise GainError(f'trajectory {name} profile at point {row} = '
+                                f'{_fmt_gain(prof[row])} is outside [0, {high:g}]')
         self.track = track
         self._override_profile = False
 
@@ -383,7 +429,7 @@ class ImpedanceLoop:
             self.track = None
         ya = np.asarray(y, dtype=np.float64)
         yd = np.asarray(ydot, dtype=np.float64)
-        if not (np.all(np.isfinite(ya)) and np.all(np.isfinite(yd)) and math.isfinite(f1)
+        if not (np.isfinite(ya).all() and np.isfinite(yd).all() and math.isfinite(f1)
                 and math.isfinite(f2) and math.isfinite(finger_position)):
             self._latch(f'non-finite hardware sample at seq {seq}')
             return self._safe(seq, None)
@@ -397,7 +443,7 @@ class ImpedanceLoop:
             t_rel = t - track.start
             r, rd, rdd, done, i, w = track.sample(t_rel)
             if not self._override_profile and track.kp is not None and track.kv is not None:
-                self.core.set_gains(_lerp_row(track.kp, i, w), _lerp_row(track.kv, i, w), t)
+                self.core.hold_gains(_lerp_row(track.kp, i, w), _lerp_row(track.kv, i, w))
                 if track.k_star is not None:
                     self.core.set_k_star(float(track.k_star[i]))
             if done:
@@ -409,7 +455,7 @@ class ImpedanceLoop:
             return self._safe(seq, None)
         self._q = res.q
         self._filtered = (self.core.tactile.f1, self.core.tactile.f2)
-        if not np.all(np.isfinite(res.tau)):
+        if not np.isfinite(res.tau).all():
             self._latch(f'non-finite torque at seq {seq}')
             return self._safe(seq, res)
         if self.state != LoopState.ARMED:
@@ -431,6 +477,11 @@ def _lerp_row(a: FloatArray, i: int, w: float) -> FloatArray:
     if i + 1 >= a.shape[0] or w == 0.0:
         return np.asarray(a[i])
     return np.asarray(a[i] + w * (a[i + 1] - a[i]))
+
+
+def _fmt_gain(v: ArrayLike) -> str:
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    return ', '.join(f'{x:g}' for x in a)
 
 
 def _fmt(v: ArrayLike) -> str:

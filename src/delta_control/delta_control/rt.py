@@ -18,7 +18,9 @@ import ctypes
 import importlib.machinery
 import os
 from pathlib import Path
+import struct
 import sys
+import threading
 from typing import Any, Optional
 
 import numpy as np
@@ -41,6 +43,15 @@ COMMAND_DTYPE = np.dtype({
     'offsets': [0, 4, 12, 16, 20, 44, 52],
     'itemsize': 56})
 
+#: STATE_DTYPE as a struct format (the same bytes; cheaper per call than numpy fields):
+#: header, seq, sec, nanosec, angle[3], velocity[3], torque[3], finger position and
+#: velocity, tactile[2], status, missed commands.
+STATE_STRUCT = struct.Struct('<IQiI3d3d3ddd2dII')
+
+#: COMMAND_DTYPE as a struct format: header, seq, sec, nanosec, torque[3], finger
+#: velocity, flags.
+COMMAND_STRUCT = struct.Struct('<IQiI3ddI')
+
 #: The encapsulation header of little-endian plain CDR (0x00 0x01 0x00 0x00).
 CDR_LE = 0x00000100
 
@@ -50,6 +61,10 @@ SEQ_OFFSET = 4
 
 class RtError(RuntimeError):
     """The C path failed (the message names the rcl call and rcl's error string)."""
+
+
+assert STATE_STRUCT.size == STATE_DTYPE.itemsize
+assert COMMAND_STRUCT.size == COMMAND_DTYPE.itemsize
 
 
 def record(dtype: np.dtype) -> np.ndarray:
@@ -104,6 +119,10 @@ def library() -> ctypes.CDLL:
         'rt_channel_drain': (sz, [vp, vp, vp, sz]),
         'rt_channel_log_dropped': (u64, [vp]),
         'rt_channel_wait_seq': (ctypes.c_int, [vp, u64, i64]),
+        'rt_channel_listen': (ctypes.c_int, [vp, vp, vp]),
+        'rt_channel_listen_errors': (u64, [vp]),
+        'rt_channel_next_listened': (ctypes.c_long, [vp, vp, sz, i64, ctypes.POINTER(i64),
+                                                     ctypes.POINTER(u64)]),
         'rt_publish': (ctypes.c_int, [vp, vp, sz, ctypes.c_char_p, sz]),
         'rt_set_thread_fifo': (ctypes.c_int, [ctypes.c_int]),
     }
@@ -134,7 +153,9 @@ class Channel:
         self._lib = lib
         self.dtype = dtype
         self._buf = np.zeros(max(256, dtype.itemsize), dtype=np.uint8)
-        self.view = self._buf[:dtype.itemsize].view(dtype)
+        self.buffer = self._buf[:dtype.itemsize]
+        """The bytes of the last message read (for struct.unpack_from)."""
+        self.view = self.buffer.view(dtype)
         """The last message read (a 1-element structured array over the buffer)."""
         self._arrival = ctypes.c_int64(0)
         self._count = ctypes.c_uint64(0)
@@ -176,6 +197,40 @@ class Channel:
             return (f'{self._subscription.topic_name}: message of {n if n > 0 else "> 256"} '
                     f'bytes, expected {self.dtype.itemsize}')
         return f'{self._subscription.topic_name}: {self._lib.rt_channel_error(self._h()).decode()}'
+
+    def listen(self, handler: Optional[Any] = None) -> None:
+        """Take every message in the middleware's receive thread from now on.
+
+        rcl's on-new-message callback (run by Fast DDS's listener thread as the message is
+        delivered) takes, stamps and keeps it (see `latest`, `drain`, `wait_seq`,
+        `next_listened`): one thread wake-up fewer than `start_thread`. `handler`, a
+        HANDLER ctypes function kept alive by the caller, is then called on that thread
+        with (user, buffer, length, arrival ns); it must be short and must not block.
+        """
+        fn = ctypes.cast(handler, ctypes.c_void_p) if handler is not None else None
+        if self._lib.rt_channel_listen(self._h(), fn, None) != 0:
+            raise RtError(self._lib.rt_channel_error(self._h()).decode())
+
+    @property
+    def listen_errors(self) -> int:
+        """Count the rcl errors the listener met (each dropped a message)."""
+        return int(self._lib.rt_channel_listen_errors(self._h()))
+
+    def next_listened(self, timeout_s: float) -> int:
+        """Wait (GIL released; listener mode) for a message newer than the last returned.
+
+        Copy the newest into `view` (older ones not yet returned are skipped) and return
+        its arrival time (CLOCK_MONOTONIC ns), or 0 on timeout.
+        """
+        n = self._lib.rt_channel_next_listened(self._h(), self._buf.ctypes.data,
+                                               self._buf.size, int(timeout_s * 1e9),
+                                               ctypes.byref(self._arrival),
+                                               ctypes.byref(self._count))
+        if n == 0:
+            return 0
+        if n != self.dtype.itemsize:
+            raise RtError(self._describe(int(n)))
+        return int(self._arrival.value)
 
     def start_thread(self, fifo_priority: int = 0) -> None:
         """Take every message in a C thread from now on (see `latest`, `drain`, `wait_seq`)."""
@@ -236,6 +291,30 @@ class Channel:
         if self._handle is not None:
             handle, self._handle = self._handle, None
             self._lib.rt_channel_destroy(handle)
+
+
+#: The C type of a listener handler: (user, buffer, length, arrival ns) -> None.
+HANDLER = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint8),
+                           ctypes.c_size_t, ctypes.c_int64)
+
+
+_KEPT: set[int] = set()
+
+
+def keep_thread_state() -> None:
+    """Call first thing in a HANDLER: keep this foreign thread's Python state between calls.
+
+    ctypes gives a C thread that calls into Python a new thread state on every call and
+    deletes it on return (PyGILState_Ensure/Release); in Python 3.11 that includes mapping
+    and unmapping the frame stack, tens of microseconds per message. One extra
+    PyGILState_Ensure, never released, keeps the state (and its frame stack) for the life
+    of the thread; ctypes' own Release still hands the GIL back after each call. The
+    thread is the middleware's receive thread, which outlives no channel of ours.
+    """
+    ident = threading.get_ident()
+    if ident not in _KEPT:
+        _KEPT.add(ident)
+        ctypes.pythonapi.PyGILState_Ensure()
 
 
 class RawPublisher:

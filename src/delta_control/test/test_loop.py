@@ -75,6 +75,63 @@ def test_reference_track_rejects_bad_points() -> None:
         ReferenceTrack(good.t[::-1].copy(), good.r, good.rd, good.rdd)
 
 
+def test_reference_track_sample_is_the_quintic_hermite_of_its_interval() -> None:
+    """sample() uses precomputed interval stacks: it must equal quintic_hermite itself."""
+    rng = np.random.default_rng(7)
+    n = 9
+    t = np.cumsum(rng.uniform(0.005, 0.03, n)) - 0.005
+    r, rd, rdd = (rng.normal(size=(n, 3)) for _ in range(3))
+    track = ReferenceTrack(t, r, rd, rdd)
+    for t_rel in rng.uniform(t[0], t[-1], 200):
+        i = int(np.searchsorted(t, t_rel, side='right')) - 1
+        h = t[i + 1] - t[i]
+        want = quintic_hermite(r[i], rd[i], rdd[i], r[i + 1], rd[i + 1], rdd[i + 1], h,
+                               (t_rel - t[i]) / h)
+        got = track.sample(float(t_rel))
+        assert got[4] == i
+        for g, w in zip(got[:3], want):
+            assert np.allclose(g, w, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(w).max()))
+
+
+def test_reference_track_rejects_negative_gain_profiles() -> None:
+    good = straight_track([0, 0, 0.45], [0.05, 0, 0.45], 0.5, 4)
+    kp = np.full((4, 3), 400.0)
+    kv = np.full((4, 3), 40.0)
+    kp[2, 1] = -1.0
+    with pytest.raises(ValueError, match='kp profile'):
+        ReferenceTrack(good.t, good.r, good.rd, good.rdd, kp, kv)
+    with pytest.raises(ValueError, match='k_star profile'):
+        ReferenceTrack(good.t, good.r, good.rd, good.rdd, kv, kv, -np.ones(4))
+
+
+def test_trajectory_gain_profile_outside_the_bounds_is_rejected_and_changes_nothing() -> None:
+    loop = make_loop()
+    sample_at(loop, 0)
+    loop.arm()
+    first = straight_track([0, 0, 0.45], [0.02, 0, 0.45], 0.1, 5, 'first')
+    loop.set_trajectory(first)
+    bad = straight_track([0, 0, 0.45], [0.02, 0, 0.45], 0.1, 5, 'bad')
+    kp = np.full((5, 3), 400.0)
+    kp[3] = (400.0, 2e4, 400.0)
+    bad_track = ReferenceTrack(bad.t, bad.r, bad.rd, bad.rdd, kp, np.full((5, 3), 40.0),
+                               np.zeros(5), 'bad')
+    with pytest.raises(GainError, match=r'kp profile at point 3 .*outside \[0, 10000\]'):
+        loop.set_trajectory(bad_track)
+    assert loop.track is first
+
+
+def test_hold_gains_gives_the_gains_set_gains_without_a_ramp_gives() -> None:
+    a = ControllerCore(P, backend='reference')
+    b = ControllerCore(P, backend='reference')
+    kp, kv = np.array([300.0, 310.0, 320.0]), np.array([30.0, 31.0, 32.0])
+    a.set_gains(kp, kv, 0.5, 0.0)
+    b.hold_gains(kp, kv)
+    for t in (0.5, 0.6, 3.0):
+        for x, y in zip(a.ramp.evaluate(t), b.ramp.evaluate(t)):
+            assert np.array_equal(x, y)
+    assert a.schedule is None and b.schedule is None
+
+
 def make_loop(**kw) -> ImpedanceLoop:
     return ImpedanceLoop(ControllerCore(P, backend='reference', **kw), LoopConfig())
 

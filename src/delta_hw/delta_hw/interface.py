@@ -98,7 +98,7 @@ def to_command(msg: HardwareCommand) -> 'plant.Command':
 #: delta_msgs/HardwareState as CDR (delta_control.rt.STATE_DTYPE): header, seq, stamp,
 #: angle[3], velocity[3], torque[3], finger position and velocity, tactile[2], status,
 #: missed commands.
-STATE_CDR = struct.Struct('<IQiI3d3d3ddd2dII')
+STATE_CDR = rt.STATE_STRUCT
 
 #: delta_msgs/HardwareCommand as CDR (delta_control.rt.COMMAND_DTYPE): the first two
 #: bytes of the encapsulation header (0x00 0x01: little-endian plain CDR), seq, (stamp

@@ -12,8 +12,10 @@ sample of delay, as on the robot). Two modes, each a dedicated thread (``sim_clo
   as a miss at the next decision), hands it to the board and ticks again. A lockstep run
   is deterministic and as fast as the machine allows.
 
-hardware/command is taken in C (delta_control.rt.Channel): a C thread takes each command
-as it arrives and stamps it with CLOCK_MONOTONIC; no Python runs per command. The clock
+hardware/command is taken in C (delta_control.rt.Channel): by default rcl's on-new-message
+callback takes each command in the middleware's receive thread as it is delivered and
+stamps it with CLOCK_MONOTONIC (``command_reader:=thread``: a C thread of ours, woken
+through a wait set, one thread wake-up later); no Python runs per command. The clock
 reads the newest (decoded to exactly the plant.Command that interface.to_command builds,
 non-finite values included: the board's safety decides on them) and publishes the sample
 as CDR through rcl (rt.RawPublisher). The loop timing statistics pair each sample's
@@ -89,6 +91,10 @@ PARAMS = [
     # up 5 ms gave bursts that depth-1 subscribers see as gaps (the controller latched errors);
     # with the loop's processes under SCHED_FIFO it kept the rate within 0.5 % of 1.1 kHz, at
     # a few points of on-time fraction.
+    ParamSpec('command_reader', 'listener', 'who takes hardware/command: listener (in the '
+              "middleware's receive thread, as it is delivered) or thread (a C thread of our "
+              'own woken through a wait set; one wake-up more, takes clock_priority)',
+              read_only=True, choices=('listener', 'thread')),
     ParamSpec('max_lag', 0.0, 'realtime: how far behind its deadlines the clock may fall '
               'and catch up by ticking back to back, s (0: a late tick moves the deadlines)',
               0.0, 0.1, read_only=True),
@@ -187,6 +193,8 @@ class CommandInput:
         self._count = 0
         self.failed = False
         self.malformed = 0
+        self.take_errors = 0
+        """rcl take errors of the listener (each lost one command; counted at close)."""
         self._in_malformed = False
 
     @property
@@ -198,6 +206,7 @@ class CommandInput:
         """Stop the C thread and free the channel (after the clock has stopped)."""
         try:
             self._count = self.channel.latest()[1]
+            self.take_errors = self.channel.listen_errors
         except rt.RtError:
             pass
         self.channel.close()
@@ -287,6 +296,7 @@ class SimHardware(Node):
         self.max_samples = int(p['max_samples'])
         self.lockstep_timeout = float(p['lockstep_timeout'])
         self.clock_priority = int(p['clock_priority'])
+        self.command_reader = str(p['command_reader'])
         self.max_lag = float(p['max_lag'])
         # Compile the fast path (numba, cached on disk) before the clock starts.
         plant.SimulatedServoBoard(DeltaParams(), config, backend=p['backend']).step()
@@ -327,8 +337,11 @@ class SimHardware(Node):
     def start(self) -> None:
         """Start taking commands (the C thread) and the clock thread of the mode."""
         channel = self.commands.channel
-        channel.start_thread(self.clock_priority)
-        if self.clock_priority > 0:
+        if self.command_reader == 'listener':
+            channel.listen()
+        else:
+            channel.start_thread(self.clock_priority)
+        if self.clock_priority > 0 and self.command_reader == 'thread':
             time.sleep(0.02)            # the C thread sets its own scheduling first thing
             got = channel.thread_priority
             if got != self.clock_priority:     # -errno, or 0 when C could not tell why
@@ -497,6 +510,8 @@ class SimHardware(Node):
         summary['mode'] = self.mode
         summary['slips'] = self.slips
         summary['clock_priority'] = self.clock_priority
+        summary['command_reader'] = self.command_reader
+        summary['command_take_errors'] = self.commands.take_errors
         summary['commands_received'] = self.commands.received
         summary['command_path_failed'] = self.commands.failed
         with open(self.stats_file, 'w') as fh:
