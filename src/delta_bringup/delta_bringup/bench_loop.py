@@ -1,10 +1,12 @@
 """Loop-timing benchmark of the node graph: realtime on-time fraction, lockstep speed.
 
 Baseline first, in the same run: the transport alone (delta_bringup.pingpong: the loop's
-message types and QoS between two processes, no physics, no control law) through the C
-path and through rclpy, which bounds what the graph can reach on this machine; then the
-graph with the controller on each hot path, and with sim_hardware and impedance_controller
-under SCHED_FIFO (whole processes, `chrt -f`), in both modes.
+message types and QoS between two processes, no physics, no control law), answered in C
+in the middleware's thread, in Python in that thread, in a Python thread of ours, through
+rclpy and over plain UDP, which bounds what the graph can reach on this machine; then the
+graph with its default hot paths (both taken in the middleware's receive thread), with
+the previous ones (threads of ours) and with rclpy's, and with sim_hardware and
+impedance_controller under SCHED_FIFO (whole processes, `chrt -f`), in both modes.
 
 Realtime: sim_hardware (1.1 kHz wall clock), impedance_controller and trajectory_generator
 as separate processes, armed, moving back and forth between two points for the whole
@@ -31,6 +33,9 @@ benchmark's real-time-priority runs."""
 
 FIFO_MAX_LAG_S = 0.005
 """sim_hardware's max_lag in the benchmark's catch-up run, s."""
+
+FLOOR_PATHS = ('rt_c', 'rt_inline', 'rt', 'rclpy', 'udp')
+"""The ping-pong transports measured as the baseline (delta_bringup.pingpong)."""
 
 MOVE_A = (0.04, 0.0, 0.45)
 MOVE_B = (-0.04, 0.02, 0.47)
@@ -149,11 +154,15 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     work = Path(tempfile.mkdtemp(prefix='bench_loop_', dir=out_dir))
     result: dict[str, Any] = {'machine_before': machine_load()}
     result['transport_floor'] = {path: transport_floor(path, floor_s, work)
-                                 for path in ('rt', 'rclpy', 'udp')}
+                                 for path in FLOOR_PATHS}
     rt = _graph_run('realtime', seconds, work, moves=True)
     result['realtime'] = rt
+    result['realtime_thread_hot_path'] = _graph_run(
+        'realtime', min(seconds, baseline_s), work, moves=True, hot_path='rt',
+        command_reader='thread')
     result['realtime_rclpy_hot_path'] = _graph_run('realtime', min(seconds, baseline_s), work,
-                                                   moves=True, hot_path='rclpy')
+                                                   moves=True, hot_path='rclpy',
+                                                   command_reader='thread')
     # Real-time priority, measured too: the loop's two processes (every thread, DDS's
     # included) under SCHED_FIFO, as `chrt -f` or launch_ros's prefix would start them. It
     # needs root or CAP_SYS_NICE (chrt fails otherwise and the run reports the error).
@@ -185,8 +194,11 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
               f'{100 * floor["on_time_fraction"]:.2f} %, answered '
               f'{100 * floor["answered_fraction"]:.2f} %, latency p50 {fl["p50"]:.0f} us, '
               f'p99 {fl["p99"]:.0f} us')
-    for label, run_ in (('realtime', rt), ('realtime, rclpy hot path (baseline)',
-                                           result['realtime_rclpy_hot_path']),
+    for label, run_ in (('realtime', rt),
+                        ('realtime, hot paths in threads of ours (previous baseline)',
+                         result['realtime_thread_hot_path']),
+                        ('realtime, rclpy hot path (baseline)',
+                         result['realtime_rclpy_hot_path']),
                         (f'realtime, sim and controller under SCHED_FIFO {FIFO_PRIORITY}',
                          result['realtime_fifo']),
                         (f'realtime, SCHED_FIFO {FIFO_PRIORITY} and catching up '

@@ -264,6 +264,11 @@ class ImpedanceController(Node):
         self.hot_path = p['hot_path']
         self._sample = Sample()
         self._hot: 'RtHotPath | HotSubscription'
+        if self.hot_path == 'listener' and int(p['hot_path_priority']) > 0:
+            self.get_logger().warning(
+                'hot_path_priority applies to hot_path rt or rclpy; the listener runs in the '
+                "middleware's receive thread, which takes the process's scheduling: start "
+                'the process under SCHED_FIFO (chrt -f, delta launch --fifo) instead')
         if self.hot_path in ('rt', 'listener'):
             self._hot = RtHotPath(self, self._cmd_pub, self._on_sample_locked,
                                   int(p['hot_path_priority']),
