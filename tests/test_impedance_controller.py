@@ -90,7 +90,8 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
         ([DEFAULT_KP, DEFAULT_KP, 2e4], [40.0] * 3, 'kp[z] = 20000 is outside [0, 10000]'),
     ]
     for kp, kv, reason in bad:
-        st = answer_to(lambda: gains_pub.publish(ImpedanceGains(kp=kp, kv=kv)), reason)
+        msg = ImpedanceGains(kp=kp, kv=kv)
+        st = answer_to(lambda m=msg: gains_pub.publish(m), reason)
         assert st.level == DiagnosticStatus.ERROR and reason in st.message, st.message
         assert 'unchanged' in st.message
     st = answer_to(lambda: traj_pub.publish(_trajectory(6, 3e4)), 'the trajectory')
