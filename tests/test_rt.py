@@ -237,3 +237,15 @@ def test_transport_floor_benchmark_answers_samples(path: str, tmp_path) -> None:
     assert 0.0 <= result['on_time_fraction'] <= result['answered_fraction']
     lat = result['latency_us']
     assert 0.0 < lat['p50'] <= lat['p99'] <= lat['max']
+
+
+def test_the_simulator_answered_by_the_c_echo_runs_and_measures(tmp_path) -> None:
+    """The benchmark's bound (sim_hardware + a controller that costs nothing) runs."""
+    from delta_bringup.bench_loop import sim_with_c_echo
+
+    result = sim_with_c_echo(3.0, tmp_path)
+    assert 'error' not in result, result
+    assert result['mode'] == 'realtime' and result['samples'] > 1000
+    assert 0 < result['answered'] <= result['samples']
+    assert 0.0 <= result['on_time_fraction'] <= 1.0
+    assert result['command_take_errors'] == 0

@@ -63,6 +63,39 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
     return json.loads(result.read_text())
 
 
+def sim_with_c_echo(seconds: float, out: Path, process_priority: int = 0) -> dict[str, Any]:
+    """Run sim_hardware (realtime, armed) answered by the C echo; return its timing summary.
+
+    The echo (pingpong rt_c on the loop's topics) answers each sample in the middleware's
+    receive thread without Python: the bound the simulator and the transport set for any
+    controller on this machine.
+    """
+    import subprocess
+    import sys
+
+    from delta_bringup.graph import Graph, sim_graph, stop_process, with_fifo
+
+    label = f'c_echo_proc{process_priority}'
+    stats = out / f'timing_{label}.json'
+    specs = [s for s in sim_graph('realtime', 'table', {'sim_hardware': {
+        'stats_file': str(stats), 'arm_on_start': True}}) if s.executable == 'sim_hardware']
+    graph = Graph(with_fifo(specs, process_priority), out / f'logs_{label}')
+    prefix = ['chrt', '-f', str(process_priority)] if process_priority else []
+    echo = subprocess.Popen(prefix + [sys.executable, '-m', 'delta_bringup.pingpong', 'echo',
+                                      '--path', 'rt_c', '--loop-topics', '--seconds',
+                                      str(seconds + 60.0)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        graph.start()
+        time.sleep(seconds)
+    finally:
+        graph.stop()
+        stop_process(echo)
+    summary = json.loads(stats.read_text()) if stats.exists() else {'error': 'no stats'}
+    summary.update(armed_wall_s=seconds, moves=0, failed_moves=[])
+    return summary
+
+
 def _rearm_if_latched(client: Any, ops: Any) -> None:
     """Reset and re-arm a controller that left ARMED (a latched sample gap, say)."""
     from delta_msgs.msg import ControllerState
@@ -155,6 +188,8 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     result: dict[str, Any] = {'machine_before': machine_load()}
     result['transport_floor'] = {path: transport_floor(path, floor_s, work)
                                  for path in FLOOR_PATHS}
+    result['sim_c_echo'] = sim_with_c_echo(min(seconds, baseline_s), work)
+    result['sim_c_echo_fifo'] = sim_with_c_echo(min(seconds, baseline_s), work, FIFO_PRIORITY)
     rt = _graph_run('realtime', seconds, work, moves=True)
     result['realtime'] = rt
     result['realtime_thread_hot_path'] = _graph_run(
@@ -194,7 +229,9 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
               f'{100 * floor["on_time_fraction"]:.2f} %, answered '
               f'{100 * floor["answered_fraction"]:.2f} %, latency p50 {fl["p50"]:.0f} us, '
               f'p99 {fl["p99"]:.0f} us')
-    for label, run_ in (('realtime', rt),
+    for label, run_ in (('sim_hardware alone answered by a C echo (bound)', result['sim_c_echo']),
+                        (f'the same under SCHED_FIFO {FIFO_PRIORITY}', result['sim_c_echo_fifo']),
+                        ('realtime', rt),
                         ('realtime, hot paths in threads of ours (previous baseline)',
                          result['realtime_thread_hot_path']),
                         ('realtime, rclpy hot path (baseline)',

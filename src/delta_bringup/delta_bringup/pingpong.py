@@ -275,6 +275,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument('role', choices=('echo', 'clock'))
     parser.add_argument('--path', choices=PATHS, default='rt')
     parser.add_argument('--seconds', type=float, default=10.0)
+    parser.add_argument('--loop-topics', action='store_true',
+                        help='echo: answer /delta/hardware/state on /delta/hardware/command '
+                        '(a controller that costs nothing, for sim_hardware)')
     parser.add_argument('--warmup', type=float, default=1.0, help='clock: warm-up, s')
     parser.add_argument('--out', type=Path, help='clock: write the summary JSON here')
     args = parser.parse_args(argv)
@@ -296,7 +299,14 @@ def main(argv: Optional[list[str]] = None) -> int:
 
     rclpy.init()
     executor = SingleThreadedExecutor()
-    node = rclpy.create_node(f'pingpong_{args.role}')
+    if args.loop_topics:
+        from delta_control import topics
+
+        global TOPIC_STATE, TOPIC_COMMAND
+        TOPIC_STATE, TOPIC_COMMAND = topics.HARDWARE_STATE, topics.HARDWARE_COMMAND
+        node = rclpy.create_node(f'pingpong_{args.role}', namespace=topics.NAMESPACE)
+    else:
+        node = rclpy.create_node(f'pingpong_{args.role}')
     executor.add_node(node)
 
     def spin() -> None:
