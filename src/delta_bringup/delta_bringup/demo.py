@@ -30,6 +30,12 @@ LIFT = 0.07
 """Travel clearance above the grasp height, m."""
 HOME = (0.0, 0.0, 0.45)
 
+START_RETRY_S = 10.0
+"""How long a goal refused for want of controller/state is sent again, s."""
+
+WAIT_FOR_CONTROLLER = ('no controller/state received', 'controller/state silent')
+"""The generator's rejection reasons that only mean: not heard from the controller yet."""
+
 
 def demo_waypoints(block: tuple[float, float], goal: tuple[float, float]) -> list[Any]:
     """Return the ExecutePath waypoints of one soft pick-and-place and the return home."""
@@ -90,6 +96,12 @@ class DemoClient:
                                       self._on_state, topics.DIAGNOSTIC_QOS)
         self.action = ActionClient(self.node, ExecutePath, topics.EXECUTE_PATH)
         self.ExecutePath = ExecutePath
+        self.rejections: list[str] = []
+        """Messages of the trajectory generator's 'rejected' execute_path/status."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        self.node.create_subscription(DiagnosticStatus, topics.EXECUTE_PATH + '/status',
+                                      self._on_path_status, topics.STATUS_QOS)
 
     def _on_world(self, msg: Any) -> None:
         self.world = msg
@@ -97,11 +109,24 @@ class DemoClient:
     def _on_state(self, msg: Any) -> None:
         self.state = msg
 
+    def _on_path_status(self, msg: Any) -> None:
+        if msg.message.startswith('rejected'):
+            self.rejections.append(msg.message)
+
     def spin_for(self, seconds: float) -> None:
         """Spin the node for a while (wall clock)."""
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self.rclpy.spin_once(self.node, timeout_sec=0.02)
+
+    def spin_until(self, predicate: Any, timeout: float) -> bool:
+        """Spin until predicate() holds or timeout s pass; return whether it held."""
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() >= end:
+                return False
+            self.rclpy.spin_once(self.node, timeout_sec=0.02)
+        return True
 
     def wait(self, predicate: Any, timeout: float, what: str) -> None:
         """Spin until predicate() holds; raise RuntimeError naming what after timeout."""
@@ -139,15 +164,31 @@ class DemoClient:
         raise RuntimeError('the world state has no block named jenga')
 
     def execute(self, waypoints: list[Any], timeout: float) -> Any:
-        """Send the goal and wait for its result; return the result message."""
+        """Send the goal and wait for its result; return the result message.
+
+        A goal rejected because the generator has not (yet) heard from the controller is
+        sent again for up to START_RETRY_S (at start-up, or under SCHED_FIFO, where the
+        normal-priority generator may take a while to receive its first controller/state);
+        any other rejection raises RuntimeError with the generator's reason.
+        """
         if not self.action.wait_for_server(timeout_sec=30.0):
             raise RuntimeError('no execute_path action server (trajectory_generator)')
         goal = self.ExecutePath.Goal(waypoints=waypoints, use_gain_schedule=False)
-        future = self.action.send_goal_async(goal)
-        self.wait(future.done, 30.0, 'the goal to be accepted')
-        handle = future.result()
-        if not handle.accepted:
-            raise RuntimeError('the trajectory generator rejected the goal (see its log)')
+        retry_until = time.monotonic() + START_RETRY_S
+        while True:
+            seen = len(self.rejections)
+            future = self.action.send_goal_async(goal)
+            self.wait(future.done, 30.0, 'the goal to be accepted')
+            handle = future.result()
+            if handle.accepted:
+                break
+            self.spin_until(lambda n=seen: len(self.rejections) > n, 1.0)
+            reason = self.rejections[-1] if len(self.rejections) > seen else 'see its log'
+            if (any(t in reason for t in WAIT_FOR_CONTROLLER)
+                    and time.monotonic() < retry_until):
+                self.spin_for(0.2)
+                continue
+            raise RuntimeError(f'the trajectory generator rejected the goal ({reason})')
         result = handle.get_result_async()
         self.wait(result.done, timeout, 'the move to finish')
         return result.result().result
