@@ -34,7 +34,7 @@ def test_delta_demo_moves_the_block_and_writes_its_summary(tmp_path: Path) -> No
     assert all(code == 0 for code, _ in summary['stopped'].values()), summary['stopped']
 
 
-CLIENT = textwrap.dedent('''
+CLIENT = textwrap.dedent("""
     import json, sys, time
     from delta_bringup import demo
     from delta_msgs.msg import PathWaypoint
@@ -51,7 +51,7 @@ CLIENT = textwrap.dedent('''
     print(json.dumps({'error': error, 'elapsed': time.monotonic() - t0,
                       'rejections': len(client.rejections)}))
     client.close()
-''')
+""")
 
 
 def test_a_goal_refused_for_want_of_controller_state_is_retried_then_named(
