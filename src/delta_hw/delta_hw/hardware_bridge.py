@@ -5,9 +5,13 @@ interface.create_hardware_endpoints), so a controller cannot tell the two apart:
 
 * a receive thread blocks on the UDP socket (``recv_timeout``), and publishes every
   accepted STATE packet on hardware/state at once, from a preallocated message (the
-  mapping is bridge_core.StateMapper). Malformed, duplicate, out-of-order and
-  other-session datagrams are dropped and counted by the protocol's SequenceFilter;
-* every HardwareCommand passes bridge_core.CommandGate (it must answer a state received,
+  mapping is bridge_core.StateMapper) written as CDR through rcl (delta_control.rt).
+  Malformed, duplicate, out-of-order and other-session datagrams are dropped and counted
+  by the protocol's SequenceFilter;
+* every HardwareCommand is taken, by default, in the middleware's receive thread as it
+  is delivered (rcl's on-new-message callback, delta_control.rt, as sim_hardware takes
+  them; ``command_reader:=executor``: by the node's executor, one thread wake-up and a
+  Python message later) and passes bridge_core.CommandGate (it must answer a state received,
   be newer than the last one sent and not stale; torques clamped to the servo peak; a
   non-finite value becomes a zero command with REQUEST_SAFE_STATE) and goes out as a
   COMMAND packet;
@@ -21,17 +25,19 @@ and in an info line every ``stats_period``. With no server answering at start-up
 exits with status 1 and a message naming host and port.
 """
 
+import ctypes
 import sys
 import threading
 import time
 from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from delta_control import topics
+from delta_control import rt, topics
 from delta_control.model import DeltaParams
 from delta_control.ros_params import declare, ParamSpec
 from delta_hw import bridge_core, interface
@@ -68,6 +74,9 @@ PARAMS = [
               'characters)', read_only=True),
     ParamSpec('arm_on_start', False, 'send ARM from the first command on (otherwise call '
               'hardware/set_mode)', read_only=True),
+    ParamSpec('command_reader', 'listener', 'who takes hardware/command: listener (in the '
+              "middleware's receive thread, as it is delivered) or executor (the node's "
+              'executor, a Python message)', read_only=True, choices=('listener', 'executor')),
     ParamSpec('diagnostics_period', 1.0, 'period of /diagnostics and of the drop '
               'warnings, s', 0.1, 60.0, read_only=True),
     ParamSpec('stats_period', 10.0, 'period of the counter line in the log, s (0: never)',
@@ -110,8 +119,21 @@ class HardwareBridge(Node):
         self._thread: Optional[threading.Thread] = None
         self._msg = HardwareState()
         self._last_drops: dict[str, int] = {}
-        self._state_pub = interface.create_hardware_endpoints(self, self._on_command,
-                                                              self._on_set_mode)
+        self.command_reader = str(p['command_reader'])
+        self.malformed_commands = 0
+        self._commands: Optional[rt.Channel] = None
+        self._handler = None
+        if self.command_reader == 'listener':
+            taken: list = []
+            self._state_pub = interface.create_hardware_endpoints(
+                self, None, self._on_set_mode, taken_in_c=taken)
+            self._commands = rt.Channel(self, taken[0], rt.COMMAND_DTYPE, log_slots=1)
+            self._handler = rt.HANDLER(self._on_command_cdr)
+        else:
+            self._state_pub = interface.create_hardware_endpoints(self, self._on_command,
+                                                                  self._on_set_mode)
+        self._state_out = rt.RawPublisher(self._state_pub)
+        self._state_cdr = np.zeros(rt.STATE_DTYPE.itemsize, dtype=np.uint8)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                topics.STATUS_QOS)
         self.create_timer(float(p['diagnostics_period']), self._diagnostics)
@@ -135,6 +157,8 @@ class HardwareBridge(Node):
         self._thread = threading.Thread(target=self._receive_loop, name='servo_board_rx',
                                         daemon=True)
         self._thread.start()
+        if self._commands is not None:
+            self._commands.listen(self._handler)
 
     def _bind(self, ack: HelloAckPacket) -> None:
         with self._tx_lock:
@@ -144,8 +168,10 @@ class HardwareBridge(Node):
         self.link_up = True
 
     def stop(self) -> None:
-        """Stop the receive thread and close the socket."""
+        """Stop taking commands and the receive thread, then close the socket."""
         self._stop.set()
+        if self._commands is not None:
+            self._commands.close()      # returns once no command callback runs
         if self._thread is not None:
             self._thread.join(timeout=self.connect_timeout + 2 * self.recv_timeout + 0.5)
         self.endpoint.close()
@@ -153,7 +179,7 @@ class HardwareBridge(Node):
     def _receive_loop(self) -> None:
         """Hot path: block on the socket, publish each accepted state at once."""
         endpoint, gate, mapper = self.endpoint, self.gate, self.mapper
-        msg, publish = self._msg, self._state_pub.publish
+        msg, publish = self._msg, self._publish_state
         stop, timeout = self._stop, self.recv_timeout
         last = time.monotonic()
         while not stop.is_set():
@@ -208,11 +234,42 @@ class HardwareBridge(Node):
             if packet is not None:
                 self._send(packet)
 
+    def _publish_state(self, m: HardwareState) -> None:
+        a, v, t, f = m.servo_angle, m.servo_velocity, m.servo_torque, m.tactile_force
+        rt.STATE_STRUCT.pack_into(
+            self._state_cdr, 0, rt.CDR_LE, m.seq, m.stamp.sec, m.stamp.nanosec, a[0], a[1],
+            a[2], v[0], v[1], v[2], t[0], t[1], t[2], m.finger_position, m.finger_velocity,
+            f[0], f[1], m.status, m.missed_commands)
+        self._state_out.publish(self._state_cdr)
+
     def _on_command(self, msg: HardwareCommand) -> None:
         t = msg.servo_torque
+        self._forward(msg.seq, (float(t[0]), float(t[1]), float(t[2])),
+                      float(msg.finger_velocity), msg.flags)
+
+    def _on_command_cdr(self, _user, buf, length: int, _arrival_ns: int) -> None:
+        """Take a command's CDR in the middleware's thread (listener; must not raise)."""
+        rt.keep_thread_state()
+        try:
+            command = (interface.command_from_cdr(ctypes.string_at(buf, length))
+                       if length == rt.COMMAND_DTYPE.itemsize else None)
+            if command is None:
+                self.malformed_commands += 1
+                self.get_logger().error(
+                    f'hardware/command of {length} bytes is not a little-endian '
+                    'HardwareCommand; dropped', throttle_duration_sec=5.0)
+                return
+            self._forward(command.seq, command.torque, command.finger_velocity,
+                          command.flags)
+        except Exception as exc:  # noqa: BLE001 - a ctypes callback must not raise
+            if not self._stop.is_set():
+                self.get_logger().error(f'hardware/command: {exc!r}; dropped',
+                                        throttle_duration_sec=5.0)
+
+    def _forward(self, seq: int, torque: tuple[float, float, float], finger_velocity: float,
+                 flags: int) -> None:
         with self._tx_lock:
-            packet = self.gate.prepare(msg.seq, (float(t[0]), float(t[1]), float(t[2])),
-                                       float(msg.finger_velocity), msg.flags)
+            packet = self.gate.prepare(seq, torque, finger_velocity, flags)
             if packet is not None:
                 self._send(packet)
 
@@ -244,7 +301,8 @@ class HardwareBridge(Node):
             'commands_dropped_unknown_seq': g.unknown_seq,
             'commands_dropped_duplicate': g.duplicate, 'commands_dropped_stale': g.stale,
             'commands_non_finite': g.non_finite, 'commands_torque_clamped': g.torque_clamped,
-            'commands_finger_clamped': g.finger_clamped, 'send_errors': self.send_errors,
+            'commands_finger_clamped': g.finger_clamped,
+            'commands_malformed': self.malformed_commands, 'send_errors': self.send_errors,
             'reconnects': self.reconnects,
         })
         return out
@@ -252,7 +310,7 @@ class HardwareBridge(Node):
     _WARN_KEYS = ('states_duplicate', 'states_out_of_order', 'states_wrong_session',
                   'malformed_total', 'commands_dropped_unknown_seq',
                   'commands_dropped_duplicate', 'commands_dropped_stale',
-                  'commands_non_finite', 'send_errors')
+                  'commands_non_finite', 'commands_malformed', 'send_errors')
 
     def _diagnostics(self) -> None:
         counters = self.counters()
