@@ -2,6 +2,7 @@
 
 import shutil
 import signal
+import time
 
 import pytest
 
@@ -31,3 +32,44 @@ def test_node_runs_alone_and_stops_cleanly(launcher, package, executable, ready,
     assert code == 0, (f'{executable} did not exit cleanly within 2 s of {sig.name} '
                        f'(exit {code}):\n{proc.output()[-2000:]}')
     assert 'Traceback' not in proc.output(), proc.output()[-3000:]
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_controller_answering_samples_stops_cleanly_every_time(launcher, rclpy_context,
+                                                              sig) -> None:
+    """Stops while the listener runs the control law in the middleware's thread at 1.1 kHz.
+
+    A signal the kernel hands to a middleware thread was once lost (about 1 stop in 10);
+    the C listener now blocks SIGINT/SIGTERM in those threads. Several stops per run.
+    """
+    import rclpy.node
+
+    from delta_bringup.ops import OperatorNode
+
+    node = rclpy.node.Node('test_stop_armed_' + sig.name.lower(), namespace='delta')
+    ops = OperatorNode(node=node)
+    sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
+        '-p', 'mode:=realtime', '-p', 'world:=none', '-p', 'arm_on_start:=true'])
+    launcher.wait_for(lambda: 'armed' in sim.output(), 60.0, 'sim_hardware', [sim])
+    for attempt in range(6):
+        ctl = launcher.run('delta_control', 'impedance_controller',
+                           ros_args=['-p', 'state_decimation:=11'])
+        launcher.wait_for(lambda p=ctl: 'disarmed until' in p.output(), 60.0,
+                          'impedance_controller', [ctl, sim])
+        deadline = time.monotonic() + 20.0                      # arm: the full law runs
+        ok, message = ops.set_mode('controller', 1, 10.0)
+        while not ok and 'no hardware sample' in message and time.monotonic() < deadline:
+            time.sleep(0.1)
+            ok, message = ops.set_mode('controller', 1, 10.0)
+        assert ok, message
+        time.sleep(0.5)
+        ctl.signal(sig)
+        try:
+            code = ctl.popen.wait(timeout=2.0)
+        except Exception:  # noqa: BLE001 - reported below with the output
+            code = None
+        assert code == 0, (f'attempt {attempt}: no clean exit within 2 s of {sig.name} '
+                           f'(exit {code}):\n{ctl.output()[-2000:]}')
+        assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]
+    assert sim.alive()
+    node.destroy_node()

@@ -21,6 +21,9 @@
 #include <errno.h>
 #include <pthread.h>
 #include <sched.h>
+#include <signal.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -310,6 +313,19 @@ static void on_new_message(const void * user_data, size_t number_of_events)
 {
   (void)number_of_events;
   rt_channel * ch = (rt_channel *)user_data;
+  /* The process's SIGINT/SIGTERM must reach the main thread, whose executor turns them
+   * into a clean shutdown: block them in the middleware's threads, once per thread (never
+   * in the main thread, where rmw runs this callback for messages already waiting when
+   * the callback is set). */
+  static __thread int signals_blocked = 0;
+  if (!signals_blocked && (pid_t)syscall(SYS_gettid) != getpid()) {
+    sigset_t set;
+    sigemptyset(&set);
+    sigaddset(&set, SIGINT);
+    sigaddset(&set, SIGTERM);
+    pthread_sigmask(SIG_BLOCK, &set, NULL);
+    signals_blocked = 1;
+  }
   for (;;) {
     int got = take_one(ch);
     if (got <= 0) {

@@ -314,7 +314,8 @@ def keep_thread_state() -> None:
     ident = threading.get_ident()
     if ident not in _KEPT:
         _KEPT.add(ident)
-        ctypes.pythonapi.PyGILState_Ensure()
+        if ident != threading.main_thread().ident:     # a Python thread keeps its own
+            ctypes.pythonapi.PyGILState_Ensure()
 
 
 class RawPublisher:
