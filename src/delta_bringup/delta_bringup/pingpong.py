@@ -148,37 +148,27 @@ def _echo(node: Any, path: str, seconds: float) -> None:
 
     pub = node.create_publisher(HardwareCommand, TOPIC_COMMAND, topics.LOOP_QOS)
     end = time.monotonic() + seconds
-    if path == 'rt_c':
+    if path in ('rt_c', 'rt_inline'):
         sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
                                        topics.LOOP_QOS, callback_group=OutsideExecutor())
         ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
-        lib = rt.library()
-        with pub.handle:
-            lib.rt_channel_listen(ch._h(), ctypes.cast(lib.rt_echo_handler, ctypes.c_void_p),
-                                  ctypes.c_void_p(pub.handle.pointer))
-        try:
-            while time.monotonic() < end and node.context.ok():
-                time.sleep(0.05)
-        finally:
-            ch.close()
-        return
-    if path == 'rt_inline':
-        sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
-                                       topics.LOOP_QOS, callback_group=OutsideExecutor())
-        ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
-        raw = rt.RawPublisher(pub)
-        out = rt.record(rt.COMMAND_DTYPE)
-        rec = ch.view
+        if path == 'rt_c':                       # the publisher outlives the channel
+            ch.listen(rt.library().rt_echo_handler, pub.handle.pointer)
+        else:
+            raw = rt.RawPublisher(pub)
+            out = rt.record(rt.COMMAND_DTYPE)
+            rec = ch.view
 
-        def inline(_user: Any, buf: Any, length: int, _arrival: int) -> None:
-            ctypes.memmove(rec.ctypes.data, buf, min(length, rec.nbytes))
-            out['seq'] = rec['seq']
-            out['sec'] = rec['sec']
-            out['nanosec'] = rec['nanosec']
-            raw.publish(out)
+            def inline(_user: Any, buf: Any, length: int, _arrival: int) -> None:
+                rt.keep_thread_state()
+                ctypes.memmove(rec.ctypes.data, buf, min(length, rec.nbytes))
+                out['seq'] = rec['seq']
+                out['sec'] = rec['sec']
+                out['nanosec'] = rec['nanosec']
+                raw.publish(out)
 
-        handler = rt.HANDLER(inline)
-        ch.listen(handler)
+            handler = rt.HANDLER(inline)
+            ch.listen(handler)
         try:
             while time.monotonic() < end and node.context.ok():
                 time.sleep(0.05)

@@ -243,6 +243,18 @@ long rt_channel_next(
   }
 }
 
+/* Wait on the channel's condition (its mutex held) for at most left_ns. */
+static void wait_cond(rt_channel * ch, int64_t left_ns)
+{
+  struct timespec abs_ts;
+  /* pthread_cond_timedwait takes CLOCK_REALTIME by default */
+  clock_gettime(CLOCK_REALTIME, &abs_ts);
+  int64_t t = (int64_t)abs_ts.tv_sec * 1000000000LL + abs_ts.tv_nsec + left_ns;
+  abs_ts.tv_sec = t / 1000000000LL;
+  abs_ts.tv_nsec = t % 1000000000LL;
+  pthread_cond_timedwait(&ch->cond, &ch->mutex, &abs_ts);
+}
+
 /* Keep the message just taken (ch->msg) as the newest, log its arrival, wake waiters. */
 static void stash(rt_channel * ch, int64_t now)
 {
@@ -387,7 +399,6 @@ long rt_channel_next_listened(
   uint64_t * count)
 {
   int64_t deadline_ns = rt_now_ns() + timeout_ns;
-  struct timespec abs_ts;
   long len = 0;
   pthread_mutex_lock(&ch->mutex);
   for (;;) {
@@ -408,11 +419,7 @@ long rt_channel_next_listened(
     if (left <= 0) {
       break;
     }
-    clock_gettime(CLOCK_REALTIME, &abs_ts);
-    int64_t t = (int64_t)abs_ts.tv_sec * 1000000000LL + abs_ts.tv_nsec + left;
-    abs_ts.tv_sec = t / 1000000000LL;
-    abs_ts.tv_nsec = t % 1000000000LL;
-    pthread_cond_timedwait(&ch->cond, &ch->mutex, &abs_ts);
+    wait_cond(ch, left);
   }
   if (count != NULL) {
     *count = ch->count;
@@ -503,7 +510,6 @@ uint64_t rt_channel_log_dropped(rt_channel * ch)
 int rt_channel_wait_seq(rt_channel * ch, uint64_t want, int64_t timeout_ns)
 {
   int64_t deadline_ns = rt_now_ns() + timeout_ns;
-  struct timespec abs_ts;
   pthread_mutex_lock(&ch->mutex);
   int ok = 0;
   for (;;) {
@@ -518,12 +524,7 @@ int rt_channel_wait_seq(rt_channel * ch, uint64_t want, int64_t timeout_ns)
     if (left <= 0) {
       break;
     }
-    /* pthread_cond_timedwait takes CLOCK_REALTIME by default */
-    clock_gettime(CLOCK_REALTIME, &abs_ts);
-    int64_t t = (int64_t)abs_ts.tv_sec * 1000000000LL + abs_ts.tv_nsec + left;
-    abs_ts.tv_sec = t / 1000000000LL;
-    abs_ts.tv_nsec = t % 1000000000LL;
-    pthread_cond_timedwait(&ch->cond, &ch->mutex, &abs_ts);
+    wait_cond(ch, left);
   }
   pthread_mutex_unlock(&ch->mutex);
   return ok;

@@ -206,26 +206,10 @@ def quintic_hermite(p0: FloatArray, v0: FloatArray, a0: FloatArray, p1: FloatArr
 
     Returns position, velocity and acceleration matching (p, v, a) at both ends.
     """
-    s2 = s * s
-    s3 = s2 * s
-    s4 = s3 * s
-    s5 = s4 * s
-    h2 = h * h
-    b = (1.0 - 10.0 * s3 + 15.0 * s4 - 6.0 * s5, s - 6.0 * s3 + 8.0 * s4 - 3.0 * s5,
-         0.5 * (s2 - 3.0 * s3 + 3.0 * s4 - s5), 0.5 * (s3 - 2.0 * s4 + s5),
-         -4.0 * s3 + 7.0 * s4 - 3.0 * s5, 10.0 * s3 - 15.0 * s4 + 6.0 * s5)
-    d = (-30.0 * s2 + 60.0 * s3 - 30.0 * s4, 1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s4,
-         0.5 * (2.0 * s - 9.0 * s2 + 12.0 * s3 - 5.0 * s4), 0.5 * (3.0 * s2 - 8.0 * s3 + 5.0 * s4),
-         -12.0 * s2 + 28.0 * s3 - 15.0 * s4, 30.0 * s2 - 60.0 * s3 + 30.0 * s4)
-    dd = (-60.0 * s + 180.0 * s2 - 120.0 * s3, -36.0 * s + 96.0 * s2 - 60.0 * s3,
-          0.5 * (2.0 - 18.0 * s + 36.0 * s2 - 20.0 * s3), 0.5 * (6.0 * s - 24.0 * s2 + 20.0 * s3),
-          -24.0 * s + 84.0 * s2 - 60.0 * s3, 60.0 * s - 180.0 * s2 + 120.0 * s3)
-    hv0, ha0, hv1, ha1 = h * v0, h2 * a0, h * v1, h2 * a1
-    pos = b[0] * p0 + b[1] * hv0 + b[2] * ha0 + b[3] * ha1 + b[4] * hv1 + b[5] * p1
-    vel = (d[0] * p0 + d[1] * hv0 + d[2] * ha0 + d[3] * ha1 + d[4] * hv1 + d[5] * p1) / h
-    acc = (dd[0] * p0 + dd[1] * hv0 + dd[2] * ha0 + dd[3] * ha1 + dd[4] * hv1
-           + dd[5] * p1) / h2
-    return pos, vel, acc
+    stack = np.stack([p0, h * np.asarray(v0), h * h * np.asarray(a0), h * h * np.asarray(a1),
+                      h * np.asarray(v1), p1])
+    pva = _hermite_rows(s, h) @ stack
+    return pva[0], pva[1], pva[2]
 
 
 class GripperMode(enum.IntEnum):

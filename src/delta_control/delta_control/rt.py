@@ -198,17 +198,18 @@ class Channel:
                     f'bytes, expected {self.dtype.itemsize}')
         return f'{self._subscription.topic_name}: {self._lib.rt_channel_error(self._h()).decode()}'
 
-    def listen(self, handler: Optional[Any] = None) -> None:
+    def listen(self, handler: Optional[Any] = None, user: Optional[int] = None) -> None:
         """Take every message in the middleware's receive thread from now on.
 
         rcl's on-new-message callback (run by Fast DDS's listener thread as the message is
         delivered) takes, stamps and keeps it (see `latest`, `drain`, `wait_seq`,
         `next_listened`): one thread wake-up fewer than `start_thread`. `handler`, a
-        HANDLER ctypes function kept alive by the caller, is then called on that thread
-        with (user, buffer, length, arrival ns); it must be short and must not block.
+        HANDLER ctypes function kept alive by the caller (or a C function of that type),
+        is then called on that thread with (user, buffer, length, arrival ns); it must be
+        short and must not block. Python handlers call keep_thread_state() first.
         """
         fn = ctypes.cast(handler, ctypes.c_void_p) if handler is not None else None
-        if self._lib.rt_channel_listen(self._h(), fn, None) != 0:
+        if self._lib.rt_channel_listen(self._h(), fn, user) != 0:
             raise RtError(self._lib.rt_channel_error(self._h()).decode())
 
     @property

@@ -80,9 +80,13 @@ PARAMS = [
               read_only=True),
     ParamSpec('max_samples', 0, 'stop after this many samples (0: run until stopped)', 0,
               10**9, read_only=True),
-    ParamSpec('clock_priority', 0, 'SCHED_FIFO priority of the clock thread and of the C '
-              'thread taking hardware/command (0: normal scheduling; needs root or '
-              'CAP_SYS_NICE)', 0, 99, read_only=True),
+    ParamSpec('command_reader', 'listener', 'who takes hardware/command: listener (in the '
+              "middleware's receive thread, as it is delivered) or thread (a C thread of our "
+              'own woken through a wait set; one wake-up more, takes clock_priority)',
+              read_only=True, choices=('listener', 'thread')),
+    ParamSpec('clock_priority', 0, 'SCHED_FIFO priority of the clock thread and, with '
+              'command_reader:=thread, of the C thread taking hardware/command (0: normal '
+              'scheduling; needs root or CAP_SYS_NICE)', 0, 99, read_only=True),
     # Realtime: how far behind its deadlines the clock may fall and still catch up, s.
     #
     # 0 (default): a tick later than one period moves the deadlines (a slip, counted) instead of
@@ -91,10 +95,6 @@ PARAMS = [
     # up 5 ms gave bursts that depth-1 subscribers see as gaps (the controller latched errors);
     # with the loop's processes under SCHED_FIFO it kept the rate within 0.5 % of 1.1 kHz, at
     # a few points of on-time fraction.
-    ParamSpec('command_reader', 'listener', 'who takes hardware/command: listener (in the '
-              "middleware's receive thread, as it is delivered) or thread (a C thread of our "
-              'own woken through a wait set; one wake-up more, takes clock_priority)',
-              read_only=True, choices=('listener', 'thread')),
     ParamSpec('max_lag', 0.0, 'realtime: how far behind its deadlines the clock may fall '
               'and catch up by ticking back to back, s (0: a late tick moves the deadlines)',
               0.0, 0.1, read_only=True),
