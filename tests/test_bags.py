@@ -25,6 +25,8 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / 'bags' / 'hold_and_gain_step.mcap'
 LOOP_TOPICS = ['/delta/hardware/state', '/delta/hardware/command', '/delta/controller/state']
+#: Lag allowed between the test's observer and the recorder when the recorder is killed, s.
+LAG_S = 0.05
 #: The player and its recorder run in a second private domain, away from the loop.
 PLAY_DOMAIN = 101 + os.getpid() % 100
 
@@ -149,8 +151,14 @@ def test_recorder_killed_with_sigkill_loses_at_most_its_open_chunk(
 
     chunk_size = 16384
     observed: list[int] = []
+    arrivals: list[float] = []
+
+    def observe(m: HardwareState) -> None:
+        observed.append(int(m.seq))
+        arrivals.append(time.monotonic())
+
     ros_node.create_subscription(
-        HardwareState, '/delta/hardware/state', lambda m: observed.append(int(m.seq)),
+        HardwareState, '/delta/hardware/state', observe,
         QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT))
     out = tmp_path / 'killed.mcap'
     rec = loop.launch.spawn([delta(), 'bag', 'record', '-o', str(out), '--chunk-size',
@@ -158,8 +166,12 @@ def test_recorder_killed_with_sigkill_loses_at_most_its_open_chunk(
     wait_subscribed(loop.launch, rec, LOOP_TOPICS)
     end = time.monotonic() + 3.0
     spin_until(ros_node, lambda: time.monotonic() > end, 10.0)
+    t_kill = time.monotonic()
     rec.signal(signal.SIGKILL)
     seen_at_kill = max(observed)
+    # What the observer saw in the last LAG_S before the kill may not have reached the
+    # recorder yet (a Python process on a shared machine): not a lost chunk.
+    lag = sum(1 for t in arrivals if t >= t_kill - LAG_S)
     rec.popen.wait(timeout=5.0)
     assert rec.popen.returncode == -signal.SIGKILL
 
@@ -184,12 +196,12 @@ def test_recorder_killed_with_sigkill_loses_at_most_its_open_chunk(
     seqs = [hardware_seq(m.data) for m in msgs if m.topic == '/delta/hardware/state']
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     # 3. At most one chunk lost: the samples the observer had seen past the last recovered
-    #    one fit in one chunk (chunk_size bytes of message records), plus a few samples of
-    #    lag between the observer and the recorder.
+    #    one fit in one chunk (chunk_size bytes of message records), plus the samples of
+    #    the last LAG_S the recorder may not have received yet.
     record_bytes = sum(31 + len(m.data) for m in msgs)
     samples_per_chunk = chunk_size / (record_bytes / len(seqs))
     lost = seen_at_kill - seqs[-1]
-    assert lost <= samples_per_chunk + 30, (lost, samples_per_chunk)
+    assert lost <= samples_per_chunk + lag + 5, (lost, samples_per_chunk, lag)
     # 4. `delta bag info` says so, with exit code 3.
     result = subprocess.run([delta(), 'bag', 'info', str(out)], capture_output=True, text=True,
                             timeout=60)

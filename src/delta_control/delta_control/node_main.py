@@ -2,11 +2,30 @@
 
 import gc
 import sys
+import time
 from typing import Callable, Optional
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+
+SHUTDOWN_GRACE_S = 0.5
+"""How long an error raised by spin may wait for a signal's shutdown to show, s."""
+
+
+def shutting_down(grace_s: float = SHUTDOWN_GRACE_S) -> bool:
+    """Whether rclpy's context is (or within grace_s goes) down: a signal is stopping us.
+
+    rclpy's SIGINT/SIGTERM handler shuts the context down from a thread of its own, so an
+    exception a signal caused in the spin (a KeyboardInterrupt landing inside a message
+    conversion comes out as a RuntimeError) can be seen before rclpy.ok() turns false.
+    """
+    deadline = time.monotonic() + grace_s
+    while rclpy.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def run_node(factory: Callable[[], Node], args: Optional[list[str]] = None,
@@ -39,7 +58,7 @@ def run_node(factory: Callable[[], Node], args: Optional[list[str]] = None,
         print(f'{name}: {exc}', file=sys.stderr)
         code = 2
     except Exception:  # noqa: BLE001 - a callback racing shutdown
-        if rclpy.ok():
+        if not shutting_down():
             raise
     finally:
         if node is not None:

@@ -91,6 +91,7 @@ from delta_control.generator_core import (
     WaypointRequest,
 )
 from delta_control.model import DeltaParams
+from delta_control.node_main import shutting_down
 from delta_control.ros_params import declare, ParamSpec
 from delta_control.trajectory import (
     GripperCommand as PlanGripperCommand,
@@ -823,7 +824,7 @@ def main(args: Optional[list[str]] = None) -> None:
         print(f'trajectory_generator: {exc}', file=sys.stderr)
         code = 2
     except Exception:  # noqa: BLE001 - spinning a context a signal has just shut down
-        if rclpy.ok():
+        if not shutting_down():
             raise
     finally:
         if node is not None:

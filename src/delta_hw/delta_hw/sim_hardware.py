@@ -43,6 +43,7 @@ from rclpy.node import Node
 
 from delta_control import rt, topics
 from delta_control.model import DeltaParams
+from delta_control.node_main import shutting_down
 from delta_control.ros_params import declare, ParamSpec
 from delta_hw import interface, plant
 from delta_hw import world as world_mod
@@ -569,7 +570,7 @@ def main(args: Optional[list[str]] = None) -> None:
         print(f'sim_hardware: {exc}', file=sys.stderr)
         sys.exit(2)
     except Exception:  # noqa: BLE001 - a callback racing shutdown
-        if rclpy.ok():
+        if not shutting_down():
             raise
     finally:
         if node is not None:
