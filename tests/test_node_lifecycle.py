@@ -46,8 +46,6 @@ def test_controller_answering_samples_stops_cleanly_every_time(launcher, rclpy_c
 
     from delta_bringup.ops import OperatorNode
 
-    node = rclpy.node.Node('test_stop_armed_' + sig.name.lower(), namespace='delta')
-    ops = OperatorNode(node=node)
     sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
         '-p', 'mode:=realtime', '-p', 'world:=none', '-p', 'arm_on_start:=true'])
     launcher.wait_for(lambda: 'armed' in sim.output(), 60.0, 'sim_hardware', [sim])
@@ -56,11 +54,20 @@ def test_controller_answering_samples_stops_cleanly_every_time(launcher, rclpy_c
                            ros_args=['-p', 'state_decimation:=11'])
         launcher.wait_for(lambda p=ctl: 'disarmed until' in p.output(), 60.0,
                           'impedance_controller', [ctl, sim])
-        deadline = time.monotonic() + 20.0                      # arm: the full law runs
-        ok, message = ops.set_mode('controller', 1, 10.0)
-        while not ok and 'no hardware sample' in message and time.monotonic() < deadline:
+        # A fresh node and clients per controller: none may match the one stopped before.
+        node = rclpy.node.Node(f'test_stop_{sig.name.lower()}_{attempt}', namespace='delta')
+        ops = OperatorNode(node=node)
+        # Arm (the full law then runs). Retried while the controller has no sample yet, or
+        # while discovery has not caught up with the restarted controller (no service yet,
+        # or the stopped one's still listed and the request unanswered): ARM is idempotent.
+        deadline = time.monotonic() + 30.0
+        ok, message = ops.set_mode('controller', 1, 3.0)
+        while (not ok and time.monotonic() < deadline
+               and any(m in message for m in ('no hardware sample', 'did not answer',
+                                              'no service'))):
             time.sleep(0.1)
-            ok, message = ops.set_mode('controller', 1, 10.0)
+            ok, message = ops.set_mode('controller', 1, 3.0)
+        node.destroy_node()
         assert ok, message
         time.sleep(0.5)
         ctl.signal(sig)
@@ -72,4 +79,3 @@ def test_controller_answering_samples_stops_cleanly_every_time(launcher, rclpy_c
                            f'(exit {code}):\n{ctl.output()[-2000:]}')
         assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]
     assert sim.alive()
-    node.destroy_node()
