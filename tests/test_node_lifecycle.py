@@ -24,12 +24,17 @@ NODES = [
 def test_node_runs_alone_and_stops_cleanly(launcher, package, executable, ready, sig) -> None:
     proc = launcher.spawn([shutil.which('delta'), 'run', package, executable], executable)
     launcher.wait_for(lambda: ready in proc.output(), 60.0, f'{executable} to start', [proc])
+    assert_stops_cleanly(proc, sig, executable)
+
+
+def assert_stops_cleanly(proc, sig, what: str) -> None:
+    """Send sig; the process must exit 0 within 2 s and print no traceback."""
     proc.signal(sig)
     try:
         code = proc.popen.wait(timeout=2.0)
     except Exception:  # noqa: BLE001 - reported below with the output
         code = None
-    assert code == 0, (f'{executable} did not exit cleanly within 2 s of {sig.name} '
+    assert code == 0, (f'{what} did not exit cleanly within 2 s of {sig.name} '
                        f'(exit {code}):\n{proc.output()[-2000:]}')
     assert 'Traceback' not in proc.output(), proc.output()[-3000:]
 
@@ -46,6 +51,8 @@ def test_controller_answering_samples_stops_cleanly_every_time(launcher, rclpy_c
 
     from delta_bringup.ops import OperatorNode
 
+    node = rclpy.node.Node('test_stop_armed_' + sig.name.lower(), namespace='delta')
+    ops = OperatorNode(node=node)       # a new service client per call
     sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
         '-p', 'mode:=realtime', '-p', 'world:=none', '-p', 'arm_on_start:=true'])
     launcher.wait_for(lambda: 'armed' in sim.output(), 60.0, 'sim_hardware', [sim])
@@ -54,9 +61,6 @@ def test_controller_answering_samples_stops_cleanly_every_time(launcher, rclpy_c
                            ros_args=['-p', 'state_decimation:=11'])
         launcher.wait_for(lambda p=ctl: 'disarmed until' in p.output(), 60.0,
                           'impedance_controller', [ctl, sim])
-        # A fresh node and clients per controller: none may match the one stopped before.
-        node = rclpy.node.Node(f'test_stop_{sig.name.lower()}_{attempt}', namespace='delta')
-        ops = OperatorNode(node=node)
         # Arm (the full law then runs). Retried while the controller has no sample yet, or
         # while discovery has not caught up with the restarted controller (no service yet,
         # or the stopped one's still listed and the request unanswered): ARM is idempotent.
@@ -67,15 +71,10 @@ def test_controller_answering_samples_stops_cleanly_every_time(launcher, rclpy_c
                                               'no service'))):
             time.sleep(0.1)
             ok, message = ops.set_mode('controller', 1, 3.0)
-        node.destroy_node()
         assert ok, message
         time.sleep(0.5)
-        ctl.signal(sig)
-        try:
-            code = ctl.popen.wait(timeout=2.0)
-        except Exception:  # noqa: BLE001 - reported below with the output
-            code = None
-        assert code == 0, (f'attempt {attempt}: no clean exit within 2 s of {sig.name} '
-                           f'(exit {code}):\n{ctl.output()[-2000:]}')
-        assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]
+        assert_stops_cleanly(ctl, sig, f'impedance_controller (stop {attempt})')
     assert sim.alive()
+    # The node is left to the session's rclpy shutdown: destroying it right after calls
+    # that timed out while discovery caught up once waited for ever in rclpy's
+    # destroy_when_not_in_use.

@@ -73,17 +73,16 @@ def sim_with_c_echo(seconds: float, out: Path, process_priority: int = 0) -> dic
     import subprocess
     import sys
 
-    from delta_bringup.graph import Graph, sim_graph, stop_process, with_fifo
+    from delta_bringup.graph import fifo_prefix, Graph, sim_graph, stop_process, with_fifo
 
     label = f'c_echo_proc{process_priority}'
     stats = out / f'timing_{label}.json'
     specs = [s for s in sim_graph('realtime', 'table', {'sim_hardware': {
         'stats_file': str(stats), 'arm_on_start': True}}) if s.executable == 'sim_hardware']
     graph = Graph(with_fifo(specs, process_priority), out / f'logs_{label}')
-    prefix = ['chrt', '-f', str(process_priority)] if process_priority else []
-    echo = subprocess.Popen(prefix + [sys.executable, '-m', 'delta_bringup.pingpong', 'echo',
-                                      '--path', 'rt_c', '--loop-topics', '--seconds',
-                                      str(seconds + 60.0)],
+    echo = subprocess.Popen([*fifo_prefix(process_priority), sys.executable, '-m',
+                             'delta_bringup.pingpong', 'echo', '--path', 'rt_c',
+                             '--loop-topics', '--seconds', str(seconds + 60.0)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         graph.start()

@@ -92,13 +92,18 @@ def with_fifo(specs: Sequence[NodeSpec], priority: int) -> list[NodeSpec]:
     own threads starves the DDS threads that carry its messages and measured worse. Needs
     root or CAP_SYS_NICE (chrt then fails at start with the reason). 0: unchanged.
     """
-    if not 0 <= priority <= 99:
-        raise ValueError(f'SCHED_FIFO priority {priority} is outside 0..99')
-    if priority == 0:
+    chrt = fifo_prefix(priority)
+    if not chrt:
         return list(specs)
-    chrt = ('chrt', '-f', str(priority))
     return [replace(s, prefix=chrt) if s.executable in LOOP_EXECUTABLES else s
             for s in specs]
+
+
+def fifo_prefix(priority: int) -> tuple[str, ...]:
+    """Return the command prefix that starts a process under SCHED_FIFO (0: none)."""
+    if not 0 <= priority <= 99:
+        raise ValueError(f'SCHED_FIFO priority {priority} is outside 0..99')
+    return ('chrt', '-f', str(priority)) if priority else ()
 
 
 @dataclass
