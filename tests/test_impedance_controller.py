@@ -43,7 +43,7 @@ def _trajectory(points: int, kp_row3: float) -> Any:
     return msg
 
 
-@pytest.mark.parametrize('hot_path', ['listener', 'rt', 'rclpy'])
+@pytest.mark.parametrize('hot_path', ['native', 'listener', 'rt', 'rclpy'])
 def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
         launcher, delta_node, hot_path: str) -> None:
     from diagnostic_msgs.msg import DiagnosticStatus

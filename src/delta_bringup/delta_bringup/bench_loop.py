@@ -4,8 +4,9 @@ Baseline first, in the same run: the transport alone (delta_bringup.pingpong: th
 message types and QoS between two processes, no physics, no control law), answered in C
 in the middleware's thread, in Python in that thread, in a Python thread of ours, through
 rclpy and over plain UDP, which bounds what the graph can reach on this machine; then the
-graph with its default hot paths (both taken in the middleware's receive thread), with
-the previous ones (threads of ours) and with rclpy's, and with sim_hardware and
+graph with its default hot paths (both taken in the middleware's receive thread, the
+controller's loop compiled and called from C there), with the previous controller path
+(ImpedanceLoop in Python in that thread) and with rclpy's, and with sim_hardware and
 impedance_controller under SCHED_FIFO (whole processes, `chrt -f`), in both modes.
 
 Realtime: sim_hardware (1.1 kHz wall clock), impedance_controller and trajectory_generator
@@ -110,9 +111,10 @@ def _rearm_if_latched(client: Any, ops: Any) -> None:
 
 
 def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
-               hot_path: str = 'listener', thread_priority: int = 0,
+               hot_path: str = 'native', thread_priority: int = 0,
                process_priority: int = 0, max_lag: float = 0.0,
-               command_reader: str = 'listener') -> dict[str, Any]:
+               command_reader: str = 'listener',
+               controller: dict[str, object] | None = None) -> dict[str, Any]:
     """Run the graph for `seconds` of wall time; return sim_hardware's timing summary."""
     from delta_bringup.demo import DemoClient
     from delta_bringup.graph import Graph, sim_graph, with_fifo
@@ -120,7 +122,8 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
     from delta_msgs.msg import PathWaypoint
 
     label = (f'{mode}_{hot_path}_{command_reader}_thread{thread_priority}_'
-             f'proc{process_priority}_lag{max_lag:g}')
+             f'proc{process_priority}_lag{max_lag:g}'
+             + ''.join(f'_{k}{v}' for k, v in (controller or {}).items()))
     stats = out / f'timing_{label}.json'
     if stats.exists():
         stats.unlink()
@@ -129,7 +132,7 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
                          'clock_priority': thread_priority, 'max_lag': max_lag,
                          'command_reader': command_reader},
         'impedance_controller': {'hot_path': hot_path,
-                                 'hot_path_priority': thread_priority}}
+                                 'hot_path_priority': thread_priority, **(controller or {})}}
     graph = Graph(with_fifo(sim_graph(mode, 'table', extra), process_priority),
                   out / f'logs_{label}')
     client = None
@@ -191,9 +194,8 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     result['sim_c_echo_fifo'] = sim_with_c_echo(min(seconds, baseline_s), work, FIFO_PRIORITY)
     rt = _graph_run('realtime', seconds, work, moves=True)
     result['realtime'] = rt
-    result['realtime_thread_hot_path'] = _graph_run(
-        'realtime', min(seconds, baseline_s), work, moves=True, hot_path='rt',
-        command_reader='thread')
+    result['realtime_python_hot_path'] = _graph_run(
+        'realtime', min(seconds, baseline_s), work, moves=True, hot_path='listener')
     result['realtime_rclpy_hot_path'] = _graph_run('realtime', min(seconds, baseline_s), work,
                                                    moves=True, hot_path='rclpy',
                                                    command_reader='thread')
@@ -218,6 +220,9 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     lf['speed_vs_realtime'] = lf['rate_hz'] * period if 'rate_hz' in lf else float('nan')
     lf['process_priority'] = FIFO_PRIORITY
     result['lockstep_fifo'] = lf
+    lp = _graph_run('lockstep', lockstep_s, work, moves=True, hot_path='listener')
+    lp['speed_vs_realtime'] = lp['rate_hz'] * period if 'rate_hz' in lp else float('nan')
+    result['lockstep_python_hot_path'] = lp
     result['machine_after'] = machine_load()
     for path, floor in result['transport_floor'].items():
         if 'error' in floor:
@@ -231,8 +236,8 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     for label, run_ in (('sim_hardware alone answered by a C echo (bound)', result['sim_c_echo']),
                         (f'the same under SCHED_FIFO {FIFO_PRIORITY}', result['sim_c_echo_fifo']),
                         ('realtime', rt),
-                        ('realtime, hot paths in threads of ours (previous baseline)',
-                         result['realtime_thread_hot_path']),
+                        ('realtime, the controller in Python in that thread (previous '
+                         'default, baseline)', result['realtime_python_hot_path']),
                         ('realtime, rclpy hot path (baseline)',
                          result['realtime_rclpy_hot_path']),
                         (f'realtime, sim and controller under SCHED_FIFO {FIFO_PRIORITY}',
@@ -249,7 +254,8 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
             print(f'  failed move: {text}')
         print(f'  sample-to-command latency p50 {lat.get("p50", 0):.0f} us, p99 '
               f'{lat.get("p99", 0):.0f} us, max {lat.get("max", 0):.0f} us')
-    for label, run_ in (('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf)):
+    for label, run_ in (('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf),
+                        ('lockstep, the controller in Python (baseline)', lp)):
         print(f'{label}: {run_.get("rate_hz", 0):.0f} samples per wall second = '
               f'{run_["speed_vs_realtime"]:.2f}x real time (target >= 3x), '
               f'{run_.get("moves")} moves, {len(run_.get("failed_moves", []))} failed')

@@ -611,3 +611,172 @@ void rt_echo_handler(void * user, const uint8_t * buf, size_t len, int64_t arriv
     rcl_reset_error();
   }
 }
+
+/*
+ * A compiled controller answering in the middleware's thread (delta_control/native_loop.py):
+ * a listener handler that hands each message to `step` (a numba cfunc) under a mutex the
+ * Python side takes around its commands, publishes the answer `step` wrote, then queues the
+ * step's record (an array of doubles whose first is a flag word; 0: nothing to queue) for
+ * a Python thread that publishes the slower topics. The record's second double gets the
+ * nanoseconds from the handler's entry to the command published. No Python runs here.
+ */
+typedef int64_t (*rt_step_fn)(void * table, const uint8_t * in, size_t len, uint8_t * out);
+
+#define RT_NATIVE_OUT 256
+#define RT_NATIVE_RECORD_MAX 512
+
+typedef struct rt_native
+{
+  pthread_mutex_t lock; /* held during a step and by Python around a command */
+  rt_step_fn step;
+  void * table;
+  void * publisher;
+  const double * record; /* the step's record (inside the table's arrays) */
+  size_t record_len;
+  /* queue of records for Python */
+  pthread_mutex_t queue_mutex;
+  pthread_cond_t queue_cond;
+  double * ring;
+  size_t slots;
+  uint64_t written;
+  uint64_t read;
+  uint64_t dropped;
+  uint64_t steps;
+  uint64_t rejected; /* messages the step refused (wrong size) */
+  uint64_t publish_errors;
+  char error[RT_ERR_LEN];
+} rt_native;
+
+rt_native * rt_native_create(
+  void * step, void * table, void * publisher, const double * record, size_t record_len,
+  size_t slots)
+{
+  if (step == NULL || table == NULL || publisher == NULL || record == NULL ||
+    record_len < 2 || record_len > RT_NATIVE_RECORD_MAX || slots < 1)
+  {
+    return NULL;
+  }
+  rt_native * n = calloc(1, sizeof(rt_native));
+  if (n == NULL) {
+    return NULL;
+  }
+  n->ring = calloc(slots * record_len, sizeof(double));
+  if (n->ring == NULL) {
+    free(n);
+    return NULL;
+  }
+  n->step = (rt_step_fn)step;
+  n->table = table;
+  n->publisher = publisher;
+  n->record = record;
+  n->record_len = record_len;
+  n->slots = slots;
+  pthread_mutex_init(&n->lock, NULL);
+  pthread_mutex_init(&n->queue_mutex, NULL);
+  pthread_cond_init(&n->queue_cond, NULL);
+  return n;
+}
+
+/* The rt_channel_listen handler; `user` is the rt_native. */
+void rt_native_handler(void * user, const uint8_t * buf, size_t len, int64_t arrival_ns)
+{
+  (void)arrival_ns;
+  rt_native * n = (rt_native *)user;
+  uint8_t out[RT_NATIVE_OUT];
+  double rec[RT_NATIVE_RECORD_MAX];
+  pthread_mutex_lock(&n->lock);
+  int64_t t0 = rt_now_ns();
+  int64_t out_len = n->step(n->table, buf, len, out);
+  int queue = out_len > 0 && n->record[0] != 0.0;
+  if (queue) {
+    memcpy(rec, n->record, n->record_len * sizeof(double));
+  }
+  n->steps++;
+  if (out_len <= 0) {
+    n->rejected++;
+  }
+  pthread_mutex_unlock(&n->lock);
+  if (out_len > 0 && out_len <= RT_NATIVE_OUT) {
+    if (rt_publish(n->publisher, out, (size_t)out_len, n->error, RT_ERR_LEN) != 0) {
+      n->publish_errors++;
+    }
+  }
+  if (!queue) {
+    return;
+  }
+  rec[1] = (double)(rt_now_ns() - t0); /* receipt to command published */
+  pthread_mutex_lock(&n->queue_mutex);
+  if (n->written - n->read >= n->slots) { /* full: drop the oldest */
+    n->read++;
+    n->dropped++;
+  }
+  memcpy(n->ring + (n->written % n->slots) * n->record_len, rec, n->record_len * sizeof(double));
+  n->written++;
+  pthread_cond_signal(&n->queue_cond);
+  pthread_mutex_unlock(&n->queue_mutex);
+}
+
+void rt_native_lock(rt_native * n) {pthread_mutex_lock(&n->lock);}
+void rt_native_unlock(rt_native * n) {pthread_mutex_unlock(&n->lock);}
+
+/*
+ * Wait up to timeout_ns for queued records; copy up to max_records of the oldest into out
+ * (record_len doubles each). Returns how many.
+ */
+size_t rt_native_read(rt_native * n, double * out, size_t max_records, int64_t timeout_ns)
+{
+  pthread_mutex_lock(&n->queue_mutex);
+  if (n->written == n->read && timeout_ns > 0) {
+    struct timespec until;
+    clock_gettime(CLOCK_REALTIME, &until);
+    int64_t ns = until.tv_nsec + timeout_ns;
+    until.tv_sec += ns / 1000000000LL;
+    until.tv_nsec = ns % 1000000000LL;
+    while (n->written == n->read) {
+      if (pthread_cond_timedwait(&n->queue_cond, &n->queue_mutex, &until) == ETIMEDOUT) {
+        break;
+      }
+    }
+  }
+  size_t k = 0;
+  while (k < max_records && n->read < n->written) {
+    memcpy(out + k * n->record_len, n->ring + (n->read % n->slots) * n->record_len,
+      n->record_len * sizeof(double));
+    n->read++;
+    k++;
+  }
+  pthread_mutex_unlock(&n->queue_mutex);
+  return k;
+}
+
+/* Counters: 0 steps, 1 rejected, 2 publish errors, 3 records dropped (queue full). */
+uint64_t rt_native_count(rt_native * n, int which)
+{
+  uint64_t v = 0;
+  pthread_mutex_lock(&n->lock);
+  if (which == 0) {v = n->steps;} else if (which == 1) {v = n->rejected;}
+  else if (which == 2) {v = n->publish_errors;}
+  pthread_mutex_unlock(&n->lock);
+  if (which == 3) {
+    pthread_mutex_lock(&n->queue_mutex);
+    v = n->dropped;
+    pthread_mutex_unlock(&n->queue_mutex);
+  }
+  return v;
+}
+
+/* The last publish error (valid after a publish error was counted). */
+const char * rt_native_error(rt_native * n) {return n->error;}
+
+/* Free it; the channel listening with it must be closed first. */
+void rt_native_destroy(rt_native * n)
+{
+  if (n == NULL) {
+    return;
+  }
+  pthread_mutex_destroy(&n->lock);
+  pthread_mutex_destroy(&n->queue_mutex);
+  pthread_cond_destroy(&n->queue_cond);
+  free(n->ring);
+  free(n);
+}

@@ -5,12 +5,18 @@ hardware/command echoing its sequence number (the hardware applies it at the nex
 All timing comes from the hardware stamps; the wall clock is read only to report the
 compute time. The per-sample logic is delta_control.loop.ImpedanceLoop (ROS-free).
 
-The sample is taken and the command published outside the executor, in one of three ways
+The sample is taken and the command published outside the executor, in one of four ways
 (parameter hot_path), all on the same topics with the same types and QoS:
 
-* ``listener`` (default): through rcl directly (delta_control.rt), answered from rcl's
+* ``native`` (default): the per-sample loop compiled (delta_control.native_loop, tested
+  equal to ImpedanceLoop), called from C in the middleware's receive thread as the sample
+  is delivered, which publishes the command from there: no Python runs per sample. A
+  thread of ours publishes controller/state and joint_states from the records the loop
+  queues; commands (gains, trajectories, arming) run ImpedanceLoop's own code under the
+  loop's lock;
+* ``listener``: through rcl directly (delta_control.rt), answered from rcl's
   on-new-message callback, i.e. in the middleware's receive thread as the sample is
-  delivered: no thread of ours has to be woken;
+  delivered, by ImpedanceLoop in Python;
 * ``rt``: through rcl directly, by a thread of ours waiting in a wait set (one wake-up
   more per sample);
 * ``rclpy``: rclpy's own take/publish in a thread of ours (the slowest; the baseline the
@@ -21,7 +27,7 @@ import ctypes
 import sys
 import threading
 import time
-from typing import Optional
+from typing import Optional, TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
@@ -54,6 +60,9 @@ from delta_msgs.msg import (
 )
 from delta_msgs.srv import SetMode
 
+if TYPE_CHECKING:
+    from delta_control.native_loop import NativeLoop
+
 MODES = {'projected': ControllerState.MODE_PROJECTED, 'paper': ControllerState.MODE_PAPER,
          'exact': ControllerState.MODE_EXACT}
 JOINT_NAMES = [f'q{arm}{j}' for arm in (1, 2, 3) for j in (1, 2, 3)]
@@ -85,10 +94,11 @@ PARAMS = [
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
     ParamSpec('joint_state_rate', 100.0, 'sensor_msgs/JointState rate, Hz of hardware time',
               1.0, 1100.0, read_only=True),
-    ParamSpec('hot_path', 'listener', 'how the 1.1 kHz sample is taken and answered: '
-              "listener (rcl directly, in the middleware's receive thread), rt (rcl "
-              'directly, in a thread of ours) or rclpy (rclpy take/publish, the baseline)',
-              read_only=True, choices=('listener', 'rt', 'rclpy')),
+    ParamSpec('hot_path', 'native', 'how the 1.1 kHz sample is taken and answered: native '
+              "(the compiled loop, called from C in the middleware's receive thread; needs "
+              "backend fast), listener (ImpedanceLoop in Python, in the middleware's receive "
+              'thread), rt (rcl directly, in a thread of ours) or rclpy (rclpy take/publish, '
+              'the baseline)', read_only=True, choices=('native', 'listener', 'rt', 'rclpy')),
     ParamSpec('hot_path_priority', 0, 'SCHED_FIFO priority of the hot-path thread of '
               'hot_path rt or rclpy (0: normal scheduling; needs root or CAP_SYS_NICE)', 0,
               99, read_only=True),
@@ -225,6 +235,67 @@ class RtHotPath:
         self._publisher.publish(self.command)
 
 
+class NativeHotPath:
+    """The compiled loop answering in the middleware's thread; a thread of ours publishes.
+
+    delta_rt.c's rt_native calls native_loop's C entry for each hardware/state and
+    publishes the hardware/command it writes; the records it queues (every
+    state_decimation-th sample, the joint_states instants, a latched error) are read here
+    by a Python thread that publishes controller/state and joint_states and logs errors. A
+    message of the wrong size or a failed publish is counted and logged (the hardware's
+    watchdog gives its safe state when no answer comes).
+    """
+
+    def __init__(self, node: 'ImpedanceController', publisher, native) -> None:
+        self._node = node
+        self.subscription = node.create_subscription(
+            HardwareState, topics.HARDWARE_STATE, lambda _msg: None, topics.LOOP_QOS,
+            callback_group=OutsideExecutor())
+        self.channel = rt.Channel(node, self.subscription, rt.STATE_DTYPE, log_slots=1)
+        self.listener = rt.NativeListener(self.channel, publisher, native.step_address(),
+                                          native.table_address(), native.record)
+        native.lock = self.listener
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='native_out', daemon=True)
+        self.error: Optional[BaseException] = None
+
+    def start(self) -> None:
+        """Start answering, and the publishing thread."""
+        self._thread.start()
+        self.listener.start()
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """End the publishing thread (it wakes every 50 ms), then stop answering and free."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                return          # never free what a live thread still reads
+        self.listener.close()   # no step runs after the channel closes
+
+    def _run(self) -> None:
+        node = self._node
+        seen = {'rejected': 0, 'publish_errors': 0, 'records_dropped': 0}
+        try:
+            while not self._stop.is_set() and node.context.ok():
+                for rec in self.listener.read(0.05):
+                    node.on_native_record(rec)
+                counts = self.listener.counts()
+                for name, before in seen.items():
+                    if counts.get(name, 0) > before:
+                        seen[name] = counts[name]
+                        detail = (f': {self.listener.publish_error()}'
+                                  if name == 'publish_errors' else '')
+                        node.get_logger().warning(
+                            f'native hot path: {name.replace("_", " ")} {counts[name]}{detail}'
+                            + (f' (messages not {rt.STATE_DTYPE.itemsize} bytes)'
+                               if name == 'rejected' else ''))
+        except BaseException as exc:  # noqa: BLE001 - reported, not lost
+            if node.context.ok() and not self._stop.is_set():
+                self.error = exc
+                node.get_logger().fatal(f'native hot path publisher stopped: {exc!r}')
+
+
 class ImpedanceController(Node):
     """Subscribes to the hardware sample and answers it with a torque command."""
 
@@ -263,13 +334,26 @@ class ImpedanceController(Node):
         self._lock = threading.Lock()
         self.hot_path = p['hot_path']
         self._sample = Sample()
-        self._hot: 'RtHotPath | HotSubscription'
-        if self.hot_path == 'listener' and int(p['hot_path_priority']) > 0:
+        self._hot: 'RtHotPath | HotSubscription | NativeHotPath'
+        # The commands' target: the ImpedanceLoop, or the compiled loop wrapping it.
+        self.ctl: 'ImpedanceLoop | NativeLoop' = self.loop
+        if self.hot_path == 'native' and core.backend != 'fast':
+            self.get_logger().warning(
+                f'hot_path native runs the compiled (fast) control step; backend is '
+                f'{core.backend}: using hot_path listener')
+            self.hot_path = 'listener'
+        if self.hot_path in ('listener', 'native') and int(p['hot_path_priority']) > 0:
             self.get_logger().warning(
                 'hot_path_priority applies to hot_path rt or rclpy; the listener runs in the '
                 "middleware's receive thread, which takes the process's scheduling: start "
                 'the process under SCHED_FIFO (chrt -f, delta launch --fifo) instead')
-        if self.hot_path in ('rt', 'listener'):
+        if self.hot_path == 'native':
+            from delta_control.native_loop import NativeLoop
+
+            self.native = NativeLoop(self.loop, self.state_decimation, self.joint_period)
+            self.ctl = self.native
+            self._hot = NativeHotPath(self, self._cmd_pub, self.native)
+        elif self.hot_path in ('rt', 'listener'):
             self._hot = RtHotPath(self, self._cmd_pub, self._on_sample_locked,
                                   int(p['hot_path_priority']),
                                   inline=self.hot_path == 'listener')
@@ -346,12 +430,40 @@ class ImpedanceController(Node):
             self.get_logger().error(f'{out.state.name}: {out.message}')
         self._count += 1
         if self._count % self.state_decimation == 0:
-            self._publish_state(msg, out, compute_us, float(msg.finger_position))
+            track = self.loop.track
+            self._publish_state(msg, out, compute_us, float(msg.finger_position),
+                                self.loop.gap_samples, self.loop.core.k_star,
+                                track.track_id if track is not None else '')
         if t >= self._next_joint_t and out.result is not None:
             self._next_joint_t = t + self.joint_period
             self._publish_joints(msg, out)
 
-    def _publish_state(self, msg: Sample, out, compute_us: float, finger: float) -> None:
+    def on_native_record(self, rec) -> None:
+        """Native hot path: publish what one queued record of the compiled loop asks for."""
+        from delta_control import native_loop as nl
+
+        flags = int(rec[nl.R_FLAGS])
+        native = self.native
+        out = native.output(rec)
+        if flags & nl.FLAG_LATCHED:
+            self.get_logger().error(f'{out.state.name}: {out.message}')
+        msg = self._sample
+        msg.seq = int(rec[nl.R_SEQ])
+        msg.sec = int(rec[nl.R_SEC])
+        msg.nanosec = int(rec[nl.R_NANOSEC])
+        msg.servo_velocity[:] = rec[nl.R_SERVO_VEL:nl.R_SERVO_VEL + 3]
+        msg.finger_position = float(rec[nl.R_FINGER_POS])
+        if flags & nl.FLAG_STATE:
+            track = native.track_of(rec[nl.R_TRACK_SERIAL]) if rec[nl.R_TRACK] else None
+            self._publish_state(msg, out, 1e-3 * float(rec[nl.R_COMPUTE_NS]),
+                                msg.finger_position, int(rec[nl.R_GAP_SAMPLES]),
+                                float(rec[nl.R_KSTAR]),
+                                track.track_id if track is not None else '')
+        if flags & nl.FLAG_JOINTS and out.result is not None:
+            self._publish_joints(msg, out)
+
+    def _publish_state(self, msg: Sample, out, compute_us: float, finger: float,
+                       gap_samples: int, k_star: float, track_id: str) -> None:
         s = self._state
         s.seq = msg.seq
         s.stamp.sec = msg.sec
@@ -371,15 +483,14 @@ class ImpedanceController(Node):
         s.r_dot = out.rd
         s.servo_torque = out.torque
         s.compute_time_us = compute_us
-        s.gap_samples = self.loop.gap_samples
-        s.gains.k_star = self.loop.core.k_star
+        s.gap_samples = gap_samples
+        s.gains.k_star = k_star
         s.state = int(out.state)
         s.message = out.message
         s.tactile_force = list(out.tactile)
         s.finger_position = finger
         s.finger_velocity_command = out.finger_velocity
-        track = self.loop.track
-        s.trajectory_id = track.track_id if track is not None else ''
+        s.trajectory_id = track_id
         s.trajectory_time = out.trajectory_time
         s.trajectory_done = out.trajectory_done
         self._state_pub.publish(s)
@@ -417,7 +528,7 @@ class ImpedanceController(Node):
     def _on_gains(self, msg: ImpedanceGains) -> None:
         try:
             with self._lock:
-                self.loop.set_gains(list(msg.kp), list(msg.kv), float(msg.k_star),
+                self.ctl.set_gains(list(msg.kp), list(msg.kv), float(msg.k_star),
                                     float(msg.ramp_time))
         except GainError as exc:
             self._report(False, 'gains', f'rejected, gains unchanged: {exc}')
@@ -428,7 +539,7 @@ class ImpedanceController(Node):
     def _on_schedule(self, msg: GainSchedule) -> None:
         try:
             with self._lock:
-                self.loop.set_schedule(list(msg.height), [list(g.kp) for g in msg.gains],
+                self.ctl.set_schedule(list(msg.height), [list(g.kp) for g in msg.gains],
                                        [list(g.kv) for g in msg.gains], self.board_z)
         except GainError as exc:
             self._report(False, 'gain_schedule', f'rejected, schedule unchanged: {exc}')
@@ -442,13 +553,13 @@ class ImpedanceController(Node):
         except ValueError as exc:
             self._report(False, 'trajectory', f'rejected: {exc}')
             return
-        if self.loop.state != LoopState.ARMED:
+        if self.ctl.state != LoopState.ARMED:
             self._report(False, 'trajectory', f'rejected: controller is '
-                         f'{self.loop.state.name.lower()}')
+                         f'{self.ctl.state.name.lower()}')
             return
         try:
             with self._lock:
-                self.loop.set_trajectory(track)
+                self.ctl.set_trajectory(track)
         except GainError as exc:
             self._report(False, 'trajectory', f'rejected: {exc}')
             return
@@ -457,13 +568,14 @@ class ImpedanceController(Node):
     def _on_gripper(self, msg: GripperCommand) -> None:
         try:
             with self._lock:
-                self.loop.set_gripper(int(msg.mode), float(msg.target), float(msg.speed))
+                self.ctl.set_gripper(int(msg.mode), float(msg.target), float(msg.speed))
         except ValueError as exc:
             self._report(False, 'gripper', f'rejected: {exc}')
 
     def _on_set_mode(self, request: SetMode.Request, response: SetMode.Response):
-        actions = {SetMode.Request.ARM: self.loop.arm, SetMode.Request.DISARM: self.loop.disarm,
-                   SetMode.Request.ESTOP: self.loop.estop, SetMode.Request.RESET: self.loop.reset}
+        ctl = self.ctl
+        actions = {SetMode.Request.ARM: ctl.arm, SetMode.Request.DISARM: ctl.disarm,
+                   SetMode.Request.ESTOP: ctl.estop, SetMode.Request.RESET: ctl.reset}
         action = actions.get(int(request.command))
         if action is None:
             response.success, response.message = False, f'unknown command {request.command}'
@@ -484,6 +596,8 @@ class ImpedanceController(Node):
                 self.board_z = float(prm.value)
             elif prm.name == 'state_decimation':
                 self.state_decimation = int(prm.value)
+                if self.ctl is not self.loop:
+                    self.ctl.set_decimation(self.state_decimation)
         return SetParametersResult(successful=True)
 
 

@@ -125,6 +125,13 @@ def library() -> ctypes.CDLL:
                                                      ctypes.POINTER(u64)]),
         'rt_publish': (ctypes.c_int, [vp, vp, sz, ctypes.c_char_p, sz]),
         'rt_set_thread_fifo': (ctypes.c_int, [ctypes.c_int]),
+        'rt_native_create': (vp, [vp, vp, vp, vp, sz, sz]),
+        'rt_native_lock': (None, [vp]),
+        'rt_native_unlock': (None, [vp]),
+        'rt_native_read': (sz, [vp, vp, sz, i64]),
+        'rt_native_count': (u64, [vp, ctypes.c_int]),
+        'rt_native_error': (ctypes.c_char_p, [vp]),
+        'rt_native_destroy': (None, [vp]),
     }
     for name, (res, args) in sigs.items():
         fn = getattr(lib, name)
@@ -334,3 +341,71 @@ class RawPublisher:
                                       rec.nbytes, self._err, len(self._err))
         if rc != 0:
             raise RtError(f'{self._publisher.topic_name}: {self._err.value.decode()}')
+
+
+class NativeListener:
+    """A compiled step answering a channel in the middleware's thread (delta_rt.c rt_native).
+
+    `step` is the address of a C function int64 (*)(void *table, const uint8_t *in,
+    size_t len, uint8_t *out) (delta_control.native_loop's cfunc) that writes the answer
+    into out and returns its length (<= 0: no answer); the answer is published on
+    `publisher`. `record` (float64, kept alive by the caller) is the step's record: when
+    its first element is non-zero after a step, a copy (second element: nanoseconds from
+    the message's hand-over to the command published) is queued for `read`. The object is a context manager for the lock the
+    step runs under: hold it while changing anything the step reads.
+    """
+
+    def __init__(self, channel: Channel, publisher: Any, step: int, table: int,
+                 record: np.ndarray, slots: int = 1024) -> None:
+        if record.dtype != np.float64 or not record.flags.c_contiguous:
+            raise ValueError('record must be a contiguous float64 array')
+        self._lib = library()
+        self._channel = channel
+        self._publisher = publisher     # its rcl handle must outlive the listener
+        self._record = record
+        self.record_len = int(record.size)
+        with publisher.handle:
+            pointer = publisher.handle.pointer
+        handle = self._lib.rt_native_create(step, table, pointer, record.ctypes.data,
+                                            self.record_len, slots)
+        if not handle:
+            raise RtError(f'rt_native_create refused (record of {self.record_len} doubles, '
+                          f'{slots} slots)')
+        self._handle: Optional[int] = handle
+        self._out = np.zeros((64, self.record_len))
+
+    def start(self) -> None:
+        """Answer every message from now on."""
+        self._channel.listen(self._lib.rt_native_handler, self._handle)
+
+    def __enter__(self) -> None:
+        self._lib.rt_native_lock(self._handle)     # ctypes releases the GIL while waiting
+
+    def __exit__(self, *exc: object) -> None:
+        self._lib.rt_native_unlock(self._handle)
+
+    def read(self, timeout_s: float) -> np.ndarray:
+        """Wait up to timeout_s for queued records; return them (k, record_len), oldest first."""
+        if self._handle is None:
+            return self._out[:0]
+        k = self._lib.rt_native_read(self._handle, self._out.ctypes.data, self._out.shape[0],
+                                     int(timeout_s * 1e9))
+        return self._out[:k]
+
+    def counts(self) -> dict[str, int]:
+        """Return the steps run, messages refused, publish errors, records dropped."""
+        if self._handle is None:
+            return {}
+        return {name: int(self._lib.rt_native_count(self._handle, i)) for i, name in
+                enumerate(('steps', 'rejected', 'publish_errors', 'records_dropped'))}
+
+    def publish_error(self) -> str:
+        """Return the last publish error's text."""
+        return self._lib.rt_native_error(self._handle).decode() if self._handle else ''
+
+    def close(self) -> None:
+        """Close the channel (no step runs after it), then free; idempotent."""
+        self._channel.close()
+        if self._handle is not None:
+            handle, self._handle = self._handle, None
+            self._lib.rt_native_destroy(handle)
