@@ -351,8 +351,9 @@ class NativeListener:
     into out and returns its length (<= 0: no answer); the answer is published on
     `publisher`. `record` (float64, kept alive by the caller) is the step's record: when
     its first element is non-zero after a step, a copy (second element: nanoseconds from
-    the message's hand-over to the command published) is queued for `read`. The object is a context manager for the lock the
-    step runs under: hold it while changing anything the step reads.
+    the message's hand-over to the command published) is queued for `read`. The object
+    is a context manager for the lock the step runs under: hold it while changing
+    anything the step reads.
     """
 
     def __init__(self, channel: Channel, publisher: Any, step: int, table: int,
