@@ -348,9 +348,15 @@ class ImpedanceController(Node):
                 "middleware's receive thread, which takes the process's scheduling: start "
                 'the process under SCHED_FIFO (chrt -f, delta launch --fifo) instead')
         if self.hot_path == 'native':
-            from delta_control.native_loop import NativeLoop
+            try:
+                from delta_control.native_loop import NativeLoop
 
-            self.native = NativeLoop(self.loop, self.state_decimation, self.joint_period)
+                self.native = NativeLoop(self.loop, self.state_decimation, self.joint_period)
+            except Exception as exc:  # noqa: BLE001 - numba failed to compile or load
+                self.get_logger().error(f'hot_path native unavailable ({exc!r}): using '
+                                        'hot_path listener')
+                self.hot_path = 'listener'
+        if self.hot_path == 'native':
             self.ctl = self.native
             self._hot = NativeHotPath(self, self._cmd_pub, self.native)
         elif self.hot_path in ('rt', 'listener'):
