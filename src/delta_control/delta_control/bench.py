@@ -1,4 +1,9 @@
-"""Benchmark of the control step (fast and reference backends) and of the simulator."""
+"""Benchmark of the control step, the controller's answer to a sample, and the simulator.
+
+The control step runs on the fast and reference backends; the whole per-sample answer
+(CDR in to CDR out, as the node's two hot paths run it) by ImpedanceLoop in Python and by
+the compiled native_loop.
+"""
 
 from __future__ import annotations
 
@@ -186,6 +191,7 @@ def run(params: DeltaParams | None = None, quick: bool = False,
         ref_ns.append(time.perf_counter_ns() - t0)
         max_diff = max(max_diff, float(np.max(np.abs(res.tau - tau_fast[k]))))
 
+    answer = _sample_answer(p, ys, yds, r, rd, rdd)
     sim_seconds = n * dt
     speed = np.linalg.norm(rd, axis=1)
     return {
@@ -214,7 +220,84 @@ def run(params: DeltaParams | None = None, quick: bool = False,
         'closed_loop_sim_seconds_per_wall_second': float(sim_seconds / loop_wall),
         'tracking_error_max_m': float(np.max(np.abs(errors))),
         'samples_saturated': saturated,
+        'sample_answer': answer,
     }
+
+
+def _sample_answer(p: DeltaParams, ys: FloatArray, yds: FloatArray, r: FloatArray,
+                   rd: FloatArray, rdd: FloatArray) -> dict[str, Any]:
+    """Time the controller's answer to one sample, CDR in to CDR out, both ways.
+
+    Python: decode the HardwareState CDR, ImpedanceLoop.on_sample, encode the command (the
+    work of hot_path listener, without DDS). Native: the compiled loop's C entry, called
+    through ctypes (its call costs about a microsecond more than the C listener's). Both
+    follow the same trajectory (points every 10 ms with a gain profile) over the samples
+    of the closed-loop run, armed, timed alternately on the same samples.
+    """
+    import ctypes
+
+    from delta_control import rt
+    from delta_control.loop import ImpedanceLoop, LoopConfig, ReferenceTrack
+
+    if not fast.AVAILABLE:
+        return {'error': 'numba is not importable'}
+    from delta_control import native_loop
+
+    n = ys.shape[0]
+    every = int(round(0.01 * RATE_HZ))
+    idx = np.arange(0, n, every)
+    t_pts = idx / RATE_HZ
+    kp = np.linspace(900.0, 600.0, idx.size)[:, None] * np.ones((1, 3))
+    kv = np.linspace(42.0, 35.0, idx.size)[:, None] * np.ones((1, 3))
+
+    def track() -> ReferenceTrack:
+        return ReferenceTrack(t_pts, r[idx], rd[idx], rdd[idx], kp, kv, None, 'bench', 0.0)
+
+    py = ImpedanceLoop(_make_core(p, 'fast'), LoopConfig())
+    nat = native_loop.NativeLoop(ImpedanceLoop(_make_core(p, 'fast'), LoopConfig()))
+    step = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                            ctypes.c_void_p)(nat.step_address())
+    table = nat.table_address()
+    buf = np.zeros(rt.STATE_DTYPE.itemsize, dtype=np.uint8)
+    out = np.zeros(rt.COMMAND_DTYPE.itemsize, dtype=np.uint8)
+    py_ns: list[int] = []
+    nat_ns: list[int] = []
+    max_diff = 0.0
+    period_ns = round(1e9 / RATE_HZ)
+
+    def answer_python() -> tuple[float, float, float]:
+        (_, seq, sec, nsec, a0, a1, a2, v0, v1, v2, _, _, _, finger, _, f0, f1, status,
+         _) = rt.STATE_STRUCT.unpack_from(buf.data)
+        res = py.on_sample(seq, sec + 1e-9 * nsec, np.array((a0, a1, a2)),
+                           np.array((v0, v1, v2)), f0, f1, finger, bool(status & 2))
+        t0, t1, t2 = res.torque.tolist()
+        rt.COMMAND_STRUCT.pack_into(out.data, 0, rt.CDR_LE, seq, sec, nsec, t0, t1, t2,
+                                    res.finger_velocity, 1 if res.safe else 0)
+        return t0, t1, t2
+
+    for k in range(n):
+        sec, nsec = divmod(k * period_ns, 10**9)
+        rt.STATE_STRUCT.pack_into(buf.data, 0, rt.CDR_LE, k, sec, nsec, *ys[k], *yds[k], 0.0, 0.0,
+                                  0.0, 0.04, 0.0, 0.0, 0.0, 0, 0)
+        if k == 1:
+            py.arm()
+            nat.arm()
+            py.set_trajectory(track())
+            nat.set_trajectory(track())
+        order = (0, 1) if k % 2 == 0 else (1, 0)
+        for which in order:
+            if which == 0:
+                t0 = time.perf_counter_ns()
+                tau_py = answer_python()
+                py_ns.append(time.perf_counter_ns() - t0)
+            else:
+                t0 = time.perf_counter_ns()
+                step(table, buf.ctypes.data, buf.size, out.ctypes.data)
+                nat_ns.append(time.perf_counter_ns() - t0)
+                tau_nat = rt.COMMAND_STRUCT.unpack_from(out.data)[4:7]
+        max_diff = max(max_diff, max(abs(a - b) for a, b in zip(tau_py, tau_nat)))
+    return {'python': _stats_us(py_ns), 'native': _stats_us(nat_ns),
+            'max_abs_tau_diff_Nm': max_diff, 'samples': n}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -241,6 +324,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f'simulator: {sim["sim_seconds_per_wall_second"]:.1f} sim s per wall s '
           f'({sim["wall_s_per_sim_second"] * 1e3:.1f} ms per sim s, '
           f'{sim["rk4_steps_per_sim_second"]} RK4 steps)')
+    ans = result['sample_answer']
+    if 'error' not in ans:
+        print(f'answer to one sample, CDR to CDR: ImpedanceLoop in Python median '
+              f'{ans["python"]["median_us"]:.1f} us, p99 {ans["python"]["p99_us"]:.1f} us; '
+              f'compiled loop median {ans["native"]["median_us"]:.1f} us, p99 '
+              f'{ans["native"]["p99_us"]:.1f} us (max torque difference '
+              f'{ans["max_abs_tau_diff_Nm"]:.1e} N m)')
     print(f'numba warm-up (compile or cache load): {result["numba_warm_up_s"]:.2f} s')
     print(f'max |tau fast - tau reference|: '
           f'{result["max_abs_tau_diff_fast_vs_reference_Nm"]:.2e} N m')

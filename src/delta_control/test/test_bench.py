@@ -36,3 +36,6 @@ def test_bench_main_writes_json(tmp_path: Path) -> None:
     assert data['newton_iterations']['max'] <= 2
     assert data['machine']['cpu_count'] >= 1
     assert data['simulator']['rk4_steps_per_sim_second'] == 2200
+    answer = data['sample_answer']
+    assert answer['python']['count'] == answer['native']['count'] == 400
+    assert answer['max_abs_tau_diff_Nm'] < 1e-9     # both answered the same samples alike
