@@ -122,6 +122,20 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
     result = future.result().results[0]
     assert not result.successful and result.reason, result
 
+    # A parameter in range takes effect at once: controller/state every 3rd sample.
+    request = SetParameters.Request(parameters=[Parameter(
+        name='state_decimation',
+        value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=3))])
+    future = client.call_async(request)
+    assert spin_until(delta_node, future.done, 10.0)
+    assert future.result().results[0].successful, future.result()
+    count = len(states)
+    assert spin_until(delta_node, lambda: len(states) > count + 40, 30.0)
+    steps = {b.seq - a.seq for a, b in zip(states[count + 5:], states[count + 6:])}
+    # best effort: a state the test's subscription dropped shows as a step of 6, 9, ...
+    assert 3 in steps and all(d % 3 == 0 for d in steps), (
+        f'controller/state seq steps after state_decimation:=3: {steps}')
+
     assert sim.alive() and ctl.alive()
     assert ctl.stop() == 0 and ctl.stopped_by == 'SIGINT', ctl.output()[-2000:]
     assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]
