@@ -6,8 +6,9 @@ asynchronous inputs are put back where the recording shows the node took them: t
 state and hold point from the first controller/state, the gain step just after the sample
 before the first one whose gains moved (the ramp starts at that sample's stamp), the
 trajectory just before the first sample that names it. Then every sample goes through
-delta_control.loop.ImpedanceLoop (the code the node runs) and each torque must equal the
-recorded command to 1e-9 N m. A change of the control law fails here with the first
+delta_control.loop.ImpedanceLoop (the specification) and through its compiled twin
+delta_control.native_loop.NativeLoop (what the node runs by default), and each torque must
+equal the recorded command to 1e-9 N m. A change of the control law fails here with the first
 differing sample; re-record on purpose as bags/README.md says.
 """
 
@@ -61,7 +62,8 @@ def bag() -> dict[str, list]:
     return read_bag(BAG)
 
 
-def test_recorded_commands_are_reproduced_by_the_controller_loop(bag) -> None:
+@pytest.mark.parametrize('kind', ['python', 'native'])
+def test_recorded_commands_are_reproduced_by_the_controller_loop(bag, kind: str) -> None:
     states = {m.seq: m for m in bag['/delta/hardware/state']}
     commands = {m.seq: m for m in bag['/delta/hardware/command']}
     ctl = {m.seq: m for m in bag['/delta/controller/state']}
@@ -75,12 +77,21 @@ def test_recorded_commands_are_reproduced_by_the_controller_loop(bag) -> None:
     loop = ImpedanceLoop(ControllerCore(DeltaParams(), backend='fast',
                                         kp=list(gains0.kp), kv=list(gains0.kv),
                                         k_star=gains0.k_star), LoopConfig())
+    if kind == 'native':
+        native_loop = pytest.importorskip('delta_control.native_loop')
+        if not native_loop.AVAILABLE:
+            pytest.skip('numba is not importable')
+        loop = native_loop.NativeLoop(loop)
     s0 = states[seqs[0]]
     # The sample before the bag's first: the loop learns the pose, is armed, holds r.
     loop.on_sample(s0.seq - 1, stamp_s(s0.stamp) - 1.0 / 1100.0, s0.servo_angle,
                    s0.servo_velocity, 0.0, 0.0, s0.finger_position)
     assert loop.arm()[0]
-    loop.hold = np.array(first.r)
+    if kind == 'native':
+        with loop.editing() as spec:
+            spec.hold = np.array(first.r)
+    else:
+        loop.hold = np.array(first.r)
 
     gain_msgs = bag.get('/delta/gains', [])
     trajectories = {m.id: m for m in bag.get('/delta/trajectory', [])}

@@ -26,9 +26,10 @@ same text as ImpedanceLoop when it reads them (``message_text``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
-from typing import Any, ContextManager, Optional
+from typing import Any, ContextManager, Iterator, Optional
 
 import numpy as np
 from numpy.typing import NDArray
@@ -803,13 +804,19 @@ class NativeLoop:
         """The loop's state."""
         return LoopState(int(self.s[S_STATE]))
 
-    def _command(self, name: str, *args: Any) -> Any:
+    @contextlib.contextmanager
+    def editing(self) -> Iterator[ImpedanceLoop]:
+        """Change the ImpedanceLoop directly, under the lock: brought up to date, copied back."""
         with self.lock:
             self._pull()
             try:
-                return getattr(self.loop, name)(*args)
+                yield self.loop
             finally:
                 self._push()
+
+    def _command(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        with self.editing() as loop:
+            return getattr(loop, name)(*args, **kwargs)
 
     # --- ImpedanceLoop's commands ---------------------------------------------------------
     def arm(self) -> tuple[bool, str]:
@@ -834,12 +841,7 @@ class NativeLoop:
 
     def set_schedule(self, *args: Any, **kwargs: Any) -> None:
         """ImpedanceLoop.set_schedule (GainError if bad, nothing changed)."""
-        with self.lock:
-            self._pull()
-            try:
-                self.loop.set_schedule(*args, **kwargs)
-            finally:
-                self._push()
+        self._command('set_schedule', *args, **kwargs)
 
     def set_trajectory(self, track: ReferenceTrack) -> None:
         """ImpedanceLoop.set_trajectory (GainError if bad, nothing changed)."""
