@@ -64,21 +64,22 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
     return json.loads(result.read_text())
 
 
-def sim_with_c_echo(seconds: float, out: Path, process_priority: int = 0) -> dict[str, Any]:
-    """Run sim_hardware (realtime, armed) answered by the C echo; return its timing summary.
+def sim_with_c_echo(seconds: float, out: Path, process_priority: int = 0,
+                    mode: str = 'realtime') -> dict[str, Any]:
+    """Run sim_hardware (armed) answered by the C echo; return its timing summary.
 
     The echo (pingpong rt_c on the loop's topics) answers each sample in the middleware's
     receive thread without Python: the bound the simulator and the transport set for any
-    controller on this machine.
+    controller on this machine (realtime: the on-time fraction; lockstep: the speed).
     """
     import subprocess
     import sys
 
     from delta_bringup.graph import fifo_prefix, Graph, sim_graph, stop_process, with_fifo
 
-    label = f'c_echo_proc{process_priority}'
+    label = f'c_echo_{mode}_proc{process_priority}'
     stats = out / f'timing_{label}.json'
-    specs = [s for s in sim_graph('realtime', 'table', {'sim_hardware': {
+    specs = [s for s in sim_graph(mode, 'table', {'sim_hardware': {
         'stats_file': str(stats), 'arm_on_start': True}}) if s.executable == 'sim_hardware']
     graph = Graph(with_fifo(specs, process_priority), out / f'logs_{label}')
     echo = subprocess.Popen([*fifo_prefix(process_priority), sys.executable, '-m',
@@ -212,8 +213,13 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     result['realtime_fifo_catch_up'].update(process_priority=FIFO_PRIORITY,
                                             max_lag=FIFO_MAX_LAG_S)
     result['machine_mid'] = machine_load()
-    ls = _graph_run('lockstep', lockstep_s, work, moves=True)
     period = 1.0 / 1100.0
+    for key, prio in (('lockstep_sim_c_echo', 0), ('lockstep_sim_c_echo_fifo', FIFO_PRIORITY)):
+        bound = sim_with_c_echo(min(lockstep_s, baseline_s), work, prio, mode='lockstep')
+        bound['speed_vs_realtime'] = (bound['rate_hz'] * period if 'rate_hz' in bound
+                                      else float('nan'))
+        result[key] = bound
+    ls = _graph_run('lockstep', lockstep_s, work, moves=True)
     ls['speed_vs_realtime'] = ls['rate_hz'] * period if 'rate_hz' in ls else float('nan')
     result['lockstep'] = ls
     lf = _graph_run('lockstep', lockstep_s, work, moves=True, process_priority=FIFO_PRIORITY)
@@ -254,7 +260,11 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
             print(f'  failed move: {text}')
         print(f'  sample-to-command latency p50 {lat.get("p50", 0):.0f} us, p99 '
               f'{lat.get("p99", 0):.0f} us, max {lat.get("max", 0):.0f} us')
-    for label, run_ in (('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf),
+    for label, run_ in (('lockstep, sim_hardware answered by the C echo (bound)',
+                         result['lockstep_sim_c_echo']),
+                        (f'the same under SCHED_FIFO {FIFO_PRIORITY}',
+                         result['lockstep_sim_c_echo_fifo']),
+                        ('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf),
                         ('lockstep, the controller in Python (baseline)', lp)):
         print(f'{label}: {run_.get("rate_hz", 0):.0f} samples per wall second = '
               f'{run_["speed_vs_realtime"]:.2f}x real time (target >= 3x), '
