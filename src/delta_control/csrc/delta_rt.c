@@ -243,8 +243,8 @@ long rt_channel_next(
   }
 }
 
-/* Wait on the channel's condition (its mutex held) for at most left_ns. */
-static void wait_cond(rt_channel * ch, int64_t left_ns)
+/* Wait on cond (mutex held) for at most left_ns; ETIMEDOUT or 0. */
+static int timed_wait(pthread_cond_t * cond, pthread_mutex_t * mutex, int64_t left_ns)
 {
   struct timespec abs_ts;
   /* pthread_cond_timedwait takes CLOCK_REALTIME by default */
@@ -252,7 +252,13 @@ static void wait_cond(rt_channel * ch, int64_t left_ns)
   int64_t t = (int64_t)abs_ts.tv_sec * 1000000000LL + abs_ts.tv_nsec + left_ns;
   abs_ts.tv_sec = t / 1000000000LL;
   abs_ts.tv_nsec = t % 1000000000LL;
-  pthread_cond_timedwait(&ch->cond, &ch->mutex, &abs_ts);
+  return pthread_cond_timedwait(cond, mutex, &abs_ts);
+}
+
+/* Wait on the channel's condition (its mutex held) for at most left_ns. */
+static void wait_cond(rt_channel * ch, int64_t left_ns)
+{
+  timed_wait(&ch->cond, &ch->mutex, left_ns);
 }
 
 /* Keep the message just taken (ch->msg) as the newest, log its arrival, wake waiters. */
@@ -726,16 +732,11 @@ void rt_native_unlock(rt_native * n) {pthread_mutex_unlock(&n->lock);}
 size_t rt_native_read(rt_native * n, double * out, size_t max_records, int64_t timeout_ns)
 {
   pthread_mutex_lock(&n->queue_mutex);
-  if (n->written == n->read && timeout_ns > 0) {
-    struct timespec until;
-    clock_gettime(CLOCK_REALTIME, &until);
-    int64_t ns = until.tv_nsec + timeout_ns;
-    until.tv_sec += ns / 1000000000LL;
-    until.tv_nsec = ns % 1000000000LL;
-    while (n->written == n->read) {
-      if (pthread_cond_timedwait(&n->queue_cond, &n->queue_mutex, &until) == ETIMEDOUT) {
-        break;
-      }
+  int64_t deadline = rt_now_ns() + timeout_ns;
+  while (n->written == n->read) {
+    int64_t left = deadline - rt_now_ns();
+    if (left <= 0 || timed_wait(&n->queue_cond, &n->queue_mutex, left) == ETIMEDOUT) {
+      break;
     }
   }
   size_t k = 0;

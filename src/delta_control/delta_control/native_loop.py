@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from delta_control import fast
+from delta_control import loop as loop_module
 from delta_control.control import ControlStepResult
 from delta_control.loop import ImpedanceLoop, LoopOutput, LoopState, ReferenceTrack
 from delta_control.model import DeltaParams
@@ -115,7 +116,7 @@ MSG_GAP, MSG_HW_ESTOP, MSG_NONFINITE, MSG_FK, MSG_TORQUE = 1, 2, 3, 4, 5
 # --- a record: what one sample produced (the node's controller/state, joint_states) ----
 _R = _Layout()
 R_FLAGS = _R.add()          # FLAG_* below; 0: nothing for the node (the C side skips it)
-R_COMPUTE_NS = _R.add()     # filled by the C listener: time spent in the kernel
+R_COMPUTE_NS = _R.add()     # filled by the C listener: receipt to command published
 R_SEQ = _R.add()
 R_SEC = _R.add()
 R_NANOSEC = _R.add()
@@ -432,35 +433,8 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
     _finish(s, rec, seq, t, False, True, prev_state)
 
 
-@_kernel
-def _hermite_rows(s: float, h: float) -> FloatArray:
-    """delta_control.loop._hermite_rows (the quintic Hermite basis, (3, 6))."""
-    s2 = s * s
-    s3 = s2 * s
-    s4 = s3 * s
-    s5 = s4 * s
-    ih = 1.0 / h
-    ih2 = ih * ih
-    m = np.empty((3, 6))
-    m[0, 0] = 1.0 - 10.0 * s3 + 15.0 * s4 - 6.0 * s5
-    m[0, 1] = s - 6.0 * s3 + 8.0 * s4 - 3.0 * s5
-    m[0, 2] = 0.5 * (s2 - 3.0 * s3 + 3.0 * s4 - s5)
-    m[0, 3] = 0.5 * (s3 - 2.0 * s4 + s5)
-    m[0, 4] = -4.0 * s3 + 7.0 * s4 - 3.0 * s5
-    m[0, 5] = 10.0 * s3 - 15.0 * s4 + 6.0 * s5
-    m[1, 0] = ih * (-30.0 * s2 + 60.0 * s3 - 30.0 * s4)
-    m[1, 1] = ih * (1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s4)
-    m[1, 2] = ih * 0.5 * (2.0 * s - 9.0 * s2 + 12.0 * s3 - 5.0 * s4)
-    m[1, 3] = ih * 0.5 * (3.0 * s2 - 8.0 * s3 + 5.0 * s4)
-    m[1, 4] = ih * (-12.0 * s2 + 28.0 * s3 - 15.0 * s4)
-    m[1, 5] = ih * (30.0 * s2 - 60.0 * s3 + 30.0 * s4)
-    m[2, 0] = ih2 * (-60.0 * s + 180.0 * s2 - 120.0 * s3)
-    m[2, 1] = ih2 * (-36.0 * s + 96.0 * s2 - 60.0 * s3)
-    m[2, 2] = ih2 * 0.5 * (2.0 - 18.0 * s + 36.0 * s2 - 20.0 * s3)
-    m[2, 3] = ih2 * 0.5 * (6.0 * s - 24.0 * s2 + 20.0 * s3)
-    m[2, 4] = ih2 * (-24.0 * s + 84.0 * s2 - 60.0 * s3)
-    m[2, 5] = ih2 * (60.0 * s - 180.0 * s2 + 120.0 * s3)
-    return m
+# The quintic Hermite basis of the reference (loop._hermite_rows), compiled as it is.
+_hermite_rows = _kernel(loop_module._hermite_rows)
 
 
 if AVAILABLE:
