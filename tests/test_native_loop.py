@@ -245,10 +245,12 @@ def test_faults_latch_the_same_errors_with_the_same_messages() -> None:
     assert out.safe and out.state == LoopState.DISARMED
 
 
-def test_the_c_entry_answers_cdr_as_the_loop_does_and_refuses_a_wrong_size() -> None:
+@pytest.mark.parametrize('mode', [dict(), dict(inertia_mode='paper'), dict(law='exact')],
+                         ids=['projected', 'paper', 'exact'])
+def test_the_c_entry_answers_cdr_as_the_loop_does_and_refuses_a_wrong_size(mode) -> None:
     """The cfunc the C listener calls: the command's bytes, the records' flags."""
-    ref = make_loop()
-    nat = native_loop.NativeLoop(make_loop(), state_decimation=4, joint_period=0.005)
+    ref = make_loop(**mode)
+    nat = native_loop.NativeLoop(make_loop(**mode), state_decimation=4, joint_period=0.005)
     step = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
                             ctypes.c_void_p)(nat.step_address())
     buf = np.zeros(rt.STATE_DTYPE.itemsize, dtype=np.uint8)
