@@ -11,7 +11,8 @@
 #      sourced ROS 2 Jazzy (ROS_DISTRO=jazzy);
 #   3. the wheel fix: the wheels' exported CMake files name the build container's Python
 #      and numpy include folders; point them at this interpreter and this venv's numpy;
-#   4. colcon build of src/ into ros2_ws/install, again only when a source file changed.
+#   4. colcon build of src/ into ros2_ws/install, again only when a source file changed;
+#   5. the installed nodes' numba kernels compiled into the cache, after each build.
 set -euo pipefail
 
 WS=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -105,5 +106,25 @@ if [ "$(cat "$STAMPS/build" 2>/dev/null)" != "$src_hash" ] || [ ! -f "$WS/instal
   echo "$src_hash" >"$STAMPS/build"
 else
   log "build up to date"
+fi
+
+# --- 5. numba kernels of the installed nodes -------------------------------------------
+# Compiled once per build into NUMBA_CACHE_DIR (about 30 s cold: the control step, the
+# plant and the controller's compiled loop), so that the first node start does not pay it
+# inside a test's or the demo's wait. A failure is not fatal: the nodes compile on start.
+if [ "$(cat "$STAMPS/numba" 2>/dev/null)" != "$src_hash" ]; then
+  log "compiling the numba kernels of the installed nodes (cached in ros2_ws/.numba_cache)"
+  if (
+    set +u
+    # shellcheck disable=SC1091
+    source "$WS/env.sh"
+    cd "$WS"
+    python -c 'from delta_control import fast, native_loop; fast.warm_up()' \
+      >"$WS/log/numba.log" 2>&1
+  ); then
+    echo "$src_hash" >"$STAMPS/numba"
+  else
+    log "warning: numba warm-up failed (ros2_ws/log/numba.log); nodes compile on start"
+  fi
 fi
 log "done in $(( $(date +%s) - t0 )) s"
