@@ -145,17 +145,15 @@ def start_bridge(launcher: Launcher, port: int, *params: str) -> NodeProcess:
 
 
 def call_set_mode(node: Any, command: int, watch: list[NodeProcess]) -> Any:
-    from delta_msgs.srv import SetMode
+    """Call hardware/set_mode as `delta arm` does (re-sent if a response is lost)."""
+    from types import SimpleNamespace
 
-    client = node.create_client(SetMode, MODE_SERVICE)
-    try:
-        assert spin_until(node, client.service_is_ready, 20.0), (
-            'no hardware/set_mode service\n' + '\n'.join(p.output()[-2000:] for p in watch))
-        future = client.call_async(SetMode.Request(command=command))
-        assert spin_until(node, future.done, 10.0), 'set_mode did not answer'
-        return future.result()
-    finally:
-        node.destroy_client(client)
+    from delta_bringup.ops import OperatorNode
+
+    ok, message = OperatorNode(node=node).set_mode('hardware', command, 20.0)
+    assert ok or 'did not answer' not in message and 'no service' not in message, (
+        message + '\n' + '\n'.join(p.output()[-2000:] for p in watch))
+    return SimpleNamespace(success=ok, message=message)
 
 
 def reference_run(launcher: Launcher, node: Any) -> dict[int, Any]:

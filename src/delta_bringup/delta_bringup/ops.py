@@ -10,6 +10,9 @@ from typing import Any, Sequence
 MODE_COMMANDS = {'arm': 1, 'disarm': 2, 'estop': 3, 'reset': 4}
 TARGETS = {'hardware': 'hardware/set_mode', 'controller': 'controller/set_mode'}
 
+RESEND_S = 2.0
+"""A set_mode request unanswered this long is sent again (see OperatorNode.set_mode)."""
+
 
 class OperatorNode:
     """A short-lived rclpy node for one operator command (services and topics)."""
@@ -20,6 +23,7 @@ class OperatorNode:
         from rclpy.node import Node
 
         self._rclpy = rclpy
+        self._namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
         self._owned = node is None
         if node is None:
             if not rclpy.ok():
@@ -34,19 +38,32 @@ class OperatorNode:
             self._rclpy.try_shutdown()
 
     def set_mode(self, target: str, command: int, timeout: float = 5.0) -> tuple[bool, str]:
-        """Call <target>/set_mode; return (success, message)."""
+        """Call <target>/set_mode; return (success, message).
+
+        Right after discovery a service can take the request and still fail to deliver its
+        response (rmw_fastrtps logs "failed to send response ... client will not receive
+        response" when the client's response reader is not matched yet). The set_mode
+        commands are idempotent (arm when armed answers armed), so a request unanswered
+        after RESEND_S is sent again until `timeout`.
+        """
         from delta_msgs.srv import SetMode
 
-        client = self.node.create_client(SetMode, TARGETS[target])
+        client = self.node.create_client(SetMode, f'{self._namespace}/{TARGETS[target]}')
         name = client.srv_name
+        deadline = time.monotonic() + timeout
         if not client.wait_for_service(timeout_sec=timeout):
             return False, f'no service {name} (is the node running?)'
-        future = client.call_async(SetMode.Request(command=command))
-        self._rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout)
-        if not future.done() or future.result() is None:
-            return False, f'{name} did not answer within {timeout} s'
-        result = future.result()
-        return bool(result.success), str(result.message)
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return False, f'{name} did not answer within {timeout} s'
+            future = client.call_async(SetMode.Request(command=command))
+            self._rclpy.spin_until_future_complete(self.node, future,
+                                                   timeout_sec=min(left, RESEND_S))
+            if future.done() and future.result() is not None:
+                result = future.result()
+                return bool(result.success), str(result.message)
+            client.remove_pending_request(future)
 
     def send_gains(self, kp: Sequence[float], kv: Sequence[float], k_star: float,
                    ramp_time: float, timeout: float = 5.0) -> tuple[bool, str]:
