@@ -68,7 +68,6 @@ S_GAP_SAMPLES = _S.add()
 S_LAST_T = _S.add()
 S_MAX_GAP = _S.add()        # LoopConfig.max_gap_samples
 S_HOLD = _S.add(3)
-S_Q = _S.add(9)             # ImpedanceLoop._q
 S_FILT = _S.add(2)          # ImpedanceLoop._filtered
 S_OVERRIDE = _S.add()       # ImpedanceLoop._override_profile
 S_TRACK = _S.add()          # a track is active
@@ -98,8 +97,6 @@ S_SCHED = _S.add()          # ControllerCore.schedule is not None
 S_HAVE_LAST = _S.add()      # ControllerCore.last is not None
 S_LAST_OUT = _S.add(fast.O_SIZE)
 S_LAST_ITER = _S.add()
-S_LAST_Q = _S.add(9)
-S_LAST_DGDY = _S.add(18)
 S_MSG_SERIAL = _S.add()     # +1 whenever the kernel sets a message
 # The message block: code, seq, gap, kernel status, diag[4], y[3], q[9].
 M_CODE, M_SEQ, M_GAP, M_STATUS, M_DIAG, M_Y, M_QV = 0, 1, 2, 3, 4, 8, 11
@@ -163,8 +160,7 @@ _ARMED, _ERROR, _ESTOP = int(LoopState.ARMED), int(LoopState.ERROR), int(LoopSta
 _G_OPEN, _G_CLOSE = 1, 2
 
 
-def _kernel(fn: Any) -> Any:
-    return fast._njit(fn)
+_kernel = fast._njit
 
 
 @_kernel
@@ -232,7 +228,6 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             estop: bool) -> None:
     """ImpedanceLoop.on_sample (with ControllerCore.step): the command for one sample."""
     prev_state = int(s[S_STATE])
-    rec[R_HAS_RES] = 0.0
     if s[S_HAVE_SEQ] != 0.0 and seq > s[S_LAST_SEQ] + 1.0:
         gap = seq - s[S_LAST_SEQ] - 1.0
         s[S_GAP_SAMPLES] += gap
@@ -354,39 +349,29 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
     cfg[fast.G_USE_SCHED] = s[S_SCHED]
     cfg[fast.G_WEIGHT] = weight if s[S_SCHED] != 0.0 else 1.0
     cfg[fast.G_USE_PRED] = 1.0 if (s[S_TANGENT] != 0.0 and s[S_HAVE_DGDY] != 0.0) else 0.0
-    q_state = qprev.copy()
-    dgdy_state = dgdy.copy()
     out = np.empty(fast.O_SIZE)
     diag = np.zeros(4)
-    yv = np.empty(3)
-    ydv = np.empty(3)
-    for k in range(3):
-        yv[k] = y[k]
-        ydv[k] = yd[k]
-    status = fast._control_step(p, yv, ydv, q_state, dgdy_state, cmd, cfg, sched_h, sched_kp,
-                                sched_kv, out, diag)
+    # qprev and dgdy (ControllerCore's q_prev, dgdy_prev, also ImpedanceLoop._q and the
+    # last result's q, dgdy) are updated in place on success only.
+    status = fast._control_step(p, y, yd, qprev, dgdy, cmd, cfg, sched_h, sched_kp, sched_kv,
+                                out, diag)
     if status != fast.OK:
         _latch(s, MSG_FK, seq, 0.0)
         s[S_MSG + M_STATUS] = status
         for k in range(4):
             s[S_MSG + M_DIAG + k] = diag[k]
         for k in range(3):
-            s[S_MSG + M_Y + k] = yv[k]
+            s[S_MSG + M_Y + k] = y[k]
         for k in range(9):
             s[S_MSG + M_QV + k] = qprev[k]
         _safe(s, rec)
         _finish(s, rec, seq, t, True, False, prev_state)
         return
     for k in range(9):
-        qprev[k] = q_state[k]
-        s[S_Q + k] = q_state[k]
-        s[S_LAST_Q + k] = q_state[k]
-        rec[R_QV + k] = q_state[k]
+        rec[R_QV + k] = qprev[k]
     for a in range(6):
         for b in range(3):
-            dgdy[a, b] = dgdy_state[a, b]
-            s[S_LAST_DGDY + 3 * a + b] = dgdy_state[a, b]
-            rec[R_DGDY + 3 * a + b] = dgdy_state[a, b]
+            rec[R_DGDY + 3 * a + b] = dgdy[a, b]
     s[S_HAVE_DGDY] = 1.0
     s[S_T_PREV] = t
     s[S_HAVE_T_PREV] = 1.0
@@ -674,7 +659,6 @@ class NativeLoop:
         s[S_GAP_SAMPLES] = lp.gap_samples
         s[S_LAST_T] = lp.last_t
         s[S_HOLD:S_HOLD + 3] = lp.hold
-        s[S_Q:S_Q + 9] = lp._q
         s[S_FILT:S_FILT + 2] = lp._filtered
         s[S_OVERRIDE] = 1.0 if lp._override_profile else 0.0
         if lp.track is not self._track_obj:
@@ -685,6 +669,7 @@ class NativeLoop:
         s[S_TRACK_START] = 0.0 if start is None else float(start)
         g = lp.gripper
         s[S_GRIP_MODE], s[S_GRIP_TARGET], s[S_GRIP_SPEED] = int(g.mode), g.target, g.speed
+        # One copy of the configuration: ImpedanceLoop._q and core.last.q equal q_prev.
         self._qprev[:] = core.q_prev
         dg = core.dgdy_prev
         s[S_HAVE_DGDY] = 0.0 if dg is None else 1.0
@@ -715,8 +700,6 @@ class NativeLoop:
                           (fast.O_KV, last.kv)):
                 o[at:at + 3] = v
             s[S_LAST_ITER] = last.iterations
-            s[S_LAST_Q:S_LAST_Q + 9] = last.q
-            s[S_LAST_DGDY:S_LAST_DGDY + 18] = np.asarray(last.dgdy).ravel()
         self._text = lp.message
         self._seen_serial = s[S_MSG_SERIAL]
 
@@ -729,7 +712,7 @@ class NativeLoop:
         lp.gap_samples = int(s[S_GAP_SAMPLES])
         lp.last_t = float(s[S_LAST_T])
         lp.hold = s[S_HOLD:S_HOLD + 3].copy()
-        lp._q = s[S_Q:S_Q + 9].copy()
+        lp._q = self._qprev.copy()
         lp._filtered = (float(s[S_FILT]), float(s[S_FILT + 1]))
         lp._override_profile = bool(s[S_OVERRIDE])
         if s[S_TRACK] == 0.0:
@@ -756,8 +739,8 @@ class NativeLoop:
 
     def _last_result(self) -> ControlStepResult:
         s = self.s
-        return _result(s[S_LAST_OUT:S_LAST_OUT + fast.O_SIZE], s[S_LAST_Q:S_LAST_Q + 9],
-                       s[S_LAST_DGDY:S_LAST_DGDY + 18], int(s[S_LAST_ITER]))
+        return _result(s[S_LAST_OUT:S_LAST_OUT + fast.O_SIZE], self._qprev, self._dgdy,
+                       int(s[S_LAST_ITER]))
 
     @property
     def message(self) -> str:
