@@ -225,7 +225,8 @@ def test_a_message_of_the_wrong_layout_is_an_error_naming_the_sizes(ros_node) ->
         ch.close()
 
 
-@pytest.mark.parametrize('path', ['rt', 'rt_listen', 'rt_inline', 'rt_c', 'rclpy', 'udp'])
+@pytest.mark.parametrize('path', ['rt', 'rt_listen', 'rt_inline', 'rt_c', 'c_clock', 'rclpy',
+                                  'udp'])
 def test_transport_floor_benchmark_answers_samples(path: str, tmp_path) -> None:
     """The loop benchmark's baseline runs and measures (no timing asserted: shared machine)."""
     from delta_bringup.bench_loop import transport_floor
@@ -249,3 +250,154 @@ def test_the_simulator_answered_by_the_c_echo_runs_and_measures(tmp_path) -> Non
     assert 0 < result['answered'] <= result['samples']
     assert 0.0 <= result['on_time_fraction'] <= 1.0
     assert result['command_take_errors'] == 0
+
+
+# --- rt.Clock: the loop's clock in C ----------------------------------------------------
+def _clock_rig(node, name: str):
+    """Return a clock's state publisher, a C thread observing it, and a command topic."""
+    spub, ssub = _endpoints(node, HardwareState, f'rt_test/{name}_state')
+    cpub, csub = _endpoints(node, HardwareCommand, f'rt_test/{name}_cmd')
+    seen = rt.Channel(node, ssub, rt.STATE_DTYPE)
+    seen.start_thread()
+    commands = rt.Channel(node, csub, rt.COMMAND_DTYPE)
+    commands.listen()
+    return spub, cpub, seen, commands
+
+
+def _sample(seq: int) -> np.ndarray:
+    rec = rt.record(rt.STATE_DTYPE)
+    rec['seq'] = seq
+    rec['servo_angle'][0] = (0.1 * seq, -0.2, 0.3)
+    return rec
+
+
+def _observed(seen: rt.Channel, last: int) -> list[int]:
+    assert seen.wait_seq(last, 2.0), f'sample {last} never arrived'
+    return seen.drain()[0].tolist()
+
+
+def test_clock_publishes_each_handed_over_sample_once_and_latches_the_newest_command(
+        ros_node) -> None:
+    spub, cpub, seen, commands = _clock_rig(ros_node, 'clock_rt')
+    period = 0.002
+    clock = rt.Clock(spub, commands, rt.STATE_DTYPE, period)
+    try:
+        assert clock.submit(_sample(0))
+        assert not clock.submit(_sample(99)), 'a second sample before the tick is refused'
+        assert clock.wait_tick(0.05) is None, 'no tick before start'
+        clock.start()
+        seq, t0, _, length, count = clock.wait_tick(2.0)
+        assert (seq, length, count) == (0, 0, 0)        # no command had arrived
+        assert _observed(seen, 0) == [0]
+        rng = np.random.default_rng(6)
+        sent = _command(0, rng)
+        cpub.publish(sent)
+        assert commands.wait_seq(0, 2.0)
+        # Not handed a sample, the clock publishes nothing (and never the last one again).
+        assert clock.wait_tick(0.05) is None
+        assert seen.drain()[0].size == 0
+        assert clock.submit(_sample(1))
+        seq, t1, late, length, count = clock.wait_tick(2.0)
+        assert (seq, length, count) == (1, rt.COMMAND_DTYPE.itemsize, 1)
+        latched = clock.command[0]
+        assert int(latched['seq']) == 0
+        assert list(latched['servo_torque']) == list(sent.servo_torque)
+        # Handed over 50 ms after its deadline: late by about that, an overrun and (max_lag
+        # 0) a slip, and the deadlines restart from then.
+        assert late > 0.04e9 and t1 - t0 > 0.04e9
+        for k in range(2, 40):
+            cpub.publish(_command(k - 1, rng))
+            assert clock.submit(_sample(k))
+            tick = clock.wait_tick(2.0)
+            assert tick is not None and tick[0] == k
+        assert _observed(seen, 39) == list(range(1, 40))
+        assert int(seen.latest()[1]) == 40 and float(seen.view[0]['servo_angle'][0]) == 0.1 * 39
+        seqs, times = clock.drain()
+        assert seqs.tolist() == list(range(40))
+        # Never faster than the period: ticks 1..39 span at least 38 periods.
+        assert times[39] - times[1] >= 38 * period * 1e9 - 1e5, np.diff(times)
+        counts = clock.counts()
+        assert counts['ticks'] == 40 and counts['publish_errors'] == 0
+        assert counts['overruns'] >= 1 and counts['slips'] >= 1 and counts['running'] == 1
+        assert counts['worst_late_ns'] >= late
+    finally:
+        clock.close()
+        clock.close()                                   # idempotent
+        seen.close()
+        commands.close()
+    with pytest.raises(rt.RtError, match='closed'):
+        clock.submit(_sample(41))
+
+
+def test_lockstep_clock_ticks_on_the_command_echoing_the_last_sample(ros_node) -> None:
+    spub, cpub, seen, commands = _clock_rig(ros_node, 'clock_ls')
+    clock = rt.Clock(spub, commands, rt.STATE_DTYPE, 1e-3, lockstep=True, wait_s=0.3)
+    rng = np.random.default_rng(7)
+    try:
+        assert clock.submit(_sample(0))
+        clock.start()
+        assert clock.wait_tick(2.0)[0] == 0             # the first sample waits for nothing
+        assert clock.submit(_sample(1))
+        # No answer to sample 0: sample 1 waits the whole wait_s (0.3 s), then goes out.
+        assert clock.wait_tick(0.1) is None
+        tick = clock.wait_tick(2.0)
+        assert tick is not None and tick[0] == 1 and tick[3] == 0
+        assert clock.counts()['lockstep_timeouts'] == 1
+        for k in range(2, 30):                         # answered: no more timeouts
+            cpub.publish(_command(k - 1, rng))
+            assert clock.submit(_sample(k))
+            seq, _, late, length, _ = clock.wait_tick(2.0)
+            assert seq == k and late == 0 and length == rt.COMMAND_DTYPE.itemsize
+            assert int(clock.command[0]['seq']) == k - 1   # the answer it waited for
+        # An answer to an older sample does not release the next one.
+        cpub.publish(_command(5, rng))
+        assert clock.submit(_sample(30))
+        assert clock.wait_tick(0.1) is None
+        cpub.publish(_command(29, rng))
+        assert clock.wait_tick(2.0)[0] == 30
+        assert clock.counts()['lockstep_timeouts'] == 1
+        assert clock.drain()[0].tolist() == list(range(31))     # each published once
+        # The loop's QoS keeps the last sample only: back-to-back ticks may overwrite one
+        # before the observer takes it, but none arrives twice or out of order.
+        got = _observed(seen, 30)
+        assert got[-1] == 30 and got == sorted(set(got)) and set(got) <= set(range(31))
+    finally:
+        clock.close()
+        seen.close()
+        commands.close()
+
+
+def test_an_auto_seq_clock_ticks_alone_and_stops(ros_node) -> None:
+    spub, _cpub, seen, commands = _clock_rig(ros_node, 'clock_auto')
+    clock = rt.Clock(spub, None, rt.STATE_DTYPE, 1e-3, auto_seq=True)
+    try:
+        assert clock.submit(_sample(1000))
+        clock.start()
+        assert seen.wait_seq(1050, 5.0)
+        clock.stop()
+        assert clock.wait_tick(0.05) is not None        # the newest tick, once
+        assert clock.wait_tick(0.05) is None            # stopped: nothing more
+        seqs = clock.drain()[0]
+        assert seqs[0] == 1000 and np.all(np.diff(seqs.astype(np.int64)) == 1)
+        assert clock.counts()['running'] == 0
+    finally:
+        clock.close()
+        seen.close()
+        commands.close()
+
+
+def test_a_clock_refuses_what_it_cannot_run(ros_node) -> None:
+    pub = ros_node.create_publisher(HardwareState, 'rt_test/clock_bad', topics.LOOP_QOS)
+    with pytest.raises(rt.RtError, match='period 0'):
+        rt.Clock(pub, None, rt.STATE_DTYPE, 0.0)
+    with pytest.raises(rt.RtError, match='lockstep True with channel False'):
+        rt.Clock(pub, None, rt.STATE_DTYPE, 1e-3, lockstep=True)
+    clock = rt.Clock(pub, None, rt.STATE_DTYPE, 1e-3)
+    try:
+        with pytest.raises(rt.RtError, match='sample of 4 bytes'):
+            clock.submit(np.zeros(4, dtype=np.uint8))
+        clock.start()
+        with pytest.raises(rt.RtError, match='already started'):
+            clock.start()
+    finally:
+        clock.close()

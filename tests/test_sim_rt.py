@@ -355,11 +355,12 @@ def check_nan_and_clamp(r: Responder, exact: bool) -> int:
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('reader', ['listener', 'thread'])
+@pytest.mark.parametrize('reader,clock', [('listener', 'c'), ('thread', 'c'),
+                                          ('listener', 'python')])
 def test_lockstep_applies_every_command_and_stops_on_sigint(
-        launcher, tmp_path, responder, reader) -> None:
+        launcher, tmp_path, responder, reader, clock) -> None:
     sim, stats = start_sim(launcher, tmp_path, 'lockstep', lockstep_timeout=0.5,
-                           command_reader=reader)
+                           command_reader=reader, clock=clock)
     # Lockstep runs at speed only once the answers come: 2 NaN cycles in the window.
     wait_until(lambda: responder.last > min(responder.samples, default=0) + 3 * CYCLE, 90.0,
                sim)
@@ -376,13 +377,15 @@ def test_lockstep_applies_every_command_and_stops_on_sigint(
     assert 0.0 < summary['latency_us']['p50'] < 0.5e6
     assert not summary['command_path_failed']
     assert summary['command_reader'] == reader and summary['command_take_errors'] == 0
+    assert summary['clock'] == clock
     assert took < 2.0
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('clock', ['c', 'python'])
 def test_realtime_applies_commands_reports_latency_and_stops_on_sigterm(
-        launcher, tmp_path, responder) -> None:
-    sim, stats = start_sim(launcher, tmp_path, 'realtime')
+        launcher, tmp_path, responder, clock) -> None:
+    sim, stats = start_sim(launcher, tmp_path, 'realtime', clock=clock)
     wait_until(lambda: len(responder.sent) > 50, 60.0, sim)
     first = min(responder.sent)
     wait_until(lambda: responder.last > first + 3 * CYCLE + 10, 30.0, sim)
@@ -393,7 +396,7 @@ def test_realtime_applies_commands_reports_latency_and_stops_on_sigterm(
     assert judged.count(False) == 0
     check_nan_and_clamp(responder, exact=False)
     summary = json.loads(stats.read_text())
-    assert summary['mode'] == 'realtime'
+    assert summary['mode'] == 'realtime' and summary['clock'] == clock
     # No timing thresholds (a loaded machine is slower); but the clock never runs fast.
     assert 0.0 < summary['rate_hz'] <= 1100.0 * 1.01, summary
     assert 0 < summary['answered'] <= summary['samples'], summary
@@ -414,4 +417,5 @@ def test_a_refused_clock_priority_is_a_warning_and_the_sim_runs_on(
     out = sim.output()
     assert 'refused SCHED_FIFO for the clock thread' in out, out
     assert 'refused SCHED_FIFO for the command thread' in out, out
+    assert 'refused SCHED_FIFO for the C clock thread' in out, out
     assert json.loads(stats.read_text())['answered'] > 100

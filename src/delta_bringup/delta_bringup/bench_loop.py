@@ -65,7 +65,7 @@ def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
 
 
 def sim_with_c_echo(seconds: float, out: Path, process_priority: int = 0,
-                    mode: str = 'realtime') -> dict[str, Any]:
+                    mode: str = 'realtime', clock: str = 'c') -> dict[str, Any]:
     """Run sim_hardware (armed) answered by the C echo; return its timing summary.
 
     The echo (pingpong rt_c on the loop's topics) answers each sample in the middleware's
@@ -77,10 +77,11 @@ def sim_with_c_echo(seconds: float, out: Path, process_priority: int = 0,
 
     from delta_bringup.graph import fifo_prefix, Graph, sim_graph, stop_process, with_fifo
 
-    label = f'c_echo_{mode}_proc{process_priority}'
+    label = f'c_echo_{mode}_proc{process_priority}_clock_{clock}'
     stats = out / f'timing_{label}.json'
     specs = [s for s in sim_graph(mode, 'table', {'sim_hardware': {
-        'stats_file': str(stats), 'arm_on_start': True}}) if s.executable == 'sim_hardware']
+        'stats_file': str(stats), 'arm_on_start': True, 'clock': clock}})
+        if s.executable == 'sim_hardware']
     graph = Graph(with_fifo(specs, process_priority), out / f'logs_{label}')
     echo = subprocess.Popen([*fifo_prefix(process_priority), sys.executable, '-m',
                              'delta_bringup.pingpong', 'echo', '--path', 'rt_c',
@@ -115,7 +116,8 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
                hot_path: str = 'native', thread_priority: int = 0,
                process_priority: int = 0, max_lag: float = 0.0,
                command_reader: str = 'listener',
-               controller: dict[str, object] | None = None) -> dict[str, Any]:
+               controller: dict[str, object] | None = None,
+               clock: str = 'c') -> dict[str, Any]:
     """Run the graph for `seconds` of wall time; return sim_hardware's timing summary."""
     from delta_bringup.demo import DemoClient
     from delta_bringup.graph import Graph, sim_graph, with_fifo
@@ -123,7 +125,7 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
     from delta_msgs.msg import PathWaypoint
 
     label = (f'{mode}_{hot_path}_{command_reader}_thread{thread_priority}_'
-             f'proc{process_priority}_lag{max_lag:g}'
+             f'proc{process_priority}_lag{max_lag:g}_clock_{clock}'
              + ''.join(f'_{k}{v}' for k, v in (controller or {}).items()))
     stats = out / f'timing_{label}.json'
     if stats.exists():
@@ -131,7 +133,7 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
     extra: dict[str, dict[str, object]] = {
         'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2,
                          'clock_priority': thread_priority, 'max_lag': max_lag,
-                         'command_reader': command_reader},
+                         'command_reader': command_reader, 'clock': clock},
         'impedance_controller': {'hot_path': hot_path,
                                  'hot_path_priority': thread_priority, **(controller or {})}}
     graph = Graph(with_fifo(sim_graph(mode, 'table', extra), process_priority),

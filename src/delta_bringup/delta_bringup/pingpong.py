@@ -12,6 +12,8 @@ stamps each answer's arrival in C; `--path` picks how both sides take and answer
 - `rt_inline`: the echo's Python runs in the middleware's receive thread itself (as
   impedance_controller's hot_path:=listener);
 - `rt_c`: the echo answered in C in that thread, no Python at all: the middleware alone;
+- `c_clock`: that echo, and the clock side paced and published by a C thread too
+  (delta_control.rt.Clock, as sim_hardware's clock:=c): no Python on either side;
 - `rclpy`: rclpy's take/publish (delta_control.hot_path) on both sides;
 - `udp`: the same bytes over a plain loopback UDP socket, without DDS (what the machine
   allows below the middleware).
@@ -33,7 +35,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-PATHS = ('rt', 'rt_listen', 'rt_inline', 'rt_c', 'rclpy', 'udp')
+PATHS = ('rt', 'rt_listen', 'rt_inline', 'rt_c', 'c_clock', 'rclpy', 'udp')
 """The transports measured (module docstring)."""
 
 PERIOD = 1.0 / 1100.0
@@ -148,11 +150,11 @@ def _echo(node: Any, path: str, seconds: float) -> None:
 
     pub = node.create_publisher(HardwareCommand, TOPIC_COMMAND, topics.LOOP_QOS)
     end = time.monotonic() + seconds
-    if path in ('rt_c', 'rt_inline'):
+    if path in ('rt_c', 'c_clock', 'rt_inline'):
         sub = node.create_subscription(HardwareState, TOPIC_STATE, lambda _m: None,
                                        topics.LOOP_QOS, callback_group=OutsideExecutor())
         ch = rt.Channel(node, sub, rt.STATE_DTYPE, log_slots=1)
-        if path == 'rt_c':                       # the publisher outlives the channel
+        if path in ('rt_c', 'c_clock'):          # the publisher outlives the channel
             ch.listen(rt.library().rt_echo_handler, pub.handle.pointer)
         else:
             raw = rt.RawPublisher(pub)
@@ -211,11 +213,53 @@ def _echo(node: Any, path: str, seconds: float) -> None:
         hot.stop()
 
 
-def _clock(node: Any, path: str, seconds: float, warmup: float) -> dict[str, Any]:
+def _c_clock(node: Any, seconds: float, warmup: float, priority: int) -> dict[str, Any]:
+    """Run the clock side in C: rt.Clock ticking on its own (auto_seq), arrivals taken in C."""
+    from delta_control import rt, topics
+    from delta_control.hot_path import OutsideExecutor
+    from delta_msgs.msg import HardwareCommand, HardwareState
+
+    n = int(round(seconds / PERIOD))
+    skip = int(round(warmup / PERIOD))
+    pub = node.create_publisher(HardwareState, TOPIC_STATE, topics.LOOP_QOS)
+    sub = node.create_subscription(HardwareCommand, TOPIC_COMMAND, lambda _m: None,
+                                   topics.LOOP_QOS, callback_group=OutsideExecutor())
+    ch = rt.Channel(node, sub, rt.COMMAND_DTYPE)
+    ch.listen()
+    deadline = time.monotonic() + 30.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    clock = rt.Clock(pub, None, rt.STATE_DTYPE, PERIOD, auto_seq=True)
+    clock.submit(rt.record(rt.STATE_DTYPE))
+    published = np.zeros(n, dtype=np.int64)
+    answered = np.zeros(n, dtype=np.int64)
+    try:
+        clock.start(priority)
+        while clock.counts()['ticks'] < skip + n:
+            time.sleep(0.05)
+        clock.stop()
+        time.sleep(0.1)
+        for (seqs, times), out in ((clock.drain(), published), (ch.drain(), answered)):
+            idx = seqs.astype(np.int64) - skip
+            keep = (idx >= 0) & (idx < n)
+            out[idx[keep]] = times[keep]
+        counts = clock.counts()
+    finally:
+        clock.close()
+        ch.close()
+    result = _summary('c_clock', published, answered)
+    result['clock'] = counts
+    return result
+
+
+def _clock(node: Any, path: str, seconds: float, warmup: float,
+           priority: int = 0) -> dict[str, Any]:
     from delta_control import rt, topics
     from delta_control.hot_path import HotSubscription, OutsideExecutor
     from delta_msgs.msg import HardwareCommand, HardwareState
 
+    if path == 'c_clock':
+        return _c_clock(node, seconds, warmup, priority)
     n = int(round(seconds / PERIOD))
     published = np.zeros(n, dtype=np.int64)
     answered = np.zeros(n, dtype=np.int64)
@@ -270,6 +314,8 @@ def main(argv: Optional[list[str]] = None) -> int:
                         '(a controller that costs nothing, for sim_hardware)')
     parser.add_argument('--warmup', type=float, default=1.0, help='clock: warm-up, s')
     parser.add_argument('--out', type=Path, help='clock: write the summary JSON here')
+    parser.add_argument('--priority', type=int, default=0,
+                        help='clock, c_clock path: SCHED_FIFO priority of the C clock thread')
     args = parser.parse_args(argv)
     if args.path == 'udp':
         try:
@@ -311,7 +357,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.role == 'echo':
             _echo(node, args.path, args.seconds)
             return 0
-        result = _clock(node, args.path, args.seconds, args.warmup)
+        result = _clock(node, args.path, args.seconds, args.warmup, args.priority)
         text = json.dumps(result, indent=2)
         if args.out is not None:
             args.out.write_text(text)

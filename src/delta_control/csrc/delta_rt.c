@@ -41,6 +41,7 @@
 
 #define RT_ERR_LEN 1200
 #define RT_WAIT_SLICE_NS 20000000LL /* stop requests are seen within 20 ms */
+#define SEQ_AT 4 /* the uint64 seq of both loop messages, after the 4-byte CDR header */
 
 typedef struct rt_channel
 {
@@ -81,6 +82,10 @@ typedef struct rt_channel
   size_t log_head; /* next write */
   size_t log_tail; /* next read */
   uint64_t log_dropped;
+  /* lockstep relay: a clock told of each message taken (see rt_clock), under relay_lock */
+  pthread_mutex_t relay_lock;
+  void (*relay)(void * clock);
+  void * relay_clock;
 } rt_channel;
 
 int64_t rt_now_ns(void)
@@ -146,6 +151,7 @@ rt_channel * rt_channel_create(
   ch->log_ns = calloc(ch->log_slots, sizeof(int64_t));
   pthread_mutex_init(&ch->mutex, NULL);
   pthread_cond_init(&ch->cond, NULL);
+  pthread_mutex_init(&ch->relay_lock, NULL);
   if (ch->latest == NULL || ch->log_seq == NULL || ch->log_ns == NULL) {
     snprintf(err, err_len, "out of memory");
     rt_channel_destroy(ch);
@@ -284,8 +290,13 @@ static void stash(rt_channel * ch, int64_t now)
   ch->log_seq[ch->log_head] = seq;
   ch->log_ns[ch->log_head] = now;
   ch->log_head = next;
-  pthread_cond_broadcast(&ch->cond);
   pthread_mutex_unlock(&ch->mutex);
+  pthread_cond_broadcast(&ch->cond); /* after the unlock: a woken waiter does not block */
+  pthread_mutex_lock(&ch->relay_lock);
+  if (ch->relay != NULL) {
+    ch->relay(ch->relay_clock);
+  }
+  pthread_mutex_unlock(&ch->relay_lock);
 }
 
 static void * channel_thread(void * arg)
@@ -563,6 +574,7 @@ void rt_channel_destroy(rt_channel * ch)
   }
   pthread_mutex_destroy(&ch->mutex);
   pthread_cond_destroy(&ch->cond);
+  pthread_mutex_destroy(&ch->relay_lock);
   free(ch->latest);
   free(ch->log_seq);
   free(ch->log_ns);
@@ -780,4 +792,500 @@ void rt_native_destroy(rt_native * n)
   pthread_cond_destroy(&n->queue_cond);
   free(n->ring);
   free(n);
+}
+
+/*
+ * The loop's clock in C (delta_hw/sim_hardware.py clock:=c; delta_bringup.pingpong
+ * --path c_clock): a thread that publishes a pre-packed sample at each tick and, just
+ * before, snapshots the newest message of a channel (the command), as the servo board's
+ * interrupt latches the newest command at its tick. Its owner (a Python thread) waits for
+ * each tick (rt_clock_wait_tick: the snapshot, the tick's count), computes the next sample
+ * and hands it over (rt_clock_submit) before the next deadline; the clock never publishes a
+ * sample twice and never one it has not been given.
+ *
+ *   - realtime: ticks on absolute CLOCK_MONOTONIC deadlines (clock_nanosleep, so the mean
+ *     rate does not drift). A sample handed over after its deadline goes out at once; a tick
+ *     more than one period late is an overrun, and when it is later than max_lag the
+ *     deadlines move to now (a slip) instead of ticking back to back.
+ *   - lockstep: tick k goes out as soon as sample k has been handed over and the command
+ *     echoing sample k-1 has arrived on the channel (or wait_ns has passed: a miss, which
+ *     the board counts itself), from whichever thread completes that pair: the channel's
+ *     (the middleware's receive thread, as the command is taken) or the owner's (in
+ *     rt_clock_submit). No thread is woken on that path; the clock's own thread only
+ *     ticks a sample that has waited wait_ns.
+ *   - auto_seq: no owner: the clock writes its tick count as the sample's seq (at the
+ *     channel's seq offset) and the sample is always ready (the transport floor).
+ *
+ * Each tick's (seq, publish time) goes to a log drained by the owner (loop timing).
+ */
+typedef struct rt_clock
+{
+  rcl_publisher_t * publisher;
+  rt_channel * channel; /* the commands (may be NULL: no snapshot, no lockstep wait) */
+  int lockstep;
+  int auto_seq;
+  int64_t period_ns;
+  int64_t max_lag_ns;
+  int64_t wait_ns;
+  int fifo_priority;
+  pthread_t thread;
+  int started;
+  volatile int stop;
+  int running;
+  pthread_mutex_t mutex;
+  pthread_cond_t cond;
+  /* the sample to publish next */
+  uint8_t * sample;
+  uint8_t * out; /* the sample being published (the owner may fill `sample` meanwhile) */
+  size_t sample_len;
+  size_t capacity;
+  int ready;
+  /* the last tick */
+  uint64_t ticks;
+  uint64_t tick_seq;
+  int64_t tick_ns;
+  int64_t tick_late_ns;
+  uint8_t * command; /* the channel's newest message at that tick */
+  size_t command_len;
+  uint64_t command_count;
+  int64_t command_arrival_ns;
+  /* counters */
+  uint64_t overruns;
+  uint64_t slips;
+  uint64_t lockstep_timeouts;
+  uint64_t publish_errors;
+  int64_t worst_late_ns;
+  uint64_t waited_for_owner;
+  uint64_t woke_late;
+  int64_t ready_ns; /* when the pending sample was handed over */
+  pthread_mutex_t publish_lock; /* one publish at a time, in tick order */
+  /* tick log: a ring of (seq, publish ns) */
+  uint64_t * log_seq;
+  int64_t * log_ns;
+  size_t log_slots;
+  size_t log_head;
+  size_t log_tail;
+  uint64_t log_dropped;
+  char error[RT_ERR_LEN];         /* read under the mutex */
+  char publish_error[RT_ERR_LEN]; /* the clock thread's own */
+} rt_clock;
+
+void rt_clock_destroy(rt_clock * c);
+
+/* NULL when an argument is out of range or memory is short. */
+rt_clock * rt_clock_create(
+  void * publisher, rt_channel * channel, size_t capacity, int lockstep, int auto_seq,
+  int64_t period_ns, int64_t max_lag_ns, int64_t wait_ns, size_t log_slots)
+{
+  if (publisher == NULL || capacity < 12 || capacity > 65536 || period_ns <= 0 ||
+    max_lag_ns < 0 || wait_ns <= 0 || log_slots < 1 || (lockstep && channel == NULL))
+  {
+    return NULL;
+  }
+  rt_clock * c = calloc(1, sizeof(rt_clock));
+  if (c == NULL) {
+    return NULL;
+  }
+  c->publisher = (rcl_publisher_t *)publisher;
+  c->channel = channel;
+  c->lockstep = lockstep;
+  c->auto_seq = auto_seq;
+  c->period_ns = period_ns;
+  c->max_lag_ns = max_lag_ns;
+  c->wait_ns = wait_ns;
+  c->capacity = capacity;
+  c->sample = calloc(capacity, 1);
+  c->out = calloc(capacity, 1);
+  c->command = calloc(capacity, 1);
+  c->log_slots = log_slots;
+  c->log_seq = calloc(log_slots, sizeof(uint64_t));
+  c->log_ns = calloc(log_slots, sizeof(int64_t));
+  pthread_mutex_init(&c->mutex, NULL);
+  pthread_cond_init(&c->cond, NULL);
+  pthread_mutex_init(&c->publish_lock, NULL);
+  if (c->sample == NULL || c->out == NULL || c->command == NULL || c->log_seq == NULL ||
+    c->log_ns == NULL)
+  {
+    rt_clock_destroy(c);
+    return NULL;
+  }
+  return c;
+}
+
+static uint64_t sample_seq(const rt_clock * c)
+{
+  uint64_t seq = 0;
+  memcpy(&seq, c->sample + SEQ_AT, sizeof(seq));
+  return seq;
+}
+
+/* Wait (mutex held) until the sample is ready or a stop; 1 ready, 0 stopped. */
+static int clock_wait_ready(rt_clock * c)
+{
+  while (!c->ready) {
+    if (c->stop) {
+      return 0;
+    }
+    timed_wait(&c->cond, &c->mutex, RT_WAIT_SLICE_NS);
+  }
+  return !c->stop;
+}
+
+static void clock_sleep_until(int64_t deadline_ns)
+{
+  struct timespec ts = {.tv_sec = deadline_ns / 1000000000LL,
+    .tv_nsec = deadline_ns % 1000000000LL};
+  while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR) {
+  }
+}
+
+/* Lockstep (mutex held): sample ready, and the first or answered (the command echoing the
+ * last tick has arrived)? */
+static int lockstep_due(rt_clock * c)
+{
+  if (!c->ready || c->stop) {
+    return 0;
+  }
+  if (c->ticks == 0) {
+    return 1;
+  }
+  rt_channel * ch = c->channel;
+  pthread_mutex_lock(&ch->mutex);
+  int answered = ch->count > 0 && ch->latest_seq >= c->tick_seq;
+  pthread_mutex_unlock(&ch->mutex);
+  return answered;
+}
+
+static void clock_tick(rt_clock * c, int64_t late_ns);
+
+/* The channel's relay: a command was taken; tick if that completes the pair. */
+static void lockstep_relay(void * arg)
+{
+  rt_clock * c = (rt_clock *)arg;
+  pthread_mutex_lock(&c->mutex);
+  if (lockstep_due(c)) {
+    clock_tick(c, 0);
+  }
+  pthread_mutex_unlock(&c->mutex);
+}
+
+/*
+ * Publish the ready sample (mutex held on entry and on return). In lockstep the owner is
+ * woken before the publish call (tens of microseconds in the middleware): it steps the next
+ * interval meanwhile (the speed is what counts there), into the buffer this tick has copied
+ * out. In realtime it is woken after it, so that its step does not compete for the CPUs
+ * with the sample's delivery and answer (the latency is what counts there; the period
+ * leaves it time enough).
+ */
+static void clock_tick(rt_clock * c, int64_t late_ns)
+{
+  if (c->channel != NULL) {
+    rt_channel * ch = c->channel;
+    pthread_mutex_lock(&ch->mutex);
+    size_t len = ch->latest_len <= c->capacity ? ch->latest_len : 0;
+    memcpy(c->command, ch->latest, len);
+    c->command_len = len;
+    c->command_count = ch->count;
+    c->command_arrival_ns = ch->latest_arrival_ns;
+    pthread_mutex_unlock(&ch->mutex);
+  }
+  uint64_t seq = sample_seq(c);
+  size_t len = c->sample_len;
+  int64_t now = rt_now_ns();
+  c->ticks++;
+  c->tick_seq = seq;
+  c->tick_ns = now;
+  c->tick_late_ns = late_ns;
+  size_t next = (c->log_head + 1) % c->log_slots;
+  if (next == c->log_tail) {
+    c->log_tail = (c->log_tail + 1) % c->log_slots;
+    c->log_dropped++;
+  }
+  c->log_seq[c->log_head] = seq;
+  c->log_ns[c->log_head] = now;
+  c->log_head = next;
+  pthread_mutex_lock(&c->publish_lock); /* taken in tick order, before the mutex is let go */
+  memcpy(c->out, c->sample, len);     /* `out` is the publish lock's; `sample` the owner's */
+  if (c->auto_seq) {
+    uint64_t following = seq + 1;
+    memcpy(c->sample + SEQ_AT, &following, sizeof(following));
+  } else {
+    c->ready = 0;
+  }
+  pthread_mutex_unlock(&c->mutex);
+  if (c->lockstep) { /* after the unlock: the woken owner does not block on the mutex */
+    pthread_cond_broadcast(&c->cond);
+  }
+  int failed = rt_publish(c->publisher, c->out, len, c->publish_error, RT_ERR_LEN) != 0;
+  pthread_mutex_unlock(&c->publish_lock);
+  pthread_mutex_lock(&c->mutex);
+  if (!c->lockstep) {
+    pthread_cond_broadcast(&c->cond);
+  }
+  if (failed) {
+    c->publish_errors++;
+    memcpy(c->error, c->publish_error, RT_ERR_LEN);
+  }
+}
+
+static void * clock_thread(void * arg)
+{
+  rt_clock * c = (rt_clock *)arg;
+  sigset_t set; /* signals are the main thread's (its executor shuts down cleanly) */
+  sigemptyset(&set);
+  sigaddset(&set, SIGINT);
+  sigaddset(&set, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &set, NULL);
+  if (c->fifo_priority > 0) {
+    struct sched_param sp = {.sched_priority = c->fifo_priority};
+    int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp);
+    if (rc != 0) {
+      c->fifo_priority = -rc;
+    }
+  }
+  int64_t deadline = rt_now_ns();
+  pthread_mutex_lock(&c->mutex);
+  while (!c->stop) {
+    if (c->lockstep) {
+      /* The watchdog: a sample that has waited wait_ns for its pair goes out (a miss). */
+      int64_t now = rt_now_ns();
+      int64_t next = now + RT_WAIT_SLICE_NS;
+      if (c->ready) {
+        if (now - c->ready_ns >= c->wait_ns) {
+          if (!lockstep_due(c)) {
+            c->lockstep_timeouts++;
+          }
+          clock_tick(c, 0);
+          continue;
+        }
+        if (c->ready_ns + c->wait_ns < next) {
+          next = c->ready_ns + c->wait_ns;
+        }
+      }
+      pthread_mutex_unlock(&c->mutex);
+      clock_sleep_until(next);
+      pthread_mutex_lock(&c->mutex);
+      continue;
+    }
+    pthread_mutex_unlock(&c->mutex);
+    if (deadline > rt_now_ns()) {
+      clock_sleep_until(deadline);
+    }
+    pthread_mutex_lock(&c->mutex);
+    int64_t woke = rt_now_ns();
+    if (!c->ready) {
+      c->waited_for_owner++; /* the owner had not handed the sample over by the deadline */
+    }
+    if (woke - deadline > c->period_ns) {
+      c->woke_late++; /* the thread itself woke a period late (the timer or the CPU) */
+    }
+    if (!clock_wait_ready(c)) {
+      break;
+    }
+    int64_t now = rt_now_ns();
+    int64_t late = now - deadline;
+    if (late > c->period_ns) {
+      c->overruns++;
+      if (late > c->worst_late_ns) {
+        c->worst_late_ns = late;
+      }
+      if (late > c->max_lag_ns) {
+        c->slips++;
+        deadline = now;
+      }
+    }
+    clock_tick(c, late > 0 ? late : 0);
+    deadline += c->period_ns;
+  }
+  c->running = 0;
+  pthread_cond_broadcast(&c->cond);
+  pthread_mutex_unlock(&c->mutex);
+  return NULL;
+}
+
+/* Hand over the next sample (len <= capacity): 0; -1 if the last one has not gone out. */
+int rt_clock_submit(rt_clock * c, const uint8_t * buf, size_t len)
+{
+  if (len > c->capacity || len < SEQ_AT + 8) {
+    return -2;
+  }
+  pthread_mutex_lock(&c->mutex);
+  int rc = -1;
+  if (!c->ready) {
+    memcpy(c->sample, buf, len);
+    c->sample_len = len;
+    c->ready = 1;
+    c->ready_ns = rt_now_ns();
+    rc = 0;
+    if (c->lockstep && c->started && lockstep_due(c)) {
+      clock_tick(c, 0); /* answered already: out from this thread, nobody woken */
+    }
+  }
+  pthread_mutex_unlock(&c->mutex);
+  if (rc == 0 && !c->lockstep) { /* after the unlock: the woken clock does not block */
+    pthread_cond_broadcast(&c->cond);
+  }
+  return rc;
+}
+
+/* Start the thread (fifo_priority > 0: SCHED_FIFO). 0, or -1 with the error set. */
+int rt_clock_start(rt_clock * c, int fifo_priority)
+{
+  if (c->started) {
+    pthread_mutex_lock(&c->mutex);
+    snprintf(c->error, RT_ERR_LEN, "clock already started");
+    pthread_mutex_unlock(&c->mutex);
+    return -1;
+  }
+  c->fifo_priority = fifo_priority;
+  c->stop = 0;
+  c->running = 1;
+  int rc = pthread_create(&c->thread, NULL, clock_thread, c);
+  if (rc != 0) {
+    c->running = 0;
+    snprintf(c->error, RT_ERR_LEN, "pthread_create: %s", strerror(rc));
+    return -1;
+  }
+  pthread_mutex_lock(&c->mutex);
+  c->started = 1;
+  pthread_mutex_unlock(&c->mutex);
+  if (c->lockstep) {
+    pthread_mutex_lock(&c->channel->relay_lock);
+    c->channel->relay = lockstep_relay;
+    c->channel->relay_clock = c;
+    pthread_mutex_unlock(&c->channel->relay_lock);
+    lockstep_relay(c); /* a sample handed over before the start goes out now */
+  }
+  return 0;
+}
+
+/*
+ * Wait up to timeout_ns for a tick after the first `seen` ticks. Returns the tick count
+ * (> seen) and copies the command snapshot of the newest tick (its length in *command_len,
+ * the channel's message count then in *command_count) and the tick's seq, publish time
+ * and lateness; 0 on timeout or when the clock has stopped.
+ */
+uint64_t rt_clock_wait_tick(
+  rt_clock * c, uint64_t seen, int64_t timeout_ns, uint8_t * command, size_t cap,
+  size_t * command_len, uint64_t * command_count, int64_t * tick)
+{
+  int64_t deadline = rt_now_ns() + timeout_ns;
+  uint64_t got = 0;
+  pthread_mutex_lock(&c->mutex);
+  for (;;) {
+    if (c->ticks > seen) {
+      size_t len = c->command_len <= cap ? c->command_len : 0;
+      memcpy(command, c->command, len);
+      *command_len = len;
+      *command_count = c->command_count;
+      tick[0] = (int64_t)c->tick_seq;
+      tick[1] = c->tick_ns;
+      tick[2] = c->tick_late_ns;
+      tick[3] = c->command_arrival_ns;
+      got = c->ticks;
+      break;
+    }
+    if (!c->running) {
+      break;
+    }
+    int64_t left = deadline - rt_now_ns();
+    if (left <= 0) {
+      break;
+    }
+    timed_wait(&c->cond, &c->mutex, left);
+  }
+  pthread_mutex_unlock(&c->mutex);
+  return got;
+}
+
+/* Move up to max logged (seq, publish ns) pairs out; returns how many. */
+size_t rt_clock_drain(rt_clock * c, uint64_t * seqs, int64_t * times, size_t max)
+{
+  size_t n = 0;
+  pthread_mutex_lock(&c->mutex);
+  while (n < max && c->log_tail != c->log_head) {
+    seqs[n] = c->log_seq[c->log_tail];
+    times[n] = c->log_ns[c->log_tail];
+    c->log_tail = (c->log_tail + 1) % c->log_slots;
+    n++;
+  }
+  pthread_mutex_unlock(&c->mutex);
+  return n;
+}
+
+/*
+ * Counters: 0 ticks, 1 overruns, 2 slips, 3 lockstep timeouts, 4 publish errors,
+ * 5 log entries dropped, 6 worst lateness ns, 7 running, 8 scheduling (priority, 0, -errno),
+ * 9 realtime ticks whose sample was not handed over by the deadline, 10 realtime ticks whose
+ * thread woke more than a period after the deadline.
+ */
+int64_t rt_clock_count(rt_clock * c, int which)
+{
+  pthread_mutex_lock(&c->mutex);
+  int64_t v = 0;
+  switch (which) {
+    case 0: v = (int64_t)c->ticks; break;
+    case 1: v = (int64_t)c->overruns; break;
+    case 2: v = (int64_t)c->slips; break;
+    case 3: v = (int64_t)c->lockstep_timeouts; break;
+    case 4: v = (int64_t)c->publish_errors; break;
+    case 5: v = (int64_t)c->log_dropped; break;
+    case 6: v = c->worst_late_ns; break;
+    case 7: v = c->running; break;
+    case 8: v = c->fifo_priority; break;
+    case 9: v = (int64_t)c->waited_for_owner; break;
+    case 10: v = (int64_t)c->woke_late; break;
+    default: v = -1;
+  }
+  pthread_mutex_unlock(&c->mutex);
+  return v;
+}
+
+/* The last error's text (copied into buf). */
+void rt_clock_error(rt_clock * c, char * buf, size_t cap)
+{
+  pthread_mutex_lock(&c->mutex);
+  snprintf(buf, cap, "%s", c->error);
+  pthread_mutex_unlock(&c->mutex);
+}
+
+/* Stop the thread (within 20 ms, or after a lockstep wait slice) and wake waiters. */
+void rt_clock_stop(rt_clock * c)
+{
+  if (c->lockstep) { /* no relay runs after this */
+    pthread_mutex_lock(&c->channel->relay_lock);
+    c->channel->relay = NULL;
+    c->channel->relay_clock = NULL;
+    pthread_mutex_unlock(&c->channel->relay_lock);
+  }
+  pthread_mutex_lock(&c->mutex);
+  c->stop = 1;
+  pthread_cond_broadcast(&c->cond);
+  pthread_mutex_unlock(&c->mutex);
+  if (c->started) {
+    pthread_join(c->thread, NULL);
+    c->started = 0;
+  }
+  pthread_mutex_lock(&c->mutex);
+  c->running = 0;
+  pthread_cond_broadcast(&c->cond);
+  pthread_mutex_unlock(&c->mutex);
+}
+
+/* Stop and free; the channel and publisher it uses must outlive this call. */
+void rt_clock_destroy(rt_clock * c)
+{
+  if (c == NULL) {
+    return;
+  }
+  rt_clock_stop(c);
+  pthread_mutex_destroy(&c->mutex);
+  pthread_cond_destroy(&c->cond);
+  pthread_mutex_destroy(&c->publish_lock);
+  free(c->sample);
+  free(c->out);
+  free(c->command);
+  free(c->log_seq);
+  free(c->log_ns);
+  free(c);
 }

@@ -132,6 +132,16 @@ def library() -> ctypes.CDLL:
         'rt_native_count': (u64, [vp, ctypes.c_int]),
         'rt_native_error': (ctypes.c_char_p, [vp]),
         'rt_native_destroy': (None, [vp]),
+        'rt_clock_create': (vp, [vp, vp, sz, ctypes.c_int, ctypes.c_int, i64, i64, i64, sz]),
+        'rt_clock_submit': (ctypes.c_int, [vp, vp, sz]),
+        'rt_clock_start': (ctypes.c_int, [vp, ctypes.c_int]),
+        'rt_clock_wait_tick': (u64, [vp, u64, i64, vp, sz, ctypes.POINTER(sz),
+                                     ctypes.POINTER(u64), vp]),
+        'rt_clock_drain': (sz, [vp, vp, vp, sz]),
+        'rt_clock_count': (i64, [vp, ctypes.c_int]),
+        'rt_clock_error': (None, [vp, ctypes.c_char_p, sz]),
+        'rt_clock_stop': (None, [vp]),
+        'rt_clock_destroy': (None, [vp]),
     }
     for name, (res, args) in sigs.items():
         fn = getattr(lib, name)
@@ -410,3 +420,129 @@ class NativeListener:
         if self._handle is not None:
             handle, self._handle = self._handle, None
             self._lib.rt_native_destroy(handle)
+
+
+class Clock:
+    """The loop's clock in C (delta_rt.c rt_clock): publishes handed-over samples at its ticks.
+
+    Realtime: ticks on absolute deadlines `period_s` apart; lockstep: tick k goes out as
+    soon as sample k is handed over and the command echoing k-1 has arrived on `channel`
+    (or `wait_s` passed). At each tick the clock first copies the channel's newest message
+    (the command latched at the tick), then publishes the sample on `publisher`. The owner
+    waits for each tick (`wait_tick`), reads that command from `command` and hands the next
+    sample over (`submit`). `auto_seq`: no owner; every tick republishes the one sample with
+    the tick count as its seq (the transport floor). `drain` returns each tick's (seq,
+    publish time). The channel and the publisher must outlive the clock (`close` first).
+    """
+
+    COUNTERS = ('ticks', 'overruns', 'slips', 'lockstep_timeouts', 'publish_errors',
+                'log_dropped', 'worst_late_ns', 'running', 'priority', 'waited_for_owner',
+                'woke_late')
+
+    def __init__(self, publisher: Any, channel: Optional[Channel], sample: np.dtype,
+                 period_s: float, lockstep: bool = False, max_lag_s: float = 0.0,
+                 wait_s: float = 0.05, auto_seq: bool = False,
+                 log_slots: int = 1 << 16) -> None:
+        self._lib = library()
+        self._publisher = publisher
+        self._channel = channel
+        cap = max(256, sample.itemsize, channel.dtype.itemsize if channel else 0)
+        with publisher.handle:
+            pointer = publisher.handle.pointer
+        handle = self._lib.rt_clock_create(
+            pointer, channel._h() if channel is not None else None, cap, int(lockstep),
+            int(auto_seq), int(round(period_s * 1e9)), int(round(max_lag_s * 1e9)),
+            int(round(wait_s * 1e9)), log_slots)
+        if not handle:
+            raise RtError(f'rt_clock_create refused (period {period_s} s, max_lag '
+                          f'{max_lag_s} s, wait {wait_s} s, lockstep {lockstep} with '
+                          f'channel {channel is not None})')
+        self._handle: Optional[int] = handle
+        self._cmd = np.zeros(cap, dtype=np.uint8)
+        self.command = (self._cmd[:channel.dtype.itemsize].view(channel.dtype)
+                        if channel is not None else None)
+        """The command latched at the last tick `wait_tick` returned (structured view)."""
+        self._cmd_len = ctypes.c_size_t(0)
+        self._cmd_count = ctypes.c_uint64(0)
+        self._tick = np.zeros(4, dtype=np.int64)
+        self.seen = 0
+        """Ticks handed out by `wait_tick` so far."""
+        self._seqs = np.zeros(4096, dtype=np.uint64)
+        self._times = np.zeros(4096, dtype=np.int64)
+
+    def _h(self) -> int:
+        if self._handle is None:
+            raise RtError('clock closed')
+        return self._handle
+
+    def submit(self, rec: np.ndarray) -> bool:
+        """Hand over the next sample (a structured record); False if the last is still due."""
+        rc = self._lib.rt_clock_submit(self._h(), rec.ctypes.data, rec.nbytes)
+        if rc == -2:
+            raise RtError(f'sample of {rec.nbytes} bytes: too small or too large')
+        return rc == 0
+
+    def start(self, fifo_priority: int = 0) -> None:
+        """Start ticking (fifo_priority > 0: the thread under SCHED_FIFO)."""
+        if self._lib.rt_clock_start(self._h(), int(fifo_priority)) != 0:
+            raise RtError(self.error)
+
+    def wait_tick(self, timeout_s: float) -> Optional[tuple[int, int, int, int, int]]:
+        """Wait (GIL released) for the tick after the last one returned.
+
+        Return (seq published, publish ns, lateness ns, command length, command count): the
+        command the tick latched is in `command` when its length is the channel's message
+        size (length 0: none had arrived; another length: not a message of this type).
+        None on timeout or once the clock has stopped. If ticks were missed (an owner too
+        slow: only auto_seq clocks tick without it) the newest is returned.
+        """
+        got = self._lib.rt_clock_wait_tick(self._h(), self.seen, int(timeout_s * 1e9),
+                                           self._cmd.ctypes.data, self._cmd.size,
+                                           ctypes.byref(self._cmd_len),
+                                           ctypes.byref(self._cmd_count),
+                                           self._tick.ctypes.data)
+        if got == 0:
+            return None
+        self.seen = int(got)
+        t = self._tick
+        return (int(t[0]), int(t[1]), int(t[2]), int(self._cmd_len.value),
+                int(self._cmd_count.value))
+
+    def drain(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the (seq, publish ns) of every tick since the last drain."""
+        seqs, times = [], []
+        while True:
+            n = self._lib.rt_clock_drain(self._h(), self._seqs.ctypes.data,
+                                         self._times.ctypes.data, self._seqs.size)
+            seqs.append(self._seqs[:n].copy())
+            times.append(self._times[:n].copy())
+            if n < self._seqs.size:
+                break
+        return np.concatenate(seqs), np.concatenate(times)
+
+    def counts(self) -> dict[str, int]:
+        """Return the clock's counters (COUNTERS; priority: SCHED_FIFO, 0, or -errno).
+
+        Realtime only: `waited_for_owner` ticks whose sample had not been handed over at the
+        deadline, `woke_late` ticks whose thread woke more than a period after it.
+        """
+        return {name: int(self._lib.rt_clock_count(self._h(), i))
+                for i, name in enumerate(self.COUNTERS)}
+
+    @property
+    def error(self) -> str:
+        """The last error's text: a refused start or a publish error ('' if none)."""
+        buf = ctypes.create_string_buffer(1200)
+        self._lib.rt_clock_error(self._h(), buf, len(buf))
+        return buf.value.decode(errors='replace')
+
+    def stop(self) -> None:
+        """Stop ticking (returns within about 20 ms); waiters return None."""
+        if self._handle is not None:
+            self._lib.rt_clock_stop(self._handle)
+
+    def close(self) -> None:
+        """Stop and free; idempotent. Call before closing the channel."""
+        if self._handle is not None:
+            handle, self._handle = self._handle, None
+            self._lib.rt_clock_destroy(handle)

@@ -24,6 +24,15 @@ Should the C thread stop (an rcl error) the node logs it as an error and submits
 more: the board's watchdog then gives the stale safe state, as for a silent controller.
 ``clock_priority`` > 0 runs the clock thread and the C thread under SCHED_FIFO.
 
+``clock:=c`` (the default) moves the ticking and the publish into a C thread
+(delta_control.rt.Clock): at each tick it latches the newest command and publishes the
+sample handed over before (realtime: at the deadline, clock_nanosleep on absolute time;
+lockstep: as soon as the command echoing the last sample has arrived, without waking any
+Python), and the Python clock thread then submits that command, steps the interval and
+hands the next sample over. The board sees the same commands at the same samples as with
+``clock:=python`` (the earlier implementation, kept as a same-run baseline), where the
+Python thread sleeps, publishes and steps itself.
+
 The executor (main thread) serves only set_mode and world/set_object. Stamps are
 simulated time (seq * sample_period), never the wall clock.
 """
@@ -88,6 +97,11 @@ PARAMS = [
     ParamSpec('clock_priority', 0, 'SCHED_FIFO priority of the clock thread and, with '
               'command_reader:=thread, of the C thread taking hardware/command (0: normal '
               'scheduling; needs root or CAP_SYS_NICE)', 0, 99, read_only=True),
+    ParamSpec('clock', 'c', 'who keeps the time and publishes hardware/state: c (a C thread '
+              'publishing each sample at its tick and latching the newest command, the '
+              'Python thread stepping the plant in between) or python (the Python thread '
+              'does both; the earlier implementation, kept as a baseline)', read_only=True,
+              choices=('c', 'python')),
     # Realtime: how far behind its deadlines the clock may fall and still catch up, s.
     #
     # 0 (default): a tick later than one period moves the deadlines (a slip, counted) instead of
@@ -133,6 +147,19 @@ class LoopTiming:
         if self.first_ns is None:
             self.first_ns = now_ns
         self.last_ns = now_ns
+
+    def published_many(self, seqs: np.ndarray, times_ns: np.ndarray) -> None:
+        """Note samples seqs[i] published at times_ns[i], in order (a C clock's tick log)."""
+        if len(seqs) == 0:
+            return
+        seqs = seqs.astype(np.int64)
+        idx = seqs % self.RING
+        self._sent[idx] = times_ns
+        self._seq[idx] = seqs
+        self.samples += len(seqs)
+        if self.first_ns is None:
+            self.first_ns = int(times_ns[0])
+        self.last_ns = int(times_ns[-1])
 
     def answered(self, seqs: np.ndarray, arrivals_ns: np.ndarray) -> None:
         """Note commands echoing seqs[i] that arrived at arrivals_ns[i] (same clock)."""
@@ -232,6 +259,30 @@ class CommandInput:
         self._in_malformed = False
         return command
 
+    def latched(self, view: np.ndarray, length: int, count: int) -> Optional[plant.Command]:
+        """Decode the command a C clock latched at its tick (rt.Clock.wait_tick's values).
+
+        None when no command arrived since the last call (the same count), when the latched
+        bytes are not a HardwareCommand (logged once per run of them) or after a failure of
+        the C thread taking commands (see `newest`).
+        """
+        if self.failed:
+            return None
+        if count == self._count:
+            self._check_alive()
+            return None
+        self._count = count
+        if length != view.dtype.itemsize:
+            self._malformed(f'hardware/command: message of {length} bytes, expected '
+                            f'{view.dtype.itemsize}')
+            return None
+        command = interface.command_from_cdr(view)
+        if command is None:
+            self._malformed('hardware/command: not little-endian plain CDR')
+            return None
+        self._in_malformed = False
+        return command
+
     def wait(self, want: int, timeout_s: float, stop: threading.Event) -> bool:
         """Wait until a command with seq >= want has arrived; False on timeout or stop.
 
@@ -299,6 +350,8 @@ class SimHardware(Node):
         self.clock_priority = int(p['clock_priority'])
         self.command_reader = str(p['command_reader'])
         self.max_lag = float(p['max_lag'])
+        self.clock_kind = str(p['clock'])
+        self._c_clock: Optional[rt.Clock] = None
         # Compile the fast path (numba, cached on disk) before the clock starts.
         plant.SimulatedServoBoard(DeltaParams(), config, backend=p['backend']).step()
         if p['arm_on_start']:
@@ -308,11 +361,14 @@ class SimHardware(Node):
         self._last_fault = ''
         self.overruns = 0
         self.slips = 0
+        self._publish_errors = 0
+        self._clock_counts: dict[str, int] = {}
         self.finished = threading.Event()
         self.clock_error: Optional[BaseException] = None
         taken: list = []
         state_pub = interface.create_hardware_endpoints(self, None, self._on_set_mode,
                                                         taken_in_c=taken)
+        self._state_pub = state_pub
         self._state_out = rt.RawPublisher(state_pub)
         self._state_rec = rt.record(rt.STATE_DTYPE)
         self._state_buf = self._state_rec.view(np.uint8)
@@ -350,7 +406,26 @@ class SimHardware(Node):
                 self.get_logger().warning(
                     f'clock_priority {self.clock_priority}: the kernel refused SCHED_FIFO '
                     f'for the command thread ({why}); it runs with normal scheduling')
-        loop = self._realtime_loop if self.mode == 'realtime' else self._lockstep_loop
+        if self.clock_kind == 'c':
+            self._c_clock = rt.Clock(self._state_pub, channel, rt.STATE_DTYPE,
+                                     self.board.config.sample_period,
+                                     lockstep=self.mode == 'lockstep', max_lag_s=self.max_lag,
+                                     wait_s=self.lockstep_timeout)
+            interface.pack_state(self._state_buf, self._pending)
+            self._c_clock.submit(self._state_rec)
+            self._c_clock.start(self.clock_priority)
+            if self.clock_priority > 0:
+                time.sleep(0.02)        # the C thread sets its own scheduling first thing
+                got = self._c_clock.counts()['priority']
+                if got != self.clock_priority:
+                    why = os.strerror(-got) if got < 0 else 'no reason given'
+                    self.get_logger().warning(
+                        f'clock_priority {self.clock_priority}: the kernel refused '
+                        f'SCHED_FIFO for the C clock thread ({why}); it runs with normal '
+                        'scheduling')
+            loop = self._c_loop
+        else:
+            loop = self._realtime_loop if self.mode == 'realtime' else self._lockstep_loop
         self._thread = threading.Thread(target=self._run_clock, args=(loop,),
                                         name='sim_clock', daemon=True)
         self._thread.start()
@@ -365,7 +440,12 @@ class SimHardware(Node):
                 self.get_logger().error('the clock thread did not stop; channel left open')
                 return
         if not self._channel_closed:
+            if self._c_clock is not None:
+                self._c_clock.stop()
+                self._clock_counts = self._c_clock.counts()
             self._drain()
+            if self._c_clock is not None:
+                self._c_clock.close()       # before the channel it latches commands from
             self.commands.close()
             self._channel_closed = True
 
@@ -416,6 +496,8 @@ class SimHardware(Node):
             self.finished.set()
 
     def _drain(self) -> None:
+        if self._c_clock is not None:
+            self.timing.published_many(*self._c_clock.drain())
         seqs, arrivals = self.commands.channel.drain()
         self.timing.answered(seqs, arrivals)
 
@@ -469,6 +551,66 @@ class SimHardware(Node):
                 with self._lock:
                     self.board.submit(command)
 
+    def _c_loop(self) -> None:
+        """Step the plant between the C clock's ticks (clock:=c; both modes).
+
+        At each tick the C thread has latched the newest command and published the sample
+        handed over before; this thread then submits that command to the board, steps the
+        interval and hands the next sample over, so the tick after it can go out on time
+        (realtime) or as soon as its command has come (lockstep). The board's semantics
+        are the Python clock's: the interval after sample k runs with the command newest
+        at tick k (lockstep: the answer to k-1).
+        """
+        clock = self._c_clock
+        assert clock is not None
+        commands = self.commands
+        view = clock.command
+        period_ns = round(self.board.config.sample_period * 1e9)
+        finished = self.finished
+        while not finished.is_set():
+            if clock.seen % DRAIN_EVERY == 0 and not self._running():   # context shut down
+                return
+            tick = clock.wait_tick(CommandInput.WAIT_SLICE_S)
+            if tick is None:
+                if not self._running():
+                    return
+                counts = clock.counts()
+                if not counts['running']:
+                    raise RuntimeError('the C clock thread stopped')
+                continue
+            seq, _, late_ns, length, count = tick
+            if late_ns > period_ns:
+                self.overruns += 1
+                if self.overruns in (1, 10, 100) or self.overruns % 1000 == 0:
+                    self.get_logger().warning(
+                        f'overrun: tick {seq} late by {late_ns * 1e-6:.2f} ms '
+                        f'({self.overruns} overruns so far)')
+            last = bool(self.max_samples) and seq + 1 >= self.max_samples
+            with self._lock:
+                command = commands.latched(view, length, count)
+                if command is not None:
+                    self.board.submit(command)
+                sample = self._pending          # the one the tick published
+                self._pending = self.board.step()
+                if not last:
+                    interface.pack_state(self._state_buf, self._pending)
+                    clock.submit(self._state_rec)
+                if self._world_pub is not None and seq % self._world_every == 0:
+                    self._world_pub.publish(world_msg(self.world.state(), sample.t))
+            if seq % DRAIN_EVERY == 0:
+                self._drain()
+                errors = clock.counts()['publish_errors']
+                if errors and errors != self._publish_errors:
+                    self._publish_errors = errors
+                    self.get_logger().error(f'hardware/state: {errors} publish errors, last: '
+                                            f'{clock.error}')
+            if (self.board.mode == plant.Mode.FAULT
+                    and self.board.fault_message != self._last_fault):
+                self._last_fault = self.board.fault_message
+                self.get_logger().error(self._last_fault)
+            if last:
+                self.finished.set()
+
     def _guarded_tick(self, submit: bool) -> bool:
         """Tick; False when a tick raced shutdown (nothing more is published)."""
         try:
@@ -509,7 +651,14 @@ class SimHardware(Node):
         summary = self.timing.summary(self.board.config.sample_period,
                                       self.board.missed_commands, self.overruns)
         summary['mode'] = self.mode
-        summary['slips'] = self.slips
+        summary['clock'] = self.clock_kind
+        summary['slips'] = self._clock_counts.get('slips', self.slips)
+        if self._clock_counts:
+            summary['lockstep_timeouts'] = self._clock_counts['lockstep_timeouts']
+            summary['publish_errors'] = self._clock_counts['publish_errors']
+            summary['clock_thread_priority'] = self._clock_counts['priority']
+            summary['ticks_waiting_for_the_step'] = self._clock_counts['waited_for_owner']
+            summary['ticks_woken_late'] = self._clock_counts['woke_late']
         summary['clock_priority'] = self.clock_priority
         summary['command_reader'] = self.command_reader
         summary['command_take_errors'] = self.commands.take_errors
