@@ -1,13 +1,15 @@
 """Loop-timing benchmark of the node graph: realtime on-time fraction, lockstep speed.
 
 Baseline first, in the same run: the transport alone (delta_bringup.pingpong: the loop's
-message types and QoS between two processes, no physics, no control law), answered in C
+message types and QoS between two processes, no physics, no control law), with no Python
+on either side (a C clock thread and a C echo; also both under SCHED_FIFO), answered in C
 in the middleware's thread, in Python in that thread, in a Python thread of ours, through
 rclpy and over plain UDP, which bounds what the graph can reach on this machine; then the
-graph with its default hot paths (both taken in the middleware's receive thread, the
-controller's loop compiled and called from C there), with the previous controller path
-(ImpedanceLoop in Python in that thread) and with rclpy's, and with sim_hardware and
-impedance_controller under SCHED_FIFO (whole processes, `chrt -f`), in both modes.
+graph with its default hot paths (sim_hardware's clock in C, commands taken in the
+middleware's receive thread, the controller's loop compiled and called from C there),
+with the previous paths (sim_hardware's clock in Python; ImpedanceLoop in Python in that
+thread; rclpy's) and with sim_hardware and impedance_controller under SCHED_FIFO (whole
+processes, `chrt -f`), in both modes.
 
 Realtime: sim_hardware (1.1 kHz wall clock), impedance_controller and trajectory_generator
 as separate processes, armed, moving back and forth between two points for the whole
@@ -35,33 +37,41 @@ benchmark's real-time-priority runs."""
 FIFO_MAX_LAG_S = 0.005
 """sim_hardware's max_lag in the benchmark's catch-up run, s."""
 
-FLOOR_PATHS = ('rt_c', 'rt_inline', 'rt', 'rclpy', 'udp')
+FLOOR_PATHS = ('c_clock', 'rt_c', 'rt_inline', 'rt', 'rclpy', 'udp')
 """The ping-pong transports measured as the baseline (delta_bringup.pingpong)."""
 
 MOVE_A = (0.04, 0.0, 0.45)
 MOVE_B = (-0.04, 0.02, 0.47)
 
 
-def transport_floor(path: str, seconds: float, out: Path) -> dict[str, Any]:
-    """Run the ping-pong (echo and clock as two processes) and return the clock's summary."""
+def transport_floor(path: str, seconds: float, out: Path,
+                    process_priority: int = 0) -> dict[str, Any]:
+    """Run the ping-pong (echo and clock as two processes) and return the clock's summary.
+
+    process_priority > 0: both processes under SCHED_FIFO (and the c_clock path's clock
+    thread at that priority).
+    """
     import subprocess
     import sys
 
-    from delta_bringup.graph import stop_process
+    from delta_bringup.graph import fifo_prefix, stop_process
 
-    result = out / f'floor_{path}.json'
-    cmd = [sys.executable, '-m', 'delta_bringup.pingpong']
+    result = out / f'floor_{path}_proc{process_priority}.json'
+    cmd = [*fifo_prefix(process_priority), sys.executable, '-m', 'delta_bringup.pingpong']
     echo = subprocess.Popen(cmd + ['echo', '--path', path, '--seconds', str(seconds + 15.0)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         clock = subprocess.run(cmd + ['clock', '--path', path, '--seconds', str(seconds),
+                                      '--priority', str(process_priority),
                                       '--out', str(result)],
                                capture_output=True, text=True, timeout=seconds + 60.0)
         if clock.returncode != 0:
             return {'path': path, 'error': clock.stderr.strip()[-500:]}
     finally:
         stop_process(echo)
-    return json.loads(result.read_text())
+    summary = json.loads(result.read_text())
+    summary['process_priority'] = process_priority
+    return summary
 
 
 def sim_with_c_echo(seconds: float, out: Path, process_priority: int = 0,
@@ -193,10 +203,14 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     result: dict[str, Any] = {'machine_before': machine_load()}
     result['transport_floor'] = {path: transport_floor(path, floor_s, work)
                                  for path in FLOOR_PATHS}
+    result['transport_floor']['c_clock_fifo'] = transport_floor('c_clock', floor_s, work,
+                                                                FIFO_PRIORITY)
     result['sim_c_echo'] = sim_with_c_echo(min(seconds, baseline_s), work)
     result['sim_c_echo_fifo'] = sim_with_c_echo(min(seconds, baseline_s), work, FIFO_PRIORITY)
     rt = _graph_run('realtime', seconds, work, moves=True)
     result['realtime'] = rt
+    result['realtime_python_clock'] = _graph_run(
+        'realtime', min(seconds, baseline_s), work, moves=True, clock='python')
     result['realtime_python_hot_path'] = _graph_run(
         'realtime', min(seconds, baseline_s), work, moves=True, hot_path='listener')
     result['realtime_rclpy_hot_path'] = _graph_run('realtime', min(seconds, baseline_s), work,
@@ -228,6 +242,9 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     lf['speed_vs_realtime'] = lf['rate_hz'] * period if 'rate_hz' in lf else float('nan')
     lf['process_priority'] = FIFO_PRIORITY
     result['lockstep_fifo'] = lf
+    lc = _graph_run('lockstep', lockstep_s, work, moves=True, clock='python')
+    lc['speed_vs_realtime'] = lc['rate_hz'] * period if 'rate_hz' in lc else float('nan')
+    result['lockstep_python_clock'] = lc
     lp = _graph_run('lockstep', lockstep_s, work, moves=True, hot_path='listener')
     lp['speed_vs_realtime'] = lp['rate_hz'] * period if 'rate_hz' in lp else float('nan')
     result['lockstep_python_hot_path'] = lp
@@ -237,13 +254,17 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
             print(f'transport floor ({path}): failed: {floor["error"]}')
             continue
         fl = floor['latency_us']
-        print(f'transport floor ({path} ping-pong, {floor_s:.0f} s, no work): on time '
+        name = (f'c_clock ping-pong under SCHED_FIFO {FIFO_PRIORITY}' if path == 'c_clock_fifo'
+                else f'{path} ping-pong')
+        print(f'transport floor ({name}, {floor_s:.0f} s, no work): on time '
               f'{100 * floor["on_time_fraction"]:.2f} %, answered '
               f'{100 * floor["answered_fraction"]:.2f} %, latency p50 {fl["p50"]:.0f} us, '
               f'p99 {fl["p99"]:.0f} us')
     for label, run_ in (('sim_hardware alone answered by a C echo (bound)', result['sim_c_echo']),
                         (f'the same under SCHED_FIFO {FIFO_PRIORITY}', result['sim_c_echo_fifo']),
                         ('realtime', rt),
+                        ("realtime, sim_hardware's clock in Python (previous default, "
+                         'baseline)', result['realtime_python_clock']),
                         ('realtime, the controller in Python in that thread (previous '
                          'default, baseline)', result['realtime_python_hot_path']),
                         ('realtime, rclpy hot path (baseline)',
@@ -267,6 +288,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
                         (f'the same under SCHED_FIFO {FIFO_PRIORITY}',
                          result['lockstep_sim_c_echo_fifo']),
                         ('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf),
+                        ("lockstep, sim_hardware's clock in Python (baseline)", lc),
                         ('lockstep, the controller in Python (baseline)', lp)):
         print(f'{label}: {run_.get("rate_hz", 0):.0f} samples per wall second = '
               f'{run_["speed_vs_realtime"]:.2f}x real time (target >= 3x), '

@@ -425,14 +425,16 @@ class NativeListener:
 class Clock:
     """The loop's clock in C (delta_rt.c rt_clock): publishes handed-over samples at its ticks.
 
-    Realtime: ticks on absolute deadlines `period_s` apart; lockstep: tick k goes out as
-    soon as sample k is handed over and the command echoing k-1 has arrived on `channel`
-    (or `wait_s` passed). At each tick the clock first copies the channel's newest message
-    (the command latched at the tick), then publishes the sample on `publisher`. The owner
-    waits for each tick (`wait_tick`), reads that command from `command` and hands the next
-    sample over (`submit`). `auto_seq`: no owner; every tick republishes the one sample with
-    the tick count as its seq (the transport floor). `drain` returns each tick's (seq,
-    publish time). The channel and the publisher must outlive the clock (`close` first).
+    Realtime: a C thread ticks on absolute deadlines `period_s` apart; lockstep: tick k
+    goes out as soon as sample k is handed over and the command echoing k-1 has arrived
+    on `channel` (or `wait_s` passed), from the thread that completes that pair (the
+    channel's, or the owner's in `submit`). At each tick the clock first copies the
+    channel's newest message (the command latched at the tick), then publishes the sample
+    on `publisher`. The owner waits for each tick (`wait_tick`), reads that command from
+    `command` and hands the next sample over (`submit`). `auto_seq`: no owner; every tick
+    republishes the one sample with the tick count as its seq (the transport floor).
+    `drain` returns each tick's (seq, publish time). The channel and the publisher must
+    outlive the clock (`close` first).
     """
 
     COUNTERS = ('ticks', 'overruns', 'slips', 'lockstep_timeouts', 'publish_errors',
@@ -450,7 +452,8 @@ class Clock:
         with publisher.handle:
             pointer = publisher.handle.pointer
         handle = self._lib.rt_clock_create(
-            pointer, channel._h() if channel is not None else None, cap, int(lockstep),
+            pointer, channel._h() if channel is not None else None, cap,
+            int(lockstep),
             int(auto_seq), int(round(period_s * 1e9)), int(round(max_lag_s * 1e9)),
             int(round(wait_s * 1e9)), log_slots)
         if not handle:

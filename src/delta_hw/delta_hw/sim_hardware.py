@@ -24,12 +24,13 @@ Should the C thread stop (an rcl error) the node logs it as an error and submits
 more: the board's watchdog then gives the stale safe state, as for a silent controller.
 ``clock_priority`` > 0 runs the clock thread and the C thread under SCHED_FIFO.
 
-``clock:=c`` (the default) moves the ticking and the publish into a C thread
+``clock:=c`` (the default) moves the ticking and the publish into C
 (delta_control.rt.Clock): at each tick it latches the newest command and publishes the
-sample handed over before (realtime: at the deadline, clock_nanosleep on absolute time;
-lockstep: as soon as the command echoing the last sample has arrived, without waking any
-Python), and the Python clock thread then submits that command, steps the interval and
-hands the next sample over. The board sees the same commands at the same samples as with
+sample handed over before (realtime: a C thread sleeping to each deadline,
+clock_nanosleep on absolute time; lockstep: as soon as the command echoing the last
+sample has arrived, from the thread that takes it, without waking any Python), and the
+Python clock thread then submits that command, steps the interval and hands the next
+sample over. The board sees the same commands at the same samples as with
 ``clock:=python`` (the earlier implementation, kept as a same-run baseline), where the
 Python thread sleeps, publishes and steps itself.
 
