@@ -401,3 +401,16 @@ def test_a_clock_refuses_what_it_cannot_run(ros_node) -> None:
             clock.start()
     finally:
         clock.close()
+
+
+def test_the_stall_probe_counts_gaps_per_cpu() -> None:
+    """The benchmark's machine floor runs on every CPU and reports consistent numbers."""
+    import os
+
+    result = rt.stall_probe(0.2)
+    assert [r['cpu'] for r in result] == sorted(os.sched_getaffinity(0))
+    for r in result:
+        counts = [r[f'gaps_over_{t}us'] for t in rt.STALL_THRESHOLDS_US]
+        assert counts == sorted(counts, reverse=True), r     # longer gaps are fewer
+        assert 0.0 <= r['stalled_fraction'] <= 1.0 and r['worst_ms'] >= 0.0
+        assert (r['worst_ms'] * 1e3 > rt.STALL_THRESHOLDS_US[-1]) == (counts[-1] > 0), r

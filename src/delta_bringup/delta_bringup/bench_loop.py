@@ -1,6 +1,8 @@
 """Loop-timing benchmark of the node graph: realtime on-time fraction, lockstep speed.
 
-Baseline first, in the same run: the transport alone (delta_bringup.pingpong: the loop's
+Baseline first, in the same run: the machine's own stalls (a busy C thread pinned to each
+CPU counting the gaps in its reading of the clock: what no software can beat), the
+transport alone (delta_bringup.pingpong: the loop's
 message types and QoS between two processes, no physics, no control law), with no Python
 on either side (a C clock thread and a C echo; also both under SCHED_FIFO), answered in C
 in the middleware's thread, in Python in that thread, in a Python thread of ours, through
@@ -201,6 +203,8 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     seconds = float(os.environ.get('DELTA_BENCH_REALTIME_S', realtime_s))
     work = Path(tempfile.mkdtemp(prefix='bench_loop_', dir=out_dir))
     result: dict[str, Any] = {'machine_before': machine_load()}
+    from delta_control import rt as rt_lib
+    result['machine_stalls'] = rt_lib.stall_probe(floor_s)
     result['transport_floor'] = {path: transport_floor(path, floor_s, work)
                                  for path in FLOOR_PATHS}
     result['transport_floor']['c_clock_fifo'] = transport_floor('c_clock', floor_s, work,
@@ -249,6 +253,13 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     lp['speed_vs_realtime'] = lp['rate_hz'] * period if 'rate_hz' in lp else float('nan')
     result['lockstep_python_hot_path'] = lp
     result['machine_after'] = machine_load()
+    for cpu in result['machine_stalls']:
+        print(f'machine stalls (CPU {cpu["cpu"]}, a busy C thread pinned to it, '
+              f'{floor_s:.0f} s, nothing else of ours running): '
+              + ', '.join(f'{cpu[f"gaps_over_{t}us"]} gaps > {t / 1000:g} ms'
+                          for t in rt_lib.STALL_THRESHOLDS_US)
+              + f', worst {cpu["worst_ms"]:.1f} ms, '
+              f'{100 * cpu["stalled_fraction"]:.2f} % of the time lost')
     for path, floor in result['transport_floor'].items():
         if 'error' in floor:
             print(f'transport floor ({path}): failed: {floor["error"]}')

@@ -1310,3 +1310,44 @@ void rt_clock_destroy(rt_clock * c)
   free(c->log_ns);
   free(c);
 }
+
+/*
+ * The machine's own stalls, below any software of ours (delta_bringup.bench_loop): read
+ * CLOCK_MONOTONIC in a busy loop on the calling thread for `seconds` and count the gaps
+ * between two reads longer than each of thresholds_ns[0..n) (a gap is time this thread
+ * could not run: the hypervisor took the vCPU, an interrupt, another thread of the same
+ * or higher priority). worst_ns gets the longest gap, stalled_ns the sum of the gaps
+ * longer than thresholds_ns[0]. The caller pins the thread to a CPU.
+ */
+void rt_stall_probe(
+  double seconds, const int64_t * thresholds_ns, size_t n, uint64_t * counts,
+  int64_t * worst_ns, int64_t * stalled_ns)
+{
+  int64_t t0 = rt_now_ns();
+  int64_t end = t0 + (int64_t)(seconds * 1e9);
+  int64_t last = t0;
+  *worst_ns = 0;
+  *stalled_ns = 0;
+  for (size_t i = 0; i < n; i++) {
+    counts[i] = 0;
+  }
+  for (;;) {
+    int64_t t = rt_now_ns();
+    int64_t gap = t - last;
+    last = t;
+    if (n > 0 && gap > thresholds_ns[0]) {
+      *stalled_ns += gap;
+      if (gap > *worst_ns) {
+        *worst_ns = gap;
+      }
+      for (size_t i = 0; i < n; i++) {
+        if (gap > thresholds_ns[i]) {
+          counts[i]++;
+        }
+      }
+    }
+    if (t >= end) {
+      break;
+    }
+  }
+}

@@ -142,6 +142,8 @@ def library() -> ctypes.CDLL:
         'rt_clock_error': (None, [vp, ctypes.c_char_p, sz]),
         'rt_clock_stop': (None, [vp]),
         'rt_clock_destroy': (None, [vp]),
+        'rt_stall_probe': (None, [ctypes.c_double, vp, sz, vp, ctypes.POINTER(i64),
+                                  ctypes.POINTER(i64)]),
     }
     for name, (res, args) in sigs.items():
         fn = getattr(lib, name)
@@ -420,6 +422,45 @@ class NativeListener:
         if self._handle is not None:
             handle, self._handle = self._handle, None
             self._lib.rt_native_destroy(handle)
+
+
+STALL_THRESHOLDS_US = (500, 1000, 5000)
+"""The gaps stall_probe counts: longer than these, us."""
+
+
+def stall_probe(seconds: float, cpus: Optional[list[int]] = None) -> list[dict[str, Any]]:
+    """Measure the machine's own stalls: one busy thread per CPU for `seconds` (in C).
+
+    Each thread, pinned to its CPU, reads CLOCK_MONOTONIC in a loop and counts the gaps
+    between reads longer than STALL_THRESHOLDS_US: time it could not run (the hypervisor
+    took the vCPU, an interrupt, another thread). Nothing of ours runs then, so it is the
+    floor under any loop on this machine. Returns, per CPU, the counts, the worst gap and
+    the fraction of the time lost in gaps longer than the first threshold. Uses every CPU
+    for `seconds`.
+    """
+    lib = library()
+    cpus = sorted(os.sched_getaffinity(0)) if cpus is None else cpus
+    thresholds = np.array([t * 1000 for t in STALL_THRESHOLDS_US], dtype=np.int64)
+    results: list[dict[str, Any]] = [{} for _ in cpus]
+
+    def probe(i: int, cpu: int) -> None:
+        os.sched_setaffinity(0, {cpu})            # this thread only (Linux: pid 0)
+        counts = np.zeros(len(thresholds), dtype=np.uint64)
+        worst, stalled = ctypes.c_int64(0), ctypes.c_int64(0)
+        lib.rt_stall_probe(float(seconds), thresholds.ctypes.data, len(thresholds),
+                           counts.ctypes.data, ctypes.byref(worst), ctypes.byref(stalled))
+        results[i] = {'cpu': cpu, 'seconds': seconds, 'worst_ms': worst.value * 1e-6,
+                      'stalled_fraction': stalled.value * 1e-9 / seconds,
+                      **{f'gaps_over_{t}us': int(c)
+                         for t, c in zip(STALL_THRESHOLDS_US, counts)}}
+
+    threads = [threading.Thread(target=probe, args=(i, cpu), daemon=True)
+               for i, cpu in enumerate(cpus)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return results
 
 
 class Clock:
