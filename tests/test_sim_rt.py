@@ -195,6 +195,30 @@ def test_a_command_of_the_wrong_size_is_never_applied() -> None:
     assert command is not None and command.seq == 4
 
 
+def test_a_latched_command_is_decoded_once_and_a_wrong_size_is_never_applied() -> None:
+    # What clock:=c hands over at each tick: the latched bytes, their length, the count.
+    channel, log = FakeChannel(), Logger()
+    commands = CommandInput(channel, log, lambda: False)
+    view = rt.record(rt.COMMAND_DTYPE)
+    assert commands.latched(view, 0, 0) is None and not log.errors     # none arrived yet
+    view['seq'], view['servo_torque'] = 7, (0.5, -0.25, 1.0)
+    command = commands.latched(view, 56, 1)
+    assert command is not None and command.seq == 7
+    assert command.torque == (0.5, -0.25, 1.0)
+    assert commands.latched(view, 56, 1) is None                       # nothing new since
+    assert commands.latched(view, 60, 2) is None and commands.latched(view, 60, 3) is None
+    assert len(log.errors) == 1 and '60 bytes, expected 56' in log.errors[0]
+    view['encapsulation'] = 0x01000000                                 # big-endian CDR
+    assert commands.latched(view, 56, 4) is None and len(log.errors) == 1   # same run
+    view['encapsulation'], view['seq'] = rt.CDR_LE, 9
+    command = commands.latched(view, 56, 5)
+    assert command is not None and command.seq == 9
+    channel.thread_alive, channel.error = False, 'rcl_take: boom'
+    assert commands.latched(view, 56, 5) is None and commands.failed
+    assert len(log.errors) == 2 and 'rcl_take: boom' in log.errors[1]
+    assert commands.latched(view, 56, 6) is None                       # failed stays failed
+
+
 # --- the graph ------------------------------------------------------------------------
 class Responder:
     """Answer each hardware/state with a command echoing it (own node, own thread).

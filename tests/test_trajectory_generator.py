@@ -200,7 +200,15 @@ class Graph:
         probe = ExecutePath.Goal(waypoints=[waypoint(0.0, 0.0, 0.9)])
         deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline:
-            assert self.send(probe) is None
+            try:
+                assert self.send(probe, timeout=3.0) is None
+            except AssertionError as exc:
+                # rmw_fastrtps can drop a service response sent right after discovery
+                # ('failed to send response ... client will not receive response'): the
+                # goal is rejected either way, so send the probe again.
+                if 'no goal response' not in str(exc):
+                    raise
+                continue
             if 'unreachable' in self.last_status('rejected').message:
                 return
             time.sleep(0.2)

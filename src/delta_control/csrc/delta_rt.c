@@ -43,6 +43,56 @@
 #define RT_WAIT_SLICE_NS 20000000LL /* stop requests are seen within 20 ms */
 #define SEQ_AT 4 /* the uint64 seq of both loop messages, after the 4-byte CDR header */
 
+/* A ring of (seq, CLOCK_MONOTONIC ns) pairs, drained by the owner; the oldest is dropped
+ * when it is full. Its users hold their own mutex around every call. */
+typedef struct rt_log
+{
+  uint64_t * seq;
+  int64_t * ns;
+  size_t slots;
+  size_t head; /* next write */
+  size_t tail; /* next read */
+  uint64_t dropped;
+} rt_log;
+
+static int log_init(rt_log * log, size_t slots)
+{
+  log->slots = slots > 0 ? slots : 1;
+  log->seq = calloc(log->slots, sizeof(uint64_t));
+  log->ns = calloc(log->slots, sizeof(int64_t));
+  return log->seq != NULL && log->ns != NULL;
+}
+
+static void log_free(rt_log * log)
+{
+  free(log->seq);
+  free(log->ns);
+}
+
+static void log_push(rt_log * log, uint64_t seq, int64_t ns)
+{
+  size_t next = (log->head + 1) % log->slots;
+  if (next == log->tail) {
+    log->tail = (log->tail + 1) % log->slots;
+    log->dropped++;
+  }
+  log->seq[log->head] = seq;
+  log->ns[log->head] = ns;
+  log->head = next;
+}
+
+static size_t log_drain(rt_log * log, uint64_t * seqs, int64_t * ns, size_t max)
+{
+  size_t n = 0;
+  while (n < max && log->tail != log->head) {
+    seqs[n] = log->seq[log->tail];
+    ns[n] = log->ns[log->tail];
+    log->tail = (log->tail + 1) % log->slots;
+    n++;
+  }
+  return n;
+}
+
 typedef struct rt_channel
 {
   rcl_context_t * context;
@@ -75,13 +125,7 @@ typedef struct rt_channel
   uint64_t latest_seq;
   uint64_t count;
   uint64_t oversize;
-  /* arrival log: a ring of (seq, arrival ns); drained by the owner */
-  uint64_t * log_seq;
-  int64_t * log_ns;
-  size_t log_slots;
-  size_t log_head; /* next write */
-  size_t log_tail; /* next read */
-  uint64_t log_dropped;
+  rt_log log; /* arrivals (seq, ns) */
   /* lockstep relay: a clock told of each message taken (see rt_clock), under relay_lock */
   pthread_mutex_t relay_lock;
   void (*relay)(void * clock);
@@ -146,13 +190,11 @@ rt_channel * rt_channel_create(
     return NULL;
   }
   ch->latest = calloc(capacity, 1);
-  ch->log_slots = log_slots > 0 ? log_slots : 1;
-  ch->log_seq = calloc(ch->log_slots, sizeof(uint64_t));
-  ch->log_ns = calloc(ch->log_slots, sizeof(int64_t));
+  int logged = log_init(&ch->log, log_slots);
   pthread_mutex_init(&ch->mutex, NULL);
   pthread_cond_init(&ch->cond, NULL);
   pthread_mutex_init(&ch->relay_lock, NULL);
-  if (ch->latest == NULL || ch->log_seq == NULL || ch->log_ns == NULL) {
+  if (ch->latest == NULL || !logged) {
     snprintf(err, err_len, "out of memory");
     rt_channel_destroy(ch);
     return NULL;
@@ -282,14 +324,7 @@ static void stash(rt_channel * ch, int64_t now)
   } else {
     ch->oversize++;
   }
-  size_t next = (ch->log_head + 1) % ch->log_slots;
-  if (next == ch->log_tail) {
-    ch->log_tail = (ch->log_tail + 1) % ch->log_slots;
-    ch->log_dropped++;
-  }
-  ch->log_seq[ch->log_head] = seq;
-  ch->log_ns[ch->log_head] = now;
-  ch->log_head = next;
+  log_push(&ch->log, seq, now);
   pthread_mutex_unlock(&ch->mutex);
   pthread_cond_broadcast(&ch->cond); /* after the unlock: a woken waiter does not block */
   pthread_mutex_lock(&ch->relay_lock);
@@ -503,14 +538,8 @@ size_t rt_channel_latest(
 /* Move up to max logged (seq, arrival) pairs out; returns how many. */
 size_t rt_channel_drain(rt_channel * ch, uint64_t * seqs, int64_t * arrivals, size_t max)
 {
-  size_t n = 0;
   pthread_mutex_lock(&ch->mutex);
-  while (n < max && ch->log_tail != ch->log_head) {
-    seqs[n] = ch->log_seq[ch->log_tail];
-    arrivals[n] = ch->log_ns[ch->log_tail];
-    ch->log_tail = (ch->log_tail + 1) % ch->log_slots;
-    n++;
-  }
+  size_t n = log_drain(&ch->log, seqs, arrivals, max);
   pthread_mutex_unlock(&ch->mutex);
   return n;
 }
@@ -518,7 +547,7 @@ size_t rt_channel_drain(rt_channel * ch, uint64_t * seqs, int64_t * arrivals, si
 uint64_t rt_channel_log_dropped(rt_channel * ch)
 {
   pthread_mutex_lock(&ch->mutex);
-  uint64_t d = ch->log_dropped;
+  uint64_t d = ch->log.dropped;
   pthread_mutex_unlock(&ch->mutex);
   return d;
 }
@@ -576,8 +605,7 @@ void rt_channel_destroy(rt_channel * ch)
   pthread_cond_destroy(&ch->cond);
   pthread_mutex_destroy(&ch->relay_lock);
   free(ch->latest);
-  free(ch->log_seq);
-  free(ch->log_ns);
+  log_free(&ch->log);
   free(ch);
 }
 
@@ -865,13 +893,7 @@ typedef struct rt_clock
   int64_t ready_ns; /* when the pending sample was handed over */
   int64_t deadline; /* realtime: the next tick's */
   pthread_mutex_t publish_lock; /* one publish at a time, in tick order */
-  /* tick log: a ring of (seq, publish ns) */
-  uint64_t * log_seq;
-  int64_t * log_ns;
-  size_t log_slots;
-  size_t log_head;
-  size_t log_tail;
-  uint64_t log_dropped;
+  rt_log log; /* ticks (seq, publish ns) */
   char error[RT_ERR_LEN];         /* read under the mutex */
   char publish_error[RT_ERR_LEN]; /* the clock thread's own */
 } rt_clock;
@@ -903,15 +925,11 @@ rt_clock * rt_clock_create(
   c->sample = calloc(capacity, 1);
   c->out = calloc(capacity, 1);
   c->command = calloc(capacity, 1);
-  c->log_slots = log_slots;
-  c->log_seq = calloc(log_slots, sizeof(uint64_t));
-  c->log_ns = calloc(log_slots, sizeof(int64_t));
+  int logged = log_init(&c->log, log_slots);
   pthread_mutex_init(&c->mutex, NULL);
   pthread_cond_init(&c->cond, NULL);
   pthread_mutex_init(&c->publish_lock, NULL);
-  if (c->sample == NULL || c->out == NULL || c->command == NULL || c->log_seq == NULL ||
-    c->log_ns == NULL)
-  {
+  if (c->sample == NULL || c->out == NULL || c->command == NULL || !logged) {
     rt_clock_destroy(c);
     return NULL;
   }
@@ -1002,14 +1020,7 @@ static void clock_tick(rt_clock * c, int64_t late_ns)
   c->tick_seq = seq;
   c->tick_ns = now;
   c->tick_late_ns = late_ns;
-  size_t next = (c->log_head + 1) % c->log_slots;
-  if (next == c->log_tail) {
-    c->log_tail = (c->log_tail + 1) % c->log_slots;
-    c->log_dropped++;
-  }
-  c->log_seq[c->log_head] = seq;
-  c->log_ns[c->log_head] = now;
-  c->log_head = next;
+  log_push(&c->log, seq, now);
   pthread_mutex_lock(&c->publish_lock); /* taken in tick order, before the mutex is let go */
   memcpy(c->out, c->sample, len);     /* `out` is the publish lock's; `sample` the owner's */
   if (c->auto_seq) {
@@ -1222,14 +1233,8 @@ uint64_t rt_clock_wait_tick(
 /* Move up to max logged (seq, publish ns) pairs out; returns how many. */
 size_t rt_clock_drain(rt_clock * c, uint64_t * seqs, int64_t * times, size_t max)
 {
-  size_t n = 0;
   pthread_mutex_lock(&c->mutex);
-  while (n < max && c->log_tail != c->log_head) {
-    seqs[n] = c->log_seq[c->log_tail];
-    times[n] = c->log_ns[c->log_tail];
-    c->log_tail = (c->log_tail + 1) % c->log_slots;
-    n++;
-  }
+  size_t n = log_drain(&c->log, seqs, times, max);
   pthread_mutex_unlock(&c->mutex);
   return n;
 }
@@ -1250,7 +1255,7 @@ int64_t rt_clock_count(rt_clock * c, int which)
     case 2: v = (int64_t)c->slips; break;
     case 3: v = (int64_t)c->lockstep_timeouts; break;
     case 4: v = (int64_t)c->publish_errors; break;
-    case 5: v = (int64_t)c->log_dropped; break;
+    case 5: v = (int64_t)c->log.dropped; break;
     case 6: v = c->worst_late_ns; break;
     case 7: v = c->running; break;
     case 8: v = c->fifo_priority; break;
@@ -1306,8 +1311,7 @@ void rt_clock_destroy(rt_clock * c)
   free(c->sample);
   free(c->out);
   free(c->command);
-  free(c->log_seq);
-  free(c->log_ns);
+  log_free(&c->log);
   free(c);
 }
 

@@ -163,6 +163,19 @@ def set_thread_fifo(priority: int) -> int:
     return int(library().rt_set_thread_fifo(int(priority)))
 
 
+def _drain_log(drain: Any, handle: int, seqs: np.ndarray,
+               times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Empty a C (seq, ns) log through `drain` in batches of the buffers' size."""
+    out_seqs, out_times = [], []
+    while True:
+        n = drain(handle, seqs.ctypes.data, times.ctypes.data, seqs.size)
+        out_seqs.append(seqs[:n].copy())
+        out_times.append(times[:n].copy())
+        if n < seqs.size:
+            break
+    return np.concatenate(out_seqs), np.concatenate(out_times)
+
+
 class Channel:
     """One rclpy subscription read by C: in the calling thread (`next`) or a C thread."""
 
@@ -287,15 +300,7 @@ class Channel:
 
     def drain(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the (seq, arrival ns) of every message since the last drain."""
-        seqs, times = [], []
-        while True:
-            n = self._lib.rt_channel_drain(self._h(), self._seqs.ctypes.data,
-                                           self._times.ctypes.data, self._seqs.size)
-            seqs.append(self._seqs[:n].copy())
-            times.append(self._times[:n].copy())
-            if n < self._seqs.size:
-                break
-        return np.concatenate(seqs), np.concatenate(times)
+        return _drain_log(self._lib.rt_channel_drain, self._h(), self._seqs, self._times)
 
     @property
     def log_dropped(self) -> int:
@@ -554,15 +559,7 @@ class Clock:
 
     def drain(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the (seq, publish ns) of every tick since the last drain."""
-        seqs, times = [], []
-        while True:
-            n = self._lib.rt_clock_drain(self._h(), self._seqs.ctypes.data,
-                                         self._times.ctypes.data, self._seqs.size)
-            seqs.append(self._seqs[:n].copy())
-            times.append(self._times[:n].copy())
-            if n < self._seqs.size:
-                break
-        return np.concatenate(seqs), np.concatenate(times)
+        return _drain_log(self._lib.rt_clock_drain, self._h(), self._seqs, self._times)
 
     def counts(self) -> dict[str, int]:
         """Return the clock's counters (COUNTERS; priority: SCHED_FIFO, 0, or -errno).

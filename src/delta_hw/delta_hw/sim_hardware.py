@@ -249,34 +249,30 @@ class CommandInput:
         except rt.RtError as exc:             # the newest has the wrong size
             self._malformed(str(exc))
             return None
-        if count == self._count:
-            self._check_alive()
-            return None
-        self._count = count
-        command = interface.command_from_cdr(self.channel.view)
-        if command is None:
-            self._malformed('hardware/command: not little-endian plain CDR')
-            return None
-        self._in_malformed = False
-        return command
+        return self._take(self.channel.view, count)
 
     def latched(self, view: np.ndarray, length: int, count: int) -> Optional[plant.Command]:
         """Decode the command a C clock latched at its tick (rt.Clock.wait_tick's values).
 
-        None when no command arrived since the last call (the same count), when the latched
-        bytes are not a HardwareCommand (logged once per run of them) or after a failure of
-        the C thread taking commands (see `newest`).
+        As `newest`: None when no command arrived since the last call (the same count),
+        when the latched bytes are not a HardwareCommand (logged once per run of them) or
+        after a failure of the C thread taking commands.
         """
         if self.failed:
             return None
+        if count != self._count and length != view.dtype.itemsize:
+            self._count = count
+            self._malformed(f'hardware/command: message of {length} bytes, expected '
+                            f'{view.dtype.itemsize}')
+            return None
+        return self._take(view, count)
+
+    def _take(self, view: np.ndarray, count: int) -> Optional[plant.Command]:
+        """Decode `view` if `count` (the channel's message count) moved since the last take."""
         if count == self._count:
             self._check_alive()
             return None
         self._count = count
-        if length != view.dtype.itemsize:
-            self._malformed(f'hardware/command: message of {length} bytes, expected '
-                            f'{view.dtype.itemsize}')
-            return None
         command = interface.command_from_cdr(view)
         if command is None:
             self._malformed('hardware/command: not little-endian plain CDR')
@@ -401,12 +397,7 @@ class SimHardware(Node):
             channel.start_thread(self.clock_priority)
         if self.clock_priority > 0 and self.command_reader == 'thread':
             time.sleep(0.02)            # the C thread sets its own scheduling first thing
-            got = channel.thread_priority
-            if got != self.clock_priority:     # -errno, or 0 when C could not tell why
-                why = os.strerror(-got) if got < 0 else 'no reason given'
-                self.get_logger().warning(
-                    f'clock_priority {self.clock_priority}: the kernel refused SCHED_FIFO '
-                    f'for the command thread ({why}); it runs with normal scheduling')
+            self._check_priority('the command thread', channel.thread_priority)
         if self.clock_kind == 'c':
             self._c_clock = rt.Clock(self._state_pub, channel, rt.STATE_DTYPE,
                                      self.board.config.sample_period,
@@ -417,19 +408,21 @@ class SimHardware(Node):
             self._c_clock.start(self.clock_priority)
             if self.clock_priority > 0:
                 time.sleep(0.02)        # the C thread sets its own scheduling first thing
-                got = self._c_clock.counts()['priority']
-                if got != self.clock_priority:
-                    why = os.strerror(-got) if got < 0 else 'no reason given'
-                    self.get_logger().warning(
-                        f'clock_priority {self.clock_priority}: the kernel refused '
-                        f'SCHED_FIFO for the C clock thread ({why}); it runs with normal '
-                        'scheduling')
+                self._check_priority('the C clock thread', self._c_clock.counts()['priority'])
             loop = self._c_loop
         else:
             loop = self._realtime_loop if self.mode == 'realtime' else self._lockstep_loop
         self._thread = threading.Thread(target=self._run_clock, args=(loop,),
                                         name='sim_clock', daemon=True)
         self._thread.start()
+
+    def _check_priority(self, what: str, got: int) -> None:
+        """Warn if a C thread did not get clock_priority (got: it, -errno, or 0: no reason)."""
+        if got != self.clock_priority:
+            why = os.strerror(-got) if got < 0 else 'no reason given'
+            self.get_logger().warning(
+                f'clock_priority {self.clock_priority}: the kernel refused SCHED_FIFO for '
+                f'{what} ({why}); it runs with normal scheduling')
 
     def stop(self, timeout: float = 1.0) -> None:
         """Stop the clock, read the last arrivals, then stop and free the C channel."""
@@ -486,15 +479,31 @@ class SimHardware(Node):
             self.timing.published(sample.seq, time.monotonic_ns())
             self._state_out.publish(self._state_rec)
             self._pending = self.board.step()
-            if self._world_pub is not None and sample.seq % self._world_every == 0:
-                self._world_pub.publish(world_msg(self.world.state(), sample.t))
+            self._publish_world(sample)
         if sample.seq % DRAIN_EVERY == 0:
             self._drain()
+        self._log_fault()
+        if self.max_samples and sample.seq + 1 >= self.max_samples:
+            self.finished.set()
+
+    def _publish_world(self, sample: plant.Sample) -> None:
+        """Publish world/state after the step following `sample`, every world_rate."""
+        if self._world_pub is not None and sample.seq % self._world_every == 0:
+            self._world_pub.publish(world_msg(self.world.state(), sample.t))
+
+    def _log_fault(self) -> None:
+        """Log the board's fault once when it latches one."""
         if self.board.mode == plant.Mode.FAULT and self.board.fault_message != self._last_fault:
             self._last_fault = self.board.fault_message
             self.get_logger().error(self._last_fault)
-        if self.max_samples and sample.seq + 1 >= self.max_samples:
-            self.finished.set()
+
+    def _overrun(self, seq: int, late_ns: int) -> None:
+        """Count a tick more than a period late; log at 1, 10, 100 and every 1000th."""
+        self.overruns += 1
+        if self.overruns in (1, 10, 100) or self.overruns % 1000 == 0:
+            self.get_logger().warning(
+                f'overrun: tick {seq} late by {late_ns * 1e-6:.2f} ms '
+                f'({self.overruns} overruns so far)')
 
     def _drain(self) -> None:
         if self._c_clock is not None:
@@ -520,11 +529,7 @@ class SimHardware(Node):
             now = time.monotonic_ns()
             late = now - deadline
             if late > period:
-                self.overruns += 1
-                if self.overruns in (1, 10, 100) or self.overruns % 1000 == 0:
-                    self.get_logger().warning(
-                        f'overrun: tick {self._pending.seq} late by {late * 1e-6:.2f} ms '
-                        f'({self.overruns} overruns so far)')
+                self._overrun(self._pending.seq, late)
                 if late > max_lag:
                     self.slips += 1
                     deadline = now
@@ -581,11 +586,7 @@ class SimHardware(Node):
                 continue
             seq, _, late_ns, length, count = tick
             if late_ns > period_ns:
-                self.overruns += 1
-                if self.overruns in (1, 10, 100) or self.overruns % 1000 == 0:
-                    self.get_logger().warning(
-                        f'overrun: tick {seq} late by {late_ns * 1e-6:.2f} ms '
-                        f'({self.overruns} overruns so far)')
+                self._overrun(seq, late_ns)
             last = bool(self.max_samples) and seq + 1 >= self.max_samples
             with self._lock:
                 command = commands.latched(view, length, count)
@@ -596,8 +597,7 @@ class SimHardware(Node):
                 if not last:
                     interface.pack_state(self._state_buf, self._pending)
                     clock.submit(self._state_rec)
-                if self._world_pub is not None and seq % self._world_every == 0:
-                    self._world_pub.publish(world_msg(self.world.state(), sample.t))
+                self._publish_world(sample)
             if seq % DRAIN_EVERY == 0:
                 self._drain()
                 errors = clock.counts()['publish_errors']
@@ -605,10 +605,7 @@ class SimHardware(Node):
                     self._publish_errors = errors
                     self.get_logger().error(f'hardware/state: {errors} publish errors, last: '
                                             f'{clock.error}')
-            if (self.board.mode == plant.Mode.FAULT
-                    and self.board.fault_message != self._last_fault):
-                self._last_fault = self.board.fault_message
-                self.get_logger().error(self._last_fault)
+            self._log_fault()
             if last:
                 self.finished.set()
 
