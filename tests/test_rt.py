@@ -276,6 +276,16 @@ def _observed(seen: rt.Channel, last: int) -> list[int]:
     return seen.drain()[0].tolist()
 
 
+def _assert_seen_in_order(got: list[int], first: int, last: int) -> None:
+    """Check what a subscriber saw of samples first..last: the last, none twice or out of order.
+
+    The loop's QoS keeps the last sample only: a tick may overwrite one before a slow
+    observer takes it (the clock's own log is the exact record of what was published).
+    """
+    assert got and got[-1] == last, got
+    assert got == sorted(set(got)) and set(got) <= set(range(first, last + 1)), got
+
+
 def test_clock_publishes_each_handed_over_sample_once_and_latches_the_newest_command(
         ros_node) -> None:
     spub, cpub, seen, commands = _clock_rig(ros_node, 'clock_rt')
@@ -310,10 +320,11 @@ def test_clock_publishes_each_handed_over_sample_once_and_latches_the_newest_com
             assert clock.submit(_sample(k))
             tick = clock.wait_tick(2.0)
             assert tick is not None and tick[0] == k
-        assert _observed(seen, 39) == list(range(1, 40))
-        assert int(seen.latest()[1]) == 40 and float(seen.view[0]['servo_angle'][0]) == 0.1 * 39
         seqs, times = clock.drain()
-        assert seqs.tolist() == list(range(40))
+        assert seqs.tolist() == list(range(40))     # each published once, in order
+        _assert_seen_in_order(_observed(seen, 39), 1, 39)
+        seen.latest()                                   # the newest into seen.view
+        assert float(seen.view[0]['servo_angle'][0]) == 0.1 * 39   # the bytes handed over
         # Never faster than the period: ticks 1..39 span at least 38 periods.
         assert times[39] - times[1] >= 38 * period * 1e9 - 1e5, np.diff(times)
         counts = clock.counts()
@@ -357,10 +368,7 @@ def test_lockstep_clock_ticks_on_the_command_echoing_the_last_sample(ros_node) -
         assert clock.wait_tick(2.0)[0] == 30
         assert clock.counts()['lockstep_timeouts'] == 1
         assert clock.drain()[0].tolist() == list(range(31))     # each published once
-        # The loop's QoS keeps the last sample only: back-to-back ticks may overwrite one
-        # before the observer takes it, but none arrives twice or out of order.
-        got = _observed(seen, 30)
-        assert got[-1] == 30 and got == sorted(set(got)) and set(got) <= set(range(31))
+        _assert_seen_in_order(_observed(seen, 30), 0, 30)
     finally:
         clock.close()
         seen.close()
