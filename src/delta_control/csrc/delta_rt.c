@@ -881,7 +881,6 @@ typedef struct rt_clock
   uint8_t * command; /* the channel's newest message at that tick */
   size_t command_len;
   uint64_t command_count;
-  int64_t command_arrival_ns;
   /* counters */
   uint64_t overruns;
   uint64_t slips;
@@ -1010,7 +1009,6 @@ static void clock_tick(rt_clock * c, int64_t late_ns)
     memcpy(c->command, ch->latest, len);
     c->command_len = len;
     c->command_count = ch->count;
-    c->command_arrival_ns = ch->latest_arrival_ns;
     pthread_mutex_unlock(&ch->mutex);
   }
   uint64_t seq = sample_seq(c);
@@ -1213,7 +1211,6 @@ uint64_t rt_clock_wait_tick(
       tick[0] = (int64_t)c->tick_seq;
       tick[1] = c->tick_ns;
       tick[2] = c->tick_late_ns;
-      tick[3] = c->command_arrival_ns;
       got = c->ticks;
       break;
     }

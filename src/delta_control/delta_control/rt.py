@@ -513,7 +513,7 @@ class Clock:
         """The command latched at the last tick `wait_tick` returned (structured view)."""
         self._cmd_len = ctypes.c_size_t(0)
         self._cmd_count = ctypes.c_uint64(0)
-        self._tick = np.zeros(4, dtype=np.int64)
+        self._tick = np.zeros(3, dtype=np.int64)     # seq, publish ns, lateness ns
         self.seen = 0
         """Ticks handed out by `wait_tick` so far."""
         self._seqs = np.zeros(4096, dtype=np.uint64)
