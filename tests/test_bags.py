@@ -65,7 +65,13 @@ class Loop:
 
 @pytest.fixture(scope='module')
 def loop(rclpy_context: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
-    """sim_hardware (lockstep, armed at start) and impedance_controller, armed."""
+    """sim_hardware (lockstep, armed at start) and impedance_controller, armed.
+
+    The simulator runs its Python clock here: with the C clock, lockstep runs at about 2x
+    real time, about 4,800 loop messages a second, above what the recorder takes (3,145 a
+    second measured, README), and a best-effort subscriber behind by more than its queue
+    loses samples. These tests are about the recorder's files, at a rate it keeps up with.
+    """
     import rclpy
     from rclpy.node import Node
 
@@ -77,7 +83,8 @@ def loop(rclpy_context: None, tmp_path_factory: pytest.TempPathFactory) -> Itera
     node = Node('test_bags_loop')
     try:
         sim = launch.run('delta_hw', 'sim_hardware',
-                         ros_args=['-p', 'mode:=lockstep', '-p', 'arm_on_start:=true'])
+                         ros_args=['-p', 'mode:=lockstep', '-p', 'arm_on_start:=true',
+                                   '-p', 'clock:=python'])
         ctl = launch.run('delta_control', 'impedance_controller')
         states: list = []
         sub = node.create_subscription(ControllerState, '/delta/controller/state',
