@@ -52,6 +52,33 @@
 #   |F_t| <= mu_s N, slides at deceleration mu_k g.
 # - object-object contacts are ignored (pieces may overlap if one is dropped on another).
 #
+# Tipping (upright cylinders, e.g. chess pieces; boxes never tip). A free standing cylinder
+# of radius r pushed sideways by the gripper's parts tips over when the push's moment about
+# the far edge of its base exceeds the restoring moment of the support's normal force N
+# (its weight plus any downward contact force): sum_i (F_i . u) h_i > N r, u the direction
+# of the resultant horizontal contact force, h_i the lever of contact i: the height above
+# the surface of the lowest point where the gripper part overlaps the piece (a finger's
+# tip, the palm's underside), because a piece starting to turn about its far edge leans
+# away from a vertical face everywhere but there. It is checked in each substep in which
+# the piece is at rest and static friction holds it (|F| <= mu_s N, F including a
+# World.push_object force), before the friction step; a sliding piece does not tip. So
+# pushed slowly at height h with a rising force it tips at F = N r / h if that is below
+# mu_s N (h > r / mu_s: 14 mm for a 14 mm pawn at mu_s 0.5), and slides otherwise; a hit
+# whose force spike exceeds mu_s N slides the piece (a real piece hit low is driven along,
+# not over); a gripped piece does not tip (the pads hold it). The rule is quasi-static:
+# the fall is not integrated (the piece is lying, at rest, in the substep the moment
+# exceeds). A piece whose fall a gripper part would block (the other finger beside it: a
+# part inside the quarter disc of radius hypot(H, 2 r) its top sweeps in front of the
+# edge, or where it would lie) stays standing, leaning on it. The lying piece has its
+# axis along u, base to top: its base stands on the old far edge and its side on the
+# surface, so its centre is (r + H / 2) u from where the upright one stood, r above the
+# surface. Its contact shape is the axis-aligned box bounding that lying cylinder (exact
+# for an axis along x or y, larger for a diagonal one), height 2 r; it slides with its
+# friction like a box and does not roll. A lying piece stays lying (only
+# World.move_object stands it up again) and cannot be held: the pads press it, but the
+# grasp never holds. The persistent force of World.push_object acts at the base: it
+# slides an object, never tips it.
+#
 # Gripping and carrying. An object is held when both inner pads press it with at least
 # `hold_force` and pad friction can carry its weight (2 mu_pad N >= m g). While it still
 # rests on the surface it is "gripped" and stays a free body: its x-y motion is solved
@@ -110,8 +137,9 @@ Vector = Union[Sequence[float], 'NDArray[np.float64]']
 """A short vector: a tuple or list of floats or a numpy array (only indexed and len())."""
 
 __all__ = [
-    'CHESS_PIECES', 'DuplicateObjectError', 'GripperParams', 'JENGA_BLOCK', 'ObjectSpec',
-    'ObjectState', 'PlacementError', 'TactileParams', 'TactileSensor', 'UnknownObjectError',
+    'CHESS_PIECES', 'COLORS', 'DuplicateObjectError', 'GripperParams', 'JENGA_BLOCK',
+    'ObjectSpec', 'ObjectState', 'PIECE_TYPES', 'PlacementError', 'TactileParams',
+    'TactileSensor', 'UnknownObjectError',
     'World', 'WorldError', 'WorldInputError', 'WorldOutput', 'WorldParameterError',
     'WorldParams', 'WorldState', 'benchmark_step_us',
 ]
@@ -179,6 +207,30 @@ def _finite(name: str, value: object) -> float:
     if not math.isfinite(x):
         raise WorldInputError(f'{name} must be finite, got {x!r}')
     return x
+
+
+PIECE_TYPES: Final = ('pawn', 'knight', 'bishop', 'rook', 'queen', 'king')
+"""Chess piece types an object may have (World.add_object's piece_type)."""
+COLORS: Final = ('white', 'black')
+"""Colours of a chess piece."""
+
+
+def _check_piece(name: str, spec: 'ObjectSpec', piece_type: object, color: object) -> None:
+    """Raise WorldInputError unless (piece_type, color) suits an object of that spec."""
+    if piece_type == '':
+        if color != '':
+            raise WorldInputError(f'object {name!r}: color {color!r} needs a piece_type '
+                                  f'(one of {PIECE_TYPES})')
+        return
+    if piece_type not in PIECE_TYPES:
+        raise WorldInputError(f'object {name!r}: piece_type must be one of {PIECE_TYPES} or '
+                              f"'', got {piece_type!r}")
+    if color not in COLORS:
+        raise WorldInputError(f'object {name!r}: a {piece_type} needs a color, one of '
+                              f'{COLORS}, got {color!r}')
+    if spec.kind != CYLINDER:
+        raise WorldInputError(f'object {name!r}: a chess piece must be a cylinder, got a '
+                              f'{spec.kind}')
 
 
 def _finite_vector(name: str, value: object, sizes: tuple[int, ...]) -> tuple[float, ...]:
@@ -473,6 +525,15 @@ class ObjectState:
     lifted off it)."""
     carried: bool = False
     """Lifted off the surface and moving rigidly with the gripper (implies held)."""
+    piece_type: str = ''
+    """'pawn', 'knight', 'bishop', 'rook', 'queen' or 'king' for a chess piece, '' otherwise."""
+    color: str = ''
+    """'white' or 'black' for a chess piece, '' otherwise."""
+    lying: bool = False
+    """Knocked over: a cylinder lying on its side on the surface (position is its centre,
+    size stays the upright (diameter, height))."""
+    axis: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    """Unit vector along the object's axis, base to top: (0, 0, -1) upright (z is down)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -595,21 +656,16 @@ class _Body:
     __slots__ = ('name', 'spec', 'is_box', 'hx', 'hy', 'radius', 'height', 'rx', 'ry', 'mass',
                  'weight', 'mu_s', 'mu_k', 'damping', 'h_max', 'x', 'y', 'z', 'top', 'vx',
                  'vy', 'sliding', 'carried', 'gripped', 'lift_ref', 'ox', 'oy', 'oz',
-                 'push_x', 'push_y', 'pushed', 'n1', 'n2')
+                 'push_x', 'push_y', 'pushed', 'n1', 'n2', 'piece_type', 'color', 'tips',
+                 'lying', 'ux', 'uy')
 
-    def __init__(self, name: str, spec: ObjectSpec, params: WorldParams) -> None:
+    def __init__(self, name: str, spec: ObjectSpec, params: WorldParams,
+                 piece_type: str = '', color: str = '') -> None:
         self.name = name
         self.spec = spec
-        self.is_box = spec.kind == BOX
-        if self.is_box:
-            self.hx, self.hy = 0.5 * spec.size[0], 0.5 * spec.size[1]
-            self.radius = 0.0
-            self.rx, self.ry = self.hx, self.hy
-        else:
-            self.radius = 0.5 * spec.size[0]
-            self.hx = self.hy = 0.0
-            self.rx = self.ry = self.radius
-        self.height = spec.height
+        self.piece_type = piece_type
+        self.color = color
+        self.stand()
         self.mass = spec.mass
         self.weight = spec.mass * params.g
         self.mu_s = params.mu_static if spec.mu_static is None else spec.mu_static
@@ -633,6 +689,41 @@ class _Body:
         self.push_x = self.push_y = 0.0
         self.pushed = False
         self.n1 = self.n2 = 0.0
+
+    def stand(self) -> None:
+        """Give the body its upright shape (the spec's); a cylinder can tip."""
+        spec = self.spec
+        self.is_box = spec.kind == BOX
+        if self.is_box:
+            self.hx, self.hy = 0.5 * spec.size[0], 0.5 * spec.size[1]
+            self.radius = 0.0
+            self.rx, self.ry = self.hx, self.hy
+        else:
+            self.radius = 0.5 * spec.size[0]
+            self.hx = self.hy = 0.0
+            self.rx = self.ry = self.radius
+        self.height = spec.height
+        self.tips = not self.is_box
+        """An upright cylinder: checked for tipping when the gripper pushes it."""
+        self.lying = False
+        self.ux = self.uy = 0.0
+
+    def lie(self, ux: float, uy: float) -> None:
+        """Give a cylinder its lying shape, axis (ux, uy) (a unit vector, base to top).
+
+        The shape is the axis-aligned box bounding the lying cylinder (module notes); the
+        caller puts it at rest where it fell (World._rest).
+        """
+        d, h = self.spec.size
+        self.is_box = True
+        self.hx = 0.5 * (h * abs(ux) + d * abs(uy))
+        self.hy = 0.5 * (h * abs(uy) + d * abs(ux))
+        self.radius = 0.0
+        self.rx, self.ry = self.hx, self.hy
+        self.height = d
+        self.tips = False
+        self.lying = True
+        self.ux, self.uy = ux, uy
 
 
 def _contact(bx0: float, bx1: float, by0: float, by1: float, bz0: float, bz1: float,
@@ -787,14 +878,17 @@ class World:
     def __iter__(self) -> Iterator[str]:
         return iter(tuple(self._bodies))
 
-    def add_object(self, name: str, spec: ObjectSpec,
-                   position: Vector) -> ObjectState:
-        """Place a new object resting on the surface and return its state.
+    def add_object(self, name: str, spec: ObjectSpec, position: Vector,
+                   piece_type: str = '', color: str = '') -> ObjectState:
+        """Place a new object standing on the surface and return its state.
 
         position is (x, y), or (x, y, z) of the centre: a z above the resting height drops
         it onto the surface below, a z with the bottom below the surface is refused.
+        piece_type is one of PIECE_TYPES for a chess piece (then color is 'white' or
+        'black' and spec a cylinder), '' (and color '') for anything else.
         Raise DuplicateObjectError, PlacementError (inside another object or the gripper,
-        below the surface) or WorldInputError (non-finite or malformed position).
+        below the surface) or WorldInputError (non-finite or malformed position, a bad
+        piece type or colour).
         """
         if not isinstance(name, str) or not name:
             raise WorldInputError(f'object name must be a non-empty str, got {name!r}')
@@ -802,7 +896,8 @@ class World:
             raise DuplicateObjectError(f'an object named {name!r} already exists')
         if not isinstance(spec, ObjectSpec):
             raise WorldInputError(f'spec of {name!r} must be an ObjectSpec, got {spec!r}')
-        body = _Body(name, spec, self.params)
+        _check_piece(name, spec, piece_type, color)
+        body = _Body(name, spec, self.params, piece_type, color)
         x, y = self._placement(body, position)
         self._bodies[name] = body
         self._free.append(body)
@@ -811,16 +906,23 @@ class World:
         return self._object_state(body)
 
     def move_object(self, name: str, position: Vector) -> ObjectState:
-        """Teleport an object (at rest) to a new position on the surface; see add_object.
+        """Put an object standing upright at rest at a new position, as a hand would.
 
-        Raise UnknownObjectError, PlacementError (also for a held object) or
-        WorldInputError.
+        A lying piece is stood up. position as in add_object. Raise UnknownObjectError,
+        PlacementError (also for a held object; nothing changes) or WorldInputError.
         """
         body = self._body(name)
         if body.carried or body.gripped:
             raise PlacementError(f'object {name!r} is held by the gripper; open the '
                                  f'fingers before moving it')
-        x, y = self._placement(body, position)
+        lying = (body.ux, body.uy) if body.lying else None
+        body.stand()
+        try:
+            x, y = self._placement(body, position)
+        except WorldError:
+            if lying is not None:
+                body.lie(*lying)
+            raise
         self._rest(body, x, y)
         body.push_x = body.push_y = 0.0
         body.pushed = False
@@ -832,7 +934,7 @@ class World:
         del self._bodies[name]
         (self._carried if body.carried else self._free).remove(body)
         self._carried_mass = sum(b.mass for b in self._carried)
-        self._max_height = max((b.height for b in self._bodies.values()), default=0.0)
+        self._max_height = max((b.spec.height for b in self._bodies.values()), default=0.0)
 
     def push_object(self, name: str, force: Vector) -> None:
         """Apply a persistent horizontal force (fx, fy) in N to a free object; (0, 0) ends it.
@@ -881,8 +983,10 @@ class World:
         else:
             pos = (b.x, b.y, b.z)
             vel = (b.vx, b.vy, 0.0)
+        axis = (b.ux, b.uy, 0.0) if b.lying else (0.0, 0.0, -1.0)
         return ObjectState(b.name, b.spec.kind, pos, vel, b.spec.size, b.mass,
-                           b.carried or b.gripped, b.carried)
+                           b.carried or b.gripped, b.carried, b.piece_type, b.color,
+                           b.lying, axis)
 
     def _rest(self, b: _Body, x: float, y: float) -> None:
         """Put a body at rest on the surface at (x, y)."""
@@ -1128,6 +1232,7 @@ class World:
                 Fx = b.push_x
                 Fy = b.push_y
                 Fdown = 0.0
+                pax = pay = 0.0
                 n1 = n2 = 0.0
                 con = _contact(f1x0, f1x1, y0, y1, zroot, ztip, b, bx, by, top, zs)
                 if con is not None:
@@ -1175,6 +1280,8 @@ class World:
                         ax = F * nx
                         ay = F * ny
                         az = F * nz
+                        pax = ax
+                        pay = ay
                         Fx += ax
                         Fy += ay
                         Fdown += az
@@ -1202,6 +1309,22 @@ class World:
                             share = -cap
                     normal -= share
                     Gz += share
+                elif b.tips and not b.sliding:
+                    # Tipping while static friction holds (module notes): the contacts'
+                    # horizontal resultant c, the fingers' share at their tips' height,
+                    # the palm's at its underside.
+                    cx = Fx - b.push_x
+                    cy = Fy - b.push_y
+                    if (cx != 0.0 or cy != 0.0) and math.hypot(Fx, Fy) <= b.mu_s * normal:
+                        lever = zs - ztip if ztip < zs else 0.0
+                        moment = (lever * ((cx - pax) * cx + (cy - pay) * cy)
+                                  + (zs - zroot) * (pax * cx + pay * cy))
+                        if moment > normal * b.radius * math.hypot(cx, cy) and self._fall(
+                                b, cx, cy, ((f1x0, f1x1, y0, y1, zroot, ztip),
+                                            (f2x0, f2x1, y0, y1, zroot, ztip),
+                                            (gx - phx, gx + phx, gy - phy, gy + phy,
+                                             zroot - ph, zroot))):
+                            continue
                 if Fx != 0.0 or Fy != 0.0 or b.sliding:
                     self._slide(b, h, Fx, Fy, normal)
 
@@ -1241,6 +1364,49 @@ class World:
             (pad1 * inv, pad2 * inv), (touch1, touch2), surface, palm, held,
             tuple(b.name for b in self._carried), self._carried_mass, clamped, n)
 
+    def _fall(self, b: _Body, cx: float, cy: float,
+              boxes: Sequence[tuple[float, float, float, float, float, float]]) -> bool:
+        """Tip an upright cylinder over in the direction (cx, cy); False if the gripper blocks it.
+
+        It turns about the far edge of its base and comes to rest lying there, axis along
+        the push (module notes), unless one of the gripper's boxes (x0, x1, y0, y1, z0, z1)
+        is in its way: inside the quarter disc its top sweeps in front of that edge (radius
+        hypot(H, 2 r), as wide as the piece) or inside its lying box. Then it stays upright.
+        """
+        zs = self._zs
+        length = math.hypot(cx, cy)
+        ux, uy = cx / length, cy / length
+        r, height = b.radius, b.height
+        px, py = b.x + r * ux, b.y + r * uy          # the far edge it turns about
+        sweep2 = height * height + 4.0 * r * r
+        for bx0, bx1, by0, by1, _bz0, bz1 in boxes:
+            # The box in the vertical plane along u: distance ahead of the edge (a), to the
+            # side (w), height above the surface (lowest point).
+            ax0, ax1 = (bx0 - px) * ux, (bx1 - px) * ux
+            ay0, ay1 = (by0 - py) * uy, (by1 - py) * uy
+            a_lo = min(ax0, ax1) + min(ay0, ay1)
+            a_hi = max(ax0, ax1) + max(ay0, ay1)
+            wx0, wx1 = -(by0 - py) * ux, -(by1 - py) * ux
+            wy0, wy1 = (bx0 - px) * uy, (bx1 - px) * uy
+            w_lo = min(wx0, wx1) + min(wy0, wy1)
+            w_hi = max(wx0, wx1) + max(wy0, wy1)
+            up = zs - bz1 if bz1 < zs else 0.0
+            if a_hi > _TOUCH_TOL and w_lo < r and w_hi > -r:
+                ahead = a_lo if a_lo > 0.0 else 0.0
+                if ahead * ahead + up * up < sweep2:
+                    return False
+        reach = r + 0.5 * height
+        x, y = b.x + reach * ux, b.y + reach * uy
+        b.lie(ux, uy)
+        top = zs - b.height
+        for bx0, bx1, by0, by1, bz0, bz1 in boxes:
+            c = _contact(bx0, bx1, by0, by1, bz0, bz1, b, x, y, top, zs)
+            if c is not None and c[0] > _TOUCH_TOL:
+                b.stand()
+                return False
+        self._rest(b, x, y)
+        return True
+
     def _slide(self, b: _Body, h: float, fx: float, fy: float, normal: float) -> None:
         """Advance a free body by h s under a horizontal force with implicit Coulomb friction.
 
@@ -1267,7 +1433,9 @@ class World:
         b.y += h * b.vy
 
     def _grip_holds(self, b: _Body) -> bool:
-        """Return whether both pads press the body enough to carry it."""
+        """Return whether both pads press the body enough to carry it (never a lying one)."""
+        if b.lying:
+            return False
         n = b.n1 if b.n1 < b.n2 else b.n2
         return n >= self.params.hold_force and 2.0 * self.params.pad_friction * n >= b.weight
 

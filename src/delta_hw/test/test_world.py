@@ -760,3 +760,143 @@ def test_numpy_inputs_give_the_same_results_as_tuples() -> None:
     a = scenario(True)
     assert a == scenario(False)
     assert all(type(v) is float for v in a[-1].force_on_gripper)
+
+
+# --------------------------------------------------------------------------- tipping
+
+PAWN = ObjectSpec.cylinder(0.014, 0.0266, 0.007)
+"""delta_chess's pawn of a 28 mm board: 14 mm base, 26.6 mm tall, 7 g."""
+
+
+def slow_push(world: World, name: str, tip_height: float, speed: float, seconds: float,
+              ) -> list[tuple[float, Any]]:
+    """Push an object along +x with finger 2's outer face, its tip tip_height above the board.
+
+    The fingers are closed (s = 0) and commanded closed, so the drive holds them at the
+    travel limit: a rigid finger. Return (contact force, object state) after each step.
+    """
+    gp = world.params.gripper
+    world.set_fingers(0.0)
+    start = world.object_state(name).position
+    r = world.object_state(name).size[0] / 2
+    x0 = start[0] - r - gp.finger_thickness - 1e-6     # finger 2's outer face 1 um away
+    z = world.params.surface_z - tip_height - gp.finger_length
+    out = []
+    for i in range(round(seconds / DT)):
+        o = world.step(DT, (x0 + speed * i * DT, start[1], z), (speed, 0.0, 0.0), -0.01)
+        out.append((-o.force_on_gripper[0], world.object_state(name)))
+    return out
+
+
+def test_slow_push_high_on_a_piece_tips_it_when_f_h_exceeds_m_g_r() -> None:
+    world = World(quiet())
+    zs, g, mu_s = world.params.surface_z, world.params.g, world.params.mu_static
+    m, d, height = PAWN.mass, PAWN.size[0], PAWN.size[1]
+    r = d / 2
+    h = 0.020                          # above r / mu_s = 14 mm: tips before it slides
+    start = world.add_object('pawn', PAWN, (0.01, -0.02)).position
+    f_tip = m * g * r / h              # 24.0 mN < mu_s m g = 34.3 mN
+    assert f_tip < mu_s * m * g
+    history = slow_push(world, 'pawn', h, 1e-5, 0.6)
+    k = next(i for i, (_, s) in enumerate(history) if s.lying)
+    standing = [f for f, _ in history[:k]]
+    assert all(s.position == start and not s.lying for _, s in history[:k])   # stuck
+    # The last standing step's mean force is just below F = m g r / h: the next substeps'
+    # force (rising by k_contact v dt = 88 uN a step, 0.37 %) tipped it.
+    assert max(standing) == standing[-1]
+    assert 0.995 * f_tip <= standing[-1] <= f_tip
+    assert standing[-1] < 0.71 * mu_s * m * g
+    s = history[k][1]
+    assert s.lying and s.axis == (1.0, 0.0, 0.0) and s.velocity == (0.0, 0.0, 0.0)
+    # It turned about the far edge: its base there, its axis along the push, r up.
+    assert s.position[0] == pytest.approx(start[0] + r + height / 2, abs=1e-12)
+    assert s.position[1] == start[1]
+    assert s.position[2] == pytest.approx(zs - r, abs=1e-12)
+    assert s.size == PAWN.size and not s.held
+    (listed,) = world.state().objects
+    assert listed.lying and listed.axis == (1.0, 0.0, 0.0)
+    # Once lying it stays lying; pushed further (now as a lying box) it slides.
+    run(world, 0.05, high(world), 0.0)
+    assert world.object_state('pawn').lying
+
+
+def test_slow_push_low_on_a_piece_slides_it_when_f_exceeds_mu_s_m_g() -> None:
+    world = World(quiet())
+    g, mu_s = world.params.g, world.params.mu_static
+    m, r = PAWN.mass, PAWN.size[0] / 2
+    h = 0.010                          # below r / mu_s = 14 mm: slides before it tips
+    start = world.add_object('pawn', PAWN, (0.0, 0.0)).position
+    f_slide = mu_s * m * g             # 34.3 mN < m g r / h = 48.1 mN
+    assert f_slide < m * g * r / h
+    history = slow_push(world, 'pawn', h, 1e-5, 0.6)
+    k = next(i for i, (_, s) in enumerate(history) if s.position != start)
+    standing = [f for f, _ in history[:k]]
+    assert 0.995 * f_slide <= standing[-1] <= f_slide
+    assert not any(s.lying for _, s in history)
+    # Pushed on 10 mm at 5 mm/s: hits and stick-slip never tip it (h < r / mu_s).
+    x = history[-1][1].position[0]
+    history = slow_push(world, 'pawn', h, 0.005, 2.0)
+    assert not any(s.lying for _, s in history)
+    assert history[-1][1].position[0] > x + 0.009
+
+
+def test_a_lying_piece_cannot_be_held_and_move_stands_it_up() -> None:
+    world = World(quiet())
+    zs, hold = world.params.surface_z, world.params.hold_force
+    world.add_object('pawn', PAWN, (0.0, 0.0))
+    slow_push(world, 'pawn', 0.02, 1e-5, 0.6)
+    lying = world.object_state('pawn')
+    assert lying.lying
+    # Across its 26.6 mm length, centred, tips 2 mm above the board: the pads press it
+    # with the full grip, but it is not held, and lifting leaves it where it lies.
+    world.set_fingers(0.04)
+    p = (lying.position[0], lying.position[1], grasp_height(world))
+    out = run(world, 1.5, p, -0.01)
+    assert min(out.pad_force) > 4 * hold and out.held == ()
+    assert not world.object_state('pawn').held
+    _, out = move(world, p, (0.0, 0.0, -0.02), 0.2, -0.01)
+    s = world.object_state('pawn')
+    assert out.held == () and s.lying and s.position[2] == pytest.approx(zs - 0.007)
+    with pytest.raises(PlacementError, match='inside the gripper'):
+        world.move_object('pawn', (p[0] + 0.02, 0.0))
+    assert world.object_state('pawn').lying                # unchanged after the error
+    up = world.move_object('pawn', (0.05, 0.05))
+    assert not up.lying and up.axis == (0.0, 0.0, -1.0) and up.position == (
+        0.05, 0.05, zs - PAWN.size[1] / 2)
+    assert up.velocity == (0.0, 0.0, 0.0)
+
+
+def test_closing_fingers_high_on_a_piece_hold_it_up_and_grip_it_standing() -> None:
+    # Finger 1 reaches the off-centre piece first and pushes it high enough to tip it, but
+    # finger 2 stands where it would fall: it stays upright and is gripped.
+    world = World(quiet())
+    gp, g = world.params.gripper, world.params.g
+    h = 0.02
+    f_tip = PAWN.mass * g * PAWN.size[0] / 2 / h
+    start = world.add_object('pawn', PAWN, (-0.001, 0.0)).position
+    world.set_fingers(0.016002)                     # finger 1 1 um from the piece
+    p = (0.0, 0.0, world.params.surface_z - h - gp.finger_length)
+    over = 0                 # steps a one-sided push held the piece with F h > m g r
+    for _ in range(round(1.0 / DT)):
+        out = world.step(DT, p, STILL, -0.004)
+        s = world.object_state('pawn')
+        assert not s.lying
+        over += (out.pad_force[0] > f_tip and out.pad_force[1] == 0.0
+                 and s.position == start)
+    assert over > 0 and out.held == ('pawn',)
+
+
+def test_piece_type_and_color_are_checked_and_reported() -> None:
+    world = World(quiet())
+    s = world.add_object('white_pawn_e2', PAWN, (0.0, 0.0), 'pawn', 'white')
+    assert (s.piece_type, s.color, s.lying, s.axis) == ('pawn', 'white', False, (0, 0, -1))
+    assert world.add_object('block', JENGA_BLOCK, (0.1, 0.0)).piece_type == ''
+    with pytest.raises(WorldInputError, match="piece_type must be one of .* got 'pwn'"):
+        world.add_object('x', PAWN, (-0.1, 0.0), 'pwn', 'white')
+    with pytest.raises(WorldInputError, match="a pawn needs a color.* got ''"):
+        world.add_object('x', PAWN, (-0.1, 0.0), 'pawn')
+    with pytest.raises(WorldInputError, match='needs a piece_type'):
+        world.add_object('x', PAWN, (-0.1, 0.0), '', 'black')
+    with pytest.raises(WorldInputError, match='must be a cylinder'):
+        world.add_object('x', JENGA_BLOCK, (-0.1, 0.0), 'king', 'black')
+    assert world.object_names() == ('white_pawn_e2', 'block')
