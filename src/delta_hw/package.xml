@@ -13,6 +13,7 @@
   <depend>builtin_interfaces</depend>
   <depend>std_srvs</depend>
   <depend>diagnostic_msgs</depend>
+  <exec_depend>delta_chess</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -3,7 +3,7 @@
 A stand-alone process (no ROS) that speaks the protocol of PROTOCOL.md exactly as the
 server on the control PC does, so that hardware_bridge can be tested end to end without
 hardware. Behind the protocol it runs the same :class:`delta_hw.plant.SimulatedServoBoard`
-as sim_hardware (with the same ``--world``: none, table or jenga; default table, as
+as sim_hardware (with the same ``--world``: none, table, jenga or chess; default table, as
 sim_hardware). The protocol's :class:`DriveSupervisor` is built over the board's own
 :class:`delta_hw.safety.ServoSafety`, so there is one safety decision, the simulator's:
 the supervisor turns the request bits of the commands into the board's mode changes (a
@@ -281,11 +281,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help='dynamic-brake damping in the safe state, N m s/rad')
     ap.add_argument('--start-position', type=float, nargs=3, default=list(sim.start_position),
                     metavar=('X', 'Y', 'Z'), help='gripper position at start, m, delta_base')
-    ap.add_argument('--world', choices=('none', 'table', 'jenga'), default='table',
+    ap.add_argument('--world', choices=world_mod.WORLD_KINDS, default='table',
                     help='simulated world: none (free robot), table (a surface), jenga (a '
-                         'surface and a Jenga block); default %(default)s, as sim_hardware')
-    ap.add_argument('--surface-z', type=float, default=world_mod.WorldParams().surface_z,
-                    help='height of the surface in delta_base (z down), m')
+                         'surface and a Jenga block), chess (the chess set in its start '
+                         'position, as sim_hardware with its defaults); default %(default)s, '
+                         'as sim_hardware')
+    ap.add_argument('--surface-z', type=float, default=None,
+                    help="height of the surface in delta_base (z down), m (default: the "
+                         "world's own, as sim_hardware)")
     ap.add_argument('--block-position', type=float, nargs=2, default=[0.0, 0.0],
                     metavar=('X', 'Y'), help='jenga world: block centre on the surface, m')
     ap.add_argument('--backend', choices=('fast', 'reference'), default='fast',

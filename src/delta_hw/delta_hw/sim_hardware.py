@@ -41,6 +41,7 @@ simulated time (seq * sample_period), never the wall clock.
 import gc
 import json
 import os
+import struct
 import sys
 import threading
 import time
@@ -55,10 +56,17 @@ from delta_control import rt, topics
 from delta_control.model import DeltaParams
 from delta_control.node_main import shutting_down
 from delta_control.ros_params import declare, ParamSpec
-from delta_hw import interface, plant
+from delta_hw import chess_set, interface, plant
 from delta_hw import world as world_mod
 from delta_msgs.msg import WorldObject, WorldState
 from delta_msgs.srv import SetObject
+
+SURFACE_Z_MIN = 0.3
+"""Lowest surface_z (m) other than 0 (the world's own)."""
+COLOR_OF_MSG = {WorldObject.COLOR_NONE: '', WorldObject.COLOR_WHITE: 'white',
+                WorldObject.COLOR_BLACK: 'black'}
+"""WorldObject.color -> the world's colour name."""
+MSG_OF_COLOR = {name: code for code, name in COLOR_OF_MSG.items()}
 
 PARAMS = [
     ParamSpec('mode', 'realtime', 'realtime: wall-clock ticks; lockstep: tick on the command '
@@ -79,12 +87,26 @@ PARAMS = [
     ParamSpec('arm_on_start', False, 'arm the servos at start (otherwise call set_mode)',
               read_only=True),
     ParamSpec('world', 'table', 'simulated world: none (free robot), table (a surface), '
-              'jenga (a surface and a Jenga block)', read_only=True,
-              choices=('none', 'table', 'jenga')),
-    ParamSpec('surface_z', 0.55, 'height of the table/board surface in delta_base (z down), m',
-              0.3, 0.8, read_only=True),
+              'jenga (a surface and a Jenga block), chess (the board of delta_chess with the '
+              'pieces of chess_fen on their squares and the promotion reserve in its slots)',
+              read_only=True, choices=world_mod.WORLD_KINDS),
+    ParamSpec('surface_z', 0.0, 'height of the table/board surface in delta_base (z down), m; '
+              f"0 (default): the world's own, {world_mod.WorldParams().surface_z} for table and "
+              f"jenga, the board's {chess_set.board_geometry().surface_z} (delta_chess "
+              'BoardGeometry) for chess', 0.0, 0.8, read_only=True),
     ParamSpec('block_position', [0.0, 0.0], 'jenga world: block centre (x, y) on the surface, '
               'm', -0.3, 0.3, read_only=True),
+    ParamSpec('chess_fen', chess_set.START_PLACEMENT, 'chess world: the position (a FEN; its '
+              'piece placement is enough)', read_only=True),
+    ParamSpec('piece_offset', 0.003, 'chess world: largest distance of a piece from its '
+              "square's or slot's centre at start (random, uniform in the disc), m", 0.0,
+              0.008, read_only=True),
+    ParamSpec('piece_offset_seed', 0, 'chess world: seed of the random offsets (equal seeds '
+              'give equal sets)', 0, 2**31 - 1, read_only=True),
+    ParamSpec('board_center', [0.0, 0.0], 'chess world: centre of the playing area (x, y) in '
+              'delta_base, m', -0.3, 0.3, read_only=True),
+    ParamSpec('board_yaw', 0.0, 'chess world: rotation of the board about the base z axis, '
+              'rad', -3.15, 3.15, read_only=True),
     ParamSpec('world_rate', 30.0, 'world/state rate, Hz of simulated time', 1.0, 1100.0,
               read_only=True),
     ParamSpec('stats_file', '', 'write loop timing statistics (JSON) here at exit',
@@ -337,7 +359,18 @@ class SimHardware(Node):
             sample_period=p['sample_period'], substeps=p['substeps'],
             stale_samples=p['stale_samples'], brake_damping=p['brake_damping'],
             start_position=tuple(p['start_position']))
-        self.world = world_mod.make_world(p['world'], p['surface_z'], p['block_position'])
+        surface_z = float(p['surface_z'])
+        if 0.0 < surface_z < SURFACE_Z_MIN:
+            raise ValueError(f"surface_z {surface_z} m: must be 0 (the world's own) or in "
+                             f'[{SURFACE_Z_MIN}, 0.8] m')
+        surface = surface_z if surface_z > 0.0 else None
+        # The chess world's board; also the sizes of a chess piece PLACEd without them.
+        self.board_geometry = chess_set.board_geometry(
+            surface, p['board_center'], p['board_yaw'])
+        self.world = world_mod.make_world(
+            p['world'], surface, p['block_position'], chess_fen=p['chess_fen'],
+            piece_offset=p['piece_offset'], piece_offset_seed=p['piece_offset_seed'],
+            board_center=p['board_center'], board_yaw=p['board_yaw'])
         self.board = plant.SimulatedServoBoard(DeltaParams(), config, world=self.world,
                                                backend=p['backend'])
         self._world_every = max(1, round(1.0 / (p['world_rate'] * config.sample_period)))
@@ -376,6 +409,7 @@ class SimHardware(Node):
         if self.world is not None:
             self._world_pub = self.create_publisher(WorldState, topics.WORLD_STATE,
                                                     topics.STATUS_QOS)
+            self._world_out = rt.RawPublisher(self._world_pub)
             self.create_service(SetObject, topics.WORLD_SET_OBJECT, self._on_set_object)
         self._channel_closed = False
         self._thread: Optional[threading.Thread] = None
@@ -489,7 +523,8 @@ class SimHardware(Node):
     def _publish_world(self, sample: plant.Sample) -> None:
         """Publish world/state after the step following `sample`, every world_rate."""
         if self._world_pub is not None and sample.seq % self._world_every == 0:
-            self._world_pub.publish(world_msg(self.world.state(), sample.t))
+            data = world_state_cdr(self.world.state(), sample.t)
+            self._world_out.publish(np.frombuffer(data, np.uint8))
 
     def _log_fault(self) -> None:
         """Log the board's fault once when it latches one."""
@@ -626,11 +661,7 @@ class SimHardware(Node):
         try:
             with self._lock:
                 if request.operation == SetObject.Request.PLACE:
-                    kind = 'box' if obj.kind == WorldObject.KIND_BOX else 'cylinder'
-                    size = (obj.size.x, obj.size.y, obj.size.z)
-                    spec = (world_mod.ObjectSpec.box(*size, obj.mass) if kind == 'box' else
-                            world_mod.ObjectSpec.cylinder(obj.size.x, obj.size.z, obj.mass))
-                    self.world.add_object(obj.name, spec, (obj.position.x, obj.position.y))
+                    self._place(obj)
                 elif request.operation == SetObject.Request.MOVE:
                     self.world.move_object(obj.name, (obj.position.x, obj.position.y))
                 elif request.operation == SetObject.Request.REMOVE:
@@ -641,6 +672,21 @@ class SimHardware(Node):
         except (ValueError, KeyError) as exc:
             response.success, response.message = False, f'{obj.name}: {exc}'
         return response
+
+    def _place(self, obj: WorldObject) -> None:
+        """Add the object of a PLACE request (a chess piece without size: the board's)."""
+        if obj.color not in COLOR_OF_MSG:
+            raise ValueError(f'color must be one of {sorted(COLOR_OF_MSG)} (COLOR_*), got '
+                             f'{obj.color}')
+        size = (obj.size.x, obj.size.y, obj.size.z)
+        if obj.piece_type and size == (0.0, 0.0, 0.0) and obj.mass == 0.0:
+            spec = chess_set.piece_spec_of(self.board_geometry, obj.piece_type)
+        elif obj.kind == WorldObject.KIND_BOX:
+            spec = world_mod.ObjectSpec.box(*size, obj.mass)
+        else:
+            spec = world_mod.ObjectSpec.cylinder(obj.size.x, obj.size.z, obj.mass)
+        self.world.add_object(obj.name, spec, (obj.position.x, obj.position.y),
+                              obj.piece_type, COLOR_OF_MSG[obj.color])
 
     def write_stats(self) -> None:
         """Write the timing summary to stats_file (if set)."""
@@ -670,23 +716,43 @@ class SimHardware(Node):
             return interface.apply_mode(self.board, command)
 
 
-def world_msg(state: 'world_mod.WorldState', t: float) -> WorldState:
-    """Convert a world snapshot to delta_msgs/WorldState."""
-    msg = WorldState()
-    ns = round(t * 1e9)
-    msg.stamp.sec, msg.stamp.nanosec = divmod(ns, 1_000_000_000)
-    msg.surface_z = float(state.surface_z)
+_PAD = (b'', b'\0', b'\0\0', b'\0\0\0', b'\0\0\0\0', b'\0' * 5, b'\0' * 6, b'\0' * 7)
+_HEAD = struct.Struct('<IiIdI')        # CDR header, stamp, surface_z, object count
+_POSE = struct.Struct('<7dB')          # position, size, mass, held
+_AXIS = struct.Struct('<3d')
+
+
+def world_state_cdr(state: 'world_mod.WorldState', t: float) -> bytes:
+    """Return the CDR bytes of delta_msgs/WorldState for a snapshot stamped t (s).
+
+    Written field by field in the order of WorldState.msg and WorldObject.msg (plain
+    little-endian CDR: each primitive aligned to its size from the end of the 4-byte
+    header, strings as uint32 length with the NUL, then the bytes and NUL): a tenth of the
+    time of building the Python message (15 us an object) and serialising it through
+    rclpy, so the chess world's 36 pieces fit into a tick of the clock thread. Tested
+    against rclpy's serialisation.
+    """
+    sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
+    parts = [_HEAD.pack(rt.CDR_LE, sec, nanosec, float(state.surface_z), len(state.objects))]
+    n = 20                              # payload bytes so far (after the header)
     for o in state.objects:
-        m = WorldObject(name=o.name, mass=float(o.mass), held=bool(o.held))
-        m.kind = WorldObject.KIND_BOX if o.kind == world_mod.BOX else WorldObject.KIND_CYLINDER
-        m.position.x, m.position.y, m.position.z = (float(c) for c in o.position)
-        if o.kind == world_mod.BOX:
-            m.size.x, m.size.y, m.size.z = (float(c) for c in o.size)
-        else:
-            m.size.x = m.size.y = float(o.size[0])
-            m.size.z = float(o.size[1])
-        msg.objects.append(m)
-    return msg
+        pad = -n % 4
+        name = o.name.encode()
+        ptype = o.piece_type.encode()
+        kind = WorldObject.KIND_BOX if o.kind == world_mod.BOX else WorldObject.KIND_CYLINDER
+        size = o.size if o.kind == world_mod.BOX else (o.size[0], o.size[0], o.size[1])
+        n += pad + 4 + len(name) + 2   # name (with its NUL), kind
+        pad8 = -n % 8
+        parts += [_PAD[pad], struct.pack('<I', len(name) + 1), name, b'\0', bytes((kind,)),
+                  _PAD[pad8], _POSE.pack(*o.position, *size, o.mass, o.held)]
+        n += pad8 + 57
+        pad = -n % 4
+        n += pad + 4 + len(ptype) + 3  # piece_type (with its NUL), color, lying
+        pad8 = -n % 8
+        parts += [_PAD[pad], struct.pack('<I', len(ptype) + 1), ptype, b'\0',
+                  bytes((MSG_OF_COLOR[o.color], o.lying)), _PAD[pad8], _AXIS.pack(*o.axis)]
+        n += pad8 + 24
+    return b''.join(parts)
 
 
 def main(args: Optional[list[str]] = None) -> None:

@@ -1558,17 +1558,35 @@ def benchmark_step_us(n_objects: int = 32, steps: int = 4000, grasping: bool = T
     return (time.perf_counter() - t0) / steps * 1e6
 
 
-WORLD_KINDS: Final = ('none', 'table', 'jenga')
+WORLD_KINDS: Final = ('none', 'table', 'jenga', 'chess')
 """Named worlds of sim_hardware's `world` parameter and the emulator's --world option."""
 
 
-def make_world(kind: str, surface_z: float, block_xy: Sequence[float]) -> World | None:
-    """Build a named world: none (free robot), table (a surface), jenga (+ a Jenga block)."""
+def make_world(kind: str, surface_z: float | None = None,
+               block_xy: Sequence[float] = (0.0, 0.0), *, chess_fen: str = '',
+               piece_offset: float = 0.003, piece_offset_seed: int = 0,
+               board_center: Sequence[float] = (0.0, 0.0),
+               board_yaw: float = 0.0) -> World | None:
+    """Build a named world: none, table, jenga or chess.
+
+    none: no world (a free robot); table: a surface; jenga: a surface and a Jenga block at
+    block_xy; chess: the chess set of delta_hw.chess_set on delta_chess's board. surface_z
+    None: the world's own, WorldParams().surface_z for table and jenga, the
+    board's (delta_chess.board.BoardGeometry().surface_z) for chess. The chess_* and
+    board_* arguments are the chess world's (chess_fen '': the start position).
+    """
     if kind not in WORLD_KINDS:
         raise WorldInputError(f'world must be one of {WORLD_KINDS}, got {kind!r}')
     if kind == 'none':
         return None
-    w = World(WorldParams(surface_z=float(surface_z)))
+    if kind == 'chess':
+        from delta_hw import chess_set
+
+        geometry = chess_set.board_geometry(surface_z, board_center, board_yaw)
+        return chess_set.make_chess_world(geometry, chess_fen or chess_set.START_PLACEMENT,
+                                          piece_offset, piece_offset_seed)
+    params = WorldParams() if surface_z is None else WorldParams(surface_z=float(surface_z))
+    w = World(params)
     if kind == 'jenga':
         w.add_object('jenga', JENGA_BLOCK, (float(block_xy[0]), float(block_xy[1])))
     return w
