@@ -39,9 +39,13 @@
 # - gripper boxes (finger 1, finger 2, palm) against objects: axis-aligned boxes against an
 #   object's footprint (rectangle or circle) and height, resolved along the smallest
 #   separating direction (horizontal, any direction in x-y for a cylinder, or down onto the
-#   object's top; a gripper part never lifts an object). Inner and outer finger faces,
-#   fingertips on a piece's top and the palm on a tall piece are all contacts; the tactile
-#   pads see only the normal force on the inner faces.
+#   object's top; a gripper part never lifts an object). A part that came down on an
+#   object's top stays on it while they overlap (it presses the object onto the surface
+#   and holds the gripper up): without that memory, once the part had pressed in deeper
+#   than its horizontal overlap the contact would turn sideways and fire the object off
+#   with the whole overlap's spring force (a pawn landed on 4 mm deep flew 0.25 m).
+#   Inner and outer finger faces, fingertips on a piece's top and the palm on a tall
+#   piece are all contacts; the tactile pads see only the normal force on the inner faces.
 # - fingertips and a carried object against the surface: vertical spring-damper, Coulomb
 #   friction regularised below `friction_speed` (these act on the robot, whose state the
 #   world cannot integrate implicitly).
@@ -657,7 +661,7 @@ class _Body:
                  'weight', 'mu_s', 'mu_k', 'damping', 'h_max', 'x', 'y', 'z', 'top', 'vx',
                  'vy', 'sliding', 'carried', 'gripped', 'lift_ref', 'ox', 'oy', 'oz',
                  'push_x', 'push_y', 'pushed', 'n1', 'n2', 'piece_type', 'color', 'tips',
-                 'lying', 'ux', 'uy')
+                 'lying', 'ux', 'uy', 'on_top')
 
     def __init__(self, name: str, spec: ObjectSpec, params: WorldParams,
                  piece_type: str = '', color: str = '') -> None:
@@ -689,6 +693,8 @@ class _Body:
         self.push_x = self.push_y = 0.0
         self.pushed = False
         self.n1 = self.n2 = 0.0
+        self.on_top = 0
+        """Bits 1, 2, 4: finger 1, finger 2, the palm was on the object's top last substep."""
 
     def stand(self) -> None:
         """Give the body its upright shape (the spec's); a cylinder can tip."""
@@ -727,13 +733,15 @@ class _Body:
 
 
 def _contact(bx0: float, bx1: float, by0: float, by1: float, bz0: float, bz1: float,
-             b: _Body, x: float, y: float, top: float, bottom: float
+             b: _Body, x: float, y: float, top: float, bottom: float, on_top: int = 0
              ) -> tuple[float, float, float, float] | None:
     """Return (depth, nx, ny, nz) of a gripper box in an object, n into the object, or None.
 
     The box spans [bx0, bx1] x [by0, by1] x [bz0, bz1] (z down, bz1 its lowest point); the
     object is centred at (x, y) between the heights top < bottom. The contact is along the
-    shallowest separating direction: horizontal, or down onto the object's top.
+    shallowest separating direction: horizontal, or down onto the object's top; with
+    on_top (the box was on the object's top in the last substep) it stays on the top while
+    they overlap.
     """
     if bz1 <= top or bz0 >= bottom:
         return None
@@ -779,7 +787,7 @@ def _contact(bx0: float, bx1: float, by0: float, by1: float, bz0: float, bz1: fl
             if y - by0 + r < depth:
                 depth, nx, ny = y - by0 + r, 0.0, -1.0
     dz = bz1 - top
-    if dz < depth:
+    if dz < depth or on_top:
         return dz, 0.0, 0.0, 1.0
     return depth, nx, ny, 0.0
 
@@ -995,6 +1003,7 @@ class World:
         b.top = self._zs - b.height
         b.vx = b.vy = 0.0
         b.sliding = False
+        b.on_top = 0
 
     def _placement(self, body: _Body, position: Vector) -> tuple[float, float]:
         """Check a requested position for a body and return its (x, y) on the surface."""
@@ -1234,9 +1243,13 @@ class World:
                 Fdown = 0.0
                 pax = pay = 0.0
                 n1 = n2 = 0.0
-                con = _contact(f1x0, f1x1, y0, y1, zroot, ztip, b, bx, by, top, zs)
+                was = b.on_top
+                on = 0
+                con = _contact(f1x0, f1x1, y0, y1, zroot, ztip, b, bx, by, top, zs, was & 1)
                 if con is not None:
                     depth, nx, ny, nz = con
+                    if nz != 0.0:
+                        on = 1
                     F = k * depth + b.damping * ((v1x - bvx) * nx + (vy - bvy) * ny + vz * nz)
                     if F > 0.0:
                         touch1 = True
@@ -1252,9 +1265,11 @@ class World:
                         Gz -= az
                         if ax > 0.0 and nz == 0.0:
                             n1 = ax
-                con = _contact(f2x0, f2x1, y0, y1, zroot, ztip, b, bx, by, top, zs)
+                con = _contact(f2x0, f2x1, y0, y1, zroot, ztip, b, bx, by, top, zs, was & 2)
                 if con is not None:
                     depth, nx, ny, nz = con
+                    if nz != 0.0:
+                        on |= 2
                     F = k * depth + b.damping * ((v2x - bvx) * nx + (vy - bvy) * ny + vz * nz)
                     if F > 0.0:
                         touch2 = True
@@ -1271,9 +1286,11 @@ class World:
                         if ax < 0.0 and nz == 0.0:
                             n2 = -ax
                 con = _contact(gx - phx, gx + phx, gy - phy, gy + phy, zroot - ph, zroot,
-                               b, bx, by, top, zs)
+                               b, bx, by, top, zs, was & 4)
                 if con is not None:
                     depth, nx, ny, nz = con
+                    if nz != 0.0:
+                        on |= 4
                     F = k * depth + b.damping * ((vx - bvx) * nx + (vy - bvy) * ny + vz * nz)
                     if F > 0.0:
                         palm = True
@@ -1288,6 +1305,7 @@ class World:
                         Gx -= ax
                         Gy -= ay
                         Gz -= az
+                b.on_top = on
                 b.n1 = n1
                 b.n2 = n2
                 T1 += n1

@@ -619,6 +619,28 @@ def test_fingertip_landing_on_a_piece_pushes_down_not_sideways() -> None:
     assert world.object_state('rook').position == start
 
 
+def test_fingertip_pressed_into_a_rim_deeper_than_its_overlap_stays_on_top() -> None:
+    # Finger 1 overlaps the pawn's edge by 1 mm and comes down 3 mm into its top: it keeps
+    # pressing down (it was on the top first) instead of turning sideways and firing the
+    # pawn off with k x 1 mm = 20 N.
+    world = World(quiet())
+    gp = world.params.gripper
+    pawn = CHESS_PIECES['pawn']
+    r = pawn.size[0] / 2
+    world.set_fingers(0.03)
+    start = world.add_object('pawn', pawn, (0.0, 0.0)).position
+    gx = r + 0.004 + 0.015                    # finger 1 from r - 1 mm to r + 4 mm
+    top = world.params.surface_z - pawn.size[1]
+    above = top - gp.finger_length - 0.001
+    end, out = move(world, (gx, 0.0, above), (0.0, 0.0, 0.004), 0.4, 0.0)
+    out = run(world, 0.1, end, 0.0)
+    assert out.finger_contact == (True, False)
+    assert out.force_on_gripper[0] == 0.0 and out.force_on_gripper[1] == 0.0
+    assert out.force_on_gripper[2] == pytest.approx(-world.params.contact_stiffness * 0.003,
+                                                    rel=1e-6)
+    assert world.object_state('pawn').position == start
+
+
 def test_substeps_follow_the_lightest_object_near_the_fingers() -> None:
     world = World(quiet())
     p = (0.0, 0.0, grasp_height(world))
