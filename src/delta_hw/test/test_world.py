@@ -908,6 +908,16 @@ def test_closing_fingers_high_on_a_piece_hold_it_up_and_grip_it_standing() -> No
     assert over > 0 and out.held == ('pawn',)
 
 
+def test_a_held_object_cannot_be_moved_and_nothing_changes() -> None:
+    world, p = grip_block_on_table(quiet())
+    before = world.object_state('block')
+    assert before.held
+    with pytest.raises(PlacementError, match="'block' is held by the gripper; open the "
+                                             'fingers before moving it'):
+        world.move_object('block', (0.1, 0.1))
+    assert world.object_state('block') == before
+
+
 def test_piece_type_and_color_are_checked_and_reported() -> None:
     world = World(quiet())
     s = world.add_object('white_pawn_e2', PAWN, (0.0, 0.0), 'pawn', 'white')
