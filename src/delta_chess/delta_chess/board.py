@@ -17,9 +17,8 @@ squares' centres (0.139 m from the centre) keep 20 mm from the edge and a ring o
 graveyard and reserve slots fits beside the board. A tournament board (50-65 mm squares)
 is far out of reach, and a 35 mm board's corner squares need the disc at 0.173 m, which
 exists only above z = 0.45 m, where a 64 mm king no longer leaves a travel height inside
-the workspace. The pieces are scaled to the square as in a tournament set (the king's base
-about 0.7 of the square, the pawn's half of it) but slimmer, so that the fingers fit
-between neighbours (see `finger_room`).
+the workspace. The pieces are scaled to the square, slimmer than a tournament set's, so
+that the fingers fit between any two neighbours (see `_PROPORTIONS` and `finger_room`).
 """
 
 from __future__ import annotations
@@ -85,16 +84,21 @@ class PieceSpec:
                                 f'into the board (fingers reach {FINGER_LENGTH} m below)')
 
 
-# Proportions to the square (diameter, height) and masses: the king's base 0.68 of the
-# square and its height 1.75 squares, the pawn's base half a square (a tournament set has
-# 0.75-0.8 and 0.5: ours are a little slimmer for the fingers), masses of weighted
-# boxwood pieces of this size (assumed).
+# Proportions to the square (diameter, height) and masses. A tournament set's king has a
+# base of 0.75-0.8 of the square and the pawn's half of it; here the bases are slimmer
+# (king 0.60, queen 0.575, minor pieces 0.55-0.56, pawn 0.50) so that the fingers (5 mm
+# thick) fit between any two neighbours on a rank with each piece up to offset_tolerance
+# (3 mm) off its centre: the half-opening a piece needs (r + 3 mm + 0.5 mm) and the room a
+# neighbour leaves (28 mm - its r - 3 mm - the finger) meet when the two bases sum to
+# 33 mm; king beside queen sums to 32.9 mm. Heights: king 1.75 squares down to the pawn's
+# 0.95 (FIDE's 9.5 : 8.5 : 7 : 6 : 5.5 : 5 of king, queen, bishop, knight, rook, pawn,
+# roughly). Masses: weighted boxwood pieces of this size (assumed).
 _PROPORTIONS: Final = {
-    chess.KING: (0.68, 1.75, 0.014),
-    chess.QUEEN: (0.64, 1.55, 0.012),
-    chess.BISHOP: (0.58, 1.30, 0.010),
-    chess.KNIGHT: (0.60, 1.15, 0.010),
-    chess.ROOK: (0.60, 1.05, 0.010),
+    chess.KING: (0.60, 1.75, 0.014),
+    chess.QUEEN: (0.575, 1.55, 0.012),
+    chess.BISHOP: (0.55, 1.30, 0.010),
+    chess.KNIGHT: (0.56, 1.15, 0.010),
+    chess.ROOK: (0.56, 1.05, 0.010),
     chess.PAWN: (0.50, 0.95, 0.007),
 }
 

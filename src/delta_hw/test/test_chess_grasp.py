@@ -200,9 +200,10 @@ def test_pawn_knight_and_king_picked_between_neighbours_and_placed_within_1_mm()
     geometry = BoardGeometry()
     world = chess_set.make_chess_world(geometry, offset=0.0)
     planned, moves = plan(geometry, chess.BaseBoard(), MOVES)
-    # Openings: min(opening_needed, finger_room): the pawn's own 21 mm, the knight's
-    # 23.2 mm (h1's rook) and the king's 22.08 mm (d1's queen) between their neighbours.
-    assert [round(m.pick_opening * 1e3, 2) for m in moves] == [21.0, 23.2, 22.08]
+    # Openings: min(opening_needed, finger_room): each piece's own (diameter + 2 x 3 mm +
+    # 1 mm: pawn 21 mm, knight 22.68 mm, king 23.8 mm); the neighbours (h1's rook, d1's
+    # queen and f1's bishop) leave room for that.
+    assert [round(m.pick_opening * 1e3, 2) for m in moves] == [21.0, 22.68, 23.8]
     result = run(world, geometry, planned)
     errors = check_moves(geometry, result, moves)
     assert len(errors) == 3 and max(errors.values()) < 0.0001
@@ -210,7 +211,7 @@ def test_pawn_knight_and_king_picked_between_neighbours_and_placed_within_1_mm()
 
 def test_with_offsets_the_grasp_centres_a_piece_along_the_fingers_only() -> None:
     # The start position with the default 3 mm offsets (seed 1: the king 0.9 mm off
-    # along x, inside its 1.52 mm margin, see below). Grasped at the squares' centres, a
+    # along x, inside its 3.5 mm margin, see below). Grasped at the squares' centres, a
     # piece is centred between the pads (x) but keeps its offset along y: it is placed
     # that far off the target's centre along y.
     geometry = BoardGeometry()
@@ -227,18 +228,17 @@ def test_with_offsets_the_grasp_centres_a_piece_along_the_fingers_only() -> None
     check_neighbours(result, {'white_pawn_e2', 'white_knight_g1', 'white_king_e1'})
 
 
-def test_the_king_between_queen_and_bishop_tolerates_1_5_mm_along_the_fingers() -> None:
+def test_the_king_between_queen_and_bishop_tolerates_3_5_mm_along_the_fingers() -> None:
     # finger_room keeps the outer finger faces clear of the neighbours wherever they stand
-    # within offset_tolerance (3 mm): the king's 22.08 mm opening leaves its 19.04 mm
-    # base 1.52 mm a side. Off its centre by 0.25 mm less along x, either way, it is
-    # picked and placed. Further off it is not guaranteed: 0.3 mm more toward d1, a
-    # fingertip comes down on its rim, presses it (the gripper stalls on it, 70-80 N at
-    # the stiff gains 80 mm above the board), slides off as the fingers close and knocks
-    # it over.
+    # within offset_tolerance (3 mm), and here leaves the king its whole opening: 23.8 mm
+    # for its 16.8 mm base, 3.5 mm a side. Off its centre by 0.25 mm less along x, either
+    # way, it is picked and placed. Further off it is not guaranteed: 0.3 mm more toward
+    # d1, a fingertip comes down on its rim, presses it, slides off as the fingers close
+    # and knocks it over.
     geometry = BoardGeometry()
     (move,) = plan(geometry, chess.BaseBoard(), [('e1', 'e3')])[1]
     margin = move.pick_opening / 2 - geometry.piece(chess.KING).diameter / 2
-    assert margin == pytest.approx(0.00152, abs=1e-9)
+    assert margin == pytest.approx(0.0035, abs=1e-9)
     x, y = geometry.square_xy('e1')
     tx, ty = geometry.square_xy('e3')
     for dx in (margin - 0.00025, -(margin - 0.00025), -(margin + 0.0003)):
