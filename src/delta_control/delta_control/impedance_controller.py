@@ -651,13 +651,7 @@ def main(args: Optional[list[str]] = None) -> None:
     # Hand the GIL between the hot-path thread and the executor every 0.2 ms, not every
     # 5 ms (Python's default): a trajectory being converted must not hold up a sample.
     sys.setswitchinterval(2e-4)
-
-    def factory() -> ImpedanceController:
-        node = ImpedanceController()
-        node.start()
-        return node
-
-    sys.exit(run_node(factory, args))
+    sys.exit(run_node(ImpedanceController, args, start=ImpedanceController.start))
 
 
 if __name__ == '__main__':

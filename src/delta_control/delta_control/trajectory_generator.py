@@ -57,11 +57,9 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -91,8 +89,9 @@ from delta_control.generator_core import (
     WaypointRequest,
 )
 from delta_control.model import DeltaParams
-from delta_control.node_main import shutting_down
+from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
+from delta_control.shutdown import StopSignals
 from delta_control.trajectory import (
     GripperCommand as PlanGripperCommand,
 )
@@ -807,38 +806,13 @@ class _Execution:
 
 def main(args: Optional[list[str]] = None) -> None:
     """Run the trajectory_generator until SIGINT/SIGTERM."""
-    rclpy.init(args=args)
-    node = None
-    executor = None
-    code = 0
-    try:
-        # The executor first: a signal that arrives while the node starts must find it
-        # whole (rclpy's handler shuts the executors down).
-        executor = SingleThreadedExecutor()
-        node = TrajectoryGenerator()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'trajectory_generator: {exc}', file=sys.stderr)
-        code = 2
-    except Exception:  # noqa: BLE001 - spinning a context a signal has just shut down
-        if not shutting_down():
-            raise
-    finally:
-        if node is not None:
-            node.stop()
-            node.join_workers(0.5)
-        if executor is not None:
-            # The execute coroutine of an interrupted goal never completes (the context is
-            # gone); do not wait for it.
-            executor.shutdown(timeout_sec=0.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+    sys.exit(run_node(TrajectoryGenerator, args, stop=_stop_goals))
+
+
+def _stop_goals(node: TrajectoryGenerator, signals: StopSignals) -> None:
+    """Make executing goals end, and wait for their workers a bounded time."""
+    node.stop()
+    node.join_workers(0.5)
 
 
 if __name__ == '__main__':

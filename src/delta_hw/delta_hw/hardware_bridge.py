@@ -34,12 +34,13 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from delta_control import rt, topics
 from delta_control.model import DeltaParams
+from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
+from delta_control.shutdown import StopSignals
 from delta_hw import bridge_core, interface
 from delta_hw.protocol import (
     ClientEndpoint,
@@ -363,40 +364,25 @@ class HardwareBridge(Node):
 
 def main(args: Optional[list[str]] = None) -> None:
     """Run hardware_bridge until SIGINT/SIGTERM; exit 1 when no server answers."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
+    sys.exit(run_node(HardwareBridge, args, start=_start, stop=_stop,
+                      errors={ValueError: 2, ConnectionError: 1}))
+
+
+def _start(node: HardwareBridge) -> int:
     try:
-        # The executor first: a signal that arrives while the node starts must find it
-        # whole (rclpy's handler shuts the executors down).
-        executor = SingleThreadedExecutor()
-        node = HardwareBridge()
         node.start()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     except ConnectionError as exc:
-        text = (f'{exc}; start the servo-board server (or servo_board_emulator) or set the '
-                f'host and port parameters')
-        if node is not None:
-            node.get_logger().fatal(text)
-        else:
-            print(f'hardware_bridge: {text}', file=sys.stderr)
-        code = 1
-    except ValueError as exc:
-        print(f'hardware_bridge: {exc}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.stop()
-            if code == 0:
-                # After SIGINT the context is gone (no /rosout): print, do not log.
-                print(f'hardware_bridge: stopped: {node.summary()}', file=sys.stderr)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+        node.get_logger().fatal(f'{exc}; start the servo-board server (or '
+                                'servo_board_emulator) or set the host and port parameters')
+        return 1
+    return 0
+
+
+def _stop(node: HardwareBridge, signals: StopSignals) -> None:
+    node.stop()
+    if node.server is not None:
+        # After a signal the context is gone (no /rosout): print, do not log.
+        print(f'hardware_bridge: stopped: {node.summary()}', file=sys.stderr, flush=True)
 
 
 if __name__ == '__main__':

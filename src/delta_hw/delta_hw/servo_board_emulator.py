@@ -32,14 +32,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import select
-import signal
 import sys
-import threading
 import time
-from types import FrameType
 from typing import Any, Callable, Optional, Sequence
 
 from delta_control.model import DeltaParams
+from delta_control.shutdown import StopFlag, StopSignals
 from delta_hw import plant
 from delta_hw import world as world_mod
 from delta_hw.protocol import (
@@ -183,7 +181,7 @@ class ServoBoardEmulator:
         return state
 
     # --- loops --------------------------------------------------------------------------
-    def wait_for_peer(self, stop: threading.Event) -> bool:
+    def wait_for_peer(self, stop: StopFlag) -> bool:
         """Answer hellos until a client is the peer; False if stopped first."""
         while not stop.is_set():
             if self.endpoint.peer is not None:
@@ -191,7 +189,7 @@ class ServoBoardEmulator:
             self.endpoint.receive_command(MAX_WAIT_S)
         return False
 
-    def run(self, stop: threading.Event) -> None:
+    def run(self, stop: StopFlag) -> None:
         """Serve until `stop` is set (or max_samples): the first hello starts the clock."""
         if not self.wait_for_peer(stop):
             return
@@ -201,14 +199,14 @@ class ServoBoardEmulator:
         else:
             self._run_realtime(stop)
 
-    def _done(self, stop: threading.Event) -> bool:
+    def _done(self, stop: StopFlag) -> bool:
         if self.config.stats_period and time.monotonic() >= self._next_stats:
             self._next_stats += self.config.stats_period
             self.log(self.summary())
         return stop.is_set() or bool(self.config.max_samples
                                      and self.interrupts >= self.config.max_samples)
 
-    def _run_realtime(self, stop: threading.Event) -> None:
+    def _run_realtime(self, stop: StopFlag) -> None:
         period = self.board.config.sample_period
         endpoint = self.endpoint
         fd = endpoint.fileno()
@@ -233,7 +231,7 @@ class ServoBoardEmulator:
         newest = self.supervisor.newest
         return newest is not None and newest.seq >= k
 
-    def _run_lockstep(self, stop: threading.Event) -> None:
+    def _run_lockstep(self, stop: StopFlag) -> None:
         endpoint = self.endpoint
         timeout = self.config.lockstep_timeout
         while not self._done(stop):
@@ -307,6 +305,20 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the emulator until SIGINT/SIGTERM; return the exit code."""
     args = build_parser().parse_args(argv)
+    # A signal during the start-up (the numba kernel loading) abandons it; once serving,
+    # the first one ends the loop and every later one is absorbed.
+    stop = StopSignals().install(starting=True)
+    try:
+        return _serve(args, stop)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        stop.running()
+        stop.bound('servo_board_emulator')
+        stop.ignore()
+
+
+def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
     try:
         config = EmulatorConfig(mode=args.mode, lockstep_timeout=args.lockstep_timeout,
                                 max_samples=args.max_samples,
@@ -329,17 +341,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (OSError, ValueError) as exc:
         print(f'servo_board_emulator: {exc}', file=sys.stderr)
         return 1
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: Optional[FrameType]) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     with endpoint:
         emulator = ServoBoardEmulator(endpoint, board, config,
                                       log=lambda line: print(line, flush=True))
         host, port = endpoint.address
+        stop.running()
         print(f'servo_board_emulator: listening on {host}:{port} ({config.mode}, '
               f'{1.0 / sim.sample_period:.1f} Hz, session 0x{endpoint.session:08x}, '
               f'backend {args.backend}, world {args.world})', flush=True)

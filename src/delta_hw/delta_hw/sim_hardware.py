@@ -38,7 +38,6 @@ The executor (main thread) serves only set_mode and world/set_object. Stamps are
 simulated time (seq * sample_period), never the wall clock.
 """
 
-import gc
 import json
 import os
 import sys
@@ -48,13 +47,14 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 
 from delta_control import rt, topics
 from delta_control.model import DeltaParams
-from delta_control.node_main import shutting_down
+from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
+from delta_control.shutdown import StopSignals
 from delta_hw import interface, plant
 from delta_hw import world as world_mod
 from delta_msgs.msg import WorldObject, WorldState
@@ -690,44 +690,31 @@ def world_msg(state: 'world_mod.WorldState', t: float) -> WorldState:
 
 
 def main(args: Optional[list[str]] = None) -> None:
-    """Run sim_hardware until SIGINT/SIGTERM (or max_samples)."""
-    rclpy.init(args=args)
-    node = None
-    failed = False
-    try:
-        # The executor first: a signal that arrives while the node starts must find it
-        # whole (rclpy's handler shuts the executors down).
-        executor = SingleThreadedExecutor()
-        node = SimHardware()
-        # Hand the GIL between the clock and executor threads every 0.2 ms, not every
-        # 5 ms (Python's default), so a tick never waits long for a service call.
-        sys.setswitchinterval(2e-4)
-        gc.collect()
-        gc.freeze()      # a full collection of start-up objects takes milliseconds
-        executor.add_node(node)
-        node.start()
-        while rclpy.ok() and not node.finished.is_set():
-            executor.spin_once(timeout_sec=0.1)
-        node.get_logger().info(
-            f'stopped at seq {node.board.seq}, t = {node.board.t:.3f} s, missed commands '
-            f'{node.board.missed_commands}, overruns {node.overruns}')
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'sim_hardware: {exc}', file=sys.stderr)
-        sys.exit(2)
-    except Exception:  # noqa: BLE001 - a callback racing shutdown
-        if not shutting_down():
-            raise
-    finally:
-        if node is not None:
-            node.stop()          # the C channel is closed before the node is destroyed
-            node.write_stats()
-            failed = node.clock_error is not None
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if failed:
-        sys.exit(1)
+    """Run sim_hardware until SIGINT/SIGTERM (or max_samples); exit 1 if the clock failed."""
+    sys.exit(run_node(SimHardware, args, start=_start, spin=_spin, stop=_stop,
+                      errors={ValueError: 2, world_mod.WorldError: 2}))
+
+
+def _start(node: SimHardware) -> None:
+    # Hand the GIL between the clock and executor threads every 0.2 ms, not every 5 ms
+    # (Python's default), so a tick never waits long for a service call.
+    sys.setswitchinterval(2e-4)
+    node.start()
+
+
+def _spin(node: SimHardware, executor: Executor, signals: StopSignals) -> None:
+    while rclpy.ok() and not node.finished.is_set() and not signals.is_set():
+        executor.spin_once(timeout_sec=0.1)
+
+
+def _stop(node: SimHardware, signals: StopSignals) -> int:
+    node.stop()          # the C channel is closed before the node is destroyed
+    node.write_stats()
+    # After a signal the context is gone (no /rosout): print, do not log.
+    print(f'sim_hardware: stopped at seq {node.board.seq}, t = {node.board.t:.3f} s, missed '
+          f'commands {node.board.missed_commands}, overruns {node.overruns}', file=sys.stderr,
+          flush=True)
+    return 1 if node.clock_error is not None else 0
 
 
 if __name__ == '__main__':
