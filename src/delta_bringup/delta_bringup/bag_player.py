@@ -11,21 +11,19 @@ plays what can be recovered and exits 3.
 
 import argparse
 from pathlib import Path
-import signal
 import sys
-import threading
 import time
 from typing import Any, Optional, Sequence
 
-import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from delta_bringup import bagfile
 from delta_bringup.bagfile import BagError, BagReader, TypeNotInstalledError, UnknownTopicError
 from delta_control import topics as graph
+from delta_control.node_main import run_node
+from delta_control.shutdown import StopFlag, StopSignals
 
 #: Longest single sleep while waiting for a message's time, s (keeps SIGINT responsive).
 MAX_SLEEP_S = 0.05
@@ -99,7 +97,7 @@ class BagPlayer(Node):
         if not self.publishers_by_channel:
             raise BagError(f'{self.path}: nothing to play (no topic with an installed type)')
 
-    def wait_for_subscribers(self, timeout: float, stop: threading.Event) -> bool:
+    def wait_for_subscribers(self, timeout: float, stop: StopFlag) -> bool:
         """Wait until every publisher has a subscriber (or timeout); return if they all do."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not stop.is_set():
@@ -108,7 +106,7 @@ class BagPlayer(Node):
             time.sleep(0.02)
         return all(p.get_subscription_count() > 0 for p in self.publishers_by_channel.values())
 
-    def play(self, rate: Optional[float], loop: bool, stop: threading.Event) -> int:
+    def play(self, rate: Optional[float], loop: bool, stop: StopFlag) -> int:
         """Publish the messages; rate None: as fast as possible. Return how many were sent."""
         sent = 0
         channels = self.publishers_by_channel
@@ -188,43 +186,31 @@ def play_main(argv: Sequence[str], ros_args: Optional[list[str]] = None,
     except BagError as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         return 1
-    stop = threading.Event()
+    return run_node(lambda: BagPlayer(a.file, a.topics, a.queue_depth, a.reliable), ros_args,
+                    spin=lambda node, executor, signals: _play(node, a, signals, prog),
+                    errors={BagError: 1, ValueError: 2}, prog=prog, rclpy_signals=False)
 
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
 
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    node: Optional[BagPlayer] = None
-    code = 0
-    try:
-        node = BagPlayer(a.file, a.topics, a.queue_depth, a.reliable)
-        if node.report.truncated:
-            print(f'{prog}: warning: {a.file} is incomplete ({node.report.truncation}); '
-                  f'playing the {node.report.messages} messages recovered', file=sys.stderr)
-        if a.wait_for_subscribers > 0 and not node.wait_for_subscribers(
-                a.wait_for_subscribers, stop):
-            lonely = [p.topic_name for p in node.publishers_by_channel.values()
-                      if p.get_subscription_count() == 0]
-            print(f'{prog}: warning: no subscriber after {a.wait_for_subscribers} s on '
-                  f'{", ".join(lonely)}; playing anyway', file=sys.stderr)
-        if a.delay > 0:
-            stop.wait(a.delay)
-        t0 = time.monotonic()
-        node.play(None if a.fast else a.rate, a.loop, stop)
-        print(node.summary(time.monotonic() - t0), flush=True)
-        if node.report.truncated:
-            code = bagfile.EXIT_INCOMPLETE
-    except BagError as exc:
-        print(f'{prog}: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for s, h in previous.items():
-            signal.signal(s, h)
-    return code
+def _play(node: BagPlayer, a: argparse.Namespace, stop: StopSignals, prog: str) -> int:
+    node.get_logger().info(
+        f'playing {a.file}: {len(node.published)} topics'
+        + (', in a loop' if a.loop else '') + (', as fast as possible' if a.fast else
+                                               f', rate {a.rate:g}'))
+    if node.report.truncated:
+        print(f'{prog}: warning: {a.file} is incomplete ({node.report.truncation}); '
+              f'playing the {node.report.messages} messages recovered', file=sys.stderr)
+    if a.wait_for_subscribers > 0 and not node.wait_for_subscribers(
+            a.wait_for_subscribers, stop):
+        lonely = [p.topic_name for p in node.publishers_by_channel.values()
+                  if p.get_subscription_count() == 0]
+        print(f'{prog}: warning: no subscriber after {a.wait_for_subscribers} s on '
+              f'{", ".join(lonely)}; playing anyway', file=sys.stderr)
+    if a.delay > 0:
+        stop.wait(a.delay)
+    t0 = time.monotonic()
+    node.play(None if a.fast else a.rate, a.loop, stop)
+    print(node.summary(time.monotonic() - t0), flush=True)
+    return bagfile.EXIT_INCOMPLETE if node.report.truncated else 0
 
 
 def main(args: Optional[list[str]] = None) -> None:

@@ -28,24 +28,24 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
-import threading
 import time
 from typing import Any, Callable, Optional, Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from delta_bringup import bagfile
 from delta_bringup.bagfile import BagError, QosOffer, SeqTracker
 from delta_control import topics as graph
+from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
+from delta_control.shutdown import StopSignals
 
 PARAMS = [
     ParamSpec('output', '', 'MCAP file to write (default: delta_<date-time>.mcap in the '
@@ -362,59 +362,50 @@ class BagRecorder(Node):
         return '\n'.join(lines)
 
 
+RECORDER_STOP_TIMEOUT_S = 5.0
+"""Bound on the stop (the last chunk is compressed and the file finished meanwhile), s."""
+
+
 def run(args: Optional[list[str]] = None, parameter_overrides: Sequence[Parameter] = (),
         prog: str = 'bag_recorder') -> int:
     """Record until SIGINT/SIGTERM or the duration; return the exit code."""
-    stop = threading.Event()
-    reason = ['']
+    # No rclpy signal handlers (rclpy_signals=False): the signal only sets a flag, the
+    # context stays up to take what the queues hold, and no KeyboardInterrupt can leave a
+    # half-added message behind in the writer.
+    return run_node(lambda: BagRecorder(parameter_overrides), args, spin=_record,
+                    stop=lambda node, signals: _finish(node, signals, prog),
+                    errors={BagError: 1, ValueError: 1}, prog=prog, rclpy_signals=False,
+                    stop_timeout=RECORDER_STOP_TIMEOUT_S)
 
-    def on_signal(signum: int, frame: Any) -> None:
-        reason[0] = signal.Signals(signum).name
-        stop.set()
 
-    # Our own handlers only set a flag: a KeyboardInterrupt raised inside the writer could
-    # leave a half-added message behind.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    node: Optional[BagRecorder] = None
-    code = 0
+def _record(node: BagRecorder, executor: Executor, signals: StopSignals) -> None:
+    next_housekeeping = 0.0
+    while not signals.is_set():
+        taken = node.drain()
+        now = time.monotonic()
+        if now >= next_housekeeping:
+            next_housekeeping = now + HOUSEKEEPING_PERIOD
+            node.housekeeping(now)
+            executor.spin_once(timeout_sec=0.0)      # parameter services
+        if node.duration and now - node.started >= node.duration:
+            signals.request('duration')
+            break
+        if not taken:
+            time.sleep(node.poll_period)
+
+
+def _finish(node: BagRecorder, signals: StopSignals, prog: str) -> int:
+    """Finish the file (whatever ended the recording); exit code 3 if a topic is missing."""
     try:
-        node = BagRecorder(parameter_overrides)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        next_housekeeping = 0.0
-        while not stop.is_set():
-            taken = node.drain()
-            now = time.monotonic()
-            if now >= next_housekeeping:
-                next_housekeeping = now + HOUSEKEEPING_PERIOD
-                node.housekeeping(now)
-                executor.spin_once(timeout_sec=0.0)      # parameter services
-            if node.duration and now - node.started >= node.duration:
-                reason[0] = 'duration'
-                break
-            if not taken:
-                time.sleep(node.poll_period)
-        node.finish(reason[0])
-        missing = node.missing_topics()
-        if missing:
-            print(f'{prog}: not recorded: {", ".join(missing)}', file=sys.stderr)
-            code = EXIT_TOPICS_MISSING
-    except (BagError, ValueError) as exc:
-        print(f'{prog}: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            try:
-                node.finish(reason[0] or 'error')
-            except Exception as exc:  # noqa: BLE001 - report, still shut down
-                print(f'{prog}: could not finish the file: {exc}', file=sys.stderr)
-                code = code or 1
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for s, h in previous.items():
-            signal.signal(s, h)
-    return code
+        node.finish(signals.reason or 'error')
+    except Exception as exc:  # noqa: BLE001 - report, still shut down
+        print(f'{prog}: could not finish the file: {exc}', file=sys.stderr)
+        return 1
+    missing = node.missing_topics()
+    if missing:
+        print(f'{prog}: not recorded: {", ".join(missing)}', file=sys.stderr)
+        return EXIT_TOPICS_MISSING
+    return 0
 
 
 def record_main(argv: Sequence[str], ros_args: Optional[list[str]] = None,
