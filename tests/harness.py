@@ -51,6 +51,26 @@ class NodeProcess:
     def signal(self, sig: int) -> None:
         self.popen.send_signal(sig)
 
+    def signal_group(self, sig: int) -> None:
+        """Send sig to the process group the process leads, as a terminal's Ctrl-C does."""
+        os.killpg(self.popen.pid, sig)
+
+    def ignored_signals(self) -> set[int]:
+        """Return the signals the process ignores (from /proc/<pid>/status, SigIgn)."""
+        with open(f'/proc/{self.popen.pid}/status') as fh:
+            for line in fh:
+                if line.startswith('SigIgn:'):
+                    mask = int(line.split()[1], 16)
+                    return {n for n in range(1, 65) if mask & (1 << (n - 1))}
+        return set()
+
+
+_DEFAULT_SIGNALS_SHIM = ('import os, signal, sys; '
+                         'signal.signal(signal.SIGINT, signal.SIG_DFL); '
+                         'signal.signal(signal.SIGTERM, signal.SIG_DFL); '
+                         'os.execv(sys.argv[1], sys.argv[1:])')
+"""Run argv[1:] with SIGINT and SIGTERM at their default action (exec keeps the PID)."""
+
 
 def installed_executable(package: str, executable: str) -> Path:
     """Find <prefix>/lib/<package>/<executable> through the ament index, as ros2 run does."""
@@ -69,20 +89,34 @@ class Launcher:
     _observer: Any = None
 
     def run(self, package: str, executable: str, *args: str,
-            ros_args: Sequence[str] = (), name: Optional[str] = None) -> NodeProcess:
+            ros_args: Sequence[str] = (), name: Optional[str] = None,
+            own_group: bool = False) -> NodeProcess:
         """Start an installed node with optional --ros-args."""
         path = installed_executable(package, executable)
         argv = [str(path), *args]
         if ros_args:
             argv += ['--ros-args', *ros_args]
-        return self.spawn(argv, name or executable)
+        return self.spawn(argv, name or executable, own_group)
 
-    def spawn(self, argv: Sequence[str], name: str) -> NodeProcess:
-        """Start any command (a script, `delta run ...`) as a tracked process."""
+    def spawn(self, argv: Sequence[str], name: str, own_group: bool = False) -> NodeProcess:
+        """Start any command (a script, `delta run ...`) as a tracked process.
+
+        own_group: as from a terminal: the process leads a process group of its own
+        (`NodeProcess.signal_group` signals it like Ctrl-C) with SIGINT and SIGTERM at
+        their default action, even where this process was started with them ignored (a
+        shell's background job ignores SIGINT, which its children inherit and which
+        hides what a second Ctrl-C does). A small exec shim resets them: a preexec_fn
+        is not safe in a process with threads (rclpy's).
+        """
         log_path = self.log_dir / f'{name}-{len(self.processes)}.log'
         fh = open(log_path, 'wb')
-        popen = subprocess.Popen(list(argv), stdout=fh, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, env=self.env)
+        argv = list(argv)
+        extra: dict[str, Any] = {}
+        if own_group:
+            argv = [sys.executable, '-c', _DEFAULT_SIGNALS_SHIM, *argv]
+            extra['process_group'] = 0
+        popen = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, env=self.env, **extra)
         fh.close()
         proc = NodeProcess(name, popen, log_path)
         self.processes.append(proc)
