@@ -158,3 +158,31 @@ def test_node_stops_cleanly_on_ctrl_c_under_launch_sigterm_and_signals_during_sh
             failures.append(f'{node.executable}, {stop.__name__} ({sent} signals): '
                             f'{"; ".join(problems)}\n{out[-2500:]}')
     assert not failures, '\n\n'.join(failures)
+
+
+def test_ctrl_c_of_delta_launch_stops_every_node_with_exit_code_0(launcher: Launcher,
+                                                                 tmp_path: Path) -> None:
+    """The terminal's SIGINT reaches delta launch and its nodes; it then SIGINTs each node."""
+    import shutil
+
+    logs = tmp_path / 'graph'
+    proc = launcher.spawn([shutil.which('delta'), 'launch', '--mode', 'lockstep', '--world',
+                           'none', '--log-dir', str(logs)], 'delta_launch', own_group=True)
+    ready = {'sim_hardware': 'disarmed (call hardware/set_mode)',
+             'impedance_controller': 'disarmed until controller/set_mode ARM',
+             'trajectory_generator': 'ready:'}
+
+    def up() -> bool:
+        return all(ready[n] in (logs / f'{n}.log').read_text(errors='replace')
+                   for n in ready if (logs / f'{n}.log').exists()) and \
+            all((logs / f'{n}.log').exists() for n in ready)
+    launcher.wait_for(up, 90.0, 'the graph of delta launch', [proc])
+    proc.signal_group(signal.SIGINT)
+    code = proc.popen.wait(timeout=3 * STOP_BOUND_S)
+    out = proc.output()
+    assert code == 0, out
+    for name in ready:
+        log = (logs / f'{name}.log').read_text(errors='replace')
+        assert re.search(rf'{name} stopped \((SIGINT|exited), exit 0\)', out), out
+        assert 'Traceback' not in log and 'while stopping' not in log, log[-2500:]
+    assert 'Traceback' not in out, out

@@ -12,7 +12,6 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
-import time
 from typing import IO, Optional, Sequence
 
 from delta_bringup.executables import find_executable
@@ -186,16 +185,18 @@ class Graph:
 
 
 def run_until_interrupted(graph: Graph) -> int:
-    """Keep the graph running until Ctrl-C/SIGTERM or a node exits; return an exit code."""
-    stop = {'now': False}
+    """Keep the graph running until Ctrl-C/SIGTERM or a node exits; return an exit code.
 
-    def handler(signum: int, frame: object) -> None:
-        stop['now'] = True
+    Like ros2 launch: a Ctrl-C (which the terminal also sends to every node, all in this
+    process group) is followed by a SIGINT to each node by PID; signals arriving while
+    the nodes stop are absorbed (delta_control.shutdown.StopSignals).
+    """
+    from delta_control.shutdown import StopSignals
 
-    old = signal.signal(signal.SIGTERM, handler)
+    stop = StopSignals().install()
     code = 0
     try:
-        while not stop['now']:
+        while not stop.is_set():
             dead = graph.dead()
             if dead:
                 for n in dead:
@@ -203,11 +204,9 @@ def run_until_interrupted(graph: Graph) -> int:
                           file=sys.stderr)
                 code = 1
                 break
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+            stop.wait(0.2)
     finally:
-        signal.signal(signal.SIGTERM, old)
         for name, (rc, how) in graph.stop().items():
-            print(f'delta launch: {name} stopped ({how}, exit {rc})')
+            print(f'delta launch: {name} stopped ({how}, exit {rc})', flush=True)
+        stop.ignore()
     return code
