@@ -1,11 +1,15 @@
-"""Declare a node's parameters from one schema: type, description, range, read-only, choices.
+"""Declare a node's parameters from one schema: type, description, range, size, read-only.
 
-rclpy itself refuses a set request outside a declared integer/float range; this adds the
-string choices and returns the reason, without side effects in the validation callback.
+rclpy itself refuses a set request of the wrong type, of a read-only parameter or outside
+a declared integer/float range; this adds the string choices, the range of every array
+element and the size of arrays, and returns the reason, without side effects in the
+validation callback. A node acts on an accepted set in a post-set callback
+(Node.add_post_set_parameters_callback); a parameter it does not act on is read-only.
 """
 
+import array
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -19,7 +23,11 @@ from rclpy.parameter import Parameter
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter: name, default, description with units, bounds, read-only flag."""
+    """One parameter: name, default, description with units, bounds, read-only flag.
+
+    low/high bound a number or every element of an array; size is the exact number of
+    values of an array (None: any).
+    """
 
     name: str
     default: Any
@@ -28,15 +36,34 @@ class ParamSpec:
     high: Optional[float] = None
     read_only: bool = False
     choices: Sequence[str] = ()
+    size: Optional[int] = None
 
 
-def declare(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
-    """Declare every spec on node; install the choices check; return the values."""
+_ARRAYS = (list, tuple, array.array)
+
+
+Check = Callable[[list[Parameter]], SetParametersResult]
+
+
+def declare(node: Node, specs: Sequence[ParamSpec],
+            validate: Optional[Check] = None) -> dict[str, Any]:
+    """Declare every spec on node; install the checks of set requests; return the values.
+
+    validate: the node's own check of a set request (no side effects), called once the
+    schema's checks passed, and not for the values at declaration (the node is not built
+    yet then: it checks those itself).
+    """
     by_name = {s.name: s for s in specs}
     for s in specs:
         desc = ParameterDescriptor(description=s.description, read_only=s.read_only)
+        constraints = []
         if s.choices:
-            desc.additional_constraints = 'one of: ' + ', '.join(s.choices)
+            constraints.append('one of: ' + ', '.join(s.choices))
+        if s.size is not None:
+            constraints.append(f'exactly {s.size} values')
+        if isinstance(s.default, _ARRAYS) and s.low is not None and s.high is not None:
+            constraints.append(f'each in [{s.low:g}, {s.high:g}]')
+        desc.additional_constraints = '; '.join(constraints)
         if s.low is not None and s.high is not None:
             if isinstance(s.default, bool):
                 pass
@@ -57,7 +84,12 @@ def declare(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
                 return SetParametersResult(
                     successful=False,
                     reason=f'{p.name} must be one of {list(s.choices)}, got {p.value!r}')
-            if isinstance(p.value, (list, tuple)) and s.low is not None and s.high is not None:
+            if s.size is not None and isinstance(p.value, _ARRAYS) and len(p.value) != s.size:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'{p.name} needs exactly {s.size} values, got {len(p.value)}: '
+                           f'{list(p.value)}')
+            if isinstance(p.value, _ARRAYS) and s.low is not None and s.high is not None:
                 bad = [v for v in p.value if not (s.low <= v <= s.high)]
                 if bad:
                     return SetParametersResult(
@@ -65,7 +97,13 @@ def declare(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
                         reason=f'{p.name}: {bad} outside [{s.low}, {s.high}]')
         return SetParametersResult(successful=True)
 
-    node.add_on_set_parameters_callback(check)
+    def on_set(params: list[Parameter]) -> SetParametersResult:
+        result = check(params)
+        if result.successful and validate is not None:
+            return validate(params)
+        return result
+
+    node.add_on_set_parameters_callback(on_set)
     values = {s.name: node.get_parameter(s.name).value for s in specs}
     bad = check([Parameter(n, value=v) for n, v in values.items()])
     if not bad.successful:

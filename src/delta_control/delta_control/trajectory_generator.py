@@ -142,7 +142,7 @@ PARAMS = [
     ParamSpec('max_points', 20000, 'most points per trajectory; a longer move gets a wider '
               'spacing', 100, 1000000, read_only=True),
     ParamSpec('home_position', [0.0, 0.0, 0.40], 'where the home service moves the gripper, '
-              'm, delta_base (z down)', -1.0, 1.0, read_only=True),
+              'm, delta_base (z down)', -1.0, 1.0, read_only=True, size=3),
     ParamSpec('max_finger_opening', 0.08, 'largest finger separation an open target may ask '
               'for, m', 1e-3, 0.5, read_only=True),
     ParamSpec('gripper_speed', 0.04, 'finger separation speed of open and close commands, m/s',
@@ -170,13 +170,13 @@ PARAMS = [
     ParamSpec('schedule_far_height', 0.08, 'gain schedule: at or above this height the far '
               'gains apply (smoothstep between), m', 0.0, 1.0),
     ParamSpec('schedule_near_kp', [100.0, 100.0, 100.0], 'gain schedule: kp near the board, '
-              '1/s^2 (x, y, z)', 0.0, 1e6),
+              '1/s^2 (x, y, z)', 0.0, 1e6, size=3),
     ParamSpec('schedule_near_kv', [20.0, 20.0, 20.0], 'gain schedule: kv near the board, 1/s',
-              0.0, 1e4),
+              0.0, 1e4, size=3),
     ParamSpec('schedule_far_kp', [400.0, 400.0, 400.0], 'gain schedule: kp far from the '
-              'board, 1/s^2', 0.0, 1e6),
+              'board, 1/s^2', 0.0, 1e6, size=3),
     ParamSpec('schedule_far_kv', [40.0, 40.0, 40.0], 'gain schedule: kv far from the board, '
-              '1/s', 0.0, 1e4),
+              '1/s', 0.0, 1e4, size=3),
     ParamSpec('schedule_k_star', 0.0, 'gain schedule: tactile gain k* carried by scheduled '
               'points, (m/s^2)/N', 0.0, 1e3),
 ]
@@ -244,7 +244,7 @@ class TrajectoryGenerator(Node):
 
     def __init__(self) -> None:
         super().__init__('trajectory_generator', namespace=topics.NAMESPACE)
-        p = declare(self, PARAMS)
+        p = declare(self, PARAMS, self._check_schedule_params)
         self.params = DeltaParams()
         self.limits = GoalLimits(p['default_max_velocity'], p['default_max_acceleration'],
                                  p['default_max_jerk'], p['max_velocity'],
@@ -253,15 +253,12 @@ class TrajectoryGenerator(Node):
         self.point_period = float(p['point_period'])
         self.max_points = int(p['max_points'])
         self.home_position = tuple(float(x) for x in p['home_position'])
-        if len(self.home_position) != 3:
-            raise ParameterError('home_position', list(self.home_position), 'needs 3 values')
         try:
             kin.check_reachable(self.home_position, self.params)
         except UnreachableError as exc:
             raise ParameterError('home_position', list(self.home_position),
                                  f'unreachable: {exc.condition}') from exc
         schedule_from(p)  # raises on an inconsistent schedule
-        self.add_on_set_parameters_callback(self._check_schedule_params)
 
         self._lock = threading.Lock()
         self._latest: Optional[ControllerState] = None

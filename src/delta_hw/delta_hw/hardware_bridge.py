@@ -68,9 +68,9 @@ PARAMS = [
               "effective limit is the smaller of this and the server's)", 0.1, 100.0,
               read_only=True),
     ParamSpec('tactile_scale', [1e-3, 1e-3], 'tactile A/D scale of finger 1 and 2, N per '
-              'count (non-zero)', -1.0, 1.0, read_only=True),
+              'count (non-zero)', -1.0, 1.0, read_only=True, size=2),
     ParamSpec('tactile_offset', [0.0, 0.0], 'tactile A/D reading at zero force of finger 1 '
-              'and 2, counts', -32768.0, 32767.0, read_only=True),
+              'and 2, counts', -32768.0, 32767.0, read_only=True, size=2),
     ParamSpec('client_name', 'hardware_bridge', 'name sent in the hello (at most 16 ASCII '
               'characters)', read_only=True),
     ParamSpec('arm_on_start', False, 'send ARM from the first command on (otherwise call '
@@ -91,8 +91,6 @@ class HardwareBridge(Node):
     def __init__(self) -> None:
         super().__init__('hardware_bridge', namespace=topics.NAMESPACE)
         p = declare(self, PARAMS)
-        if len(p['tactile_scale']) != 2 or len(p['tactile_offset']) != 2:
-            raise ValueError('tactile_scale and tactile_offset need two values each')
         calibration = (TactileCalibration(p['tactile_scale'][0], p['tactile_offset'][0]),
                        TactileCalibration(p['tactile_scale'][1], p['tactile_offset'][1]))
         self.host = str(p['host'])

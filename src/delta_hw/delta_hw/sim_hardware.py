@@ -73,7 +73,7 @@ PARAMS = [
     ParamSpec('lockstep_timeout', 0.05, 'lockstep: wall time to wait for a command before '
               'the tick goes on without it (a miss), s', 1e-3, 10.0, read_only=True),
     ParamSpec('start_position', [0.0, 0.0, 0.45], 'gripper position at start, m, delta_base '
-              '(z down)', -1.0, 1.0, read_only=True),
+              '(z down)', -1.0, 1.0, read_only=True, size=3),
     ParamSpec('backend', 'fast', 'dynamics implementation', read_only=True,
               choices=('fast', 'reference')),
     ParamSpec('arm_on_start', False, 'arm the servos at start (otherwise call set_mode)',
@@ -84,7 +84,7 @@ PARAMS = [
     ParamSpec('surface_z', 0.55, 'height of the table/board surface in delta_base (z down), m',
               0.3, 0.8, read_only=True),
     ParamSpec('block_position', [0.0, 0.0], 'jenga world: block centre (x, y) on the surface, '
-              'm', -0.3, 0.3, read_only=True),
+              'm', -0.3, 0.3, read_only=True, size=2),
     ParamSpec('world_rate', 30.0, 'world/state rate, Hz of simulated time', 1.0, 1100.0,
               read_only=True),
     ParamSpec('stats_file', '', 'write loop timing statistics (JSON) here at exit',
