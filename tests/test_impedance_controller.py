@@ -139,3 +139,128 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
     assert sim.alive() and ctl.alive()
     assert ctl.stop() == 0 and ctl.stopped_by == 'SIGINT', ctl.output()[-2000:]
     assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]
+
+
+def test_gain_parameters_take_effect_through_the_gains_checks_and_ramp(launcher,
+                                                                       delta_node) -> None:
+    """`ros2 param set .../impedance_controller kp ...` as the parameter service delivers it.
+
+    An accepted kp ramps in (gain_ramp_time) and shows in controller/state, with the
+    verdict on gains/status; a kp the gains topic would refuse, or of the wrong size, is
+    refused with the reason and changes nothing; gains sent on the topic show in the
+    parameters; board_z applies the schedule in force again.
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters
+
+    from delta_bringup.ops import OperatorNode
+    from delta_control import topics
+    from delta_msgs.msg import ControllerState, GainSchedule, ImpedanceGains
+
+    sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
+        '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'arm_on_start:=true',
+        '-p', 'lockstep_timeout:=0.5'])
+    ctl = launcher.run('delta_control', 'impedance_controller', ros_args=[
+        '-p', 'state_decimation:=11', '-p', 'gain_ramp_time:=0.5'])
+    states: list[Any] = []
+    status: list[Any] = []
+    delta_node.create_subscription(ControllerState, topics.CONTROLLER_STATE, states.append,
+                                   topics.DIAGNOSTIC_QOS)
+    delta_node.create_subscription(DiagnosticStatus, topics.GAINS_STATUS, status.append,
+                                   topics.STATUS_QOS)
+    gains_pub = delta_node.create_publisher(ImpedanceGains, topics.GAINS, topics.COMMAND_QOS)
+    schedule_pub = delta_node.create_publisher(GainSchedule, topics.GAIN_SCHEDULE,
+                                               topics.LATCHED_QOS)
+    setter = delta_node.create_client(SetParameters, 'impedance_controller/set_parameters')
+    getter = delta_node.create_client(GetParameters, 'impedance_controller/get_parameters')
+    launcher.wait_for(lambda: spin_until(delta_node, lambda: bool(states), 0.2)
+                      and gains_pub.get_subscription_count() > 0
+                      and setter.wait_for_service(timeout_sec=0.0)
+                      and getter.wait_for_service(timeout_sec=0.0), 90.0,
+                      'controller/state, gains and the parameter services', [sim, ctl])
+    ok, message = OperatorNode(node=delta_node).set_mode('controller', 1, 10.0)
+    assert ok, message
+    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ARMED, 10.0)
+
+    def call(client: Any, request: Any) -> Any:
+        future = client.call_async(request)
+        assert spin_until(delta_node, future.done, 10.0), f'{client.srv_name} did not answer'
+        return future.result()
+
+    def set_array(name: str, values: list[float]) -> Any:
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                               double_array_value=values)
+        return call(setter, SetParameters.Request(
+            parameters=[Parameter(name=name, value=value)])).results[0]
+
+    def get(name: str) -> Any:
+        value = call(getter, GetParameters.Request(names=[name])).values[0]
+        return (list(value.double_array_value)
+                if value.type == ParameterType.PARAMETER_DOUBLE_ARRAY else value.double_value)
+
+    def kp_seen() -> list[float]:
+        return list(states[-1].gains.kp)
+
+    # Accepted: the verdict on gains/status, then a ramp (in between values) to 250.
+    before = len(status)
+    ramp_start = len(states)
+    result = set_array('kp', [250.0, 250.0, 250.0])
+    assert result.successful, result.reason
+    assert spin_until(delta_node, lambda: len(status) > before, 10.0), 'no gains/status'
+    verdict = status[-1]
+    assert verdict.level == DiagnosticStatus.OK, verdict.message
+    assert 'kp [250, 250, 250] kv [40, 40, 40] k* 0 over 0.5 s (parameters)' in verdict.message
+    assert spin_until(delta_node, lambda: kp_seen() == [250.0] * 3, 30.0), kp_seen()
+    ramp = [s.gains.kp[0] for s in states[ramp_start:]]
+    assert any(250.0 < k < 400.0 for k in ramp), f'no ramp, kp jumped: {sorted(set(ramp))}'
+    assert get('kp') == [250.0] * 3
+
+    # Refused, with the reason, and nothing changes.
+    refused = [
+        ('kp', [1.0], 'kp needs exactly 3 values, got 1: [1.0]'),
+        ('kp', [2e4, 250.0, 250.0], 'kp[x] = 20000 is outside [0, 10000] (as a gains message '
+         'would be)'),
+        ('kv', [40.0, 40.0, 500.0], 'kv[z] = 500 is outside [0, 400]'),
+    ]
+    for name, values, reason in refused:
+        result = set_array(name, values)
+        assert not result.successful and reason in result.reason, (name, values, result)
+    ramp_time = call(setter, SetParameters.Request(parameters=[Parameter(
+        name='gain_ramp_time', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                    double_value=20.0))])).results[0]
+    assert not ramp_time.successful
+    assert 'ramp_time = 20 s is outside [0, 10]' in ramp_time.reason, ramp_time.reason
+    seq = states[-1].seq
+    assert spin_until(delta_node, lambda: states[-1].seq > seq + 200, 30.0)
+    assert kp_seen() == [250.0] * 3 and get('kp') == [250.0] * 3 and get('kv') == [40.0] * 3
+
+    # Gains sent on the topic: the parameters follow (and nothing ramps twice).
+    before = len(status)
+    gains_pub.publish(ImpedanceGains(kp=[300.0] * 3, kv=[30.0] * 3, ramp_time=0.05))
+    assert spin_until(delta_node, lambda: kp_seen() == [300.0] * 3, 30.0), kp_seen()
+    assert get('kp') == [300.0] * 3 and get('kv') == [30.0] * 3
+    spin_until(delta_node, lambda: False, 0.5)
+    assert [s.message for s in status[before:]] == [
+        'kp [300, 300, 300] kv [30, 30, 30] k* 0 over 0.05 s'], status[before:]
+
+    # board_z: the schedule in force is applied again with the new height.
+    schedule = GainSchedule(height=[0.0, 0.1], gains=[
+        ImpedanceGains(kp=[100.0] * 3, kv=[20.0] * 3), ImpedanceGains(kp=[300.0] * 3,
+                                                                      kv=[30.0] * 3)])
+    before = len(status)
+    schedule_pub.publish(schedule)
+    assert spin_until(delta_node, lambda: len(status) > before, 10.0), 'no schedule verdict'
+    assert status[-1].level == DiagnosticStatus.OK, status[-1].message
+    before = len(status)
+    result = call(setter, SetParameters.Request(parameters=[Parameter(
+        name='board_z', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                             double_value=0.6))])).results[0]
+    assert result.successful, result.reason
+    assert spin_until(delta_node, lambda: len(status) > before, 10.0), 'no verdict for board_z'
+    assert status[-1].message.endswith('2 breakpoints, board_z 0.6 m (board_z parameter)'), (
+        status[-1].message)
+
+    assert sim.alive() and ctl.alive()
+    assert ctl.stop() == 0, ctl.output()[-2000:]
+    assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]

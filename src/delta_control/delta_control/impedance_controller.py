@@ -31,7 +31,9 @@ from typing import Optional, TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from delta_control import rt, topics
@@ -45,6 +47,7 @@ from delta_control.loop import (
     LoopConfig,
     LoopState,
     ReferenceTrack,
+    validate_gains,
 )
 from delta_control.model import DeltaParams
 from delta_control.node_main import run_node
@@ -66,6 +69,8 @@ if TYPE_CHECKING:
 MODES = {'projected': ControllerState.MODE_PROJECTED, 'paper': ControllerState.MODE_PAPER,
          'exact': ControllerState.MODE_EXACT}
 JOINT_NAMES = [f'q{arm}{j}' for arm in (1, 2, 3) for j in (1, 2, 3)]
+GAIN_PARAMS = ('kp', 'kv', 'k_star', 'gain_ramp_time')
+"""The parameters a gain set is checked with (ImpedanceLoop's validate_gains)."""
 
 PARAMS = [
     ParamSpec('mode', 'projected', 'inertia used by the law: projected (T^T M T), paper '
@@ -73,10 +78,17 @@ PARAMS = [
               choices=tuple(MODES)),
     ParamSpec('backend', 'fast', 'implementation of the control step', read_only=True,
               choices=('fast', 'reference')),
-    ParamSpec('kp', [400.0, 400.0, 400.0], 'initial position gains per axis, 1/s^2', 0.0,
-              10000.0),
-    ParamSpec('kv', [40.0, 40.0, 40.0], 'initial velocity gains per axis, 1/s', 0.0, 400.0),
-    ParamSpec('k_star', 0.0, 'tactile outer-loop gain, (m/s^2)/N', 0.0, 10.0),
+    # kp, kv, k_star: the constant gains last commanded (by parameter or gains topic); a
+    # set is checked and ramped as a gains message, the verdict on gains/status.
+    ParamSpec('kp', [400.0, 400.0, 400.0], 'position gains per axis (x, y, z), 1/s^2; a set '
+              'ramps in over gain_ramp_time, checked as a gains message (bound kp_max)', 0.0,
+              1e6, size=3),
+    ParamSpec('kv', [40.0, 40.0, 40.0], 'velocity gains per axis (x, y, z), 1/s; set as kp '
+              '(bound kv_max)', 0.0, 1e4, size=3),
+    ParamSpec('k_star', 0.0, 'tactile outer-loop gain, (m/s^2)/N; set as kp (bound '
+              'k_star_max)', 0.0, 1e3),
+    ParamSpec('gain_ramp_time', 0.5, 'ramp time of a gain set by parameter (kp, kv, k_star), '
+              's (bound ramp_time_max)', 0.0, 600.0),
     ParamSpec('ks', 100.0, 'tactile sensor low-pass bandwidth, rad/s', 1.0, 10000.0,
               read_only=True),
     ParamSpec('kp_max', 10000.0, 'largest accepted kp, 1/s^2', 0.0, 1e6, read_only=True),
@@ -88,7 +100,7 @@ PARAMS = [
     ParamSpec('torque_limit', 7.2, 'servo torque saturation, N m (HG-KR73 peak)', 0.0, 7.2,
               read_only=True),
     ParamSpec('board_z', 0.55, 'board surface height in delta_base (z down), m, for the gain '
-              'schedule', 0.2, 1.0),
+              'schedule (a set applies the schedule in force again with it)', 0.2, 1.0),
     ParamSpec('max_gap_samples', 10, 'a sequence gap larger than this latches an error', 1,
               100000, read_only=True),
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
@@ -301,21 +313,24 @@ class ImpedanceController(Node):
 
     def __init__(self) -> None:
         super().__init__('impedance_controller', namespace=topics.NAMESPACE)
-        p = declare(self, PARAMS)
+        p = declare(self, PARAMS, self._check_params)
+        bounds = GainBounds(p['kp_max'], p['kv_max'], p['k_star_max'], p['ramp_time_max'])
+        validate_gains(p['kp'], p['kv'], p['k_star'], p['gain_ramp_time'], bounds)
         self.mode = p['mode']
         core = ControllerCore(
             DeltaParams(), backend=p['backend'],
             inertia_mode='paper' if self.mode == 'paper' else 'projected',
             law='exact' if self.mode == 'exact' else 'approximate', kp=p['kp'], kv=p['kv'],
             k_star=p['k_star'], ks=p['ks'], tau_limit=p['torque_limit'])
-        bounds = GainBounds(p['kp_max'], p['kv_max'], p['k_star_max'], p['ramp_time_max'])
         warm_up(core)
         self.loop = ImpedanceLoop(core, LoopConfig(max_gap_samples=p['max_gap_samples'],
                                                    bounds=bounds))
         self.board_z = float(p['board_z'])
         self.state_decimation = int(p['state_decimation'])
         self.joint_period = 1.0 / float(p['joint_state_rate'])
-        self.add_on_set_parameters_callback(self._on_params)
+        self._schedule_msg: Optional[GainSchedule] = None
+        self._syncing_gains = False
+        self.add_post_set_parameters_callback(self._apply_params)
         self._next_joint_t = 0.0
         self._cmd = HardwareCommand()
         self._state = ControllerState()
@@ -532,17 +547,31 @@ class ImpedanceController(Node):
             self.get_logger().warning(f'{what}: {text}')
 
     def _on_gains(self, msg: ImpedanceGains) -> None:
+        if self._set_gains(list(msg.kp), list(msg.kv), float(msg.k_star), float(msg.ramp_time),
+                           'gains'):
+            # The parameters read the gains last commanded (no second ramp: _apply_params).
+            self._syncing_gains = True
+            try:
+                self.set_parameters_atomically([
+                    Parameter('kp', value=[float(x) for x in msg.kp]),
+                    Parameter('kv', value=[float(x) for x in msg.kv]),
+                    Parameter('k_star', value=float(msg.k_star))])
+            finally:
+                self._syncing_gains = False
+
+    def _set_gains(self, kp, kv, k_star: float, ramp_time: float, source: str) -> bool:
+        """Ramp to the gains (ImpedanceLoop's checks); report on gains/status; return if set."""
         try:
             with self._lock:
-                self.ctl.set_gains(list(msg.kp), list(msg.kv), float(msg.k_star),
-                                    float(msg.ramp_time))
+                self.ctl.set_gains(kp, kv, k_star, ramp_time)
         except GainError as exc:
             self._report(False, 'gains', f'rejected, gains unchanged: {exc}')
-            return
-        self._report(True, 'gains', f'kp {_vec(msg.kp)} kv {_vec(msg.kv)} k* {msg.k_star:g} '
-                     f'over {msg.ramp_time:g} s')
+            return False
+        self._report(True, 'gains', f'kp {_vec(kp)} kv {_vec(kv)} k* {k_star:g} over '
+                     f'{ramp_time:g} s' + ('' if source == 'gains' else f' ({source})'))
+        return True
 
-    def _on_schedule(self, msg: GainSchedule) -> None:
+    def _on_schedule(self, msg: GainSchedule, source: str = '') -> None:
         try:
             with self._lock:
                 self.ctl.set_schedule(list(msg.height), [list(g.kp) for g in msg.gains],
@@ -550,8 +579,9 @@ class ImpedanceController(Node):
         except GainError as exc:
             self._report(False, 'gain_schedule', f'rejected, schedule unchanged: {exc}')
             return
+        self._schedule_msg = msg if len(msg.height) else None
         self._report(True, 'gain_schedule', f'{len(msg.height)} breakpoints, board_z '
-                     f'{self.board_z} m')
+                     f'{self.board_z} m' + (f' ({source})' if source else ''))
 
     def _on_trajectory(self, msg: TaskTrajectory) -> None:
         try:
@@ -594,17 +624,36 @@ class ImpedanceController(Node):
             self.get_logger().warning(f'set_mode {request.command}: {response.message}')
         return response
 
-    def _on_params(self, params) -> 'rcl_interfaces.msg.SetParametersResult':  # noqa: F821
-        from rcl_interfaces.msg import SetParametersResult
-
-        for prm in params:
-            if prm.name == 'board_z':
-                self.board_z = float(prm.value)
-            elif prm.name == 'state_decimation':
-                self.state_decimation = int(prm.value)
-                if self.ctl is not self.loop:
-                    self.ctl.set_decimation(self.state_decimation)
+    # --- parameters: checked before the set, applied after it ---------------------------
+    def _check_params(self, params: list[Parameter]) -> SetParametersResult:
+        """Refuse gains the gains topic would refuse (no side effects here)."""
+        new = {p.name: p.value for p in params}
+        if not new.keys() & GAIN_PARAMS:
+            return SetParametersResult(successful=True)
+        value = {n: new[n] if n in new else self.get_parameter(n).value for n in GAIN_PARAMS}
+        try:
+            validate_gains(list(value['kp']), list(value['kv']), float(value['k_star']),
+                           float(value['gain_ramp_time']), self.loop.config.bounds)
+        except (GainError, TypeError) as exc:
+            return SetParametersResult(successful=False,
+                                       reason=f'{exc} (as a gains message would be)')
         return SetParametersResult(successful=True)
+
+    def _apply_params(self, params: list[Parameter]) -> None:
+        """Act on accepted parameters: ramp to new gains, re-apply the schedule, decimate."""
+        names = {p.name for p in params}
+        if names & {'kp', 'kv', 'k_star'} and not self._syncing_gains:
+            value = {n: self.get_parameter(n).value for n in GAIN_PARAMS}
+            self._set_gains(list(value['kp']), list(value['kv']), float(value['k_star']),
+                            float(value['gain_ramp_time']), 'parameters')
+        if 'board_z' in names:
+            self.board_z = float(self.get_parameter('board_z').value)
+            if self._schedule_msg is not None:
+                self._on_schedule(self._schedule_msg, 'board_z parameter')
+        if 'state_decimation' in names:
+            self.state_decimation = int(self.get_parameter('state_decimation').value)
+            if self.ctl is not self.loop:
+                self.ctl.set_decimation(self.state_decimation)
 
 
 def _vec(values) -> str:
