@@ -3,6 +3,7 @@
 import gc
 import os
 import sys
+import threading
 import time
 from types import MappingProxyType
 from typing import Callable, Mapping, Optional, TypeVar
@@ -18,7 +19,8 @@ SHUTDOWN_GRACE_S = 0.5
 """How long an error raised by spin may wait for a signal's shutdown to show, s."""
 
 SPIN_POLL_S = 0.1
-"""Spin slice of the default spin without rclpy's signal handlers, s."""
+"""Spin slice of the default spin without rclpy's signal handlers, and how often the
+default spin with them is woken once a stop is asked for, s."""
 
 BAD_PARAMETER: Mapping[type, int] = MappingProxyType({ValueError: 2})
 """The default `errors` of run_node: a ValueError while the node is built gives exit code 2."""
@@ -52,11 +54,19 @@ def run_node(factory: Callable[[], N], args: Optional[list[str]] = None, *,
              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, stop it; return the process exit code.
 
+    Most nodes need nothing more than::
+
+        def main(args=None):
+            sys.exit(run_node(MyNode, args))
+
+    with the node's threads started in its constructor or by ``start=MyNode.start``, and
+    joined with a timeout in its destroy_node or by ``stop=...``.
+
     The order: StopSignals installed (before rclpy.init, so rclpy's handlers chain to
     them), rclpy.init(args), the executor, ``factory()``, a gc.freeze of everything built
     so far, the node added to the executor, ``start(node)``, then ``spin(node, executor,
-    signals)`` (default: ``executor.spin()``), and at the end, however it ended,
-    ``stop(node, signals)``, ``node.destroy_node()`` and rclpy.try_shutdown().
+    signals)`` (default: ``executor.spin()`` until the signal), and at the end, however
+    it ended, ``stop(node, signals)``, ``node.destroy_node()`` and rclpy.try_shutdown().
 
     Signals: the first SIGINT or SIGTERM ends the spin (rclpy shuts its context down,
     which ends ``executor.spin()``; a custom `spin` polls ``signals.is_set()``); during the
@@ -74,10 +84,12 @@ def run_node(factory: Callable[[], N], args: Optional[list[str]] = None, *,
     Exit code: the first non-zero of: an exception of a type in `errors` raised by the
     factory or a hook (printed as one line, ``prog: message``, with the code it maps to;
     default: ValueError, a bad parameter, gives 2), the return values of `start` (a
-    non-zero one skips the spin), `spin` and `stop`; else 0. An error raised while a
-    signal stops the node (a callback racing the shutdown) is not reported; any other
-    exception propagates (a traceback, exit code 1). `prog` defaults to the name of the
-    executable.
+    non-zero one skips the spin), `spin` and `stop`; else 0. An error the spin raises
+    while a signal stops the node (a callback racing the shutdown) is not reported; any
+    other exception of the spin propagates (a traceback, exit code 1). An error of the
+    stop hook, destroy_node or executor.shutdown is printed as one line ('while
+    stopping') and gives exit code 1 only if no signal stopped the node. `prog` defaults
+    to the name of the executable.
     """
     prog = prog or os.path.basename(sys.argv[0]) or 'node'
     signals = StopSignals().install(starting=True)
@@ -105,7 +117,7 @@ def run_node(factory: Callable[[], N], args: Optional[list[str]] = None, *,
             if spin is not None:
                 code = spin(node, executor, signals) or 0
             elif rclpy_signals:
-                executor.spin()
+                _spin_until_stopped(executor, signals)
             else:
                 while not signals.is_set():
                     executor.spin_once(timeout_sec=SPIN_POLL_S)
@@ -124,6 +136,29 @@ def run_node(factory: Callable[[], N], args: Optional[list[str]] = None, *,
         finally:
             signals.ignore()        # to the end of the process (StopSignals.ignore)
     return code
+
+
+def _spin_until_stopped(executor: Executor, signals: StopSignals) -> None:
+    """Run ``executor.spin()`` until a signal's shutdown of the context ends it.
+
+    rclpy's handler wakes the executors and then shuts the context down, from a thread of
+    its own: an executor that wakes between the two finds the context still up and waits
+    again, for good (about 1 stop in 20 right after the start, measured here). Once the
+    stop is asked for, a thread wakes the executor every SPIN_POLL_S until the spin ends.
+    """
+    done = threading.Event()
+
+    def wake() -> None:
+        while not done.wait(SPIN_POLL_S):
+            if signals.is_set():
+                executor.wake()
+
+    waker = threading.Thread(target=wake, name='stop_waker', daemon=True)
+    waker.start()
+    try:
+        executor.spin()
+    finally:
+        done.set()
 
 
 def _report(prog: str, exc: BaseException, errors: Mapping[type, int]) -> int:
@@ -146,7 +181,8 @@ def _stop(prog: str, node: Optional[N], executor: Optional[Executor], signals: S
     known = tuple(errors)
     if node is not None and stop is not None:
         try:
-            code = code or stop(node, signals) or 0
+            stopped = stop(node, signals)
+            code = code or stopped or 0
         except known as exc:
             code = code or _report(prog, exc, errors)
         except Exception as exc:  # noqa: BLE001 - one line, and still shut down
