@@ -54,7 +54,8 @@ def run_node(factory: Callable[[], N], args: Optional[list[str]] = None, *,
              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, stop it; return the process exit code.
 
-    Most nodes need nothing more than::
+    Call it from the main thread (it installs signal handlers). Most nodes need nothing
+    more than::
 
         def main(args=None):
             sys.exit(run_node(MyNode, args))
