@@ -2,8 +2,10 @@
 
 Frame ``delta_base`` (origin at the robot's base centre, z pointing DOWN, metres). The board
 has its own frame: origin at the centre of the 8x8 playing area, x along the files (a to
-h), y along the ranks (1 to 8); it is turned by ``yaw`` about the base's z axis and lies at
-``surface_z``. So at yaw 0, a1 is at (-x, -y) and h8 at (+x, +y).
+h), y along the ranks (1 to 8), its normal pointing up (toward the base), so that seen from
+above it is a real board (a1, h1, h8, a8 counter-clockwise). Since delta_base's z points
+down, the ranks run along -y of delta_base at yaw 0: a1 is at (-x, +y) and h8 at (+x, -y).
+``yaw`` turns the board about the base's z axis; it lies at ``surface_z``.
 
 Why this board. The reachable workspace of the delta (delta_control.kinematics with its
 margins) is a disc whose radius peaks near z = 0.40-0.42 m (0.19 m) and shrinks below it
@@ -230,15 +232,18 @@ class BoardGeometry:
 
     # --- frames -------------------------------------------------------------------------
     def to_base(self, x_b: float, y_b: float) -> tuple[float, float]:
-        """Map board-frame (x along files, y along ranks) to delta_base x, y (m)."""
+        """Map board-frame (x along files, y along ranks) to delta_base x, y (m).
+
+        The ranks run along -y of delta_base at yaw 0 (the board's normal points up, -z).
+        """
         c, s = math.cos(self.yaw), math.sin(self.yaw)
-        return (self.center[0] + c * x_b - s * y_b, self.center[1] + s * x_b + c * y_b)
+        return (self.center[0] + c * x_b + s * y_b, self.center[1] + s * x_b - c * y_b)
 
     def to_board(self, x: float, y: float) -> tuple[float, float]:
         """Map delta_base x, y to the board frame (m)."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         dx, dy = x - self.center[0], y - self.center[1]
-        return (c * dx + s * dy, -s * dx + c * dy)
+        return (c * dx + s * dy, s * dx - c * dy)
 
     @property
     def half(self) -> float:

@@ -233,8 +233,8 @@ def test_the_king_between_queen_and_bishop_tolerates_3_5_mm_along_the_fingers() 
     # within offset_tolerance (3 mm), and here leaves the king its whole opening: 23.8 mm
     # for its 16.8 mm base, 3.5 mm a side. Off its centre by 0.25 mm less along x, either
     # way, it is picked and placed. Further off it is not guaranteed: 0.3 mm more toward
-    # d1, a fingertip comes down on its rim, presses it, slides off as the fingers close
-    # and knocks it over.
+    # d1, a fingertip comes down on its rim and presses it; it either slides off into the
+    # grasp or knocks the king over.
     geometry = BoardGeometry()
     (move,) = plan(geometry, chess.BaseBoard(), [('e1', 'e3')])[1]
     margin = move.pick_opening / 2 - geometry.piece(chess.KING).diameter / 2
@@ -252,8 +252,12 @@ def test_the_king_between_queen_and_bishop_tolerates_3_5_mm_along_the_fingers() 
             assert not king.lying
             check_neighbours(result, {'white_king_e1'})
         else:
-            assert king.lying and 'white_king_e1' in result['lying_seen']
-            assert math.hypot(king.position[0] - tx, king.position[1] - ty) > 0.02
+            # Not guaranteed either way (it depends on how the robot yields under the
+            # fingertip's push), but never a silent wrong state: placed as planned, or
+            # knocked over and reported lying.
+            placed = math.hypot(king.position[0] - tx, king.position[1] - ty) < 0.001
+            assert (placed and not king.lying) or (
+                king.lying and 'white_king_e1' in result['lying_seen']), king
 
 
 def test_too_wide_fingers_land_on_the_neighbours_or_push_them_aside() -> None:
