@@ -10,7 +10,10 @@
   <depend>rclpy</depend>
   <depend>delta_msgs</depend>
   <depend>sensor_msgs</depend>
+  <exec_depend>delta_chess</exec_depend>
+  <exec_depend>delta_control</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-chess-pip</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
