@@ -181,8 +181,12 @@ class BoardGeometry:
     0 for none."""
     marker_side: float = 0.024
     """Side of the square fiducial markers at the four corners (m)."""
-    home: tuple[float, float, float] = (0.0, 0.15, 0.41)
-    """Home between moves, delta_base (m): beside the board, up at travel height."""
+    home: tuple[float, float, float] = (0.0, 0.19, 0.41)
+    """Home between moves, delta_base (m): beside the board's rank-8 side, up at travel
+    height, far enough out that the fixed camera (delta_vision.render's default mount, under
+    the base 9 cm toward rank 1) sees the playing area, the slots, their pieces and the
+    markers past the robot's rods and gripper (at y = 0.15 the rods cover slots and a
+    marker in its view)."""
     pieces: Mapping[int, PieceSpec] | None = None
     """Piece specs by python-chess type; None: default_pieces(square, tip_clearance)."""
     reserve: Sequence[str] = ('Q', 'q', 'N', 'n')

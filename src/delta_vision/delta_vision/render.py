@@ -84,9 +84,10 @@ from delta_control.model import DeltaParams
 
 __all__ = [
     'Appearance', 'BACKGROUND', 'BOARD_PALETTES', 'CameraModel', 'DEFAULT_MOUNT', 'Frame',
-    'Lighting', 'PIECE_PALETTES', 'PIECE_TYPES', 'Piece', 'ROBOT', 'RenderError', 'Renderer',
-    'Scene', 'SensorModel', 'Variation', 'marker_dictionary', 'perturb', 'region_masks',
-    'render',
+    'Lighting', 'MARKER_IDS', 'MOUNT_IMAGE_UP', 'MOUNT_POSITION', 'MOUNT_TARGET',
+    'PIECE_PALETTES', 'PIECE_TYPES', 'Piece', 'ROBOT', 'RenderError', 'Renderer', 'Scene',
+    'SensorModel', 'Variation', 'look_rotation', 'marker_dictionary', 'perturb',
+    'region_masks', 'render',
 ]
 
 FloatArray = NDArray[np.float64]
@@ -188,6 +189,31 @@ def _rotvec_matrix(v: Vec) -> FloatArray:
 
 
 # --- camera ---------------------------------------------------------------------------------
+def look_rotation(position: Vec, target: Vec, image_up: Vec) -> FloatArray:
+    """Return the optical frame's rotation (3, 3) in delta_base for a camera looking at target.
+
+    `image_up` is a delta_base direction that appears up in the image; it must not be
+    parallel to the optical axis.
+    """
+    c = np.asarray(position, dtype=np.float64)
+    z = _unit(np.asarray(target, dtype=np.float64) - c, 'target - position')
+    up = _unit(image_up, 'image_up')
+    y = -(up - np.dot(up, z) * z)
+    if np.linalg.norm(y) < 1e-6:
+        raise RenderError('image_up is parallel to the optical axis')
+    y /= np.linalg.norm(y)
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+MOUNT_POSITION: Final = (0.0, -0.09, 0.03)
+"""The default mount's optical centre, delta_base (m): just under the base plate, 9 cm from
+its centre toward the board's rank-1 side, away from home (see docs/vision.md)."""
+MOUNT_TARGET: Final = (0.0, 0.0, 0.499)
+"""The default mount looks at the board's centre (11 degrees from straight down)."""
+MOUNT_IMAGE_UP: Final = (1.0, 0.0, 0.0)
+"""Base +x (the h-file side) is up in the default image; rank 8 and home are to the right."""
+
+
 @dataclasses.dataclass(frozen=True)
 class CameraModel:
     """A pinhole camera with plumb_bob distortion, mounted in delta_base.
@@ -211,10 +237,11 @@ class CameraModel:
     """Principal point y (px)."""
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     """Brown-Conrady (OpenCV, ROS plumb_bob) coefficients k1, k2, p1, p2, k3."""
-    position: tuple[float, float, float] = (0.0, -0.06, 0.02)
-    """Optical centre in delta_base (m)."""
-    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
-    """Unit quaternion (x, y, z, w): optical frame -> delta_base."""
+    position: tuple[float, float, float] = MOUNT_POSITION
+    """Optical centre in delta_base (m); the default mount's by default."""
+    orientation: tuple[float, float, float, float] = matrix_to_quat(
+        look_rotation(MOUNT_POSITION, MOUNT_TARGET, MOUNT_IMAGE_UP))
+    """Unit quaternion (x, y, z, w): optical frame -> delta_base; the default mount's."""
 
     def __post_init__(self) -> None:
         """Check the numbers; normalise the quaternion."""
@@ -251,8 +278,8 @@ class CameraModel:
         object.__setattr__(self, 'cy', float(self.cy))
 
     @classmethod
-    def looking_at(cls, position: Sequence[float], target: Sequence[float],
-                   image_up: Sequence[float] = (1.0, 0.0, 0.0), **intrinsics: object,
+    def looking_at(cls, position: Vec, target: Vec, image_up: Vec = (1.0, 0.0, 0.0),
+                   **intrinsics: object,
                    ) -> CameraModel:
         """Return a camera at `position` whose optical axis passes through `target`.
 
@@ -260,14 +287,7 @@ class CameraModel:
         parallel to the optical axis). Other fields (width, fx, distortion...) by keyword.
         """
         c = np.asarray(position, dtype=np.float64)
-        z = _unit(np.asarray(target, dtype=np.float64) - c, 'target - position')
-        up = _unit(image_up, 'image_up')
-        y = -(up - np.dot(up, z) * z)
-        if np.linalg.norm(y) < 1e-6:
-            raise RenderError('image_up is parallel to the optical axis')
-        y /= np.linalg.norm(y)
-        x = np.cross(y, z)
-        r = np.column_stack([x, y, z])
+        r = look_rotation(c, target, image_up)
         return cls(position=_tuple3(c), orientation=matrix_to_quat(r),
                    **intrinsics)  # type: ignore[arg-type]
 
@@ -332,14 +352,8 @@ class CameraModel:
 ArrayLike3 = Sequence[Sequence[float]] | NDArray[np.float64]
 
 
-def _default_mount() -> CameraModel:
-    return CameraModel.looking_at((0.0, -0.06, 0.02), (0.0, 0.0, 0.499), (1.0, 0.0, 0.0))
-
-
-DEFAULT_MOUNT: Final = _default_mount()
-"""The default mount: under the robot's base plate, 6 cm off its centre away from home,
-looking at the board's centre (7 degrees from straight down), the board's file-h side up
-in the image. See docs/vision.md for why."""
+DEFAULT_MOUNT: Final = CameraModel()
+"""The default mount (CameraModel's defaults): see MOUNT_POSITION, MOUNT_TARGET."""
 
 
 # --- scene ----------------------------------------------------------------------------------
