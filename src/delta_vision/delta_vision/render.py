@@ -753,11 +753,13 @@ def _piece_mesh(piece_type: str, diameter: float, height: float) -> _Mesh:
             top[:, 2] = h
             b.hexahedron(bottom, top)
     elif piece_type == 'knight':
+        # a turned foot, then a neck leaning back, a long head dipping forward over the
+        # front of the foot (empty below the muzzle), a mane behind, ears on top
         b.revolve(prof(foot + [(0.26, 0.70), (0.30, 0.70)]), n)
-        b.box((-0.05 * r, 0.0, 0.48 * h), (0.55 * r, 0.42 * r, 0.20 * h), tilt=-0.25)
-        b.box((0.32 * r, 0.0, 0.80 * h), (0.72 * r, 0.36 * r, 0.12 * h), tilt=0.5)
-        b.box((-0.45 * r, 0.0, 0.70 * h), (0.28 * r, 0.32 * r, 0.24 * h))
-        b.box((-0.15 * r, 0.0, 0.97 * h), (0.14 * r, 0.34 * r, 0.03 * h))
+        b.box((-0.10 * r, 0.0, 0.50 * h), (0.48 * r, 0.38 * r, 0.21 * h), tilt=-0.3)
+        b.box((0.42 * r, 0.0, 0.76 * h), (0.88 * r, 0.33 * r, 0.10 * h), tilt=0.62)
+        b.box((-0.48 * r, 0.0, 0.66 * h), (0.26 * r, 0.30 * r, 0.26 * h))
+        b.box((-0.22 * r, 0.0, 0.95 * h), (0.12 * r, 0.30 * r, 0.05 * h))
     elif piece_type == 'bishop':
         body = prof(foot + [(0.26, 0.52), (0.52, 0.36), (0.55, 0.62), (0.59, 0.62),
                             (0.62, 0.40), (0.66, 0.55), (0.72, 0.66), (0.80, 0.64),
@@ -1039,9 +1041,10 @@ class Renderer:
         if cam.has_distortion:
             uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
             pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
-            und = cv2.undistortPointsIter(  # type: ignore[attr-defined]
-                pts, k, np.asarray(cam.distortion), None, k,
-                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-6)).reshape(h, w, 2)
+            und = cv2.undistortPoints(
+                pts, k, np.asarray(cam.distortion), R=None, P=k,
+                criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-6),
+            ).reshape(h, w, 2)
             if not np.all(np.isfinite(und)):
                 raise RenderError('camera distortion cannot be inverted over the image')
             lo = np.floor(und.reshape(-1, 2).min(axis=0))
@@ -1387,6 +1390,9 @@ class Renderer:
         lut_plane[1:, :3] = nc
         lut_plane[1:, 3] = np.einsum('ij,ij->i', nc, pcv.mean(axis=1))
         lut_plane[0, 2] = 1.0
+        lut_range = np.zeros((nf + 1, 2), dtype=np.float32)   # a face's nearest, farthest
+        lut_range[1:, 0] = pcv[..., 2].min(axis=1) - 0.0002
+        lut_range[1:, 1] = pcv[..., 2].max(axis=1) + 0.0002
         obj_ids = obj[idx]
         lut_lab = np.zeros(nf + 1, dtype=np.int16)
         lut_lab[1:] = parts.labels()[obj_ids]
@@ -1416,10 +1422,11 @@ class Renderer:
         denom = np.einsum('ij,ij->i', pl[:, :3], ray)
         with np.errstate(divide='ignore', invalid='ignore'):
             dz = pl[:, 3] / denom
-        bad = ~np.isfinite(dz) | (dz <= 0)
+        bad = ~np.isfinite(dz)
         if np.any(bad):  # a face seen edge-on: its mean depth
             dz[bad] = np.concatenate([[0.0], face_depth]).astype(np.float32)[fid[bad]]
-        depth[y0:y1, x0:x1][drawn] = dz
+        rng_ = lut_range[fid]
+        depth[y0:y1, x0:x1][drawn] = np.clip(dz, rng_[:, 0], rng_[:, 1])
 
     def _sensor_color(self, color: Image, cam: CameraModel, light: Lighting,
                       sens: SensorModel, rng: np.random.Generator) -> Image:
@@ -1457,7 +1464,7 @@ class Renderer:
             oy, ox = (int(v) for v in rng.integers(0, 64, size=2))
             d = d + unit[oy:oy + h, ox:ox + w] * (np.float32(sens.depth_rms_at_1m) * d * d)
         valid = finite & (d >= sens.depth_min) & (d <= sens.depth_max)
-        mm = (d * np.float32(1000.0) + np.float32(0.5)).astype(np.uint16)
+        mm = (np.clip(d, 0.0, 65.535) * np.float32(1000.0) + np.float32(0.5)).astype(np.uint16)
         mm[~valid] = 0
         if sens.depth_edge_dropout > 0:
             kernel = np.ones((3, 3), np.uint8)
