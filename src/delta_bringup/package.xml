@@ -11,6 +11,7 @@
   <depend>delta_msgs</depend>
   <depend>delta_control</depend>
   <depend>delta_hw</depend>
+  <exec_depend>delta_vision</exec_depend>
   <depend>ament_index_python</depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -980,6 +980,8 @@ class _Parts:
 
     def __init__(self) -> None:
         self.objects: list[tuple[FloatArray, int]] = []
+        self.casters: list[FloatArray] = []
+        """Vertex sets (V, 3) that cast one shadow each."""
         self._quads: list[FloatArray] = []
         self._normals: list[FloatArray] = []
         self._albedo: list[FloatArray] = []
@@ -994,16 +996,22 @@ class _Parts:
         self._albedo.append(np.broadcast_to(np.asarray(albedo, dtype=np.float64), (f, 3)))
         self._obj.append(np.full(f, len(self.objects)))
         self.objects.append((verts, label))
+        self.casters.append(verts)
 
     def add_many(self, verts: FloatArray, quads: NDArray[np.int64], normals: FloatArray,
-                 albedo: FloatArray, labels: Sequence[int]) -> None:
-        """Add k objects of one mesh: vertices (k, V, 3), normals (k, F, 3), albedo (k, 3)."""
+                 albedo: FloatArray, labels: Sequence[int], shadows: bool = True) -> None:
+        """Add k objects of one mesh: vertices (k, V, 3), normals (k, F, 3), albedo (k, 3).
+
+        With `shadows`, each casts its own shadow.
+        """
         k, f = len(verts), len(quads)
         self._quads.append(verts[:, quads].reshape(k * f, 4, 3))
-        self._normals.append(normals.reshape(k * f, 3))
+        self._normals.append(np.asarray(normals).reshape(k * f, 3))
         self._albedo.append(np.repeat(albedo, f, axis=0))
         self._obj.append(np.repeat(np.arange(len(self.objects), len(self.objects) + k), f))
         self.objects += [(verts[j], int(labels[j])) for j in range(k)]
+        if shadows:
+            self.casters += [verts[j] for j in range(k)]
 
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64]]:
         """Return quads (F, 4, 3), normals (F, 3), albedo (F, 3), object index (F,)."""
@@ -1023,7 +1031,7 @@ class Renderer:
         self._cameras: collections.OrderedDict[tuple, _CameraCache] = collections.OrderedDict()
         self._warped: collections.OrderedDict[tuple, Image] = \
             collections.OrderedDict()
-        self._lit: collections.OrderedDict[tuple, tuple] = collections.OrderedDict()
+        self._lit: collections.OrderedDict[tuple, Image] = collections.OrderedDict()
         self._bank: dict[tuple[int, int], tuple[NDArray[np.int8], NDArray[np.float32]]] = {}
 
     # --- caches ---
@@ -1095,12 +1103,11 @@ class Renderer:
 
     def _lit_board(self, cam: CameraModel, cc: _CameraCache, g: BoardGeometry,
                    look: Appearance, light: Lighting, vignetting: float,
-                   ) -> tuple[Image, NDArray[np.float32]]:
-        """Return the lit board plane as the camera sees it, and the gain map.
+                   ) -> Image:
+        """Return the lit board plane as the camera sees it, without shadows (cached).
 
-        The first is the canvas without shadows (uint8 RGB), the second the low-resolution
-        gain (30, 40, 3) of the light's fall-off, the tint and the vignetting over the
-        canvas, for the faces drawn over it (both cached).
+        The canvas (uint8 RGB) with the direct and ambient light, the lamp's fall-off
+        across the plane, the tint and the lens's vignetting.
         """
         key = (cam, _geometry_key(g), look, light, vignetting)
         hit = self._lit.get(key)
@@ -1140,8 +1147,7 @@ class Renderer:
         direct = (1.0 - light.ambient) * max(0.0, -light.direction[2])
         plane = np.float32(light.level * (light.ambient + direct))
         full = cv2.resize(gain_small * plane, (wc, hc), interpolation=cv2.INTER_LINEAR)
-        lit = cv2.multiply(warped, full, dtype=cv2.CV_8U)
-        out = (lit, gain_small)
+        out = cv2.multiply(warped, full, dtype=cv2.CV_8U)
         self._lit[key] = out
         if len(self._lit) > 4:
             self._lit.popitem(last=False)
@@ -1210,59 +1216,71 @@ class Renderer:
             parts.add_many(verts, mesh.quads, normals, albedo, [i for i, _, _ in items])
 
     def _robot_faces(self, scene: Scene, look: Appearance, parts: _Parts) -> None:
-        """Add the robot's parts (links, rods, flange, gripper) to parts (delta_base)."""
+        """Add the robot's parts (links, rods, flange, gripper) to parts (delta_base).
+
+        Each rod is drawn as five segments (painter's order along its length) and casts
+        one shadow.
+        """
         if scene.joints is None:
             return
         prm = scene.robot
         q = np.asarray(scene.joints)
         p = kin.end_effector_position(q, prm)
-        base_color = np.asarray(look.robot, dtype=np.float64)
+        base = np.asarray(look.robot, dtype=np.float64)
 
-        def emit(builder: _MeshBuilder, color_scale: float) -> None:
-            mesh = builder.build()
-            col = np.clip(base_color * color_scale, 0, 255)
-            parts.add(mesh.verts, mesh.quads, mesh.normals, col, ROBOT)
+        def shade(name: str) -> FloatArray:
+            return np.clip(base * _ROBOT_SHADES[name], 0, 255)
 
-        rod_half_gap = 0.025
-        for i in range(3):
-            rot = kin.ARM_ROTATIONS[i]
-            q1 = q[3 * i]
-            servo = rot @ np.array([0.0, prm.l0, 0.0])
-            elbow = rot @ np.array([0.0, prm.l0 + prm.l1 * math.cos(q1), prm.l1 * math.sin(q1)])
-            wrist = p + rot @ np.array([0.0, prm.l3, -prm.l4])
-            side = rot @ np.array([1.0, 0.0, 0.0])
-            b = _MeshBuilder()
-            _prism(b, servo, elbow, 0.012, 4, side)
-            emit(b, _ROBOT_SHADES['link'])
-            for sgn in (-1.0, 1.0):
-                a0, a1 = elbow + sgn * rod_half_gap * side, wrist + sgn * rod_half_gap * side
-                segs = 5
-                for k in range(segs):
-                    b = _MeshBuilder()
-                    _prism(b, a0 + (a1 - a0) * k / segs, a0 + (a1 - a0) * (k + 1) / segs,
-                           0.004, 6, side)
-                    emit(b, _ROBOT_SHADES['rod'])
-        # flange: a 12-sided plate at the rods' lower ends
+        rots = kin.ARM_ROTATIONS                                   # (3, 3, 3)
+        q1 = q[[0, 3, 6]]
+        servo = np.einsum('kij,j->ki', rots, [0.0, prm.l0, 0.0])
+        elbow = np.einsum('kij,kj->ki', rots, np.column_stack(
+            [np.zeros(3), prm.l0 + prm.l1 * np.cos(q1), prm.l1 * np.sin(q1)]))
+        wrist = p + np.einsum('kij,j->ki', rots, [0.0, prm.l3, -prm.l4])
+        side = rots[:, :, 0]                                       # each arm's x axis
+        links = _prisms(servo, elbow, 0.012, 4, side)
+        parts.add_many(links.verts, links.quads, links.normals,
+                       np.tile(shade('link'), (3, 1)), [ROBOT] * 3)
+        # two parallel rods per arm, 25 mm either side of the arm's plane
+        gap = 0.025
+        a0 = np.concatenate([elbow - gap * side, elbow + gap * side])     # (6, 3)
+        a1 = np.concatenate([wrist - gap * side, wrist + gap * side])
+        ref = np.concatenate([side, side])
+        segs = 5
+        f = np.arange(segs + 1) / segs
+        pts = a0[:, None, :] + f[None, :, None] * (a1 - a0)[:, None, :]  # (6, 6, 3)
+        starts = pts[:, :-1].reshape(-1, 3)
+        ends = pts[:, 1:].reshape(-1, 3)
+        rods = _prisms(starts, ends, 0.004, 6, np.repeat(ref, segs, axis=0))
+        parts.add_many(rods.verts, rods.quads, rods.normals,
+                       np.tile(shade('rod'), (6 * segs, 1)), [ROBOT] * (6 * segs),
+                       shadows=False)
+        whole = _prisms(a0, a1, 0.004, 6, ref)
+        for v in whole.verts:
+            parts.casters.append(v)
+        # the flange: a 12-sided plate at the rods' lower ends
         flange_z = p[2] - prm.l4
-        b = _MeshBuilder()
-        b.revolve([(flange_z - 0.008, prm.l3 + 0.012), (flange_z, prm.l3 + 0.012)], 12)
-        b.verts[-1] += np.array([p[0], p[1], 0.0])
-        emit(b, _ROBOT_SHADES['flange'])
+        r_fl = prm.l3 + 0.012
+        unit = _unit_plate()
+        verts = unit.verts * np.array([r_fl, r_fl, 0.008]) + np.array([p[0], p[1], flange_z])
+        parts.add_many(verts[None], unit.quads, unit.normals[None], shade('flange')[None],
+                       [ROBOT])
         # the gripper: a column, the palm, two fingers closing along x
         zc = p[2]
-        b = _MeshBuilder()
         col_half = 0.5 * (prm.l4 - 0.05)
-        b.box((p[0], p[1], flange_z + col_half), (0.012, 0.012, col_half))
-        emit(b, _ROBOT_SHADES['palm'])
-        b = _MeshBuilder()
-        b.box((p[0], p[1], zc - 0.04), (0.035, 0.015, 0.01))
-        emit(b, _ROBOT_SHADES['palm'])
         half_open = 0.5 * scene.gripper_opening
-        for sgn in (-1.0, 1.0):
-            b = _MeshBuilder()
-            b.box((p[0] + sgn * (half_open + 0.5 * FINGER_THICKNESS), p[1], zc),
-                  (0.5 * FINGER_THICKNESS, FINGER_HALF_WIDTH, FINGER_LENGTH))
-            emit(b, _ROBOT_SHADES['finger'])
+        centres = np.array([[p[0], p[1], flange_z + col_half],
+                            [p[0], p[1], zc - 0.04],
+                            [p[0] - half_open - 0.5 * FINGER_THICKNESS, p[1], zc],
+                            [p[0] + half_open + 0.5 * FINGER_THICKNESS, p[1], zc]])
+        halves = np.array([[0.012, 0.012, col_half], [0.035, 0.015, 0.01],
+                           [0.5 * FINGER_THICKNESS, FINGER_HALF_WIDTH, FINGER_LENGTH],
+                           [0.5 * FINGER_THICKNESS, FINGER_HALF_WIDTH, FINGER_LENGTH]])
+        box = _unit_box()
+        verts = centres[:, None, :] + halves[:, None, :] * box.verts[None]
+        colors = np.stack([shade('palm'), shade('palm'), shade('finger'), shade('finger')])
+        parts.add_many(verts, box.quads, np.broadcast_to(box.normals, (4, 6, 3)), colors,
+                       [ROBOT] * 4)
 
     # --- the frame ---
     def render(self, scene: Scene, camera: CameraModel | None = None,
@@ -1276,16 +1294,17 @@ class Renderer:
         rng = np.random.default_rng(seed)
         g = scene.geometry
         cc = self._camera(cam, g.surface_z)
-        lit, gain_small = self._lit_board(cam, cc, g, look, light, float(sens.vignetting))
-        color: Image = lit.copy()
+        color: Image = self._lit_board(cam, cc, g, look, light, float(sens.vignetting)).copy()
         parts = _Parts()
         self._piece_faces(scene, look, parts)
         self._robot_faces(scene, look, parts)
         self._shadows(parts, g, cam, cc, light, color)
         depth: Image = cc.plane_depth.copy()
         labels: Image = np.full(depth.shape, BACKGROUND, dtype=np.int16)
+        roi = None
         if parts.objects:
-            self._draw_faces(parts, cam, cc, light, look, gain_small, color, depth, labels)
+            roi = self._draw_faces(parts, cam, cc, light, look, float(sens.vignetting), color,
+                                   depth, labels)
         # the lens: canvas -> distorted output
         if cc.maps is not None:
             m0, m1 = cc.maps
@@ -1293,8 +1312,9 @@ class Renderer:
             depth = cv2.remap(depth, m0, m1, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
             labels = cv2.remap(labels, m0, m1, cv2.INTER_NEAREST,
                                borderMode=cv2.BORDER_REPLICATE)
+            roi = None if roi is None else (0, 0, cam.width, cam.height)
         color = self._sensor_color(color, cam, light, sens, rng)
-        depth_mm = self._sensor_depth(depth, cam, sens, rng)
+        depth_mm = self._sensor_depth(depth, cam, sens, rng, roi)
         return self._truth(scene, cam, color, depth_mm, labels)
 
     def _shadows(self, parts: _Parts, g: BoardGeometry, cam: CameraModel, cc: _CameraCache,
@@ -1309,8 +1329,8 @@ class Renderer:
         cpos = np.asarray(cam.position)
         rot = cam.rotation
         shadow = np.zeros((hc, wc), dtype=np.uint8)
-        verts = np.concatenate([v for v, _ in parts.objects])
-        bounds = np.cumsum([0] + [len(v) for v, _ in parts.objects])
+        verts = np.concatenate(parts.casters)
+        bounds = np.cumsum([0] + [len(v) for v in parts.casters])
         t = (g.surface_z - verts[:, 2]) / -ldir[2]
         pc = (verts - t[:, None] * ldir - cpos) @ rot
         kc = cc.k_canvas
@@ -1322,7 +1342,7 @@ class Renderer:
         fixed = np.round(np.where(ok[:, None], px, 0.0) * 16).astype(np.int32)
         lo = np.array([np.inf, np.inf])
         hi = -lo
-        for j in range(len(parts.objects)):
+        for j in range(len(parts.casters)):
             a, b = bounds[j], bounds[j + 1]
             if not ok[a:b].all():
                 continue
@@ -1342,9 +1362,13 @@ class Renderer:
                                            scale=1.0 / 255.0)
 
     def _draw_faces(self, parts: _Parts, cam: CameraModel, cc: _CameraCache, light: Lighting,
-                    look: Appearance, gain_small: NDArray[np.float32],
-                    color: Image, depth: Image, labels: Image) -> None:
-        """Cull, shade, sort and draw every face; write colour, depth and labels."""
+                    look: Appearance, vignetting: float,
+                    color: Image, depth: Image, labels: Image,
+                    ) -> tuple[int, int, int, int] | None:
+        """Cull, shade, sort and draw every face; write colour, depth and labels.
+
+        Return the canvas rectangle (x0, y0, x1, y1) drawn into, None if nothing was.
+        """
         quads, normals, albedo, obj = parts.arrays()
         rot = cam.rotation
         cpos = np.asarray(cam.position)
@@ -1355,7 +1379,7 @@ class Renderer:
         vis = (np.einsum('ij,ij->i', normals, view) > 0.0) & (pc[..., 2].min(axis=1) > NEAR_M)
         idx = np.nonzero(vis)[0]
         if len(idx) == 0:
-            return
+            return None
         pcv = pc[idx]
         kc = cc.k_canvas
         u = kc[0, 0] * pcv[..., 0] / pcv[..., 2] + kc[0, 2]
@@ -1366,7 +1390,7 @@ class Renderer:
             (umin > -1e5) & (umax < 1e5) & (vmin > -1e5) & (vmax < 1e5)
         idx, u, v, pcv = idx[inside], u[inside], v[inside], pcv[inside]
         if len(idx) == 0:
-            return
+            return None
         n = normals[idx]
         ldir = np.asarray(light.direction)
         vd = view[idx]
@@ -1374,13 +1398,22 @@ class Renderer:
         diff = np.maximum(0.0, n @ ldir)
         hv = vd + ldir
         hv /= np.maximum(np.linalg.norm(hv, axis=1, keepdims=True), 1e-9)
-        spec = look.piece_gloss * np.maximum(0.0, np.einsum('ij,ij->i', n, hv)) ** 24
+        # a highlight on the pieces only: on the robot's large flat parts a per-face
+        # highlight would show the facets
+        obj_ids = obj[idx]
+        is_piece = parts.labels()[obj_ids] >= 0
+        spec = (look.piece_gloss * is_piece) * np.maximum(
+            0.0, np.einsum('ij,ij->i', n, hv)) ** 24
         shade = light.ambient + (1.0 - light.ambient) * diff
-        gh, gw = gain_small.shape[:2]
-        gi = np.clip((v.mean(axis=1) * (gh / hc)).astype(np.int64), 0, gh - 1)
-        gj = np.clip((u.mean(axis=1) * (gw / wc)).astype(np.int64), 0, gw - 1)
-        gain = gain_small[gi, gj]
-        col = (albedo[idx] * shade[:, None] + 200.0 * spec[:, None]) * (light.level * gain)
+        # the lamp's fall-off at the face itself, the lens's vignetting at its pixel
+        cw = centre[idx]
+        d2 = (cw[:, 0] - light.spot[0]) ** 2 + (cw[:, 1] - light.spot[1]) ** 2
+        fall = np.maximum(1.0 - light.falloff * np.minimum(d2 / 0.0625, 2.0), 0.05)
+        ru = (u.mean(axis=1) - kc[0, 2]) / (0.5 * cam.width)
+        rv = (v.mean(axis=1) - kc[1, 2]) / (0.5 * cam.height)
+        vig = 1.0 - vignetting * np.minimum((ru * ru + rv * rv) / 2.0, 1.5)
+        gain = (light.level * fall * vig)[:, None] * np.asarray(light.tint)
+        col = (albedo[idx] * shade[:, None] + 200.0 * spec[:, None]) * gain
         nf = len(idx)
         lut_col = np.zeros((nf + 1, 3), dtype=np.uint8)
         lut_col[1:] = np.clip(col, 0, 255)
@@ -1393,7 +1426,6 @@ class Renderer:
         lut_range = np.zeros((nf + 1, 2), dtype=np.float32)   # a face's nearest, farthest
         lut_range[1:, 0] = pcv[..., 2].min(axis=1) - 0.0002
         lut_range[1:, 1] = pcv[..., 2].max(axis=1) + 0.0002
-        obj_ids = obj[idx]
         lut_lab = np.zeros(nf + 1, dtype=np.int16)
         lut_lab[1:] = parts.labels()[obj_ids]
         # far to near: by object (its mean depth), then by face within the object
@@ -1427,6 +1459,7 @@ class Renderer:
             dz[bad] = np.concatenate([[0.0], face_depth]).astype(np.float32)[fid[bad]]
         rng_ = lut_range[fid]
         depth[y0:y1, x0:x1][drawn] = np.clip(dz, rng_[:, 0], rng_[:, 1])
+        return (x0, y0, x1, y1)
 
     def _sensor_color(self, color: Image, cam: CameraModel, light: Lighting,
                       sens: SensorModel, rng: np.random.Generator) -> Image:
@@ -1454,8 +1487,13 @@ class Renderer:
         return out
 
     def _sensor_depth(self, depth: Image, cam: CameraModel, sens: SensorModel,
-                      rng: np.random.Generator) -> Image:
-        """Depth noise growing with z^2, the range limits, holes at depth edges; to mm."""
+                      rng: np.random.Generator,
+                      roi: tuple[int, int, int, int] | None) -> Image:
+        """Add depth noise growing with z^2, the range limits, holes at depth edges; to mm.
+
+        Depth edges are looked for only inside `roi` (where objects were drawn): the
+        board plane has none.
+        """
         h, w = cam.height, cam.width
         _, unit = self._banks(w, h)
         finite = np.isfinite(depth)
@@ -1466,15 +1504,18 @@ class Renderer:
         valid = finite & (d >= sens.depth_min) & (d <= sens.depth_max)
         mm = (np.clip(d, 0.0, 65.535) * np.float32(1000.0) + np.float32(0.5)).astype(np.uint16)
         mm[~valid] = 0
-        if sens.depth_edge_dropout > 0:
+        if sens.depth_edge_dropout > 0 and roi is not None:
+            x0, y0 = max(0, roi[0] - 2), max(0, roi[1] - 2)
+            x1, y1 = min(w, roi[2] + 2), min(h, roi[3] + 2)
+            part = mm[y0:y1, x0:x1]
             kernel = np.ones((3, 3), np.uint8)
-            jump = cv2.absdiff(cv2.dilate(mm, kernel), cv2.erode(mm, kernel))
-            edge = jump >= 10
+            edge = cv2.absdiff(cv2.dilate(part, kernel), cv2.erode(part, kernel)) >= 10
             if np.any(edge):
                 oy, ox = (int(v) for v in rng.integers(0, 64, size=2))
                 thr = np.float32(statistics.NormalDist().inv_cdf(
                     min(max(sens.depth_edge_dropout, 1e-6), 1 - 1e-6)))
-                mm[edge & (unit[oy:oy + h, ox:ox + w] < thr)] = 0
+                noise = unit[oy + y0:oy + y1, ox + x0:ox + x1]
+                part[edge & (noise < thr)] = 0
         return mm
 
     def _truth(self, scene: Scene, cam: CameraModel, color: Image, depth: Image,
@@ -1518,24 +1559,46 @@ class Renderer:
                      robot_pixels=int(np.count_nonzero(labels == ROBOT)))
 
 
-def _prism(b: _MeshBuilder, a: FloatArray, c: FloatArray, radius: float, sides: int,
-           ref: FloatArray) -> None:
-    """Add an open prism (a rod) of `sides` faces from a to c."""
+def _prisms(a: FloatArray, c: FloatArray, radius: float, sides: int,
+            ref: FloatArray) -> _Mesh:
+    """Return n open prisms (rods) from a (n, 3) to c (n, 3).
+
+    Vertices (n, 2 sides, 3), normals (n, sides, 3), the quads shared; `ref` (n, 3) fixes
+    the direction of each prism's first side.
+    """
     axis = c - a
-    length = float(np.linalg.norm(axis))
-    if length < 1e-9:
-        return
-    ez = axis / length
-    ex = ref - np.dot(ref, ez) * ez
-    if np.linalg.norm(ex) < 1e-6:
-        ex = np.cross(ez, [0.0, 0.0, 1.0])
-    ex /= np.linalg.norm(ex)
-    ey = np.cross(ez, ex)
+    ez = axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+    ex = ref - np.sum(ref * ez, axis=1, keepdims=True) * ez
+    ex /= np.maximum(np.linalg.norm(ex, axis=1, keepdims=True), 1e-12)
+    ey = np.stack([ez[:, 1] * ex[:, 2] - ez[:, 2] * ex[:, 1],
+                   ez[:, 2] * ex[:, 0] - ez[:, 0] * ex[:, 2],
+                   ez[:, 0] * ex[:, 1] - ez[:, 1] * ex[:, 0]], axis=1)
     th = np.arange(sides) * (2 * math.pi / sides)
-    ring = np.cos(th)[:, None] * ex + np.sin(th)[:, None] * ey
-    verts = np.vstack([a + radius * ring, c + radius * ring])
-    quads = [(j, (j + 1) % sides, sides + (j + 1) % sides, sides + j) for j in range(sides)]
-    b.add(verts, quads)
+    ring = (np.cos(th)[None, :, None] * ex[:, None, :]
+            + np.sin(th)[None, :, None] * ey[:, None, :])            # (n, sides, 3)
+    verts = np.concatenate([a[:, None, :] + radius * ring, c[:, None, :] + radius * ring],
+                           axis=1)
+    mid = ring + np.roll(ring, -1, axis=1)
+    normals = mid / np.linalg.norm(mid, axis=2, keepdims=True)
+    quads = np.array([(j, (j + 1) % sides, sides + (j + 1) % sides, sides + j)
+                      for j in range(sides)], dtype=np.int64)
+    return _Mesh(verts, quads, normals)
+
+
+@functools.lru_cache(maxsize=1)
+def _unit_box() -> _Mesh:
+    """Return the box [-1, 1]^3 (normals stay right under a per-axis positive scale)."""
+    b = _MeshBuilder()
+    b.box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    return b.build()
+
+
+@functools.lru_cache(maxsize=1)
+def _unit_plate() -> _Mesh:
+    """Return a 12-sided plate of radius 1 from z = -1 to 0 (z down: 0 is its lower face)."""
+    b = _MeshBuilder()
+    b.revolve([(-1.0, 1.0), (0.0, 1.0)], 12)
+    return b.build()
 
 
 def _project_canvas(points: FloatArray, cpos: FloatArray, rot: FloatArray,
