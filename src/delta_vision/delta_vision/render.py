@@ -379,9 +379,17 @@ class Piece:
     yaw: float | None = None
     """Turn about its own axis (rad, about base z for a standing piece: the direction a
     knight faces); None: facing the other side (a knight looks across the board)."""
+    size: tuple[float, float] | None = None
+    """(diameter, height) in m; None: the board geometry's PieceSpec of its type."""
 
     def __post_init__(self) -> None:
         """Check the type, side and numbers."""
+        if self.size is not None:
+            sz = tuple(float(c) for c in self.size)
+            if len(sz) != 2 or not all(math.isfinite(c) and 0.001 <= c <= 0.2 for c in sz):
+                raise RenderError(f'piece size must be (diameter, height) in [0.001, 0.2] m, '
+                                  f'got {self.size!r}')
+            object.__setattr__(self, 'size', (sz[0], sz[1]))
         if self.piece_type not in PIECE_TYPES:
             raise RenderError(f'piece_type must be one of {PIECE_TYPES}, got '
                               f'{self.piece_type!r}')
@@ -1180,15 +1188,15 @@ class Renderer:
     def _piece_faces(self, scene: Scene, look: Appearance, parts: _Parts) -> None:
         """Add every piece's quads, normals, albedo and object to parts (delta_base)."""
         g = scene.geometry
-        by_type: dict[str, list[tuple[int, FloatArray, FloatArray]]] = {}
+        by_type: dict[tuple[str, float, float], list[tuple[int, FloatArray, FloatArray]]] = {}
         for i, p in enumerate(scene.pieces):
-            spec: PieceSpec = g.piece(_TYPE_BY_NAME[p.piece_type])
+            diameter, height = _piece_size(p, g)
             if p.lying:
                 up = np.asarray(p.axis)
-                zc = g.surface_z - 0.5 * spec.diameter if p.z is None else p.z
+                zc = g.surface_z - 0.5 * diameter if p.z is None else p.z
             else:
                 up = np.array([0.0, 0.0, -1.0])
-                zc = g.surface_z - 0.5 * spec.height if p.z is None else p.z
+                zc = g.surface_z - 0.5 * height if p.z is None else p.z
             yaw = p.yaw
             if yaw is None:
                 yaw = g.yaw + (0.5 * math.pi if p.side == 'white' else -0.5 * math.pi)
@@ -1202,11 +1210,10 @@ class Renderer:
                 ea = ref - np.dot(ref, up) * up
                 ea /= np.linalg.norm(ea)
                 rot = np.column_stack([ea, np.cross(up, ea), up])
-            origin = np.array([p.x, p.y, zc]) - up * (0.5 * spec.height)
-            by_type.setdefault(p.piece_type, []).append((i, rot, origin))
-        for ptype, items in by_type.items():
-            spec = g.piece(_TYPE_BY_NAME[ptype])
-            mesh = _piece_mesh(ptype, spec.diameter, spec.height)
+            origin = np.array([p.x, p.y, zc]) - up * (0.5 * height)
+            by_type.setdefault((p.piece_type, diameter, height), []).append((i, rot, origin))
+        for (ptype, diameter, height), items in by_type.items():
+            mesh = _piece_mesh(ptype, diameter, height)
             rots = np.stack([r for _, r, _ in items])
             origins = np.stack([o for _, _, o in items])
             verts = np.einsum('vj,kij->kvi', mesh.verts, rots) + origins[:, None, :]
@@ -1548,8 +1555,8 @@ class Renderer:
             name = None if sq is None else chess.square_name(sq)
             if p.lying:
                 lying.append((name, p.side, p.piece_type))
-            elif name is not None and (p.z is None or abs(
-                    p.z - (z - 0.5 * g.piece(_TYPE_BY_NAME[p.piece_type]).height)) < 0.002):
+            elif name is not None and (p.z is None
+                                       or abs(p.z - (z - 0.5 * _piece_size(p, g)[1])) < 0.002):
                 occupancy[name] = (p.side, p.piece_type)
         return Frame(color=np.asarray(color, dtype=np.uint8),
                      depth=np.asarray(depth, dtype=np.uint16), camera=cam,
@@ -1557,6 +1564,14 @@ class Renderer:
                      corners_px=corners_px, grid_px=grid_px, squares_px=squares_px,
                      markers_px=markers, occupancy=occupancy, lying=lying,
                      robot_pixels=int(np.count_nonzero(labels == ROBOT)))
+
+
+def _piece_size(p: Piece, g: BoardGeometry) -> tuple[float, float]:
+    """Return a piece's (diameter, height): its own, or its type's in the geometry."""
+    if p.size is not None:
+        return p.size
+    spec: PieceSpec = g.piece(_TYPE_BY_NAME[p.piece_type])
+    return spec.diameter, spec.height
 
 
 def _prisms(a: FloatArray, c: FloatArray, radius: float, sides: int,
