@@ -6,6 +6,8 @@ package_name = 'delta_vision'
 
 # Executables go to lib/delta_vision/ (setup.cfg), where 'ros2 run' and 'delta run' find them.
 console_scripts: list[str] = [
+    'sim_camera = delta_vision.sim_camera:main',
+    'realsense_camera = delta_vision.realsense_camera:main',
 ]
 
 setup(
