@@ -14,29 +14,31 @@ ROS-free (numpy and OpenCV only). One call::
 Inputs, all frozen dataclasses (hashable, so the renderer caches per camera and per look):
 
 - `Scene`: the board geometry (delta_chess.board.BoardGeometry: delta_base, z DOWN, metres),
-  the pieces (`Piece`: type, side, x, y, optional z, lying and axis, yaw), the robot's nine
-  joint angles q11..q33 (or None: no robot) and the gripper's pad separation.
+  the pieces (`Piece`: type, side, x, y, optional z, lying and axis, yaw, optional size),
+  the robot's nine joint angles q11..q33 (or None: no robot), the gripper's pad separation
+  and hands over the board (`Hand`: a palm, fingers and the forearm reaching in).
 - `CameraModel`: pinhole intrinsics (640x480, fx = fy = 615 px by default: see below),
   Brown-Conrady (plumb_bob) distortion k1 k2 p1 p2 k3, and the mount: the optical frame's
   position and orientation (quaternion x y z w) in delta_base; `CameraModel.looking_at`
   builds one from a position, a target and the base direction that is up in the image.
 - `Lighting`: exposure level, direction toward the light, ambient share, shadow darkness,
-  a brightness gradient across the scene (a lamp's fall-off) and a colour tint.
-- `Appearance`: square, border, table, graveyard-mat and piece colours, robot colour,
-  wood / paper / plain texture, piece gloss.
+  a brightness gradient across the scene (a lamp's fall-off), a colour tint and a lamp's
+  reflection (glare) on the board.
+- `Appearance`: square, border, table, graveyard-mat and piece colours, robot and skin
+  colour, wood / paper / plain texture, piece gloss and wood grain.
 - `SensorModel`: pixel noise, optical blur, JPEG quality, vignetting, depth noise, the
   depth sensor's minimum range and the invalid depth at edges.
 
 The output's `labels` image says which object each pixel shows (`BACKGROUND` = board,
-table or mat; `ROBOT`; else the index of the piece in `scene.pieces`), `markers_px` where
+table or mat; `ROBOT`; `HAND`; else the index of the piece in `scene.pieces`), `markers_px` where
 the four ArUco markers' corners are (DICT_4X4_50, ids 0..3 beside a1, h1, h8, a8, corners in
 the order cv2.aruco reports them), `grid_px` the 9 x 9 crossings of the playing area's
 lines and `squares_px` each square's centre on the board surface.
 
 For benchmarks: `Variation` holds the ranges of a random perturbation (light level and
-direction, noise, blur, JPEG, pieces off centre up to 6 mm, the camera off by millimetres
-and a degree, piece and board colour schemes, textures) and `perturb(scene, camera, rng)`
-draws one.
+direction, glare, noise, blur, JPEG, pieces off centre up to 6 mm, the camera off by
+millimetres and a degree, piece and board colour schemes, textures, piece grain) and
+`perturb(scene, camera, rng)` draws one.
 
 How it draws: the board, its markers, the mat and the table are one texture in the board's
 plane (built once per geometry and look), warped into the image by the plane's homography
@@ -84,6 +86,7 @@ from delta_control.model import DeltaParams
 
 __all__ = [
     'Appearance', 'BACKGROUND', 'BOARD_PALETTES', 'CameraModel', 'DEFAULT_MOUNT', 'Frame',
+    'HAND', 'Hand',
     'Lighting', 'MARKER_IDS', 'MOUNT_IMAGE_UP', 'MOUNT_POSITION', 'MOUNT_TARGET',
     'PIECE_PALETTES', 'PIECE_TYPES', 'Piece', 'ROBOT', 'RenderError', 'Renderer', 'Scene',
     'SensorModel', 'Variation', 'look_rotation', 'marker_dictionary', 'perturb',
@@ -107,6 +110,8 @@ BACKGROUND: Final = -1
 """`Frame.labels` value of the board, the mat, the table."""
 ROBOT: Final = -2
 """`Frame.labels` value of the robot."""
+HAND: Final = -3
+"""`Frame.labels` value of a hand (Scene.hands)."""
 
 MARKER_DICT: Final = cv2.aruco.DICT_4X4_50
 """ArUco dictionary of the four board markers."""
@@ -415,6 +420,30 @@ class Piece:
 
 
 @dataclasses.dataclass(frozen=True)
+class Hand:
+    """A person's hand over the board, its forearm reaching in from outside the picture."""
+
+    x: float
+    """Palm centre x, delta_base (m)."""
+    y: float
+    z: float
+    """Palm centre height, delta_base (m, z down: e.g. the board's surface_z - 0.05)."""
+    heading: float = math.pi / 2
+    """Direction from the wrist to the fingertips in the base's xy plane (rad)."""
+    rise_deg: float = 25.0
+    """How steeply the forearm rises behind the wrist, degrees above horizontal."""
+
+    def __post_init__(self) -> None:
+        """Check the numbers."""
+        for name in ('x', 'y', 'z', 'heading', 'rise_deg'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise RenderError(f'hand {name} must be finite, got {v!r}')
+        if not 0.0 <= self.rise_deg <= 80.0:
+            raise RenderError(f'hand rise_deg must be in [0, 80], got {self.rise_deg!r}')
+
+
+@dataclasses.dataclass(frozen=True)
 class Scene:
     """What is in front of the camera: the board, the pieces, the robot."""
 
@@ -428,10 +457,16 @@ class Scene:
     """Pad separation of the gripper (m)."""
     robot: DeltaParams = dataclasses.field(default_factory=DeltaParams)
     """The robot's geometry (l0..l4)."""
+    hands: tuple[Hand, ...] = ()
+    """Hands over the board (labelled HAND): a person moving a piece."""
 
     def __post_init__(self) -> None:
         """Check the joints and the opening."""
         object.__setattr__(self, 'pieces', tuple(self.pieces))
+        object.__setattr__(self, 'hands', tuple(self.hands))
+        for hnd in self.hands:
+            if not isinstance(hnd, Hand):
+                raise RenderError(f'scene hands must be Hand objects, got {hnd!r}')
         for p in self.pieces:
             if not isinstance(p, Piece):
                 raise RenderError(f'scene pieces must be Piece objects, got {p!r}')
@@ -490,6 +525,12 @@ class Lighting:
     """Brightest point of the board plane, delta_base x, y (m)."""
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Per-channel gains R, G, B (a warm or cold light, white balance)."""
+    glare: float = 0.0
+    """A lamp's reflection on the board: its peak brightness added (0 none, 1 white)."""
+    glare_at: tuple[float, float] = (0.03, 0.04)
+    """Where on the board plane the reflection is, delta_base x, y (m)."""
+    glare_radius: float = 0.03
+    """Its size on the plane (m, one standard deviation)."""
 
     def __post_init__(self) -> None:
         """Check the ranges."""
@@ -505,6 +546,11 @@ class Lighting:
                 raise RenderError(f'light {name} must be in [{lo}, {hi}], got {v!r}')
         if len(self.tint) != 3 or not all(0.3 <= float(c) <= 3.0 for c in self.tint):
             raise RenderError(f'light tint must be 3 gains in [0.3, 3], got {self.tint!r}')
+        if not 0.0 <= self.glare <= 1.0:
+            raise RenderError(f'light glare must be in [0, 1], got {self.glare!r}')
+        if not 0.002 <= self.glare_radius <= 0.5:
+            raise RenderError(f'glare_radius must be in [0.002, 0.5] m, got '
+                              f'{self.glare_radius!r}')
 
 
 TEXTURES: Final = ('none', 'wood', 'paper')
@@ -534,6 +580,10 @@ class Appearance:
     texture_seed: int = 0
     piece_gloss: float = 0.25
     """Specular highlight on the pieces, 0 matte .. 1 glossy."""
+    piece_grain: float = 0.3
+    """Wood grain on the pieces: 0 none .. 1 strong (a brightness pattern of +-15 %)."""
+    skin: RGB = (214, 166, 136)
+    """Colour of a hand (Scene.hands)."""
 
     def __post_init__(self) -> None:
         """Check colours and ranges."""
@@ -542,7 +592,7 @@ class Appearance:
                 object.__setattr__(self, f.name, _rgb(getattr(self, f.name), f.name))
         if self.texture not in TEXTURES:
             raise RenderError(f'texture must be one of {TEXTURES}, got {self.texture!r}')
-        for name in ('texture_strength', 'piece_gloss'):
+        for name in ('texture_strength', 'piece_gloss', 'piece_grain'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise RenderError(f'{name} must be in [0, 1], got {v!r}')
@@ -600,7 +650,7 @@ class Frame:
     camera: CameraModel
     """The camera (intrinsics, distortion, pose) that took it."""
     labels: NDArray[np.int16]
-    """(H, W): BACKGROUND, ROBOT or the index of the piece in scene.pieces."""
+    """(H, W): BACKGROUND, ROBOT, HAND or the index of the piece in scene.pieces."""
     corners_px: dict[str, tuple[float, float]]
     """The playing area's outer corners beside a1, h1, h8, a8 (distorted pixels)."""
     grid_px: NDArray[np.float64]
@@ -1041,6 +1091,7 @@ class Renderer:
             collections.OrderedDict()
         self._lit: collections.OrderedDict[tuple, Image] = collections.OrderedDict()
         self._bank: dict[tuple[int, int], tuple[NDArray[np.int8], NDArray[np.float32]]] = {}
+        self._grain_map: NDArray[np.float32] | None = None
 
     # --- caches ---
     def _camera(self, cam: CameraModel, surface_z: float) -> _CameraCache:
@@ -1095,6 +1146,18 @@ class Renderer:
             self._cameras.popitem(last=False)
         return entry
 
+    def _grain(self, w: int, h: int) -> NDArray[np.float32]:
+        """Return the pieces' grain pattern (h, w), about +-0.15 around 0 (cached)."""
+        if self._grain_map is None or self._grain_map.shape != (h, w):
+            rng = np.random.default_rng(777)
+            n = max(w, h)
+            warp = _smooth_noise(rng, n, 24)[:h, :w]
+            vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+            rings = np.sin(2 * math.pi * (0.09 * vv + 0.03 * uu + 2.5 * warp)) ** 3
+            fine = _smooth_noise(rng, n, n // 3)[:h, :w]
+            self._grain_map = (0.12 * rings + 0.03 * fine).astype(np.float32)
+        return self._grain_map
+
     def _banks(self, w: int, h: int) -> tuple[NDArray[np.int8], NDArray[np.float32]]:
         """Return the noise banks: pixel noise (int8, sigma 32) and unit normal noise.
 
@@ -1133,7 +1196,7 @@ class Renderer:
         else:
             self._warped.move_to_end(warped_key)
         # the gain map: brightest at the spot, falling off across the plane; vignetting
-        gw, gh = 40, 30
+        gw, gh = (160, 120) if light.glare > 0.0 else (40, 30)
         us = (np.arange(gw) + 0.5) * wc / gw
         vs = (np.arange(gh) + 0.5) * hc / gh
         uu, vv = np.meshgrid(us, vs)
@@ -1156,6 +1219,14 @@ class Renderer:
         plane = np.float32(light.level * (light.ambient + direct))
         full = cv2.resize(gain_small * plane, (wc, hc), interpolation=cv2.INTER_LINEAR)
         out = cv2.multiply(warped, full, dtype=cv2.CV_8U)
+        if light.glare > 0.0:
+            gx = hx + light.spot[0] - light.glare_at[0]
+            gy = hy + light.spot[1] - light.glare_at[1]
+            blob = light.glare * 255.0 * np.exp(-(gx * gx + gy * gy)
+                                                / (2.0 * light.glare_radius ** 2))
+            small = np.where(t < 1e3, blob, 0.0).astype(np.float32)
+            add = cv2.resize(small, (wc, hc), interpolation=cv2.INTER_CUBIC)
+            out = cv2.add(out, cv2.merge([np.clip(add, 0, 255).astype(np.uint8)] * 3))
         self._lit[key] = out
         if len(self._lit) > 4:
             self._lit.popitem(last=False)
@@ -1305,6 +1376,8 @@ class Renderer:
         parts = _Parts()
         self._piece_faces(scene, look, parts)
         self._robot_faces(scene, look, parts)
+        for hand in scene.hands:
+            _hand_faces(hand, look, parts)
         self._shadows(parts, g, cam, cc, light, color)
         depth: Image = cc.plane_depth.copy()
         labels: Image = np.full(depth.shape, BACKGROUND, dtype=np.int16)
@@ -1454,8 +1527,16 @@ class Renderer:
             fill(ids, poly, face_id, line, 4)
         drawn = ids > 0
         fid = ids[drawn]
-        color[y0:y1, x0:x1][drawn] = lut_col[fid]
-        labels[y0:y1, x0:x1][drawn] = lut_lab[fid]
+        vals = lut_col[fid]
+        lab = lut_lab[fid]
+        labels[y0:y1, x0:x1][drawn] = lab
+        if look.piece_grain > 0.0:
+            on_piece = lab >= 0
+            if np.any(on_piece):
+                grain = self._grain(wc, hc)[y0:y1, x0:x1][drawn][on_piece]
+                k = 1.0 + np.float32(look.piece_grain) * grain
+                vals[on_piece] = np.clip(vals[on_piece] * k[:, None], 0, 255).astype(np.uint8)
+        color[y0:y1, x0:x1][drawn] = vals
         pl = lut_plane[fid]
         ray = cc.rays[y0:y1, x0:x1][drawn]
         denom = np.einsum('ij,ij->i', pl[:, :3], ray)
@@ -1564,6 +1645,31 @@ class Renderer:
                      corners_px=corners_px, grid_px=grid_px, squares_px=squares_px,
                      markers_px=markers, occupancy=occupancy, lying=lying,
                      robot_pixels=int(np.count_nonzero(labels == ROBOT)))
+
+
+def _hand_faces(hand: Hand, look: Appearance, parts: _Parts) -> None:
+    """Add a hand: palm, four fingers curling down, a thumb, and the forearm behind it."""
+    h = hand.heading
+    a = np.array([math.cos(h), math.sin(h), 0.0])
+    up = np.array([0.0, 0.0, -1.0])
+    left = np.cross(up, a)
+    rot = np.column_stack([a, left, up])        # hand frame: x to the fingers, z up
+    centre = np.array([hand.x, hand.y, hand.z])
+    b = _MeshBuilder()
+    b.box((0.0, 0.0, 0.0), (0.045, 0.042, 0.013))                       # palm
+    for k, off in enumerate((-0.03, -0.01, 0.01, 0.03)):                # fingers
+        length = 0.032 if k in (0, 3) else 0.038
+        b.box((0.045 + length * 0.9, off, -0.012), (length, 0.0085, 0.008), tilt=0.35)
+    b.box((0.012, 0.055, -0.006), (0.026, 0.011, 0.01), tilt=0.2)       # thumb
+    mesh = b.build()
+    verts = mesh.verts @ rot.T + centre
+    skin = np.asarray(look.skin, dtype=np.float64)
+    parts.add(verts, mesh.quads, mesh.normals @ rot.T, skin, HAND)
+    rise = math.radians(hand.rise_deg)
+    wrist = centre - 0.04 * a
+    elbow = wrist - 0.40 * math.cos(rise) * a + 0.40 * math.sin(rise) * up
+    arm = _prisms(wrist[None], elbow[None], 0.032, 8, left[None])
+    parts.add_many(arm.verts, arm.quads, arm.normals, (skin * 0.92)[None], [HAND])
 
 
 def _piece_size(p: Piece, g: BoardGeometry) -> tuple[float, float]:
@@ -1713,6 +1819,10 @@ class Variation:
     board_palettes: tuple[str, ...] = tuple(BOARD_PALETTES)
     textures: tuple[str, ...] = TEXTURES
     gloss: tuple[float, float] = (0.0, 0.7)
+    piece_grain: tuple[float, float] = (0.0, 0.8)
+    glare_probability: float = 0.3
+    """Share of the draws with a lamp's reflection somewhere on the board."""
+    glare: tuple[float, float] = (0.2, 0.8)
     color_jitter: float = 18.0
     """Largest change of each colour channel of the palette drawn (grey levels)."""
 
@@ -1746,11 +1856,14 @@ def perturb(scene: Scene, camera: CameraModel, rng: np.random.Generator,
     az = float(rng.uniform(0, 2 * math.pi))
     direction = (math.cos(elev) * math.cos(az), math.cos(elev) * math.sin(az), -math.sin(elev))
     g = scene.geometry
+    glare = uni(var.glare) if rng.uniform() < var.glare_probability else 0.0
     light = Lighting(level=uni(var.light_level), direction=direction,
                      ambient=uni(var.ambient), shadow=uni(var.shadow), falloff=uni(var.falloff),
                      spot=(g.center[0] + float(rng.uniform(-0.2, 0.2)),
                            g.center[1] + float(rng.uniform(-0.2, 0.2))),
-                     tint=_tuple3(1.0 + rng.uniform(-var.tint, var.tint, 3)))
+                     tint=_tuple3(1.0 + rng.uniform(-var.tint, var.tint, 3)), glare=glare,
+                     glare_at=g.to_base(*(float(v) for v in rng.uniform(-g.half, g.half, 2))),
+                     glare_radius=float(rng.uniform(0.015, 0.05)))
 
     def jitter(c: RGB) -> RGB:
         d = rng.uniform(-var.color_jitter, var.color_jitter, 3)
@@ -1763,7 +1876,8 @@ def perturb(scene: Scene, camera: CameraModel, rng: np.random.Generator,
                       white_pieces=jitter(wp), black_pieces=jitter(bp),
                       texture=var.textures[int(rng.integers(len(var.textures)))],
                       texture_strength=float(rng.uniform(0.2, 1.0)),
-                      texture_seed=int(rng.integers(0, 4)), piece_gloss=uni(var.gloss))
+                      texture_seed=int(rng.integers(0, 4)), piece_gloss=uni(var.gloss),
+                      piece_grain=uni(var.piece_grain))
     jpeg = (int(rng.integers(var.jpeg_quality[0], var.jpeg_quality[1] + 1))
             if rng.uniform() < var.jpeg_probability else 0)
     sensor = SensorModel(noise_sigma=uni(var.noise_sigma), blur_sigma=uni(var.blur_sigma),

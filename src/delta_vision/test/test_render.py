@@ -344,3 +344,42 @@ def test_camera_info_is_plumb_bob_with_k_and_p():
     assert info['k'] == [615.0, 0.0, 320.0, 0.0, 615.0, 240.0, 0.0, 0.0, 1.0]
     assert info['p'][:3] == [615.0, 0.0, 320.0] and info['p'][3] == 0.0
     assert len(info['d']) == 5
+
+
+def test_a_hand_over_the_board_hides_what_is_under_it():
+    g = BoardGeometry()
+    scene = vr.Scene.from_board(chess.Board())
+    e2 = g.square_xy('e2')
+    hand = vr.Hand(*e2, g.surface_z - 0.06, heading=0.0)
+    frame = vr.render(dataclasses.replace(scene, hands=(hand,)), sensor=QUIET)
+    plain = vr.render(scene, sensor=QUIET)
+    hand_px = frame.labels == vr.HAND
+    assert hand_px.sum() > 5000
+    u, v = frame.squares_px['e2']
+    assert frame.labels[int(v), int(u)] == vr.HAND                 # right over e2
+    pawn = next(i for i, p in enumerate(scene.pieces) if g.square_at(p.x, p.y) == chess.E2)
+    seen = plain.labels == pawn
+    assert (seen & hand_px).sum() > 0.9 * seen.sum()             # the e2 pawn is hidden
+    # nearer than the board and the pieces under it: 6 cm above the board at the palm
+    board_mm = vr.DEFAULT_MOUNT.to_camera([(*e2, g.surface_z)])[0, 2] * 1000
+    assert board_mm - frame.depth[int(v), int(u)] > 45
+
+
+def test_glare_brightens_the_board_where_it_is_and_grain_marks_the_pieces():
+    g = BoardGeometry()
+    scene = vr.Scene.from_board(chess.Board())
+    plain = vr.render(scene, sensor=QUIET)
+    glare = vr.render(scene, lighting=vr.Lighting(glare=0.8, glare_at=g.square_xy('d4')),
+                      sensor=QUIET)
+    gray_p = cv2.cvtColor(plain.color, cv2.COLOR_RGB2GRAY).astype(float)
+    gray_g = cv2.cvtColor(glare.color, cv2.COLOR_RGB2GRAY).astype(float)
+    for name, more in (('d4', 120), ('h8', -1)):
+        u, v = plain.squares_px[name]
+        diff = gray_g[int(v), int(u)] - gray_p[int(v), int(u)]
+        assert (diff > more) if more > 0 else abs(diff) <= 1, (name, diff)
+    flat = vr.render(scene, appearance=vr.Appearance(piece_grain=0.0), sensor=QUIET)
+    grainy = vr.render(scene, appearance=vr.Appearance(piece_grain=1.0), sensor=QUIET)
+    on_pieces = flat.labels >= 0
+    change = np.abs(grainy.color.astype(int) - flat.color)[on_pieces].mean()
+    assert change > 5.0
+    assert np.array_equal(grainy.color[~on_pieces], flat.color[~on_pieces])
