@@ -950,9 +950,15 @@ def _smooth_noise(rng: np.random.Generator, n: int, cells: int) -> NDArray[np.fl
 
 
 def _modulation(g: BoardGeometry, kind: str, strength: float, seed: int) -> NDArray[np.float32]:
-    """Brightness modulation (N, N) float32 around 1 of the texture: grain or fibres."""
-    return _MODULATIONS.get((_geometry_key(g), kind, strength, seed),
-                            lambda: _make_modulation(g, kind, strength, seed))
+    """Return the texture's brightness modulation (N, N) around 1: grain or fibres.
+
+    Cached at full strength per kind and seed; `strength` scales it.
+    """
+    full = _MODULATIONS.get((_geometry_key(g), kind, seed),
+                            lambda: _make_modulation(g, kind, 1.0, seed))
+    if strength == 1.0:
+        return full
+    return np.clip(1.0 + np.float32(strength) * (full - 1.0), 0.3, 1.6).astype(np.float32)
 
 
 def _make_modulation(g: BoardGeometry, kind: str, strength: float,
@@ -983,6 +989,10 @@ def _make_modulation(g: BoardGeometry, kind: str, strength: float,
         speck = (rng.standard_normal((n, n)) * 0.02).astype(np.float32)
         mod = 1.0 + fibres + blotch + speck
     out = 1.0 + strength * (mod - 1.0)
+    # the printed markers keep most of their contrast
+    reg = _regions(g)
+    printed = (reg == _R_MK_BLACK) | (reg == _R_MK_WHITE)
+    out = np.where(printed, 1.0 + 0.3 * (out - 1.0), out)
     return np.clip(out, 0.3, 1.6).astype(np.float32)
 
 
@@ -993,7 +1003,7 @@ def _texture(g: BoardGeometry, look: Appearance) -> NDArray[np.uint8]:
 
 def _make_texture(g: BoardGeometry, look: Appearance) -> NDArray[np.uint8]:
     reg = _regions(g)
-    lut = np.zeros((8, 3), dtype=np.float32)
+    lut = np.zeros((8, 3), dtype=np.uint8)
     lut[_R_TABLE] = look.table
     lut[_R_MAT] = look.mat
     lut[_R_BORDER] = look.border
@@ -1003,11 +1013,8 @@ def _make_texture(g: BoardGeometry, look: Appearance) -> NDArray[np.uint8]:
     lut[_R_MK_WHITE] = (238, 238, 232)
     lut[_R_RING] = look.slot_ring
     mod = _modulation(g, look.texture, float(look.texture_strength), int(look.texture_seed))
-    # the printed markers keep their contrast: their modulation is halved
-    printed = (reg == _R_MK_BLACK) | (reg == _R_MK_WHITE)
-    m = np.where(printed, 1.0 + 0.3 * (mod - 1.0), mod)
-    tex = lut[reg] * m[..., None]
-    return np.clip(tex, 0, 255).astype(np.uint8)
+    return np.asarray(cv2.multiply(lut[reg], cv2.merge([mod] * 3), dtype=cv2.CV_8U),
+                      dtype=np.uint8)
 
 
 # --- the renderer ---------------------------------------------------------------------------
