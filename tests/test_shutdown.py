@@ -62,7 +62,14 @@ NODES = [
          lambda tmp, case: ['-o', str(tmp / f'{case}.mcap')]),
     Case('delta_bringup', 'bag_player', 'playing',
          lambda tmp, case: [str(COMMITTED_BAG), '--loop']),
+    Case('delta_vision', 'sim_camera', 'rendering'),
 ]
+
+NO_RUN_HERE = {
+    ('delta_vision', 'realsense_camera'):
+        'needs a RealSense device: exits 1 at start without one (tests/test_vision_graph.py)',
+}
+"""Executables that cannot run on a test machine, and why."""
 
 
 def ctrl_c_under_launch(proc: NodeProcess) -> int:
@@ -99,7 +106,7 @@ def test_every_installed_executable_is_covered() -> None:
     from delta_bringup.executables import package_executables
 
     installed = {(p, e) for p in PACKAGES for e in package_executables(p)}
-    covered = {(c.package, c.executable) for c in NODES}
+    covered = {(c.package, c.executable) for c in NODES} | set(NO_RUN_HERE)
     assert installed <= covered, (
         f'executables with no shutdown case in tests/test_shutdown.py NODES: '
         f'{sorted(installed - covered)}')

@@ -933,9 +933,10 @@ def _make_regions(g: BoardGeometry) -> NDArray[np.uint8]:
         pad = (np.abs(xx - bx) <= 0.5 * side + cell) & (np.abs(yy - by) <= 0.5 * side + cell)
         reg[pad] = _R_MK_WHITE
         inm = (np.abs(xx - bx) < 0.5 * side) & (np.abs(yy - by) < 0.5 * side)
-        # marker image row grows along board +y, column along board +x (as the texture)
+        # marker image column grows along board +x, row along board -y: seen from above
+        # (the board's normal points up) it is the marker as printed, not its mirror image
         ci = np.clip(np.floor((xx[inm] - (bx - 0.5 * side)) / cell), 0, 5).astype(np.int64)
-        ri = np.clip(np.floor((yy[inm] - (by - 0.5 * side)) / cell), 0, 5).astype(np.int64)
+        ri = np.clip(np.floor(((by + 0.5 * side) - yy[inm]) / cell), 0, 5).astype(np.int64)
         reg[inm] = np.where(img[ri, ci] > 127, _R_MK_WHITE, _R_MK_BLACK)
     return reg
 
@@ -1245,11 +1246,12 @@ class Renderer:
         tex = _texture(g, look)
         s = _extent(g)
         cpos = np.asarray(cam.position)
-        cyaw, syaw = math.cos(g.yaw), math.sin(g.yaw)
+        # texel (col j, row i) -> delta_base (x, y): the board frame's own map, affine
         x0 = -s + 0.5 * _TEXEL
         ox, oy = g.to_base(x0, x0)
-        m_tex = np.array([[cyaw * _TEXEL, -syaw * _TEXEL, ox],
-                          [syaw * _TEXEL, cyaw * _TEXEL, oy], [0.0, 0.0, 1.0]])
+        ax, ay = g.to_base(x0 + _TEXEL, x0)
+        bx, by = g.to_base(x0, x0 + _TEXEL)
+        m_tex = np.array([[ax - ox, bx - ox, ox], [ay - oy, by - oy, oy], [0.0, 0.0, 1.0]])
         t_plane = np.array([[1.0, 0.0, -cpos[0]], [0.0, 1.0, -cpos[1]],
                             [0.0, 0.0, g.surface_z - cpos[2]]])
         hom = cc.k_canvas @ cam.rotation.T @ t_plane @ m_tex
@@ -1632,9 +1634,9 @@ class Renderer:
         for corner, (mx, my) in g.marker_centers().items():
             bx, by = g.to_board(mx, my)
             # cv2.aruco order: the marker image's top-left, top-right, bottom-right,
-            # bottom-left; its rows grow along board +y, columns along board +x
-            pts = [(bx - half_m, by - half_m), (bx + half_m, by - half_m),
-                   (bx + half_m, by + half_m), (bx - half_m, by + half_m)]
+            # bottom-left; its rows grow along board -y, columns along board +x
+            pts = [(bx - half_m, by + half_m), (bx + half_m, by + half_m),
+                   (bx + half_m, by - half_m), (bx - half_m, by - half_m)]
             markers[MARKER_IDS[corner]] = cam.project([(*g.to_base(*p), z) for p in pts])
         occupancy: dict[str, tuple[str, str]] = {}
         lying: list[tuple[str | None, str, str]] = []

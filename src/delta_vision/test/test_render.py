@@ -173,8 +173,9 @@ def test_occupancy_truth_is_the_position():
 
 def test_the_nearer_object_hides_the_farther_one():
     g = BoardGeometry()
-    # an oblique camera looking along +y: e2's pawn stands in front of e4's king
-    cam = vr.CameraModel.looking_at((g.square_xy('e1')[0], -0.40, 0.40),
+    # an oblique camera beyond rank 1 (+y of delta_base): e2's pawn stands in front of
+    # e4's king
+    cam = vr.CameraModel.looking_at((g.square_xy('e1')[0], 0.40, 0.40),
                                    (*g.square_xy('e4'), g.surface_z), (0.0, 0.0, -1.0))
     pawn = vr.Piece('pawn', 'white', *g.square_xy('e2'))
     king = vr.Piece('king', 'black', *g.square_xy('e4'))
