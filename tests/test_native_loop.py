@@ -191,6 +191,19 @@ def test_a_pick_and_place_with_profiles_ramps_schedule_tactile_and_gripper_agree
     assert outs[-1].trajectory_done and twin.samples == total + 1
 
 
+def test_an_open_to_a_narrower_width_closes_to_it_in_both_loops() -> None:
+    twin, board = armed()
+    # The fingers read 50 mm, closing 20 um a sample: an OPEN to 30 mm closes to it, stops.
+    events: dict[int, list[Event]] = {10: [lambda t: t.command('set_gripper', 1, 0.03, 0.02)]}
+    outs = closed_run(twin, board, 1200, events, finger=lambda k, fp: 0.05 - 2e-5 * max(k - 10, 0))
+    vel = [o.finger_velocity for o in outs]
+    closing = [k for k, v in enumerate(vel) if v != 0.0]
+    # Closing from the command until 50 - 0.02 * 1000 = 30 mm (one sample more when the
+    # rounding of the ramp leaves it a hair above), then stopped for good.
+    assert closing == list(range(10, 10 + len(closing))) and len(closing) in (1000, 1001)
+    assert set(vel[closing[0]:closing[-1] + 1]) == {-0.02}
+
+
 def test_faults_latch_the_same_errors_with_the_same_messages() -> None:
     twin = Twin()
     home = y_at((0.0, 0.0, 0.45))

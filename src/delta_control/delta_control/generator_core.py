@@ -32,6 +32,7 @@ import numpy as np
 from delta_control import kinematics as kin
 from delta_control.control import GainSchedule
 from delta_control.errors import ParameterError, UnreachableError
+from delta_control.loop import OPEN_DEADBAND
 from delta_control.model import DeltaParams
 from delta_control.trajectory import (
     GainProfile,
@@ -323,6 +324,19 @@ def plan_segment(start: Sequence[float], waypoint: Waypoint, expected_start: Seq
 
         check = check_segment
     return plan_path(start_vec, [waypoint], default_limits, None, check)
+
+
+def open_complete(start: float, target: float, finger: float, tol: float) -> bool:
+    """Return whether an OPEN to `target` is done, the fingers now at `finger` (m).
+
+    The controller moves the fingers to the target from either side (loop.GripperLogic):
+    found wider than target + OPEN_DEADBAND at the start it closes to it, otherwise it
+    opens until the separation reaches it. `start` is the separation when the command
+    went out, `tol` the generator's finger_tolerance.
+    """
+    if start > target + OPEN_DEADBAND:
+        return finger <= target + OPEN_DEADBAND + tol
+    return finger >= target - tol
 
 
 def schedule_from(values: Mapping[str, Any]) -> GainSchedule:

@@ -212,12 +212,19 @@ def quintic_hermite(p0: FloatArray, v0: FloatArray, a0: FloatArray, p1: FloatArr
     return pva[0], pva[1], pva[2]
 
 
+OPEN_DEADBAND = 2e-4
+"""An OPEN finds the fingers wider than its target by more than this (m): it closes to it."""
+
+
 class GripperMode(enum.IntEnum):
-    """Finger commands; the values are delta_msgs/GripperCommand modes."""
+    """Finger commands; STOP, OPEN, CLOSE are delta_msgs/GripperCommand modes."""
 
     STOP = 0
     OPEN = 1
     CLOSE = 2
+    NARROW = 3
+    """Internal, never commanded: an OPEN to a target narrower than the fingers, closing
+    to it (then STOP)."""
 
 
 @dataclass
@@ -232,7 +239,7 @@ class GripperLogic:
 
     def command(self, mode: int, target: float, speed: float) -> None:
         """Take a new command; raise ValueError naming a bad field."""
-        if mode not in (0, 1, 2):
+        if mode not in (GripperMode.STOP, GripperMode.OPEN, GripperMode.CLOSE):
             raise ValueError(f'gripper mode {mode} is not STOP (0), OPEN (1) or CLOSE (2)')
         if mode != GripperMode.STOP and not (math.isfinite(speed)
                                              and 0.0 < speed <= self.max_speed):
@@ -242,14 +249,27 @@ class GripperLogic:
         self.mode, self.target, self.speed = GripperMode(mode), float(target), float(speed)
 
     def velocity(self, separation: float) -> float:
-        """Return the finger velocity command, m/s (positive opening)."""
+        """Return the finger velocity command, m/s (positive opening).
+
+        OPEN moves the fingers to the target width: opening until the separation reaches
+        it; found wider than the target by more than OPEN_DEADBAND, closing to it (NARROW).
+        Either way it stops there (STOP latches, so it never hunts about the target).
+        """
         if self.mode == GripperMode.CLOSE:
             return -self.speed
         if self.mode == GripperMode.OPEN:
+            if separation > self.target + OPEN_DEADBAND:
+                self.mode = GripperMode.NARROW
+                return -self.speed
             if separation >= self.target:
                 self.mode = GripperMode.STOP
                 return 0.0
             return self.speed
+        if self.mode == GripperMode.NARROW:
+            if separation <= self.target:
+                self.mode = GripperMode.STOP
+                return 0.0
+            return -self.speed
         return 0.0
 
 

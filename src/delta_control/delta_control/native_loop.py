@@ -37,7 +37,13 @@ from numpy.typing import NDArray
 from delta_control import fast
 from delta_control import loop as loop_module
 from delta_control.control import ControlStepResult
-from delta_control.loop import ImpedanceLoop, LoopOutput, LoopState, ReferenceTrack
+from delta_control.loop import (
+    ImpedanceLoop,
+    LoopOutput,
+    LoopState,
+    OPEN_DEADBAND,
+    ReferenceTrack,
+)
 from delta_control.model import DeltaParams
 from delta_control.rt import COMMAND_DTYPE, STATE_DTYPE
 
@@ -157,7 +163,8 @@ _COMMAND_LEN = COMMAND_DTYPE.itemsize
 _ESTOP_BIT = 2              # delta_msgs/HardwareState.STATUS_ESTOP
 _SAFE_FLAG = 1              # delta_msgs/HardwareCommand.FLAG_REQUEST_SAFE_STATE
 _ARMED, _ERROR, _ESTOP = int(LoopState.ARMED), int(LoopState.ERROR), int(LoopState.ESTOP)
-_G_OPEN, _G_CLOSE = 1, 2
+_G_OPEN, _G_CLOSE, _G_NARROW = 1, 2, 3
+_OPEN_DEADBAND = OPEN_DEADBAND
 
 
 _kernel = fast._njit
@@ -399,11 +406,20 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
     if mode == _G_CLOSE:
         vel = -s[S_GRIP_SPEED]
     elif mode == _G_OPEN:
-        if finger >= s[S_GRIP_TARGET]:
+        if finger > s[S_GRIP_TARGET] + _OPEN_DEADBAND:
+            s[S_GRIP_MODE] = float(_G_NARROW)
+            vel = -s[S_GRIP_SPEED]
+        elif finger >= s[S_GRIP_TARGET]:
             s[S_GRIP_MODE] = 0.0
             vel = 0.0
         else:
             vel = s[S_GRIP_SPEED]
+    elif mode == _G_NARROW:
+        if finger <= s[S_GRIP_TARGET]:
+            s[S_GRIP_MODE] = 0.0
+            vel = 0.0
+        else:
+            vel = -s[S_GRIP_SPEED]
     else:
         vel = 0.0
     for k in range(3):

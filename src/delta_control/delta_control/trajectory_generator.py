@@ -78,6 +78,7 @@ from delta_control.generator_core import (
     goal_key_of,
     GoalLimits,
     GoalRejectedError,
+    open_complete,
     path_progress,
     plan_segment,
     requests_from_msgs,
@@ -668,11 +669,12 @@ class _Execution:
         if command is PlanGripperCommand.OPEN:
             target = float(req.gripper_target)
             tol = float(node._param('finger_tolerance'))
+            start_finger = float(state.finger_position) if state is not None else 0.0
             node.publish_gripper(GripperCommand.OPEN, target, speed)
             what = f'open to {target} m'
 
             def done(st: ControllerState) -> bool:
-                return float(st.finger_position) >= target - tol
+                return open_complete(start_finger, target, float(st.finger_position), tol)
         else:
             threshold = float(node._param('contact_threshold'))
             node.publish_gripper(GripperCommand.CLOSE, 0.0, speed)

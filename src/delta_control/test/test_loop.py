@@ -10,9 +10,11 @@ from delta_control.control import ControllerCore, gravity_compensation
 from delta_control.loop import (
     GainError,
     GripperLogic,
+    GripperMode,
     ImpedanceLoop,
     LoopConfig,
     LoopState,
+    OPEN_DEADBAND,
     quintic_hermite,
     ReferenceTrack,
 )
@@ -251,6 +253,21 @@ def test_trajectory_is_followed_at_the_hardware_stamp() -> None:
     for k in range(57, 1 + 200):
         out = sample_at(loop, k)
     assert out.trajectory_done and np.allclose(out.r, [0.02, 0, 0.45])
+
+
+def test_gripper_logic_open_to_a_narrower_target_closes_to_it_once() -> None:
+    g = GripperLogic()
+    g.command(1, 0.02, 0.01)
+    assert g.velocity(0.05) == -0.01                 # wider than the target: closes
+    assert g.velocity(0.03) == -0.01
+    assert g.velocity(0.0199) == 0.0                 # reached: stopped
+    assert g.velocity(0.05) == 0.0                   # and stays stopped (no hunting)
+    g.command(1, 0.02, 0.01)
+    assert g.velocity(0.02 + OPEN_DEADBAND) == 0.0   # within the dead band: already there
+    g.command(1, 0.02, 0.01)
+    assert g.velocity(0.019) == 0.01 and g.velocity(0.0201) == 0.0   # opening, as before
+    with pytest.raises(ValueError, match='mode 3'):
+        g.command(int(GripperMode.NARROW), 0.02, 0.01)   # internal, never commanded
 
 
 def test_gripper_logic_open_to_target_and_close_keeps_pressing() -> None:

@@ -25,6 +25,7 @@ from delta_control.generator_core import (
     GRIPPER_CLOSE_UNTIL_CONTACT,
     GRIPPER_OPEN,
     GRIPPER_WAIT,
+    open_complete,
     path_progress,
     plan_segment,
     point_times,
@@ -35,6 +36,7 @@ from delta_control.generator_core import (
     validate_goal,
     WaypointRequest,
 )
+from delta_control.loop import OPEN_DEADBAND
 from delta_control.model import DeltaParams
 from delta_control.trajectory import (
     GainProfile,
@@ -355,3 +357,16 @@ def test_error_stats_match_numpy() -> None:
     assert stats.count == 500
     assert np.allclose(stats.rms(), np.sqrt(np.mean(e ** 2, axis=0)), rtol=1e-12)
     assert np.array_equal(stats.max(), np.max(np.abs(e), axis=0))
+
+
+def test_open_completes_from_either_side_as_the_controller_moves_the_fingers() -> None:
+    tol = 2e-4
+    # Narrower than the target at the start: done once the fingers reach it.
+    assert not open_complete(0.01, 0.02, 0.0197, tol)
+    assert open_complete(0.01, 0.02, 0.0199, tol) and open_complete(0.01, 0.02, 0.03, tol)
+    # Wider (by more than the controller's dead band): done once closed down to it.
+    assert not open_complete(0.05, 0.02, 0.03, tol)
+    assert not open_complete(0.05, 0.02, 0.02 + OPEN_DEADBAND + 2 * tol, tol)
+    assert open_complete(0.05, 0.02, 0.0201, tol) and open_complete(0.05, 0.02, 0.019, tol)
+    # Within the dead band: the controller stops at once, and so does the wait.
+    assert open_complete(0.02 + OPEN_DEADBAND, 0.02, 0.02 + OPEN_DEADBAND, tol)

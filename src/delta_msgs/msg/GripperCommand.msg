@@ -3,7 +3,8 @@
 # Published on /delta/gripper/command.
 
 uint8 STOP = 0    # finger velocity 0
-uint8 OPEN = 1    # open at `speed` until the separation reaches `target`, then stop
+uint8 OPEN = 1    # move to the width `target` at `speed`, then stop: opening, or closing when
+                  # the fingers are wider than it (by more than 0.2 mm)
 uint8 CLOSE = 2   # close at `speed` and keep commanding it: on contact the fingers press with
                   # the drive's force kv4 * speed (the paper's final contact force)
 

@@ -2,7 +2,7 @@
 # Positions in delta_base (z down), m. A limit of 0 means "use the generator's default".
 
 uint8 GRIPPER_NONE = 0
-uint8 GRIPPER_OPEN = 1                 # open to gripper_target, m
+uint8 GRIPPER_OPEN = 1                 # open (or close) to the width gripper_target, m
 uint8 GRIPPER_CLOSE_UNTIL_CONTACT = 2  # close until both tactile sensors see contact
 uint8 GRIPPER_WAIT = 3                 # hold the reference for gripper_duration
 
