@@ -37,7 +37,8 @@ from delta_control.errors import UnreachableError
 from delta_control.model import DeltaParams
 
 __all__ = [
-    'BoardGeometry', 'GeometryError', 'PieceSpec', 'Slot', 'default_pieces', 'PIECE_NAMES',
+    'BoardGeometry', 'GeometryError', 'GraspWindow', 'PieceSpec', 'Slot', 'default_pieces',
+    'PIECE_NAMES',
 ]
 
 PIECE_NAMES: Final[Mapping[int, str]] = types.MappingProxyType({
@@ -54,10 +55,31 @@ FINGER_HALF_WIDTH: Final = 0.01
 """Half the finger width along y (m): delta_hw.world.GripperParams.finger_width / 2."""
 MAX_OPENING: Final = 0.05
 """Largest pad separation (m): delta_hw.world.GripperParams.max_separation."""
+GRASP_MARGIN: Final = 0.0005
+"""Pads this much beyond a piece's tolerance band when the neighbours leave room (m)."""
+MIN_GRASP_CLEARANCE: Final = 0.001
+"""Least gap between a pad and a piece standing at its square's centre on the way down (m):
+less, and the neighbours leave no room to grasp it."""
+RELEASE_MARGIN: Final = 0.0015
+"""A release opens the pads this much beyond the piece on each side when there is room (m)."""
+MIN_RELEASE_CLEARANCE: Final = 0.0005
+"""Least gap a release must open between a pad and the piece (m)."""
 
 
 class GeometryError(ValueError):
     """A board geometry is invalid or puts a square, slot or home out of reach."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspWindow:
+    """Where the pads go down around a piece: the gripper's offset along x and the opening."""
+
+    center_dx: float
+    """Gripper centre minus the piece's nominal centre, along delta_base x (m)."""
+    opening: float
+    """Pad separation to open to before going down (m)."""
+    clearance: tuple[float, float]
+    """Gap between each pad (-x, +x) and the piece standing at its nominal centre (m)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -313,26 +335,91 @@ class BoardGeometry:
     # --- fingers ------------------------------------------------------------------------
     def opening_needed(self, piece_type: int) -> float:
         """Return the pad separation that takes the piece anywhere within offset_tolerance (m)."""
-        return self.piece(piece_type).diameter + 2.0 * self.offset_tolerance + 0.001
+        return (self.piece(piece_type).diameter + 2.0 * self.offset_tolerance
+                + 2.0 * GRASP_MARGIN)
 
     def finger_room(self, xy: Sequence[float],
                     neighbours: Iterable[tuple[Sequence[float], int]]) -> float:
-        """Return the widest pad separation the neighbours allow at a grasp at xy (m).
+        """Return the widest pad separation the neighbours allow at a grasp centred at xy (m).
 
         The gripper closes along delta_base x; a finger is `FINGER_THICKNESS` thick and
         `2 FINGER_HALF_WIDTH` wide along y. A neighbour (centre, type) that overlaps a
         finger's y band, allowing for `offset_tolerance` on its position, limits how far
-        that finger's outer face may go along x.
+        that finger's outer face may go along x (`finger_limits`); the pads open
+        symmetrically about xy.
         """
-        room = MAX_OPENING
+        lo, hi = self.finger_limits(xy, neighbours)
+        return max(0.0, min(MAX_OPENING, 2.0 * min(-lo, hi)))
+
+    def finger_limits(self, xy: Sequence[float],
+                      neighbours: Iterable[tuple[Sequence[float], int]]
+                      ) -> tuple[float, float]:
+        """Return how far the pads' inner faces may go along x from xy: (-x side, +x side) (m).
+
+        Same model as `finger_room`: a neighbour (centre, type) whose tolerance band
+        (radius plus `offset_tolerance`) overlaps a finger's y band bounds the finger on its
+        side, the finger's thickness included. Returns (lo, hi) with lo < 0 < hi relative to
+        xy, -inf / inf where nothing is in the way. A neighbour on the fingers' own line
+        (dx = 0) blocks both: GeometryError.
+        """
+        lo, hi = -math.inf, math.inf
         for (nx, ny), t in neighbours:
             r = 0.5 * self.piece(t).diameter + self.offset_tolerance
             dx, dy = nx - xy[0], ny - xy[1]
-            if abs(dy) >= FINGER_HALF_WIDTH + r or abs(dx) < 1e-9:
+            if abs(dy) >= FINGER_HALF_WIDTH + r:
                 continue
-            free = abs(dx) - r - FINGER_THICKNESS
-            room = min(room, 2.0 * free)
-        return max(room, 0.0)
+            if abs(dx) < 1e-9:
+                raise GeometryError(f'a {PIECE_NAMES[t]} stands {abs(dy) * 1e3:.1f} mm beside the '
+                                    f'grasp on the line of the fingers')
+            if dx > 0.0:
+                hi = min(hi, dx - r - FINGER_THICKNESS)
+            else:
+                lo = max(lo, dx + r + FINGER_THICKNESS)
+        return lo, hi
+
+    def grasp_window(self, xy: Sequence[float], piece_type: int,
+                     neighbours: Iterable[tuple[Sequence[float], int]]) -> GraspWindow:
+        """Return where to open the pads for grasping the piece standing (nominally) at xy.
+
+        Wanted: pads `GRASP_MARGIN` beyond the piece's tolerance band (its radius plus
+        `offset_tolerance`) on both sides. A neighbour that leaves less room on one side
+        moves that pad in, and the gripper centre moves away from it (the closing pads
+        and the tactile loop centre the piece again). Raises GeometryError when the pads
+        would pass closer than `MIN_GRASP_CLEARANCE` to the piece at its nominal centre.
+        """
+        a = 0.5 * self.piece(piece_type).diameter
+        want = a + self.offset_tolerance + GRASP_MARGIN
+        lo, hi = self.finger_limits(xy, neighbours)
+        lo, hi = max(lo, -want), min(hi, want)
+        if hi - lo > MAX_OPENING:
+            c = 0.5 * (lo + hi)
+            lo, hi = c - 0.5 * MAX_OPENING, c + 0.5 * MAX_OPENING
+        left, right = -a - lo, hi - a
+        if min(left, right) < MIN_GRASP_CLEARANCE:
+            side = '-x' if left < right else '+x'
+            raise GeometryError(
+                f'no room for the fingers around the {PIECE_NAMES[piece_type]}: its neighbours '
+                f'leave {min(left, right) * 1e3:.2f} mm on the {side} side (at least '
+                f'{MIN_GRASP_CLEARANCE * 1e3:.1f} mm needed)')
+        return GraspWindow(0.5 * (lo + hi), hi - lo, (left, right))
+
+    def release_opening(self, xy: Sequence[float], piece_type: int,
+                        neighbours: Iterable[tuple[Sequence[float], int]]) -> float:
+        """Return the pad separation that lets go of the piece set down at xy (m).
+
+        The pads open `RELEASE_MARGIN` beyond the piece on each side, less where a
+        neighbour is closer (symmetric: the piece stays where it was put); GeometryError
+        when less than `MIN_RELEASE_CLEARANCE` is left.
+        """
+        a = 0.5 * self.piece(piece_type).diameter
+        lo, hi = self.finger_limits(xy, neighbours)
+        half = min(a + RELEASE_MARGIN, -lo, hi, 0.5 * MAX_OPENING)
+        if half - a < MIN_RELEASE_CLEARANCE:
+            raise GeometryError(
+                f'no room to release the {PIECE_NAMES[piece_type]}: its neighbours leave '
+                f'{(half - a) * 1e3:.2f} mm beside it (at least '
+                f'{MIN_RELEASE_CLEARANCE * 1e3:.1f} mm needed)')
+        return 2.0 * half
 
     # --- reach --------------------------------------------------------------------------
     def named_points(self) -> list[tuple[str, tuple[float, float]]]:
