@@ -1,0 +1,538 @@
+"""A chess move as the robot makes it: ordered pick-and-place motions and their waypoints.
+
+`plan_move` turns a python-chess move on a board into the piece motions that make it, in
+order: a capture first takes the captured piece to the next free graveyard slot (en
+passant: the pawn beside the target square); castling moves the king, then the rook; a
+promotion takes the pawn to the graveyard and brings the promoted piece from the reserve
+(or, when the reserve has none, a piece of that type and colour from the graveyard). Each
+motion picks the piece at its own grasp height with the pads opened as wide as its
+tolerance wants and no wider than its neighbours allow (board.grasp_window, the board as
+it stands at that moment of the move), and lets go as far as the target's neighbours allow
+(board.release_opening). Nothing is planned when any part is impossible: PlanError names
+the piece, the square or slot and why, before anything moves.
+
+The `Ledger` is what stands in the graveyard and reserve slots: part of the game state,
+advanced by each executed motion, written out as text with the game.
+
+`move_waypoints` gives the path of a plan for execute_path: for each motion, above the
+piece at the travel height (the pads open there), down slowly and close until both pads
+feel it, up slowly, across fast at the travel height, down slowly, open, up slowly; home
+at the end. The heights are the board's (travel_z, grasp_z); the gains come from the
+height schedule of the trajectory generator (softer near the board). `check_reach` checks
+every waypoint and every straight segment with delta_control's reachability check (a
+cache keeps repeated segments cheap); `validate_waypoints` runs the trajectory generator's
+own goal validation (reach, limits, ruckig) on the whole path before it is sent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Iterator, Mapping, Optional, Sequence
+
+import chess
+
+from delta_chess.board import BoardGeometry, GeometryError, PIECE_NAMES
+from delta_control import kinematics as kin
+from delta_control.errors import UnreachableError
+from delta_control.generator_core import (
+    GoalLimits,
+    GoalRejectedError,
+    GRIPPER_CLOSE_UNTIL_CONTACT,
+    GRIPPER_NONE,
+    GRIPPER_OPEN,
+    validate_goal,
+    ValidatedGoal,
+    WaypointRequest,
+)
+from delta_control.model import DeltaParams
+from delta_control.trajectory import APPROACH_LIMITS, SegmentLimits, TRAVEL_LIMITS
+
+__all__ = [
+    'Ledger', 'MotionLimits', 'MovePlan', 'PieceMotion', 'PlanError', 'PlannedWaypoint',
+    'ReachCache', 'check_reach', 'move_kind', 'move_waypoints', 'plan_move', 'piece_words',
+    'validate_waypoints', 'MOVE_KINDS',
+]
+
+MOVE_KINDS = ('quiet', 'capture', 'castling', 'en_passant', 'promotion')
+"""What a move is, for timing it: a promotion that captures counts as a promotion."""
+
+
+class PlanError(ValueError):
+    """The robot cannot make a move (or a path is out of reach); the message says why."""
+
+    def __init__(self, message: str, index: Optional[int] = None) -> None:
+        """Keep the message and, for a path, the index of the offending waypoint."""
+        super().__init__(message)
+        self.index = index
+        """Index of the first bad waypoint, or None."""
+
+
+def piece_words(piece: chess.Piece) -> str:
+    """Return 'white knight' for a piece."""
+    return f'{"white" if piece.color else "black"} {PIECE_NAMES[piece.piece_type]}'
+
+
+def move_kind(board: chess.Board, move: chess.Move) -> str:
+    """Return the kind of a legal move (MOVE_KINDS)."""
+    if move.promotion:
+        return 'promotion'
+    if board.is_castling(move):
+        return 'castling'
+    if board.is_en_passant(move):
+        return 'en_passant'
+    if board.is_capture(move):
+        return 'capture'
+    return 'quiet'
+
+
+# --- the slots ------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Ledger:
+    """What stands in each graveyard and reserve slot (python-chess symbols, None: empty)."""
+
+    slots: Mapping[str, Optional[str]]
+    """Slot name -> piece symbol ('Q', 'p', ...) or None, for every slot of the geometry."""
+
+    @classmethod
+    def initial(cls, geometry: BoardGeometry) -> Ledger:
+        """Return the start of a game: the reserve full, the graveyard empty."""
+        slots: dict[str, Optional[str]] = {s.name: None for s in geometry.slots()}
+        for sym in geometry.reserve:
+            slots[f'r{sym}'] = sym
+        return cls(slots)
+
+    @classmethod
+    def from_text(cls, text: str, geometry: BoardGeometry) -> Ledger:
+        """Parse `to_text` ('rQ:Q rn:n g0:p', occupied slots only); ValueError naming a bad one."""
+        slots: dict[str, Optional[str]] = {s.name: None for s in geometry.slots()}
+        for item in text.split():
+            name, _, sym = item.partition(':')
+            if name not in slots:
+                raise ValueError(f'ledger: unknown slot {name!r} (slots: {", ".join(slots)})')
+            try:
+                chess.Piece.from_symbol(sym)
+            except ValueError:
+                raise ValueError(f'ledger: {sym!r} in slot {name} is not a piece symbol') \
+                    from None
+            slots[name] = sym
+        return cls(slots)
+
+    def to_text(self) -> str:
+        """Return the occupied slots as 'name:symbol' words, in the geometry's slot order."""
+        return ' '.join(f'{n}:{s}' for n, s in self.slots.items() if s is not None)
+
+    def occupied(self) -> Iterator[tuple[str, str]]:
+        """Yield (slot name, symbol) of every occupied slot."""
+        for name, sym in self.slots.items():
+            if sym is not None:
+                yield name, sym
+
+    def graveyard_pieces(self) -> list[str]:
+        """Return the symbols standing in graveyard slots, in slot order."""
+        return [s for n, s in self.occupied() if n.startswith('g')]
+
+    def next_free(self) -> Optional[str]:
+        """Return the slot a captured piece goes to: the first free graveyard slot in order.
+
+        When the graveyard is full, an emptied reserve slot takes it; None when every slot
+        holds a piece.
+        """
+        free = [n for n, s in self.slots.items() if s is None]
+        grave = [n for n in free if n.startswith('g')]
+        if grave:
+            return grave[0]
+        return free[0] if free else None
+
+    def source_for(self, piece: chess.Piece) -> Optional[str]:
+        """Return the slot to take a promoted piece from: the reserve first, then the graveyard."""
+        sym = piece.symbol()
+        holding = [n for n, s in self.slots.items() if s == sym]
+        reserve = [n for n in holding if n.startswith('r')]
+        return (reserve or holding)[0] if holding else None
+
+    def placed(self, name: str, symbol: str) -> Ledger:
+        """Return the ledger with `symbol` put into the empty slot `name`."""
+        if self.slots.get(name, 'missing') is not None:
+            raise ValueError(f'ledger: slot {name} is not an empty slot')
+        return Ledger({**self.slots, name: symbol})
+
+    def taken(self, name: str) -> Ledger:
+        """Return the ledger with the piece of slot `name` taken out."""
+        if self.slots.get(name) is None:
+            raise ValueError(f'ledger: slot {name} holds no piece')
+        return Ledger({**self.slots, name: None})
+
+
+# --- the motions of a move --------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class PieceMotion:
+    """One piece carried from one place (square or slot) to another."""
+
+    piece: chess.Piece
+    """The piece carried."""
+    role: str
+    """'move' (the moving piece), 'capture' (a captured piece to the graveyard),
+    'en_passant' (the pawn taken en passant), 'rook' (castling's rook), 'pawn_out' (a
+    promoting pawn to the graveyard), 'promoted_in' (the promoted piece to its square)."""
+    source: str
+    """Where it stands: a square name ('e2') or 'slot <name>'."""
+    target: str
+    """Where it goes."""
+    pick: tuple[float, float, float]
+    """Gripper centre at the grasp, delta_base (m): the pads' window offset included."""
+    place: tuple[float, float, float]
+    """Gripper centre where it is set down (m)."""
+    opening: float
+    """Pad separation the gripper opens to above the piece (m)."""
+    release: float
+    """Pad separation that lets go of it at the target (m)."""
+    ledger_after: Ledger
+    """The slots once this motion is done."""
+
+    def describe(self) -> str:
+        """Return 'the white knight from g1 to f3'."""
+        return f'the {piece_words(self.piece)} from {self.source} to {self.target}'
+
+
+@dataclasses.dataclass(frozen=True)
+class MovePlan:
+    """The motions that make one move, in order, and the slots before and after."""
+
+    uci: str
+    """The move (UCI)."""
+    san: str
+    """The move (SAN, on the board before it)."""
+    kind: str
+    """MOVE_KINDS."""
+    motions: tuple[PieceMotion, ...]
+    """In execution order."""
+    ledger_before: Ledger
+    """The slots before the move."""
+
+    @property
+    def ledger_after(self) -> Ledger:
+        """The slots once every motion is done."""
+        return self.motions[-1].ledger_after if self.motions else self.ledger_before
+
+
+def _slot_place(name: str) -> str:
+    return f'slot {name}'
+
+
+class _Table:
+    """What stands where while a move is made: squares and slots, each with its piece."""
+
+    def __init__(self, board: chess.Board, ledger: Ledger, geometry: BoardGeometry) -> None:
+        self.g = geometry
+        self.where: dict[str, tuple[tuple[float, float], chess.Piece]] = {}
+        for sq, piece in board.piece_map().items():
+            self.where[chess.square_name(sq)] = (geometry.square_xy(sq), piece)
+        xy = {s.name: s.xy for s in geometry.slots()}
+        for name, sym in ledger.occupied():
+            self.where[_slot_place(name)] = (xy[name], chess.Piece.from_symbol(sym))
+        self.slot_xy = xy
+        self.ledger = ledger
+        self.motions: list[PieceMotion] = []
+
+    def xy_of(self, place: str) -> tuple[float, float]:
+        if place.startswith('slot '):
+            return self.slot_xy[place[5:]]
+        return self.g.square_xy(place)
+
+    def neighbours(self, exclude: str) -> list[tuple[tuple[float, float], int]]:
+        return [(xy, p.piece_type) for name, (xy, p) in self.where.items() if name != exclude]
+
+    def carry(self, source: str, target: str, role: str) -> None:
+        """Plan one motion from the table as it stands; update the table."""
+        xy, piece = self.where[source]
+        what = f'{piece_words(piece)} on {source}'
+        if target in self.where:
+            raise PlanError(f'cannot put the {piece_words(piece)} on {target}: the '
+                            f'{piece_words(self.where[target][1])} stands there')
+        try:
+            window = self.g.grasp_window(xy, piece.piece_type, self.neighbours(source))
+        except GeometryError as exc:
+            raise PlanError(f'cannot grasp the {what}: {exc}') from None
+        del self.where[source]
+        txy = self.xy_of(target)
+        try:
+            release = self.g.release_opening(txy, piece.piece_type, self.neighbours(target))
+        except GeometryError as exc:
+            raise PlanError(f'cannot set the {piece_words(piece)} down on {target}: {exc}') \
+                from None
+        self.where[target] = (txy, piece)
+        if source.startswith('slot '):
+            self.ledger = self.ledger.taken(source[5:])
+        if target.startswith('slot '):
+            self.ledger = self.ledger.placed(target[5:], piece.symbol())
+        z = self.g.grasp_z(piece.piece_type)
+        self.motions.append(PieceMotion(
+            piece, role, source, target, (xy[0] + window.center_dx, xy[1], z),
+            (txy[0], txy[1], z), window.opening, release, self.ledger))
+
+    def to_graveyard(self, source: str, role: str) -> None:
+        slot = self.ledger.next_free()
+        if slot is None:
+            piece = self.where[source][1]
+            raise PlanError(f'no free slot for the {piece_words(piece)} from {source}: every '
+                            f'graveyard and reserve slot holds a piece')
+        self.carry(source, _slot_place(slot), role)
+
+
+def plan_move(board: chess.Board, move: chess.Move, geometry: BoardGeometry,
+              ledger: Ledger) -> MovePlan:
+    """Return the motions that make a legal move on the board as it stands.
+
+    Raises PlanError (naming the piece, square or slot) for an illegal move, a Chess960
+    board, a promotion with no piece of that type and colour in the reserve or graveyard,
+    a full graveyard, or fingers with no room at a grasp or release.
+    """
+    if board.chess960:
+        raise PlanError('Chess960 castling is not supported')
+    if not board.is_legal(move):
+        raise PlanError(f'{move.uci()} is not a legal move in {board.fen()}')
+    mover = board.piece_at(move.from_square)
+    assert mover is not None
+    table = _Table(board, ledger, geometry)
+    frm, to = chess.square_name(move.from_square), chess.square_name(move.to_square)
+    kind = move_kind(board, move)
+    if kind == 'castling':
+        rank = chess.square_rank(move.from_square)
+        kingside = board.is_kingside_castling(move)
+        rook_from = chess.square(7 if kingside else 0, rank)
+        rook_to = chess.square(5 if kingside else 3, rank)
+        table.carry(frm, to, 'move')
+        table.carry(chess.square_name(rook_from), chess.square_name(rook_to), 'rook')
+    elif kind == 'en_passant':
+        taken = chess.square(chess.square_file(move.to_square),
+                             chess.square_rank(move.from_square))
+        table.to_graveyard(chess.square_name(taken), 'en_passant')
+        table.carry(frm, to, 'move')
+    else:
+        if board.is_capture(move):
+            table.to_graveyard(to, 'capture')
+        if move.promotion:
+            promoted = chess.Piece(move.promotion, mover.color)
+            # The promoted piece's slot, chosen on the slots before the pawn goes out (the
+            # pawn cannot be it, and a promotion never takes the slot it frees).
+            source = table.ledger.source_for(promoted)
+            if source is None:
+                raise PlanError(f'promotion to a {PIECE_NAMES[move.promotion]} on {to}: no '
+                                f'{piece_words(promoted)} in the reserve or the graveyard')
+            table.to_graveyard(frm, 'pawn_out')
+            table.carry(_slot_place(source), to, 'promoted_in')
+        else:
+            table.carry(frm, to, 'move')
+    return MovePlan(move.uci(), board.san(move), kind, tuple(table.motions), ledger)
+
+
+# --- waypoints ----------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class MotionLimits:
+    """Segment limits and gripper time-outs of a move's path."""
+
+    travel: SegmentLimits = TRAVEL_LIMITS
+    """Across the board at the travel height (and home)."""
+    approach: SegmentLimits = APPROACH_LIMITS
+    """Down to a grasp or set-down and up again (near the board: slow)."""
+    close_timeout: float = 1.0
+    """A close until contact not felt within this (s of hardware time) fails the grasp."""
+    open_timeout: float = 1.0
+    """An open not done within this fails the move (s)."""
+
+    def __post_init__(self) -> None:
+        """Check the time-outs, and that the limits are scalars (one bound for every axis)."""
+        for name in ('travel', 'approach'):
+            lim = getattr(self, name)
+            if not all(isinstance(x, (int, float)) for x in (lim.v_max, lim.a_max, lim.j_max)):
+                raise ValueError(f'MotionLimits.{name} must bound every axis alike (scalars)')
+        for name in ('close_timeout', 'open_timeout'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 < v < 600.0):
+                raise ValueError(f'MotionLimits.{name} must be in (0, 600) s, got {v!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannedWaypoint:
+    """One waypoint of a move's path, with what it is for."""
+
+    request: WaypointRequest
+    """The waypoint as execute_path takes it (plain values)."""
+    motion: int
+    """Index of its PieceMotion in the plan; -1 for home."""
+    role: str
+    """'above_pick' (open there), 'grasp' (down, close), 'lift', 'carry', 'release' (down,
+    open), 'retreat', 'home'."""
+    what: str
+    """In words, for messages: 'down to g1 and grasp the white knight'."""
+
+
+def _limits(lim: SegmentLimits) -> tuple[float, float, float]:
+    """Return a scalar SegmentLimits' (v, a, j): execute_path takes one bound per axis."""
+    return float(lim.v_max), float(lim.a_max), float(lim.j_max)  # type: ignore[arg-type]
+
+
+def _request(p: Sequence[float], lim: SegmentLimits, action: int = GRIPPER_NONE,
+             target: float = 0.0, duration: float = 0.0) -> WaypointRequest:
+    v, a, j = _limits(lim)
+    return WaypointRequest((float(p[0]), float(p[1]), float(p[2])), v, a, j, action,
+                           float(target), float(duration))
+
+
+def motion_waypoints(m: PieceMotion, index: int, geometry: BoardGeometry,
+                     limits: MotionLimits) -> list[PlannedWaypoint]:
+    """Return the six waypoints of one motion (above, grasp, lift, carry, release, retreat)."""
+    tz = geometry.travel_z
+    name = piece_words(m.piece)
+    above_pick = (m.pick[0], m.pick[1], tz)
+    above_place = (m.place[0], m.place[1], tz)
+    return [
+        PlannedWaypoint(_request(above_pick, limits.travel, GRIPPER_OPEN, m.opening,
+                                 limits.open_timeout), index, 'above_pick',
+                        f'above {m.source}, opening to {m.opening * 1e3:.1f} mm for the {name}'),
+        PlannedWaypoint(_request(m.pick, limits.approach, GRIPPER_CLOSE_UNTIL_CONTACT, 0.0,
+                                 limits.close_timeout), index, 'grasp',
+                        f'down to {m.source} and grasp the {name}'),
+        PlannedWaypoint(_request(above_pick, limits.approach), index, 'lift',
+                        f'lift the {name} from {m.source}'),
+        PlannedWaypoint(_request(above_place, limits.travel), index, 'carry',
+                        f'carry the {name} above {m.target}'),
+        PlannedWaypoint(_request(m.place, limits.approach, GRIPPER_OPEN, m.release,
+                                 limits.open_timeout), index, 'release',
+                        f'set the {name} down on {m.target} and let go'),
+        PlannedWaypoint(_request(above_place, limits.approach), index, 'retreat',
+                        f'up from {m.target}'),
+    ]
+
+
+def home_waypoint(geometry: BoardGeometry, limits: MotionLimits) -> PlannedWaypoint:
+    """Return the way home (travel limits)."""
+    return PlannedWaypoint(_request(geometry.home, limits.travel), -1, 'home', 'home')
+
+
+def move_waypoints(plan: MovePlan | Sequence[PieceMotion], geometry: BoardGeometry,
+                   limits: MotionLimits = MotionLimits(), first: int = 0) -> list[PlannedWaypoint]:
+    """Return the path of a plan's motions from index `first` on, then home."""
+    motions = plan.motions if isinstance(plan, MovePlan) else tuple(plan)
+    out: list[PlannedWaypoint] = []
+    for i in range(first, len(motions)):
+        out += motion_waypoints(motions[i], i, geometry, limits)
+    out.append(home_waypoint(geometry, limits))
+    return out
+
+
+def retry_waypoints(path: Sequence[PlannedWaypoint], failed: int, geometry: BoardGeometry,
+                    limits: MotionLimits) -> list[PlannedWaypoint]:
+    """Return the path that tries a failed grasp once more from above, then goes on.
+
+    `failed` is the index in `path` of the grasp waypoint whose close felt nothing: the
+    gripper stands there with the pads (partly) closed. Up slowly to the travel height,
+    open there again, and the rest of the path from that grasp on.
+    """
+    wp = path[failed]
+    if wp.role != 'grasp':
+        raise ValueError(f'waypoint {failed} is a {wp.role}, not a grasp')
+    above = path[failed - 1]
+    r = above.request
+    again = PlannedWaypoint(dataclasses.replace(
+        r, max_velocity=_limits(limits.approach)[0], max_acceleration=_limits(limits.approach)[1],
+        max_jerk=_limits(limits.approach)[2]), above.motion, 'above_pick',
+        above.what.replace('above', 'up again above', 1))
+    return [again, *path[failed:]]
+
+
+def recovery_waypoints(position: Sequence[float], geometry: BoardGeometry,
+                       limits: MotionLimits, opening: float) -> list[PlannedWaypoint]:
+    """Return the way out after a failed motion: straight up (opening the pads), then home."""
+    up = (float(position[0]), float(position[1]), geometry.travel_z)
+    return [PlannedWaypoint(_request(up, limits.approach, GRIPPER_OPEN, opening,
+                                     limits.open_timeout), -1, 'lift', 'up, the pads open'),
+            home_waypoint(geometry, limits)]
+
+
+# --- checks -------------------------------------------------------------------------------------
+
+class ReachCache:
+    """Points and straight segments already found reachable (exact coordinates)."""
+
+    def __init__(self, params: Optional[DeltaParams] = None,
+                 margins: Optional[kin.WorkspaceMargins] = None) -> None:
+        self.params = DeltaParams() if params is None else params
+        self.margins = kin.WorkspaceMargins() if margins is None else margins
+        self._points: set[tuple[float, ...]] = set()
+        self._segments: set[tuple[tuple[float, ...], tuple[float, ...]]] = set()
+        self.checked_segments = 0
+        """Segments checked by delta_control (cache misses), for the curious."""
+
+    def point(self, p: tuple[float, ...]) -> None:
+        """Raise UnreachableError unless p is reachable with the margins."""
+        if p not in self._points:
+            kin.check_reachable(p, self.params, self.margins)
+            self._points.add(p)
+
+    def segment(self, a: tuple[float, ...], b: tuple[float, ...]) -> None:
+        """Raise UnreachableError unless every sample of the segment a-b is reachable."""
+        key = (a, b) if a <= b else (b, a)
+        if key not in self._segments:
+            self.checked_segments += 1
+            kin.check_segment_reachable(key[0], key[1], self.params, self.margins)
+            self._segments.add(key)
+
+
+def check_reach(start: Sequence[float], path: Sequence[PlannedWaypoint],
+                cache: ReachCache, goal_limits: Optional[GoalLimits] = None) -> None:
+    """Check every waypoint and segment of a path from `start` (delta_control's checks).
+
+    The same checks as the trajectory generator's goal validation without its ruckig
+    plan: each waypoint reachable with the margins, each straight segment too (sampled 2
+    mm apart), the limits within `goal_limits` when given. Raises PlanError naming the
+    waypoint and what it is for.
+    """
+    prev = tuple(float(x) for x in start)
+    try:
+        cache.point(prev)
+    except UnreachableError as exc:
+        raise PlanError(f'the start {list(prev)} is out of reach: {exc.condition}') from None
+    for i, wp in enumerate(path):
+        p = wp.request.position
+        label = f'waypoint {i} ({wp.what}) at ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m'
+        if goal_limits is not None:
+            for name, value, high in (
+                    ('max_velocity', wp.request.max_velocity, goal_limits.max_velocity),
+                    ('max_acceleration', wp.request.max_acceleration,
+                     goal_limits.max_acceleration),
+                    ('max_jerk', wp.request.max_jerk, goal_limits.max_jerk)):
+                if not 0.0 <= value <= high:
+                    raise PlanError(f'{label}: {name} {value} outside [0, {high}]', i)
+            if wp.request.gripper_action == GRIPPER_OPEN and not (
+                    0.0 < wp.request.gripper_target <= goal_limits.max_finger_opening):
+                raise PlanError(f'{label}: opening {wp.request.gripper_target} m outside (0, '
+                                f'{goal_limits.max_finger_opening}]', i)
+        try:
+            cache.point(p)
+        except UnreachableError as exc:
+            raise PlanError(f'{label} is out of reach: {exc.condition}', i) from None
+        try:
+            cache.segment(prev, p)
+        except UnreachableError as exc:
+            raise PlanError(f'the way to {label} leaves the workspace: {exc.condition}', i) \
+                from None
+        prev = p
+
+
+def validate_waypoints(start: Sequence[float], path: Sequence[PlannedWaypoint],
+                       goal_limits: GoalLimits, params: Optional[DeltaParams] = None
+                       ) -> ValidatedGoal:
+    """Validate a whole path as the trajectory generator will (generator_core.validate_goal).
+
+    Raises PlanError naming the first bad waypoint and what it is for.
+    """
+    params = DeltaParams() if params is None else params
+    try:
+        return validate_goal(start, [wp.request for wp in path], goal_limits, params)
+    except GoalRejectedError as exc:
+        what = f' ({path[exc.index].what})' if exc.index is not None else ''
+        raise PlanError(f'{exc}{what}', exc.index) from None
