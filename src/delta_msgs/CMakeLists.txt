@@ -19,8 +19,13 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PathWaypoint.msg"
   "msg/WorldObject.msg"
   "msg/WorldState.msg"
+  "msg/BoardObservation.msg"
+  "msg/ChessMove.msg"
+  "msg/ChessStatus.msg"
   "srv/SetMode.srv"
   "srv/SetObject.srv"
+  "srv/ChessNewGame.srv"
+  "srv/ChessTypedMove.srv"
   "action/ExecutePath.action"
   DEPENDENCIES builtin_interfaces geometry_msgs action_msgs
 )
