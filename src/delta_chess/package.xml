@@ -8,8 +8,12 @@
   <license>Apache-2.0</license>
 
   <depend>rclpy</depend>
+  <depend>delta_control</depend>
   <depend>delta_msgs</depend>
+  <depend>builtin_interfaces</depend>
+  <depend>diagnostic_msgs</depend>
   <depend>std_msgs</depend>
+  <depend>std_srvs</depend>
   <exec_depend>python3-chess-pip</exec_depend>
   <exec_depend>stockfish</exec_depend>
 

@@ -6,6 +6,8 @@ package_name = 'delta_chess'
 
 # Executables go to lib/delta_chess/ (setup.cfg), where 'ros2 run' and 'delta run' find them.
 console_scripts: list[str] = [
+    'chess_planner = delta_chess.chess_planner:main',
+    'sim_opponent = delta_chess.sim_opponent:main',
 ]
 
 setup(

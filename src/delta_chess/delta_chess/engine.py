@@ -193,10 +193,12 @@ class EngineSupervisor:
     # --- search ----------------------------------------------------------------------------
     def choose(self, board: chess.Board, limit: chess.engine.Limit,
                stop: Callable[[], bool] = lambda: False,
-               on_problem: Optional[Callable[[str], None]] = None) -> Optional[SearchResult]:
+               on_problem: Optional[Callable[[str], None]] = None,
+               root_moves: Optional[Sequence[chess.Move]] = None) -> Optional[SearchResult]:
         """Return the engine's move for the position, restarting the engine as needed.
 
-        `limit.time` must be set. Tries until an answer comes or `stop()` is true (then
+        `limit.time` must be set; `root_moves` (if given) are the only moves the engine may
+        choose among. Tries until an answer comes or `stop()` is true (then
         None). Each failure (engine missing, died, hung past limit.time + margin, refused)
         is reported to `on_problem` and the log, the engine restarted (after a pause that
         grows from 0.2 to 5 s while it keeps failing) and the same position asked again.
@@ -214,9 +216,11 @@ class EngineSupervisor:
                     engine = self._engine
                 assert engine is not None
                 t0 = time.monotonic()
-                result = engine.play(position, limit)
+                result = engine.play(position, limit,
+                                     root_moves=list(root_moves) if root_moves else None)
                 wall = time.monotonic() - t0
-                if result.move is None or result.move not in position.legal_moves:
+                if result.move is None or result.move not in position.legal_moves or (
+                        root_moves and result.move not in root_moves):
                     raise EngineError(f'the engine answered {result.move} in '
                                       f'{position.fen()}: not a legal move')
                 return SearchResult(result.move, wall, restarts, tuple(problems))

@@ -12,7 +12,7 @@ move yet.
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterable, Mapping, Optional
+from typing import Any, Iterable, Mapping, Optional
 
 import chess
 
@@ -20,7 +20,12 @@ from delta_chess.board import BoardGeometry
 from delta_chess.motions import piece_words
 
 __all__ = ['BoardReading', 'MoveReading', 'SeenPiece', 'differences', 'infer_move',
-           'read_placement']
+           'pieces_from_world', 'read_placement']
+
+COLOR_WHITE = 1
+"""delta_msgs/WorldObject.COLOR_WHITE."""
+COLOR_BLACK = 2
+"""delta_msgs/WorldObject.COLOR_BLACK."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +68,27 @@ class MoveReading:
     """The move (status ok)."""
     reason: str
     """In words."""
+
+
+def pieces_from_world(objects: Iterable[Any]) -> list[SeenPiece]:
+    """Return the chess pieces among world objects (delta_msgs/WorldObject, read by attribute).
+
+    An object is a piece when its piece_type names one ('pawn' ... 'king') and its colour
+    is COLOR_WHITE or COLOR_BLACK; anything else (a Jenga block) is left out.
+    """
+    out = []
+    for o in objects:
+        name = getattr(o, 'piece_type', '')
+        if name not in chess.PIECE_NAMES[1:]:
+            continue
+        color = int(getattr(o, 'color', 0))
+        if color not in (COLOR_WHITE, COLOR_BLACK):
+            continue
+        out.append(SeenPiece(str(o.name), chess.Piece(chess.PIECE_NAMES.index(name),
+                                                      color == COLOR_WHITE),
+                             float(o.position.x), float(o.position.y),
+                             bool(getattr(o, 'lying', False)), bool(getattr(o, 'held', False))))
+    return out
 
 
 def read_placement(pieces: Iterable[SeenPiece], geometry: BoardGeometry) -> BoardReading:

@@ -72,6 +72,19 @@ class Script:
             return None
         return self.moves[n]
 
+    def move_for_fen(self, fen: str, start: int = 0) -> Optional[tuple[int, chess.Move]]:
+        """Return (index, move) of the first script move from `start` on played from `fen`.
+
+        For a game known only by its position (the FEN on /chess/board); None when no
+        script move is played from it.
+        """
+        board = chess.Board(self.start_fen)
+        for i, move in enumerate(self.moves):
+            if i >= start and board.fen() == fen:
+                return i, move
+            board.push(move)
+        return None
+
     def __len__(self) -> int:
         return len(self.moves)
 

@@ -3,7 +3,7 @@
 Usage: fake_uci.py MODE STATE_FILE [FAILURES]. MODE hang: the first FAILURES (default 1)
 `go` commands (counted across restarts in STATE_FILE) are never answered; die: the process
 exits on them; ok: every search is answered. An answer is the first legal move (sorted
-UCI) of the position set with `position`.
+UCI, among `go searchmoves ...` if given) of the position set with `position`.
 """
 
 import sys
@@ -54,7 +54,9 @@ def main() -> None:
                 if mode == 'die':
                     sys.exit(3)
                 continue          # hang: never answer this search
-            move = sorted(m.uci() for m in board.legal_moves)[0]
+            allowed = words[words.index('searchmoves') + 1:] if 'searchmoves' in words else []
+            move = sorted(m.uci() for m in board.legal_moves
+                          if not allowed or m.uci() in allowed)[0]
             print(f'bestmove {move}', flush=True)
         elif cmd == 'quit':
             return
