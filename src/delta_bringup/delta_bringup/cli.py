@@ -71,6 +71,8 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
             'record, play and inspect MCAP bags'),
     'experiment': (lambda a: importlib.import_module('delta_bringup.experiments.cli').main(a),
                    "reproduce the paper's figures"),
+    'chess': (lambda a: importlib.import_module('delta_bringup.chess_cli').main(a),
+              'play against the robot: new, move, press, resign, resume, status'),
 }
 
 
