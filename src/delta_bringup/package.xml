@@ -10,6 +10,7 @@
   <depend>rclpy</depend>
   <depend>delta_msgs</depend>
   <depend>delta_control</depend>
+  <exec_depend>delta_chess</exec_depend>
   <depend>delta_hw</depend>
   <depend>ament_index_python</depend>
   <exec_depend>python3-mcap-pip</exec_depend>

@@ -51,6 +51,8 @@ def _param_text(value: object) -> str:
         return '[' + ','.join(_param_text(v) for v in value) + ']'
     if isinstance(value, float):
         return repr(value)
+    if value == '':
+        return "''"   # an empty string, in the YAML of a parameter override
     return str(value)
 
 
@@ -78,6 +80,33 @@ def sim_graph(mode: str = 'realtime', world: str = 'jenga',
         NodeSpec('delta_control', 'trajectory_generator',
                  dict(extra.get('trajectory_generator', {})), files),
     ]
+
+
+def chess_graph(mode: str = 'lockstep', planner: Optional[dict[str, object]] = None,
+                opponent: Optional[dict[str, object]] = None,
+                extra: Optional[dict[str, dict[str, object]]] = None) -> list[NodeSpec]:
+    """Return the simulated chess graph: sim_graph on world:=chess, chess_planner, sim_opponent.
+
+    The board's height (delta_chess BoardGeometry().surface_z) goes to sim_hardware and to
+    the gain schedules of impedance_controller and trajectory_generator; the robot starts
+    at the board's home. `planner` and `opponent` are the two chess nodes' parameters
+    (opponent None: no sim_opponent); `extra` overrides per executable as in sim_graph.
+    """
+    from delta_chess.board import BoardGeometry
+
+    g = BoardGeometry()
+    base: dict[str, dict[str, object]] = {
+        'sim_hardware': {'surface_z': g.surface_z, 'start_position': list(g.home)},
+        'impedance_controller': {'board_z': g.surface_z},
+        'trajectory_generator': {'board_z': g.surface_z},
+    }
+    for name, values in (extra or {}).items():
+        base[name] = {**base.get(name, {}), **values}
+    specs = sim_graph(mode, 'chess', base)
+    specs.append(NodeSpec('delta_chess', 'chess_planner', dict(planner or {})))
+    if opponent is not None:
+        specs.append(NodeSpec('delta_chess', 'sim_opponent', dict(opponent)))
+    return specs
 
 
 LOOP_EXECUTABLES = ('sim_hardware', 'hardware_bridge', 'impedance_controller')

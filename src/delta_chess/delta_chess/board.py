@@ -352,29 +352,36 @@ class BoardGeometry:
         return max(0.0, min(MAX_OPENING, 2.0 * min(-lo, hi)))
 
     def finger_limits(self, xy: Sequence[float],
-                      neighbours: Iterable[tuple[Sequence[float], int]]
-                      ) -> tuple[float, float]:
+                      neighbours: Iterable[tuple[Sequence[float], int]],
+                      own_radius: float | None = None) -> tuple[float, float]:
         """Return how far the pads' inner faces may go along x from xy: (-x side, +x side) (m).
 
         Same model as `finger_room`: a neighbour (centre, type) whose tolerance band
         (radius plus `offset_tolerance`) overlaps a finger's y band bounds the finger on its
-        side, the finger's thickness included. Returns (lo, hi) with lo < 0 < hi relative to
-        xy, -inf / inf where nothing is in the way. A neighbour on the fingers' own line
-        (dx = 0) blocks both: GeometryError.
+        side, the finger's thickness included. With `own_radius` (the radius of a piece
+        standing at xy, to be grasped) a neighbour too close for both tolerances leaves the
+        pad in the middle of the gap between the two pieces' nominal surfaces instead:
+        the two offsets towards each other then share the gap evenly. Returns (lo, hi)
+        with lo < 0 < hi relative to xy, -inf / inf where nothing is in the way. A
+        neighbour on the fingers' own line (dx = 0) blocks both: GeometryError.
         """
         lo, hi = -math.inf, math.inf
         for (nx, ny), t in neighbours:
-            r = 0.5 * self.piece(t).diameter + self.offset_tolerance
+            rn = 0.5 * self.piece(t).diameter
+            r = rn + self.offset_tolerance
             dx, dy = nx - xy[0], ny - xy[1]
             if abs(dy) >= FINGER_HALF_WIDTH + r:
                 continue
             if abs(dx) < 1e-9:
                 raise GeometryError(f'a {PIECE_NAMES[t]} stands {abs(dy) * 1e3:.1f} mm beside the '
                                     f'grasp on the line of the fingers')
+            limit = abs(dx) - r - FINGER_THICKNESS
+            if own_radius is not None:
+                limit = max(limit, 0.5 * (own_radius + abs(dx) - rn - FINGER_THICKNESS))
             if dx > 0.0:
-                hi = min(hi, dx - r - FINGER_THICKNESS)
+                hi = min(hi, limit)
             else:
-                lo = max(lo, dx + r + FINGER_THICKNESS)
+                lo = max(lo, -limit)
         return lo, hi
 
     def grasp_window(self, xy: Sequence[float], piece_type: int,
@@ -383,13 +390,15 @@ class BoardGeometry:
 
         Wanted: pads `GRASP_MARGIN` beyond the piece's tolerance band (its radius plus
         `offset_tolerance`) on both sides. A neighbour that leaves less room on one side
-        moves that pad in, and the gripper centre moves away from it (the closing pads
-        and the tactile loop centre the piece again). Raises GeometryError when the pads
-        would pass closer than `MIN_GRASP_CLEARANCE` to the piece at its nominal centre.
+        moves that pad in (clear of the neighbour's tolerance band, or half-way across the
+        gap when that leaves the piece less: `finger_limits` with its radius), and the
+        gripper centre moves away from it (the closing pads and the tactile loop centre
+        the piece again). Raises GeometryError when the pads would pass closer than
+        `MIN_GRASP_CLEARANCE` to the piece at its nominal centre.
         """
         a = 0.5 * self.piece(piece_type).diameter
         want = a + self.offset_tolerance + GRASP_MARGIN
-        lo, hi = self.finger_limits(xy, neighbours)
+        lo, hi = self.finger_limits(xy, neighbours, a)
         lo, hi = max(lo, -want), min(hi, want)
         if hi - lo > MAX_OPENING:
             c = 0.5 * (lo + hi)

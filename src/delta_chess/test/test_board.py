@@ -186,15 +186,22 @@ def test_grasp_window_without_neighbours_takes_the_whole_tolerance(geometry: Boa
 def test_grasp_window_moves_away_from_a_close_neighbour(geometry: BoardGeometry) -> None:
     e1, d1, f1 = (geometry.square_xy(s) for s in ('e1', 'd1', 'f1'))
     king, queen = geometry.piece(chess.KING), geometry.piece(chess.QUEEN)
+    a, rq, t = 0.5 * king.diameter, 0.5 * queen.diameter, board_mod.FINGER_THICKNESS
     w = geometry.grasp_window(e1, chess.KING, [(d1, chess.QUEEN)])
-    # The -x pad stops where the queen's tolerance band and the finger's thickness begin.
-    limit = -geometry.square + 0.5 * queen.diameter + geometry.offset_tolerance + \
-        board_mod.FINGER_THICKNESS
-    assert w.center_dx - 0.5 * w.opening == pytest.approx(limit)
-    assert w.center_dx > 0.0                                    # away from the queen
+    # King and queen one square apart leave 28 - 9.52 - 8.96 - 5 = 4.52 mm for both their
+    # offsets towards each other: too little for 3 mm each, so they share it evenly.
+    gap = geometry.square - a - rq - t
+    assert gap == pytest.approx(0.00452)
+    pad = w.center_dx - 0.5 * w.opening                    # the -x pad's inner face
+    assert -pad - a == pytest.approx(0.5 * gap)            # the king's margin
+    assert (geometry.square - rq - t) + pad == pytest.approx(0.5 * gap)   # the queen's
+    assert w.clearance[0] == pytest.approx(0.5 * gap)
+    assert w.center_dx > 0.0                               # away from the queen
     assert w.center_dx + 0.5 * w.opening == pytest.approx(
-        0.5 * king.diameter + geometry.offset_tolerance + board_mod.GRASP_MARGIN)
-    assert w.clearance[0] == pytest.approx(limit * -1 - 0.5 * king.diameter)
+        a + geometry.offset_tolerance + board_mod.GRASP_MARGIN)   # the free side: all of it
+    # A neighbour with room for its whole tolerance keeps it: the pad stays clear of it.
+    lo, _ = geometry.finger_limits(e1, [(geometry.square_xy('c1'), chess.QUEEN)], a)
+    assert lo == pytest.approx(-(2 * geometry.square - rq - geometry.offset_tolerance - t))
     # Both sides held in: narrower still, and still clear of the king by the minimum.
     w2 = geometry.grasp_window(e1, chess.KING, [(d1, chess.QUEEN), (f1, chess.BISHOP)])
     assert w2.opening < w.opening
