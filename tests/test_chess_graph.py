@@ -287,7 +287,7 @@ def test_the_engine_killed_during_a_search_still_gives_the_move_and_the_game_goe
     view.wait(lambda st: st.state == 'thinking' and st.engine_pid > 0, 30.0, 'the search',
               [proc])
     pid = view.latest().engine_pid
-    assert pid in _children(proc.pid), 'the engine is the planner\'s child'
+    assert pid in _children(proc.pid), "the engine is the planner's child"
     time.sleep(0.5)
     os.kill(pid, signal.SIGKILL)
     view.wait(lambda st: st.ply == 1, 60.0, "the robot's first move", [proc])
