@@ -455,9 +455,15 @@ def trajectory_arrays(path: PlannedPath, times: np.ndarray, gains: Optional[Gain
 
 def segment_arrays(path: PlannedPath, period: float, max_points: int,
                    gains: Optional[GainPlan] = None, segment: int = 0) -> TrajectoryArrays:
-    """Return the points of a planned segment from 0 to its end (last point at rest)."""
-    return trajectory_arrays(path, point_times(0.0, path.duration, period, max_points),
-                             gains, segment)
+    """Return the points of a planned segment from 0 to the end of its motion (at rest).
+
+    The plan's time for the waypoint's gripper action (its nominal duration) is not in the
+    points: the generator does the action itself once the controller reports the motion
+    done (holding the last point meanwhile), so a hold in the reference would only make
+    the action wait that long first.
+    """
+    end = max(seg.motion_end_s for seg in path.segments) if path.segments else 0.0
+    return trajectory_arrays(path, point_times(0.0, end, period, max_points), gains, segment)
 
 
 def stop_arrays(path: PlannedPath, t_now: float, lead: float, limits: SegmentLimits,

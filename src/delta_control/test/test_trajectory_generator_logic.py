@@ -40,6 +40,7 @@ from delta_control.loop import OPEN_DEADBAND
 from delta_control.model import DeltaParams
 from delta_control.trajectory import (
     GainProfile,
+    GripperAction,
     GripperCommand,
     PathError,
     plan_path,
@@ -231,6 +232,16 @@ def test_segment_points_are_straight_within_limits_and_end_at_rest() -> None:
     assert float(np.max(distance_from_line(arr.r, start, end))) < 1e-9
     assert float(np.max(np.abs(arr.rd))) <= 1.0 + 1e-9
     assert float(np.max(np.abs(arr.rdd))) <= 10.0 + 1e-9
+
+
+def test_segment_arrays_end_with_the_motion_not_with_the_gripper_actions_nominal_time() -> None:
+    limits = SegmentLimits(0.25, 4.0, 100.0)
+    close = Waypoint((0.0, 0.0, 0.5), limits, GripperAction.close_until_contact(0.35))
+    path = plan_path((0.0, 0.0, 0.45), [close], limits)
+    assert path.duration == pytest.approx(path.segments[0].motion_end_s + 0.35)
+    arr = segment_arrays(path, PERIOD, 20000)
+    assert arr.t[-1] == pytest.approx(path.segments[0].motion_end_s)
+    assert np.array_equal(arr.r[-1], [0.0, 0.0, 0.5]) and np.all(arr.rd[-1] == 0.0)
 
 
 @pytest.mark.parametrize('period, bound_um', [(PERIOD, 1.0331), (0.002, 5.0)])
