@@ -29,15 +29,15 @@ import chess.pgn
 from harness import spin_until
 import pytest
 
+from delta_chess.script import SPECIAL_MOVES_GAME
+
 pytestmark = pytest.mark.ros
 
 STOCKFISH = '/usr/games/stockfish'
 needs_stockfish = pytest.mark.skipif(not os.access(STOCKFISH, os.X_OK),
                                      reason='Stockfish not installed at /usr/games/stockfish')
 
-SCRIPT = ('e2e4 a7a6 e4e5 d7d5 e5d6 g8f6 g1f3 g7g6 f1e2 f8g7 e1g1 e8g8 d6c7 d8d7 c7b8q a8b8 '
-          'd2d4 b7b5 c2c3 c8b7 b1d2 f8c8 f1e1 e7e6 h2h3 h7h6 a2a3 g8h7 e2d3 h7g8 d1e2 g8h7 '
-          'b2b4')
+SCRIPT = SPECIAL_MOVES_GAME
 """33 plies: 3. exd6 e.p., 6. O-O, 7. dxc7, 8. cxb8=Q (a capturing promotion) by the robot;
 the opponent captures the promoted queen (8... Rxb8). The last move is the robot's, so the
 game then waits for an opponent who has no move left."""

@@ -32,6 +32,12 @@ def _loop_timing(out: Path) -> dict[str, Any]:
     return bench_loop.run(out)
 
 
+def _chess(out: Path) -> dict[str, Any]:
+    from delta_bringup import bench_chess
+
+    return bench_chess.run(out)
+
+
 def _recorder(out: Path) -> dict[str, Any]:
     module = importlib.import_module('delta_bringup.bag_recorder')
     return dict(module.bench(out))
@@ -48,6 +54,7 @@ BENCHMARKS: list[tuple[str, Callable[[Path], dict]]] = [
     ('control_step', _control_step),
     ('protocol', _protocol),
     ('loop_timing', _loop_timing),
+    ('chess', _chess),
     ('recorder', _recorder),
     ('recorder_soak', _recorder_soak),
 ]

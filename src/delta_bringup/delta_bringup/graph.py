@@ -98,7 +98,9 @@ def chess_graph(mode: str = 'lockstep', planner: Optional[dict[str, object]] = N
     base: dict[str, dict[str, object]] = {
         'sim_hardware': {'surface_z': g.surface_z, 'start_position': list(g.home)},
         'impedance_controller': {'board_z': g.surface_z},
-        'trajectory_generator': {'board_z': g.surface_z},
+        # The fingers at the drive's speed limit (delta_hw GripperParams.speed_limit,
+        # loop.GripperLogic.max_speed): a grasp then presses with kv4 * 0.05 / 2 = 5 N.
+        'trajectory_generator': {'board_z': g.surface_z, 'gripper_speed': 0.05},
     }
     for name, values in (extra or {}).items():
         base[name] = {**base.get(name, {}), **values}

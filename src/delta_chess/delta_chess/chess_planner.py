@@ -113,16 +113,22 @@ PARAMS = [
               2.0, read_only=True),
     ParamSpec('travel_acceleration', 10.0, 'm/s^2', 0.1, 20.0, read_only=True),
     ParamSpec('travel_jerk', 200.0, 'm/s^3', 1.0, 500.0, read_only=True),
-    ParamSpec('approach_velocity', 0.25, 'down to a grasp or set-down and up again, m/s',
+    ParamSpec('approach_velocity', 0.5, 'down to a grasp or set-down and up again, m/s',
               0.01, 2.0, read_only=True),
-    ParamSpec('approach_acceleration', 4.0, 'm/s^2', 0.1, 20.0, read_only=True),
-    ParamSpec('approach_jerk', 100.0, 'm/s^3', 1.0, 500.0, read_only=True),
+    ParamSpec('approach_acceleration', 10.0, 'm/s^2', 0.1, 20.0, read_only=True),
+    ParamSpec('approach_jerk', 300.0, 'm/s^3', 1.0, 500.0, read_only=True),
     ParamSpec('close_timeout', 1.0, 'a grasp not felt by both pads within this fails, s of '
               'hardware time', 0.05, 60.0, read_only=True),
     ParamSpec('open_timeout', 1.0, 'an open not done within this fails, s', 0.05, 60.0,
               read_only=True),
     ParamSpec('grasp_retries', 1, 'a grasp that felt nothing is tried again from above this '
               'often before the game pauses', 0, 5, read_only=True),
+    ParamSpec('ready_opening', 0.021, 'before the clock starts the robot goes home with the '
+              "pads at this opening, m (0: it does not; a pawn's grasp opens 21 mm)", 0.0,
+              0.05, read_only=True),
+    ParamSpec('check_paths', False, "validate each path here (the trajectory generator's "
+              'goal validation) before sending it; the generator validates it anyway',
+              read_only=True),
     ParamSpec('status_period', 1.0, 'status is published on every change and this often, s '
               '(wall clock)', 0.05, 60.0, read_only=True),
     ParamSpec('goal_timeout_margin', 30.0, 'a path not finished this long (wall clock) after '
@@ -225,7 +231,9 @@ class ChessPlanner(Node):
             execute_moves=p['execute_moves'], limits=limits, goal_limits=_generator_limits(),
             think=ThinkSettings(p['moves_to_go'], p['increment_share'],
                                 p['execution_reserve'], p['min_think'], p['max_think']),
-            grasp_retries=p['grasp_retries'], robot_script=script)
+            grasp_retries=p['grasp_retries'], check_paths=p['check_paths'],
+            ready_opening=p['ready_opening'],
+            robot_script=script)
         self.engine = EngineSupervisor(
             EngineSettings(command=(p['engine_path'],), skill_level=p['skill_level'],
                            limit_strength=p['limit_strength'], elo=p['elo'],
@@ -242,7 +250,7 @@ class ChessPlanner(Node):
         self._pgn_path: Optional[Path] = None
         self._clock_system = p['clock_source'] == 'system'
         self._latest: Optional[ControllerState] = None
-        self._status_keys: dict[str, str] = {}
+        self._status_keys: dict[str, tuple[str, Optional[int]]] = {}
         self._stop = threading.Event()
         self._wake = threading.Event()
 
@@ -301,24 +309,27 @@ class ChessPlanner(Node):
         if not self._action.wait_for_server(timeout_sec=10.0):
             return ExecutionResult(False, f'no execute_path action server '
                                    f'({self._action_name}): is the trajectory_generator '
-                                   f'running?')
+                                   f'running?', refused=True)
         ready_until = time.monotonic() + READY_WAIT_S
         while True:
             self._status_keys.pop(key, None)
             handle = self._wait_future(self._action.send_goal_async(goal), 30.0)
             if handle is None:
-                return ExecutionResult(False, 'execute_path did not answer the goal')
+                return ExecutionResult(False, 'execute_path did not answer the goal',
+                                       refused=True)
             if handle.accepted:
                 break
             deadline = time.monotonic() + 2.0
             while key not in self._status_keys and time.monotonic() < deadline:
                 time.sleep(0.01)
-            reason = self._status_keys.get(key, 'rejected (see the trajectory_generator log)')
+            reason, index = self._status_keys.get(
+                key, ('rejected (see the trajectory_generator log)', None))
             if any(t in reason for t in NOT_READY) and time.monotonic() < ready_until \
                     and not self._stop.is_set():
                 time.sleep(0.2)
                 continue
-            return ExecutionResult(False, f'execute_path refused the path: {reason}')
+            return ExecutionResult(False, f'execute_path refused the path: {reason}', index,
+                                   refused=True)
         timeout = float(self.p['goal_timeout_margin']) + 5.0 * len(path)
         result = self._wait_future(handle.get_result_async(), timeout)
         if result is None:
@@ -381,7 +392,9 @@ class ChessPlanner(Node):
     def _on_path_status(self, msg: Any) -> None:
         values = {kv.key: kv.value for kv in msg.values}
         if values.get('event') == 'rejected':
-            self._status_keys[values.get('goal_key', '')] = msg.message
+            index = values.get('waypoint', '')
+            self._status_keys[values.get('goal_key', '')] = (
+                msg.message, int(index) if index.isdigit() else None)
 
     # --- services ------------------------------------------------------------------------
     def _srv_new_game(self, req: ChessNewGame.Request, res: ChessNewGame.Response) -> Any:

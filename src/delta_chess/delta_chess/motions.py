@@ -45,12 +45,13 @@ from delta_control.generator_core import (
     WaypointRequest,
 )
 from delta_control.model import DeltaParams
-from delta_control.trajectory import APPROACH_LIMITS, SegmentLimits, TRAVEL_LIMITS
+from delta_control.trajectory import SegmentLimits, TRAVEL_LIMITS
 
 __all__ = [
-    'Ledger', 'MotionLimits', 'MovePlan', 'PieceMotion', 'PlanError', 'PlannedWaypoint',
-    'ReachCache', 'check_reach', 'move_kind', 'move_waypoints', 'plan_move', 'piece_words',
-    'validate_waypoints', 'MOVE_KINDS',
+    'check_reach', 'CHESS_APPROACH_LIMITS', 'CHESS_TRAVEL_LIMITS', 'home_waypoint', 'Ledger',
+    'motion_waypoints', 'MotionLimits', 'move_kind', 'MOVE_KINDS', 'move_waypoints',
+    'MovePlan', 'piece_words', 'PieceMotion', 'plan_move', 'PlanError', 'PlannedWaypoint',
+    'ReachCache', 'recovery_waypoints', 'retry_waypoints', 'validate_waypoints',
 ]
 
 MOVE_KINDS = ('quiet', 'capture', 'castling', 'en_passant', 'promotion')
@@ -330,14 +331,25 @@ def plan_move(board: chess.Board, move: chess.Move, geometry: BoardGeometry,
 
 # --- waypoints ----------------------------------------------------------------------------------
 
+CHESS_TRAVEL_LIMITS = TRAVEL_LIMITS
+"""Across the board at the travel height: delta_control's travel limits (1 m/s, 10 m/s^2,
+200 m/s^3; the acceleration ramps over 50 ms, little content above 10 Hz for the arms)."""
+
+CHESS_APPROACH_LIMITS = SegmentLimits(v_max=0.5, a_max=10.0, j_max=300.0)
+"""Down to a piece and up again (57 mm at the default board): twice delta_control's
+approach speed (0.25 m/s) with its travel acceleration. Each move is rest-to-rest and ends
+at rest where the piece meets the board, under the soft near-board gains; measured in the
+chess graph: every piece placed within the 3 mm it stood off (`delta bench --only chess`,
+README). 0.25 m/s made a quiet move 0.4 s slower."""
+
 @dataclasses.dataclass(frozen=True)
 class MotionLimits:
     """Segment limits and gripper time-outs of a move's path."""
 
-    travel: SegmentLimits = TRAVEL_LIMITS
+    travel: SegmentLimits = CHESS_TRAVEL_LIMITS
     """Across the board at the travel height (and home)."""
-    approach: SegmentLimits = APPROACH_LIMITS
-    """Down to a grasp or set-down and up again (near the board: slow)."""
+    approach: SegmentLimits = CHESS_APPROACH_LIMITS
+    """Down to a grasp or set-down and up again (near the board: slower)."""
     close_timeout: float = 1.0
     """A close until contact not felt within this (s of hardware time) fails the grasp."""
     open_timeout: float = 1.0

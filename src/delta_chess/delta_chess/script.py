@@ -10,7 +10,15 @@ from typing import Optional
 import chess
 import chess.pgn
 
-__all__ = ['Script', 'ScriptError']
+__all__ = ['SPECIAL_MOVES_GAME', 'Script', 'ScriptError']
+
+SPECIAL_MOVES_GAME = (
+    'e2e4 a7a6 e4e5 d7d5 e5d6 g8f6 g1f3 g7g6 f1e2 f8g7 e1g1 e8g8 d6c7 d8d7 c7b8q a8b8 '
+    'd2d4 b7b5 c2c3 c8b7 b1d2 f8c8 f1e1 e7e6 h2h3 h7h6 a2a3 g8h7 e2d3 h7g8 d1e2 g8h7 b2b4')
+"""A game of 33 plies in which White takes en passant (3. exd6), castles (6. O-O),
+captures (7. dxc7) and promotes with a capture (8. cxb8=Q, which Black takes back); it
+ends on White's move. The chess graph test and `delta bench --only chess` play it with the
+robot as White."""
 
 
 class ScriptError(ValueError):

@@ -45,6 +45,7 @@ from delta_chess.game import (
     ThinkSettings,
 )
 from delta_chess.motions import (
+    home_waypoint,
     Ledger,
     MotionLimits,
     move_waypoints,
@@ -59,7 +60,7 @@ from delta_chess.motions import (
 )
 from delta_chess.reading import infer_move, read_placement, SeenPiece
 from delta_chess.script import Script
-from delta_control.generator_core import GoalLimits
+from delta_control.generator_core import GoalLimits, GRIPPER_OPEN
 
 __all__ = ['ExecutionResult', 'Robot', 'Session', 'SessionConfig', 'StatusView',
            'failed_waypoint']
@@ -85,6 +86,8 @@ class ExecutionResult:
     """The trajectory generator's words (or why it was not sent)."""
     failed_index: Optional[int] = None
     """The waypoint that failed (None: none, or the goal was refused as a whole)."""
+    refused: bool = False
+    """The path was refused before anything moved (its validation, the robot not ready)."""
 
 
 class Robot(Protocol):
@@ -115,6 +118,13 @@ class SessionConfig:
     goal_limits: GoalLimits = GoalLimits(1.0, 10.0, 200.0, 2.0, 20.0, 500.0, 0.08)
     think: ThinkSettings = ThinkSettings()
     grasp_retries: int = 1
+    ready_opening: float = 0.0
+    """Before a game's clock starts, the robot goes home with the pads at this opening (m;
+    0: no such step). From the 50 mm the gripper may start at, narrowing to a grasp
+    takes 0.6 s, which would otherwise fall into the first move."""
+    check_paths: bool = False
+    """Validate each path here too (the trajectory generator's validation, with ruckig)
+    before sending it; the generator validates every path it is sent anyway."""
     robot_script: Optional[Script] = None
     names: tuple[str, str] = ('delta robot', 'opponent')
 
@@ -186,6 +196,7 @@ class Session:
         """Set on every change worth a status."""
         self.stopping = False
         self._resume_plan: Optional[_Paused] = None
+        self._ready_pending = False
 
     # --- requests ---------------------------------------------------------------------------
     def new_game(self, now: Optional[float], fen: str = '', robot_color: Optional[str] = None,
@@ -199,8 +210,9 @@ class Session:
         color = c.robot_color if not robot_color else parse_color(robot_color)
         base = c.base_time if base <= 0.0 else base
         increment = c.increment if increment < 0.0 else increment
-        game = Game(c.geometry, color, base, increment, fen or c.start_fen or None, now,
-                    names=c.names, date=date)
+        ready = c.execute_moves and c.ready_opening > 0.0
+        game = Game(c.geometry, color, base, increment, fen or c.start_fen or None,
+                    None if ready else now, names=c.names, date=date)
         with self.lock:
             self.game = game
             self.generation += 1
@@ -210,6 +222,7 @@ class Session:
             self.pending_typed = None
             self._observation = None
             self.activity = ''
+            self._ready_pending = ready
         self._changed()
         text = (f'new game: robot {color_name(color)}, {game.clock.time_control()}, '
                 f'{game.board.fen()}')
@@ -366,12 +379,20 @@ class Session:
 
     # --- the loop ------------------------------------------------------------------------
     def step(self, robot: Robot) -> None:
-        """Do what is due now: start the clock, see a flag fall, make the robot's move."""
+        """Do what is due now: get ready, start the clock, see a flag fall, move the robot."""
         now = robot.now()
         with self.lock:
             game = self.game
             if game is None or now is None:
                 return
+            ready = self._ready_pending and self.paused is None
+            gen = self.generation
+        if ready and not self._get_ready(robot, gen):
+            return
+        with self.lock:
+            if game is not self.game or self._ready_pending:
+                return
+            now = robot.now() or now
             if game.clock.running is None and not game.over and not game.records:
                 game.start_clock(now)
                 self._changed()
@@ -383,12 +404,37 @@ class Session:
                     self.board_mismatch:
                 return
             resume, self._resume_plan = self._resume_plan, None
-            gen = self.generation
         if resume is not None and resume.plan is not None:
             self._finish_move(robot, gen, resume.plan, resume.next_motion, resume.think_time,
                               resume.chosen_at)
             return
         self._robot_move(robot, gen)
+
+    def _get_ready(self, robot: Robot, gen: int) -> bool:
+        """Take the robot home with the pads at `ready_opening` before the clock starts."""
+        cfg = self.config
+        here = robot.reference()
+        if here is None:
+            return False            # no controller state yet: wait
+        self._set_activity(gen, 'executing', 'getting ready: home, the pads at '
+                           f'{cfg.ready_opening * 1e3:.1f} mm')
+        path = [PlannedWaypoint(dataclasses.replace(
+            home_waypoint(cfg.geometry, cfg.limits).request, gripper_action=GRIPPER_OPEN,
+            gripper_target=cfg.ready_opening, gripper_duration=cfg.limits.open_timeout),
+            -1, 'home', f'home, opening to {cfg.ready_opening * 1e3:.1f} mm')]
+        result = robot.execute(path)
+        with self.lock:
+            if self.generation != gen:
+                return False
+            if not result.success:
+                self.activity = ''
+                self._pause(gen, f'the robot could not get ready: {result.message} (resume '
+                            f'once it can)')
+                return False
+            self._ready_pending = False
+            self.activity = ''
+            self._changed()
+        return True
 
     def _current(self, gen: int) -> bool:
         return not self.stopping and self.generation == gen and self.game is not None and \
@@ -498,12 +544,13 @@ class Session:
             self._pause(gen, 'no controller reference yet (is the impedance_controller '
                         'running?)', plan, first, think, chosen_at)
             return False
-        try:
-            validate_waypoints(start, path, cfg.goal_limits)
-        except PlanError as exc:
-            self._pause(gen, f'{plan.san} cannot be executed: {exc}', plan, first, think,
-                        chosen_at)
-            return False
+        if cfg.check_paths:
+            try:
+                validate_waypoints(start, path, cfg.goal_limits)
+            except PlanError as exc:
+                self._pause(gen, f'{plan.san} cannot be executed: {exc}', plan, first, think,
+                            chosen_at)
+                return False
         self._set_activity(gen, 'executing', f'{plan.san}: {len(plan.motions) - first} '
                            f'motion(s)')
         retries = cfg.grasp_retries
@@ -513,6 +560,11 @@ class Session:
             if result.success:
                 return True
             i = result.failed_index
+            if result.refused:
+                what = f' ({path[i].what})' if i is not None and i < len(path) else ''
+                self._pause(gen, f'{plan.san} cannot be executed{what}: {result.message}',
+                            plan, done, think, chosen_at)
+                return False
             # Motions whose last waypoint (the retreat) came before the failure are done.
             if i is not None:
                 for wp in path[:i]:
@@ -592,6 +644,10 @@ class Session:
                 state, reason = 'over', game.describe_end()
             elif self.paused is not None:
                 state, reason = 'paused', self.paused.reason
+            elif self._ready_pending:
+                state = 'starting'
+                reason = self.activity_reason or 'the robot gets ready; the clock starts then'
+
             elif self.board_mismatch:
                 state, reason = 'paused', f'the board disagrees: {self.board_mismatch}'
             elif game.robot_to_move:

@@ -22,13 +22,18 @@ from delta_chess.motions import (
     retry_waypoints,
     validate_waypoints,
 )
+from delta_chess.motions import (
+    CHESS_APPROACH_LIMITS as APPROACH_LIMITS,
+)
+from delta_chess.motions import (
+    CHESS_TRAVEL_LIMITS as TRAVEL_LIMITS,
+)
 from delta_control.generator_core import (
     GoalLimits,
     GRIPPER_CLOSE_UNTIL_CONTACT,
     GRIPPER_NONE,
     GRIPPER_OPEN,
 )
-from delta_control.trajectory import APPROACH_LIMITS, TRAVEL_LIMITS
 
 G = BoardGeometry()
 LIMITS = GoalLimits(1.0, 10.0, 200.0, 2.0, 20.0, 500.0, 0.08)

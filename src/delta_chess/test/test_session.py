@@ -276,3 +276,34 @@ def test_new_game_refuses_a_bad_request() -> None:
     text = s.new_game(0.0, robot_color='black', base=60.0, increment=0.0)
     assert text.startswith('new game: robot black, 60+0')
     assert s.status(0.0).state == 'opponent_to_move'
+
+
+def test_a_path_the_generator_refuses_pauses_without_moving() -> None:
+    s = session('e2e4')
+    refusal = ExecutionResult(False, 'execute_path refused the path: waypoint 1 [0.014, -0.07, '
+                              '0.467] is unreachable: servo 3 angle 1.21 rad', 1, refused=True)
+    robot = FakeRobot([refusal])
+    s.step(robot)
+    st = s.status(robot.t)
+    assert st.state == 'paused' and st.ply == 0 and st.fen == chess.STARTING_FEN
+    assert st.reason.startswith('e4 cannot be executed (down to e2 and grasp the white pawn): '
+                                'execute_path refused the path: waypoint 1')
+    assert len(robot.paths) == 1                  # nothing moved: no way home sent
+
+
+def test_the_robot_gets_ready_before_the_clock_starts() -> None:
+    s = session('e2e4', ready_opening=0.021)
+    robot = FakeRobot([ExecutionResult(False, 'controller is not ARMED', refused=True)])
+    assert s.status(robot.t).state == 'starting'
+    s.step(robot)
+    st = s.status(robot.t)
+    assert st.state == 'paused' and 'could not get ready' in st.reason
+    assert st.clock_running == '' and st.white_clock == 180.0
+    assert s.resume() == (True, 'resumed')
+    s.step(robot)                       # ready now: home, pads at 21 mm, then the move
+    ready = robot.paths[1]
+    assert [(w.role, w.request.gripper_target) for w in ready] == [('home', 0.021)]
+    assert ready[0].request.position == G.home
+    rec = s.drain_records()
+    assert [r.san for r in rec] == ['e4']
+    assert rec[0].clock_time == 2.5     # the move's path only: the clock started once ready

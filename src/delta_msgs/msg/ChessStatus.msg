@@ -2,7 +2,8 @@
 # local, so a late subscriber gets the latest). Clocks in s of hardware time.
 
 builtin_interfaces/Time stamp   # hardware time of this status
-string state         # idle | opponent_to_move | reading | thinking | executing | paused | over
+string state         # idle | starting (the robot gets ready; no clock yet) | opponent_to_move |
+                     # reading | thinking | executing | paused | over
 string reason        # what it waits for (opponent_to_move, reading), what went wrong (paused),
                      # how it ended (over)
 string fen           # the position
