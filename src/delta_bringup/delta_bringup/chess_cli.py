@@ -88,7 +88,7 @@ class ChessClient:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """`delta chess new|move|press|resign|resume|status`; return the exit code."""
+    """`delta chess new|move|play|press|resign|resume|status`; return the exit code."""
     parser = argparse.ArgumentParser(prog='delta chess', description=__doc__)
     parser.add_argument('--timeout', type=float, default=10.0, help='seconds per request')
     parser.add_argument('--namespace', default=CHESS_NS, help='the chess_planner namespace')
@@ -103,6 +103,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     move = sub.add_parser('move', help='your move, UCI (e7e5) or SAN (e5, Nf3, O-O)')
     move.add_argument('move')
     move.add_argument('--press', action='store_true', help='and press the clock')
+    play = sub.add_parser('play', help='simulator: your move made in the simulated world by '
+                          "sim_opponent's hand, then your clock pressed")
+    play.add_argument('move')
+    play.add_argument('--no-press', action='store_true', help='do not press the clock')
     sub.add_parser('press', help='press your clock')
     sub.add_parser('resign', help='resign')
     sub.add_parser('resume', help='go on after a pause (put the piece back first)')
@@ -128,6 +132,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         elif args.command == 'move':
             res = client.call(ChessTypedMove, 'move', ChessTypedMove.Request(
                 move=args.move, press=args.press), args.timeout)
+        elif args.command == 'play':
+            res = client.call(ChessTypedMove, 'hand', ChessTypedMove.Request(
+                move=args.move, press=not args.no_press), args.timeout)
         else:
             name = {'press': 'press', 'resign': 'resign', 'resume': 'resume'}[args.command]
             res = client.call(Trigger, name, Trigger.Request(), args.timeout)

@@ -144,13 +144,24 @@ def cmd_gains(argv: Sequence[str]) -> int:
 
 def cmd_launch(argv: Sequence[str]) -> int:
     """`delta launch [--mode realtime|lockstep] [--world ...]`: the simulated graph."""
-    from delta_bringup.graph import Graph, run_until_interrupted, sim_graph, with_fifo
+    from delta_bringup.graph import (
+        chess_graph,
+        Graph,
+        run_until_interrupted,
+        sim_graph,
+        with_fifo,
+    )
 
     parser = argparse.ArgumentParser(
         prog='delta launch', description='start sim_hardware, impedance_controller and '
         'trajectory_generator as separate processes; Ctrl-C stops them by PID')
     parser.add_argument('--mode', choices=('realtime', 'lockstep'), default='realtime')
-    parser.add_argument('--world', choices=('none', 'table', 'jenga'), default='jenga')
+    parser.add_argument('--world', choices=('none', 'table', 'jenga', 'chess'), default='jenga')
+    parser.add_argument('--opponent', choices=('hand', 'engine'), default='hand',
+                        help='chess world: who plays against the robot: hand (you, through '
+                        "`delta chess play MOVE`) or engine (sim_opponent's Stockfish)")
+    parser.add_argument('--robot-color', choices=('white', 'black'), default='white',
+                        help="chess world: the robot's side")
     parser.add_argument('--log-dir', type=Path, default=None,
                         help="write each node's output to a file here (default: terminal)")
     parser.add_argument('--fifo', type=int, default=0, metavar='PRIORITY',
@@ -159,8 +170,16 @@ def cmd_launch(argv: Sequence[str]) -> int:
     args = parser.parse_args(argv)
     if not 0 <= args.fifo <= 99:
         parser.error(f'--fifo {args.fifo}: the priority must be 0..99')
-    graph = Graph(with_fifo(sim_graph(args.mode, args.world), args.fifo), args.log_dir,
-                  echo=args.log_dir is None)
+    if args.world == 'chess':
+        other = 'black' if args.robot_color == 'white' else 'white'
+        opponent: dict[str, object] = {'color': other}
+        if args.opponent == 'hand':
+            opponent.update({'engine_path': '', 'script': ''})
+        specs = chess_graph(args.mode, {'move_source': 'world', 'autostart': False,
+                                        'robot_color': args.robot_color}, opponent)
+    else:
+        specs = sim_graph(args.mode, args.world)
+    graph = Graph(with_fifo(specs, args.fifo), args.log_dir, echo=args.log_dir is None)
     graph.start()
     print('delta launch: ' + ', '.join(f'{n.name} (pid {n.popen.pid})' for n in graph.nodes)
           + '; Ctrl-C to stop', flush=True)

@@ -8,6 +8,11 @@ moves king and rook, en passant takes the pawn beside, a promotion takes the paw
 places a new piece; each piece put down within `piece_offset` of its square's centre, or
 with probability `large_offset_probability` up to `large_offset`), then presses the clock
 (/chess/press). It never tells the planner its move: the planner reads it off the board.
+
+A person can play through it: with no script and no engine (``engine_path:=''``) it waits
+for moves on its service /chess/hand (delta_msgs/srv/ChessTypedMove: UCI or SAN, checked
+against the position on /chess/status), makes each in the world as it would its own, and
+presses the clock when asked (`delta chess play e7e5`).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from delta_control import topics
 from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
 from delta_msgs.msg import ChessStatus, WorldObject, WorldState
-from delta_msgs.srv import SetObject
+from delta_msgs.srv import ChessTypedMove, SetObject
 
 PARAMS = [
     ParamSpec('color', 'black', 'the side it plays', read_only=True,
@@ -104,6 +109,8 @@ class SimOpponent(Node):
                                  topics.STATUS_QOS)
         self._set_object = self.create_client(SetObject, f'{ns}/{topics.WORLD_SET_OBJECT}')
         self._press = self.create_client(Trigger, f'{cns}/press')
+        self._hand: Optional[tuple[chess.Move, bool, str]] = None
+        self.create_service(ChessTypedMove, 'hand', self._srv_hand)
         self._worker = threading.Thread(target=self._run, name='opponent', daemon=True)
         self._worker.start()
         self.get_logger().info(f'sim_opponent: plays {p["color"]}'
@@ -116,6 +123,32 @@ class SimOpponent(Node):
 
     def _on_world(self, msg: WorldState) -> None:
         self._world = msg
+
+    def _srv_hand(self, req: ChessTypedMove.Request, res: ChessTypedMove.Response) -> Any:
+        st = self._status
+        res.fen = st.fen if st is not None else ''
+        me = 'white' if self.color == chess.WHITE else 'black'
+        if st is None or not st.fen:
+            res.message = 'refused: no game on /chess/status'
+            return res
+        if st.turn != me or st.result != '*':
+            res.message = f"refused: it is not {me}'s move ({st.state})"
+            return res
+        board = chess.Board(st.fen)
+        try:
+            move = board.parse_uci(req.move.strip().lower())
+        except ValueError:
+            try:
+                move = board.parse_san(req.move.strip())
+            except ValueError as exc:
+                res.message = f'refused: {req.move} is not legal in {st.fen} ({exc})'
+                return res
+        self._hand = (move, bool(req.press), st.fen)
+        res.success, res.uci, res.san = True, move.uci(), board.san(move)
+        res.message = (f'{res.san}: the hand makes it in the world'
+                       + (' and presses the clock' if req.press else ''))
+        self._wake.set()
+        return res
 
     # --- the worker ------------------------------------------------------------------------
     def _my_turn(self) -> Optional[ChessStatus]:
@@ -130,6 +163,13 @@ class SimOpponent(Node):
         while not self._stop.is_set():
             self._wake.wait(0.1)
             self._wake.clear()
+            hand, self._hand = self._hand, None
+            if hand is not None:
+                try:
+                    self._make(chess.Board(hand[2]), hand[0], hand[1])
+                except Exception as exc:  # noqa: BLE001 - report, the person tries again
+                    self.get_logger().error(f'could not make {hand[0].uci()}: {exc}')
+                continue
             st = self._my_turn()
             if st is None or self._world is None:
                 continue
@@ -148,15 +188,23 @@ class SimOpponent(Node):
         world = self._wait_world_after(self._seconds(self._world.stamp) + self.p['move_delay'])
         if world is None:
             return
+        self._make(board, move, True)
+        self._acted_fen = st.fen
+
+    def _make(self, board: chess.Board, move: chess.Move, press: bool) -> None:
+        """Make the move in the world as a hand would, then press the clock if asked."""
+        world = self._world
+        assert world is not None
         ops = hand_ops(board, move, pieces_from_world(world.objects), self.geometry,
                        self.rng, self.p['piece_offset'], self.p['large_offset'],
                        self.p['large_offset_probability'], f'promoted{self._placed}')
         for op in ops:
             self._do(op)
-        self._acted_fen = st.fen
-        res = self._call(self._press, Trigger.Request())
-        said = res.message if res is not None else 'no answer'
-        self.get_logger().info(f'{board.san(move)} made in the world; press: {said}')
+        said = 'not pressed'
+        if press:
+            res = self._call(self._press, Trigger.Request())
+            said = 'press: ' + (res.message if res is not None else 'no answer')
+        self.get_logger().info(f'{board.san(move)} made in the world; {said}')
 
     def _choose(self, board: chess.Board) -> Optional[chess.Move]:
         if self.script is not None:
@@ -165,8 +213,8 @@ class SimOpponent(Node):
                 self._script_index = found[0] + 1
                 return found[1]
         if self.engine is None:
-            self.get_logger().warning(f'no script move for {board.fen()} and no engine: '
-                                      f'waiting')
+            self.get_logger().info(f'no script move for {board.fen()} and no engine: '
+                                   f'waiting for a move on {self.get_namespace()}/hand')
             return None
         result = self.engine.choose(board, chess.engine.Limit(time=self.p['think_time']),
                                     self._stop.is_set)
