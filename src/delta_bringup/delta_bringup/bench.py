@@ -38,6 +38,12 @@ def _render(out: Path) -> dict[str, Any]:
     return vision_bench.run(out)
 
 
+def _chess(out: Path) -> dict[str, Any]:
+    from delta_bringup import bench_chess
+
+    return bench_chess.run(out)
+
+
 def _recorder(out: Path) -> dict[str, Any]:
     module = importlib.import_module('delta_bringup.bag_recorder')
     return dict(module.bench(out))
@@ -55,6 +61,7 @@ BENCHMARKS: list[tuple[str, Callable[[Path], dict]]] = [
     ('protocol', _protocol),
     ('loop_timing', _loop_timing),
     ('render', _render),
+    ('chess', _chess),
     ('recorder', _recorder),
     ('recorder_soak', _recorder_soak),
 ]

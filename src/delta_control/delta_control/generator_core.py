@@ -32,6 +32,7 @@ import numpy as np
 from delta_control import kinematics as kin
 from delta_control.control import GainSchedule
 from delta_control.errors import ParameterError, UnreachableError
+from delta_control.loop import OPEN_DEADBAND
 from delta_control.model import DeltaParams
 from delta_control.trajectory import (
     GainProfile,
@@ -325,6 +326,19 @@ def plan_segment(start: Sequence[float], waypoint: Waypoint, expected_start: Seq
     return plan_path(start_vec, [waypoint], default_limits, None, check)
 
 
+def open_complete(start: float, target: float, finger: float, tol: float) -> bool:
+    """Return whether an OPEN to `target` is done, the fingers now at `finger` (m).
+
+    The controller moves the fingers to the target from either side (loop.GripperLogic):
+    found wider than target + OPEN_DEADBAND at the start it closes to it, otherwise it
+    opens until the separation reaches it. `start` is the separation when the command
+    went out, `tol` the generator's finger_tolerance.
+    """
+    if start > target + OPEN_DEADBAND:
+        return finger <= target + OPEN_DEADBAND + tol
+    return finger >= target - tol
+
+
 def schedule_from(values: Mapping[str, Any]) -> GainSchedule:
     """Return the near/far gain schedule of the node's ``board_z`` and ``schedule_*`` values.
 
@@ -441,9 +455,15 @@ def trajectory_arrays(path: PlannedPath, times: np.ndarray, gains: Optional[Gain
 
 def segment_arrays(path: PlannedPath, period: float, max_points: int,
                    gains: Optional[GainPlan] = None, segment: int = 0) -> TrajectoryArrays:
-    """Return the points of a planned segment from 0 to its end (last point at rest)."""
-    return trajectory_arrays(path, point_times(0.0, path.duration, period, max_points),
-                             gains, segment)
+    """Return the points of a planned segment from 0 to the end of its motion (at rest).
+
+    The plan's time for the waypoint's gripper action (its nominal duration) is not in the
+    points: the generator does the action itself once the controller reports the motion
+    done (holding the last point meanwhile), so a hold in the reference would only make
+    the action wait that long first.
+    """
+    end = max(seg.motion_end_s for seg in path.segments) if path.segments else 0.0
+    return trajectory_arrays(path, point_times(0.0, end, period, max_points), gains, segment)
 
 
 def stop_arrays(path: PlannedPath, t_now: float, lead: float, limits: SegmentLimits,

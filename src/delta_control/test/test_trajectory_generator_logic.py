@@ -25,6 +25,7 @@ from delta_control.generator_core import (
     GRIPPER_CLOSE_UNTIL_CONTACT,
     GRIPPER_OPEN,
     GRIPPER_WAIT,
+    open_complete,
     path_progress,
     plan_segment,
     point_times,
@@ -35,9 +36,11 @@ from delta_control.generator_core import (
     validate_goal,
     WaypointRequest,
 )
+from delta_control.loop import OPEN_DEADBAND
 from delta_control.model import DeltaParams
 from delta_control.trajectory import (
     GainProfile,
+    GripperAction,
     GripperCommand,
     PathError,
     plan_path,
@@ -231,6 +234,16 @@ def test_segment_points_are_straight_within_limits_and_end_at_rest() -> None:
     assert float(np.max(np.abs(arr.rdd))) <= 10.0 + 1e-9
 
 
+def test_segment_arrays_end_with_the_motion_not_with_the_gripper_actions_nominal_time() -> None:
+    limits = SegmentLimits(0.25, 4.0, 100.0)
+    close = Waypoint((0.0, 0.0, 0.5), limits, GripperAction.close_until_contact(0.35))
+    path = plan_path((0.0, 0.0, 0.45), [close], limits)
+    assert path.duration == pytest.approx(path.segments[0].motion_end_s + 0.35)
+    arr = segment_arrays(path, PERIOD, 20000)
+    assert arr.t[-1] == pytest.approx(path.segments[0].motion_end_s)
+    assert np.array_equal(arr.r[-1], [0.0, 0.0, 0.5]) and np.all(arr.rd[-1] == 0.0)
+
+
 @pytest.mark.parametrize('period, bound_um', [(PERIOD, 1.0331), (0.002, 5.0)])
 def test_linear_interpolation_error_of_the_point_spacing(period: float,
                                                           bound_um: float) -> None:
@@ -355,3 +368,16 @@ def test_error_stats_match_numpy() -> None:
     assert stats.count == 500
     assert np.allclose(stats.rms(), np.sqrt(np.mean(e ** 2, axis=0)), rtol=1e-12)
     assert np.array_equal(stats.max(), np.max(np.abs(e), axis=0))
+
+
+def test_open_completes_from_either_side_as_the_controller_moves_the_fingers() -> None:
+    tol = 2e-4
+    # Narrower than the target at the start: done once the fingers reach it.
+    assert not open_complete(0.01, 0.02, 0.0197, tol)
+    assert open_complete(0.01, 0.02, 0.0199, tol) and open_complete(0.01, 0.02, 0.03, tol)
+    # Wider (by more than the controller's dead band): done once closed down to it.
+    assert not open_complete(0.05, 0.02, 0.03, tol)
+    assert not open_complete(0.05, 0.02, 0.02 + OPEN_DEADBAND + 2 * tol, tol)
+    assert open_complete(0.05, 0.02, 0.0201, tol) and open_complete(0.05, 0.02, 0.019, tol)
+    # Within the dead band: the controller stops at once, and so does the wait.
+    assert open_complete(0.02 + OPEN_DEADBAND, 0.02, 0.02 + OPEN_DEADBAND, tol)
