@@ -29,6 +29,7 @@ import chess.pgn
 from harness import spin_until
 import pytest
 
+from delta_chess.board import BoardGeometry
 from delta_chess.script import SPECIAL_MOVES_GAME
 
 pytestmark = pytest.mark.ros
@@ -229,7 +230,7 @@ def test_a_grasp_of_a_piece_taken_away_pauses_the_game_with_the_position_intact(
     # The gripper went home (out of the way) and nothing else moved.
     spin_until(chess_node, lambda: False, 1.0)
     r = view.states[-1].r
-    assert math.dist((r[0], r[1], r[2]), (0.0, 0.15, 0.41)) < 1e-3
+    assert math.dist((r[0], r[1], r[2]), BoardGeometry().home) < 1e-3
     assert 'planner' not in ''.join(p.name for p in procs if not p.alive())
 
 

@@ -63,6 +63,8 @@ NODES = [
     Case('delta_bringup', 'bag_player', 'playing',
          lambda tmp, case: [str(COMMITTED_BAG), '--loop']),
     Case('delta_vision', 'sim_camera', 'rendering'),
+    Case('delta_chess', 'chess_planner', 'chess_planner: robot'),
+    Case('delta_chess', 'sim_opponent', 'sim_opponent: plays'),
 ]
 
 NO_RUN_HERE = {

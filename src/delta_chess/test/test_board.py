@@ -1,5 +1,6 @@
 """delta_chess.board: squares and frames, slots, reach refusals, the fingers' room (no ROS)."""
 
+import dataclasses
 import math
 
 import chess
@@ -28,15 +29,17 @@ def test_square_xy_and_square_at_round_trip(yaw: float, center: tuple[float, flo
         # Anywhere inside the square (just short of its edges) is still that square.
         for fx, fy in ((0.49, 0.49), (-0.49, 0.49), (0.49, -0.49), (-0.49, -0.49)):
             dx, dy = fx * g.square, fy * g.square
-            assert g.square_at(x + c * dx - s * dy, y + s * dx + c * dy) == sq
-    # Neighbouring squares' centres are one square apart, along the board's own axes.
+            assert g.square_at(x + c * dx + s * dy, y + s * dx - c * dy) == sq
+    # Neighbouring squares' centres are one square apart, along the board's own axes: the
+    # files along (cos yaw, sin yaw), the ranks along (sin yaw, -cos yaw) of delta_base
+    # (the board's normal points up, against delta_base's z).
     x1, y1 = g.square_xy('e4')
     x2, y2 = g.square_xy('f4')
     x3, y3 = g.square_xy('e5')
     assert math.isclose(x2 - x1, c * g.square, abs_tol=1e-12)
     assert math.isclose(y2 - y1, s * g.square, abs_tol=1e-12)
-    assert math.isclose(x3 - x1, -s * g.square, abs_tol=1e-12)
-    assert math.isclose(y3 - y1, c * g.square, abs_tol=1e-12)
+    assert math.isclose(x3 - x1, s * g.square, abs_tol=1e-12)
+    assert math.isclose(y3 - y1, -c * g.square, abs_tol=1e-12)
 
 
 def test_square_at_off_the_board_is_none(geometry: BoardGeometry) -> None:
@@ -47,10 +50,21 @@ def test_square_at_off_the_board_is_none(geometry: BoardGeometry) -> None:
         assert geometry.square_at(*slot.xy) is None, slot.name
 
 
-def test_yaw_zero_puts_a1_at_minus_x_minus_y(geometry: BoardGeometry) -> None:
+def test_yaw_zero_puts_a1_at_minus_x_plus_y(geometry: BoardGeometry) -> None:
     x, y = geometry.square_xy('a1')
-    assert math.isclose(x, -3.5 * 0.028) and math.isclose(y, -3.5 * 0.028)
-    assert geometry.square_xy('h8') == pytest.approx((3.5 * 0.028, 3.5 * 0.028))
+    assert math.isclose(x, -3.5 * 0.028) and math.isclose(y, 3.5 * 0.028)
+    assert geometry.square_xy('h8') == pytest.approx((3.5 * 0.028, -3.5 * 0.028))
+
+
+@pytest.mark.parametrize('yaw', [0.0, 1.0, -2.5])
+def test_seen_from_above_the_board_is_a_real_one_not_its_mirror(yaw: float) -> None:
+    # A real board seen from above has a1, h1, h8 counter-clockwise. Seen from above
+    # means looking along delta_base's +z (down): a counter-clockwise turn there is a
+    # negative one about +z, so the cross product of a1->h1 and h1->h8 is negative.
+    c = BoardGeometry(yaw=yaw).corners()
+    ax, ay = c['h1'][0] - c['a1'][0], c['h1'][1] - c['a1'][1]
+    bx, by = c['h8'][0] - c['h1'][0], c['h8'][1] - c['h1'][1]
+    assert ax * by - ay * bx < 0.0
 
 
 @pytest.mark.parametrize('yaw', [0.0, math.pi / 2, 0.4])
@@ -66,8 +80,8 @@ def test_corners_and_markers(yaw: float) -> None:
         assert math.dist(corners[name], g.square_xy(name)) == pytest.approx(
             math.sqrt(2) * 0.5 * g.square)
     assert math.dist(corners['a1'], corners['h8']) == pytest.approx(side * math.sqrt(2))
-    if yaw == math.pi / 2:  # files run along +y: the a1 corner is at (+x, -y)
-        assert corners['a1'] == pytest.approx((0.01 + g.half, 0.02 - g.half))
+    if yaw == math.pi / 2:  # files run along +y, ranks along +x: a1's corner at (-x, -y)
+        assert corners['a1'] == pytest.approx((0.01 - g.half, 0.02 - g.half))
     markers = g.marker_centers()
     d = g.half + g.border + 0.5 * g.marker_side
     for name in order:
@@ -140,12 +154,12 @@ def test_default_geometry_is_reachable(geometry: BoardGeometry) -> None:
 
 
 @pytest.mark.parametrize('kwargs, named', [
-    ({'center': (0.05, 0.0)}, 'h7 (grasp descent)'),        # board moved towards +x
-    ({'center': (0.0, -0.06)}, 'a1'),                        # board moved towards -y
+    ({'center': (0.05, 0.0)}, 'h1 (grasp descent)'),        # board moved towards +x
+    ({'center': (0.0, -0.06)}, 'a8 (grasp descent)'),        # board moved towards -y
     ({'square': 0.035, 'slot_pitch': 0.03, 'slot_pitch_y_side': 0.045},
-     'a8 (grasp descent)'),                                    # squares enlarged
-    ({'surface_z': 0.53}, 'slot g16'),                         # board lower
-    ({'slot_offset': 0.04}, 'slot g16'),                       # slots further out
+     'a1 (grasp descent)'),                                    # squares enlarged
+    ({'surface_z': 0.53}, 'slot g18'),                         # board lower
+    ({'slot_offset': 0.04}, 'slot g18'),                       # slots further out
 ])
 def test_unreachable_geometry_is_refused_naming_the_square_or_slot(kwargs: dict,
                                                                    named: str) -> None:
@@ -183,7 +197,17 @@ def test_grasp_window_without_neighbours_takes_the_whole_tolerance(geometry: Boa
         assert w.clearance == pytest.approx((expect, expect))
 
 
-def test_grasp_window_moves_away_from_a_close_neighbour(geometry: BoardGeometry) -> None:
+def wide_set() -> BoardGeometry:
+    """Return the default board with a tournament set's wider king, queen and bishops."""
+    pieces = dict(board_mod.default_pieces(0.028))
+    for t, d in ((chess.KING, 0.01904), (chess.QUEEN, 0.01792), (chess.BISHOP, 0.01624)):
+        pieces[t] = dataclasses.replace(pieces[t], diameter=d)
+    return BoardGeometry(pieces=pieces)
+
+
+def test_grasp_window_moves_away_from_a_close_neighbour() -> None:
+    # The default set leaves every neighbour its whole tolerance; a wider one does not.
+    geometry = wide_set()
     e1, d1, f1 = (geometry.square_xy(s) for s in ('e1', 'd1', 'f1'))
     king, queen = geometry.piece(chess.KING), geometry.piece(chess.QUEEN)
     a, rq, t = 0.5 * king.diameter, 0.5 * queen.diameter, board_mod.FINGER_THICKNESS
@@ -211,7 +235,8 @@ def test_grasp_window_moves_away_from_a_close_neighbour(geometry: BoardGeometry)
         == geometry.grasp_window(e1, chess.KING, [])
 
 
-def test_grasp_window_refuses_when_neighbours_leave_no_room(geometry: BoardGeometry) -> None:
+def test_grasp_window_refuses_when_neighbours_leave_no_room() -> None:
+    geometry = wide_set()
     xy = (0.0, 0.0)
     close = 0.026   # neighbours 26 mm away on both sides
     with pytest.raises(GeometryError, match='no room for the fingers around the king'):

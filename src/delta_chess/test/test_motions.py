@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import random
 from typing import Optional
 
@@ -45,9 +46,11 @@ def cache() -> ReachCache:
     return ReachCache()
 
 
-def plan(fen: str, uci: str, ledger: Optional[Ledger] = None) -> MovePlan:
+def plan(fen: str, uci: str, ledger: Optional[Ledger] = None,
+         geometry: BoardGeometry = G) -> MovePlan:
     board = chess.Board(fen)
-    return plan_move(board, chess.Move.from_uci(uci), G, ledger or Ledger.initial(G))
+    return plan_move(board, chess.Move.from_uci(uci), geometry,
+                     ledger or Ledger.initial(geometry))
 
 
 def replay(fen: str, p: MovePlan) -> None:
@@ -136,14 +139,23 @@ def test_castling_moves_the_king_then_the_rook(fen: str, uci: str, king: tuple, 
 
 def test_kingside_castling_grasps_the_king_away_from_the_queen_beside_it() -> None:
     fen = 'rnbqk2r/pppppppp/8/8/8/8/PPPPPPPP/RNBQK2R w KQkq - 0 1'
-    p = plan(fen, 'e1g1')
+    # The default set leaves the king its whole opening beside the queen ...
+    king = plan(fen, 'e1g1').motions[0]
+    assert king.pick[:2] == pytest.approx(G.square_xy('e1'))
+    assert king.opening == pytest.approx(G.opening_needed(chess.KING))
+    # ... a set with a tournament's wider king and queen does not: the pads shift away.
+    pieces = dict(board_mod.default_pieces(0.028))
+    for t, d in ((chess.KING, 0.01904), (chess.QUEEN, 0.01792)):
+        pieces[t] = dataclasses.replace(pieces[t], diameter=d)
+    wide = BoardGeometry(pieces=pieces)
+    p = plan(fen, 'e1g1', geometry=wide)
     king = p.motions[0]
-    e1 = G.square_xy('e1')
+    e1 = wide.square_xy('e1')
     assert king.pick[0] > e1[0]              # the queen stands on d1 (at -x)
-    assert king.opening < G.opening_needed(chess.KING)
+    assert king.opening < wide.opening_needed(chess.KING)
     # The rook then goes down beside the king just set down on g1.
     rook = p.motions[1]
-    assert rook.release < G.piece(chess.ROOK).diameter + 2 * board_mod.RELEASE_MARGIN + 1e-12
+    assert rook.release < wide.piece(chess.ROOK).diameter + 2 * board_mod.RELEASE_MARGIN + 1e-12
 
 
 @pytest.mark.parametrize('fen, uci, taken', [
@@ -241,17 +253,17 @@ def test_illegal_moves_and_chess960_are_refused() -> None:
 
 def test_an_unreachable_board_is_refused_naming_the_square() -> None:
     moved = BoardGeometry(center=(0.05, 0.0))        # not validated: check_reach finds it
-    board = chess.Board('rnbqkbnr/pppppppp/8/8/4P3/8/PPPP1PPP/RNBQKBNR b KQkq - 0 1')
-    p = plan_move(board, chess.Move.from_uci('h7h5'), moved, Ledger.initial(moved))
+    board = chess.Board()
+    p = plan_move(board, chess.Move.from_uci('h2h4'), moved, Ledger.initial(moved))
     with pytest.raises(PlanError) as info:
         check_reach(moved.home, move_waypoints(p, moved), ReachCache(), LIMITS)
     text = str(info.value)
-    assert 'down to h7 and grasp the black pawn' in text and 'out of reach' in text, text
+    assert 'down to h2 and grasp the white pawn' in text and 'out of reach' in text, text
     assert info.value.index is not None
     # The trajectory generator's own validation names the same waypoint.
     with pytest.raises(PlanError) as full:
         validate_waypoints(moved.home, move_waypoints(p, moved), LIMITS)
-    assert full.value.index == info.value.index and 'h7' in str(full.value)
+    assert full.value.index == info.value.index and 'h2' in str(full.value)
 
 
 def test_the_whole_path_of_a_capturing_promotion_passes_the_generator_validation() -> None:
