@@ -95,7 +95,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     sub = parser.add_subparsers(dest='command', required=True)
     new = sub.add_parser('new', help='start a new game')
     new.add_argument('--fen', default='', help='starting position (default: the standard one)')
-    new.add_argument('--robot-color', choices=('white', 'black'), default='',
+    new.add_argument('--robot-color', choices=('white', 'black', 'both'), default='',
                      help="the robot's side (default: the planner's parameter)")
     new.add_argument('--base', type=float, default=0.0, help='s on each clock (default: the '
                      "planner's parameter)")

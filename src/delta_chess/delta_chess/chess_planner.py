@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 
 from delta_chess.board import BoardGeometry, GeometryError
 from delta_chess.engine import EngineError, EngineSettings, EngineSupervisor
-from delta_chess.game import GameError, MoveRecord, ThinkSettings
+from delta_chess.game import GameError, MoveRecord, parse_color, ThinkSettings
 from delta_chess.motions import MotionLimits, PlannedWaypoint
 from delta_chess.reading import pieces_from_world
 from delta_chess.script import Script, ScriptError
@@ -67,8 +67,9 @@ from delta_msgs.srv import ChessNewGame, ChessTypedMove
 PARAMS = [
     ParamSpec('autostart', True, 'set up a game at start (otherwise wait for new_game)',
               read_only=True),
-    ParamSpec('robot_color', 'white', "the robot's side", read_only=True,
-              choices=('white', 'black')),
+    ParamSpec('robot_color', 'white', "the robot's side (both: it plays itself, as in the "
+              "paper's Fig. 9; no opponent moves or presses)", read_only=True,
+              choices=('white', 'black', 'both')),
     ParamSpec('base_time', 180.0, 'time on each clock at the start, s', 1.0, 36000.0,
               read_only=True),
     ParamSpec('increment', 2.0, 'added to a clock at each of its presses, s', 0.0, 600.0,
@@ -224,7 +225,7 @@ class ChessPlanner(Node):
             SegmentLimits(p['approach_velocity'], p['approach_acceleration'],
                           p['approach_jerk']),
             p['close_timeout'], p['open_timeout'])
-        color = chess.WHITE if p['robot_color'] == 'white' else chess.BLACK
+        color = parse_color(p['robot_color'], both=True)
         self.config = SessionConfig(
             geometry=geometry, robot_color=color, base_time=p['base_time'],
             increment=p['increment'], start_fen=p['start_fen'], move_source=p['move_source'],

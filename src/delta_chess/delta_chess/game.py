@@ -25,7 +25,7 @@ import dataclasses
 import datetime
 import io
 import math
-from typing import Optional
+from typing import Final, Optional
 
 import chess
 import chess.pgn
@@ -70,16 +70,28 @@ class GameError(ValueError):
     """A request the game refuses (illegal move, wrong turn, game over); says why."""
 
 
-def color_name(color: chess.Color) -> str:
-    """Return 'white' or 'black'."""
+BOTH: Final = None
+"""The robot's side when it plays both (self-play, as in the paper's Fig. 9)."""
+
+
+def color_name(color: Optional[chess.Color]) -> str:
+    """Return 'white', 'black', or 'both' for BOTH (the robot's side in self-play)."""
+    if color is BOTH:
+        return 'both'
     return 'white' if color == chess.WHITE else 'black'
 
 
-def parse_color(text: str) -> chess.Color:
-    """Return the colour named 'white' or 'black' (GameError otherwise)."""
+def parse_color(text: str, both: bool = False) -> Optional[chess.Color]:
+    """Return the colour named 'white' or 'black' (or 'both' if allowed: BOTH).
+
+    GameError otherwise.
+    """
     value = text.strip().lower()
+    if both and value == 'both':
+        return BOTH
     if value not in ('white', 'black'):
-        raise GameError(f"colour must be 'white' or 'black', got {text!r}")
+        allowed = "'white', 'black' or 'both'" if both else "'white' or 'black'"
+        raise GameError(f'colour must be {allowed}, got {text!r}')
     return chess.WHITE if value == 'white' else chess.BLACK
 
 
@@ -221,15 +233,17 @@ def think_limit(left: float, increment: float, settings: ThinkSettings = ThinkSe
 class Game:
     """One game between the robot and its opponent: position, clock, slots, result, PGN."""
 
-    def __init__(self, geometry: BoardGeometry, robot_color: chess.Color = chess.WHITE,
+    def __init__(self, geometry: BoardGeometry,
+                 robot_color: Optional[chess.Color] = chess.WHITE,
                  base: float = 180.0, increment: float = 2.0, fen: Optional[str] = None,
                  now: Optional[float] = None, ledger: Optional[Ledger] = None,
                  names: tuple[str, str] = ('delta robot', 'opponent'),
                  date: Optional[datetime.date] = None) -> None:
         """Set up the position (the standard start or `fen`) and the clocks.
 
-        White's clock starts at `now` (None: at the first `start_clock`). GameError for an
-        invalid FEN, a position that is over already, or bad times.
+        White's clock starts at `now` (None: at the first `start_clock`). `robot_color`
+        BOTH: the robot plays both sides (self-play; there is no opponent to move or press).
+        GameError for an invalid FEN, a position that is over already, or bad times.
         """
         try:
             self.board = chess.Board(fen) if fen else chess.Board()
@@ -270,7 +284,11 @@ class Game:
     @property
     def robot_to_move(self) -> bool:
         """Whether it is the robot's move (and the game goes on)."""
-        return not self.over and self.board.turn == self.robot_color
+        return not self.over and self._robots(self.board.turn)
+
+    def _robots(self, color: Optional[chess.Color]) -> bool:
+        """Whether that side is the robot's."""
+        return self.robot_color is BOTH or color == self.robot_color
 
     def start_clock(self, now: float) -> None:
         """Start the clock of the side to move (the game's start)."""
@@ -306,8 +324,8 @@ class Game:
         """Return the opponent's move parsed, or GameError (game over, robot's turn, illegal)."""
         if self.over:
             raise GameError(f'the game is over ({self.result}, {self.termination})')
-        if self.board.turn == self.robot_color:
-            raise GameError(f"it is the robot's move ({color_name(self.robot_color)})")
+        if self._robots(self.board.turn):
+            raise GameError(f"it is the robot's move ({color_name(self.board.turn)})")
         return self.parse(text)
 
     def opponent_press(self, now: float) -> float:
@@ -317,7 +335,8 @@ class Game:
         """
         if self.over:
             raise GameError(f'the game is over ({self.result}, {self.termination})')
-        if self.board.turn == self.robot_color or self.clock.running == self.robot_color:
+        if self._robots(self.board.turn) or (self.clock.running is not None
+                                             and self._robots(self.clock.running)):
             raise GameError("it is the robot's clock that runs: the press belongs to the robot")
         if self.clock.running is None:
             raise GameError('the clock is not running')
@@ -411,8 +430,8 @@ class Game:
         if self.date is not None:
             h['Date'] = self.date.strftime('%Y.%m.%d')
         robot, other = self.names
-        h['White'] = robot if self.robot_color == chess.WHITE else other
-        h['Black'] = other if self.robot_color == chess.WHITE else robot
+        h['White'] = robot if self._robots(chess.WHITE) else other
+        h['Black'] = robot if self._robots(chess.BLACK) else other
         h['Result'] = self.result
         h['TimeControl'] = self.clock.time_control()
         if self.start_fen != chess.STARTING_FEN:

@@ -36,6 +36,7 @@ import chess.engine
 from delta_chess.board import BoardGeometry
 from delta_chess.engine import EngineSupervisor
 from delta_chess.game import (
+    BOTH,
     color_name,
     Game,
     GameError,
@@ -108,7 +109,8 @@ class SessionConfig:
     """Everything the session is set up with."""
 
     geometry: BoardGeometry = dataclasses.field(default_factory=BoardGeometry)
-    robot_color: chess.Color = chess.WHITE
+    robot_color: Optional[chess.Color] = chess.WHITE
+    """The robot's side; game.BOTH: it plays both (self-play)."""
     base_time: float = 180.0
     increment: float = 2.0
     start_fen: str = ''
@@ -207,7 +209,7 @@ class Session:
         `date` is the PGN's Date header (metadata only).
         """
         c = self.config
-        color = c.robot_color if not robot_color else parse_color(robot_color)
+        color = c.robot_color if not robot_color else parse_color(robot_color, both=True)
         base = c.base_time if base <= 0.0 else base
         increment = c.increment if increment < 0.0 else increment
         ready = c.execute_moves and c.ready_opening > 0.0
@@ -275,11 +277,12 @@ class Session:
             return True, f'pressed after {used:.1f} s'
 
     def resign(self, now: Optional[float]) -> tuple[bool, str]:
-        """Resign for the opponent."""
+        """Resign for the opponent (in self-play: for the side to move)."""
         with self.lock:
             game = self._game()
+            side = game.board.turn if game.robot_color is BOTH else not game.robot_color
             try:
-                game.resign(not game.robot_color, now if now is not None else 0.0)
+                game.resign(side, now if now is not None else 0.0)
             except GameError as exc:
                 return False, str(exc)
             self.activity = ''
@@ -483,7 +486,7 @@ class Session:
         with self.lock:
             game = self._game()
             now = robot.now() or 0.0
-            left = game.clock.left(game.robot_color, now)
+            left = game.clock.left(game.board.turn, now)      # the robot's side to move
             inc = game.clock.increment
             wc, bc = game.clock.left(chess.WHITE, now), game.clock.left(chess.BLACK, now)
         limit = chess.engine.Limit(time=think_limit(left, inc, self.config.think),

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 import sys
 from typing import Optional, Sequence
 
 import chess
+import chess.pgn
 import pytest
 
 from delta_chess.board import BoardGeometry
 from delta_chess.engine import EngineSettings, EngineSupervisor
+from delta_chess.game import BOTH
 from delta_chess.motions import PlannedWaypoint
 from delta_chess.reading import SeenPiece
 from delta_chess.script import Script
@@ -307,3 +310,28 @@ def test_the_robot_gets_ready_before_the_clock_starts() -> None:
     rec = s.drain_records()
     assert [r.san for r in rec] == ['e4']
     assert rec[0].clock_time == 2.5     # the move's path only: the clock started once ready
+
+
+# --- self-play --------------------------------------------------------------------------------
+
+def test_self_play_makes_both_sides_moves_each_on_its_own_clock() -> None:
+    s = session('e2e4 e7e5 g1f3 b8c6', robot_color=BOTH)
+    robot = FakeRobot()
+    for _ in range(4):
+        s.step(robot)
+    records = s.drain_records()
+    assert [(r.san, r.by_robot, r.color) for r in records] == [
+        ('e4', True, chess.WHITE), ('e5', True, chess.BLACK), ('Nf3', True, chess.WHITE),
+        ('Nc6', True, chess.BLACK)]
+    # Each move's 2.5 s went on its mover's clock, the increment after it.
+    assert [r.clock_time for r in records] == [2.5] * 4
+    assert (records[-1].white_clock, records[-1].black_clock) == (179.0, 179.0)
+    st = s.status(robot.t)
+    assert (st.robot_color, st.turn, st.clock_running) == ('both', 'white', 'white')
+    # Nobody else moves or presses in self-play.
+    ok, msg, _, _ = s.typed_move('d2d4', True, robot.t)
+    assert not ok and "it is the robot's move (white)" in msg
+    assert s.press(robot.t)[0] is False
+    assert s.resign(robot.t) == (True, '0-1: White resigned')
+    game = chess.pgn.read_game(io.StringIO(s.game.pgn()))
+    assert game.headers['White'] == game.headers['Black'] == 'delta robot'

@@ -8,7 +8,7 @@ string reason        # what it waits for (opponent_to_move, reading), what went 
                      # how it ended (over)
 string fen           # the position
 string turn          # white | black: who is to move
-string robot_color   # white | black
+string robot_color   # white | black | both (self-play)
 string move_source   # vision | typed | world: how the opponent's moves are learnt
 float64 white_clock  # left on White's clock now (counting down while it runs)
 float64 black_clock
