@@ -26,7 +26,6 @@ import threading
 import time
 from typing import Any, Optional, Sequence
 
-import chess
 from rclpy.action import ActionClient
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
