@@ -163,6 +163,30 @@ def test_sim_camera_renders_the_published_world_and_takes_its_parameters(
     board = vr.DEFAULT_MOUNT.to_camera([(*g.square_xy('a3'), g.surface_z)])[0, 2]
     assert abs(int(d[int(round(v)), int(round(u))]) - 1000 * board) <= 1, 'the empty a3'
 
+    # compressed frames at a reduced rate of world time (off by default)
+    import cv2
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import CompressedImage
+
+    jpegs: list[Any] = []
+    ros_node.create_subscription(CompressedImage, f'{COLOR}/compressed', jpegs.append,
+                                 qos_profile_sensor_data)
+    spin_until(ros_node, lambda: False, 0.5)
+    assert not jpegs
+    result = set_parameter(ros_node, 'compressed_rate', 0.5)    # every 2 s of world time
+    assert result.successful, result.reason
+    assert spin_until(ros_node, lambda: len(jpegs) >= 3, 20.0), 'no compressed frames'
+    js = [stamp_ns(m.header.stamp) for m in jpegs]
+    assert all(b - a >= 2_000_000_000 for a, b in zip(js, js[1:])), js
+    colors = {stamp_ns(m.header.stamp): m for m in frames.color}
+    same = [m for m in jpegs if stamp_ns(m.header.stamp) in colors]
+    assert same and same[0].format == 'rgb8; jpeg compressed bgr8'
+    decoded = cv2.imdecode(np.frombuffer(bytes(same[0].data), np.uint8), cv2.IMREAD_COLOR)
+    raw = rgb(colors[stamp_ns(same[0].header.stamp)])[:, :, ::-1]
+    assert decoded.shape == raw.shape
+    assert np.abs(decoded.astype(float) - raw).mean() < 3.0
+    assert set_parameter(ros_node, 'compressed_rate', 0.0).successful
+
     # parameters: outside a range or an impossible mount is refused with the reason ...
     result = set_parameter(ros_node, 'light_level', 9.0)
     assert not result.successful and result.reason

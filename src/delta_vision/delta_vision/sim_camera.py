@@ -7,6 +7,9 @@ node's namespace (/delta by default):
 - camera/color/camera_info (sensor_msgs/CameraInfo, plumb_bob D, K, R = I, P = [K | 0])
 - camera/aligned_depth_to_color/image_raw (sensor_msgs/Image, 16UC1, mm, 0 = no data)
 - camera/aligned_depth_to_color/camera_info (the colour intrinsics: depth is aligned to them)
+- camera/color/image_raw/compressed (sensor_msgs/CompressedImage, JPEG, as image_transport's
+  compressed plugin names it), at `compressed_rate` Hz of simulated time (0: off): frames
+  at a reduced rate for a recording
 
 with sensor-data QoS, frame_id camera_color_optical_frame and stamps of the world's
 simulated time (the world/state the frame shows). Frames are rendered at `rate` Hz of wall
@@ -29,7 +32,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image, JointState
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 
 from delta_chess.board import BoardGeometry
 from delta_control import topics
@@ -43,6 +46,7 @@ COLOR_IMAGE = 'camera/color/image_raw'
 COLOR_INFO = 'camera/color/camera_info'
 DEPTH_IMAGE = 'camera/aligned_depth_to_color/image_raw'
 DEPTH_INFO = 'camera/aligned_depth_to_color/camera_info'
+COMPRESSED_IMAGE = COLOR_IMAGE + '/compressed'
 
 _M = vr.DEFAULT_MOUNT
 _L = vr.Lighting()
@@ -93,6 +97,9 @@ PARAMS = [
               2 ** 31 - 1, read_only=True),
     ParamSpec('frame_id', 'camera_color_optical_frame', 'frame_id of every message',
               read_only=True),
+    ParamSpec('compressed_rate', 0.0, 'JPEG frames on camera/color/image_raw/compressed, Hz of '
+              'simulated time (0: none)', 0.0, 60.0),
+    ParamSpec('compressed_quality', 80, 'JPEG quality of the compressed frames', 1, 100),
     ParamSpec('opencv_threads', 1, 'OpenCV worker threads (1 leaves the other core to the '
               'control loop)', 0, 16, read_only=True),
 ]
@@ -127,6 +134,9 @@ class SimCamera(Node):
         self._info_pub = self.create_publisher(CameraInfo, COLOR_INFO, qos)
         self._depth_pub = self.create_publisher(Image, DEPTH_IMAGE, qos)
         self._depth_info_pub = self.create_publisher(CameraInfo, DEPTH_INFO, qos)
+        self._compressed_pub = self.create_publisher(CompressedImage, COMPRESSED_IMAGE, qos)
+        self._compressed_at: Optional[float] = None
+        """World time (s) of the last compressed frame."""
         self.create_subscription(WorldState, topics.WORLD_STATE, self._on_world,
                                  topics.STATUS_QOS)
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints,
@@ -238,6 +248,17 @@ class SimCamera(Node):
         self._info_pub.publish(info)
         self._depth_pub.publish(depth)
         self._depth_info_pub.publish(info)
+        rate = float(self._values['compressed_rate'])
+        t = world.stamp.sec + 1e-9 * world.stamp.nanosec
+        if rate > 0.0 and (self._compressed_at is None or t - self._compressed_at >= 1.0 / rate
+                           or t < self._compressed_at):
+            self._compressed_at = t
+            ok, jpeg = cv2.imencode('.jpg', frame.bgr(), [
+                cv2.IMWRITE_JPEG_QUALITY, int(self._values['compressed_quality'])])
+            if ok:
+                self._compressed_pub.publish(CompressedImage(
+                    header=color.header, format='rgb8; jpeg compressed bgr8',
+                    data=jpeg.tobytes()))
 
 
 def camera_info(cam: vr.CameraModel) -> CameraInfo:
