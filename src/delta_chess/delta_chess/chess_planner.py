@@ -453,7 +453,7 @@ class ChessPlanner(Node):
             by_robot=rec.by_robot, kind=rec.kind, think_time=rec.think_time,
             execution_time=rec.execution_time, clock_time=rec.clock_time,
             white_clock=rec.white_clock, black_clock=rec.black_clock, fen_after=rec.fen_after,
-            stamp=_stamp(rec.stamp)))
+            stamp=_stamp(rec.stamp), grasp_retries=rec.grasp_retries))
 
     def _publish_status(self) -> None:
         v: StatusView = self.session.status(self.now())

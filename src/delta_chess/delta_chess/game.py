@@ -198,6 +198,8 @@ class MoveRecord:
     """The position after it."""
     stamp: float
     """When the move's clock press was (the caller's time base, s)."""
+    grasp_retries: int = 0
+    """Grasps the robot tried again from above to make it (0 for the opponent's)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -355,15 +357,18 @@ class Game:
         return record
 
     def apply_robot_move(self, move: chess.Move, now: float, think_time: float,
-                         execution_time: float, ledger_after: Optional[Ledger]) -> MoveRecord:
+                         execution_time: float, ledger_after: Optional[Ledger],
+                         grasp_retries: int = 0) -> MoveRecord:
         """Apply the robot's move at `now` (its piece placed, home) and press its clock."""
         if not self.robot_to_move:
             raise GameError("it is not the robot's move")
         used = self.clock.press(now)
-        return self._push(move, True, think_time, execution_time, used, now, ledger_after)
+        return self._push(move, True, think_time, execution_time, used, now, ledger_after,
+                          grasp_retries)
 
     def _push(self, move: chess.Move, by_robot: bool, think: float, execution: float,
-              used: float, now: float, ledger_after: Optional[Ledger]) -> MoveRecord:
+              used: float, now: float, ledger_after: Optional[Ledger],
+              grasp_retries: int = 0) -> MoveRecord:
         if move not in self.board.legal_moves:
             raise GameError(f'{move.uci()} is illegal in {self.board.fen()}')
         color = self.board.turn
@@ -374,7 +379,8 @@ class Game:
             self.ledger = ledger_after
         record = MoveRecord(len(self.board.move_stack), san, move.uci(), color, by_robot, kind,
                             think, execution, used, self.clock.left(chess.WHITE, now),
-                            self.clock.left(chess.BLACK, now), self.board.fen(), now)
+                            self.clock.left(chess.BLACK, now), self.board.fen(), now,
+                            grasp_retries)
         self.records.append(record)
         ending = _ending(self.board)
         if ending is not None:

@@ -199,6 +199,8 @@ class Session:
         self.stopping = False
         self._resume_plan: Optional[_Paused] = None
         self._ready_pending = False
+        self._grasp_retries = 0
+        """Grasps tried again from above for the robot's move under way."""
 
     # --- requests ---------------------------------------------------------------------------
     def new_game(self, now: Optional[float], fen: str = '', robot_color: Optional[str] = None,
@@ -526,7 +528,7 @@ class Session:
             move = chess.Move.from_uci(plan.uci)
             try:
                 record = game.apply_robot_move(move, now, think, max(0.0, now - chosen_at),
-                                               plan.ledger_after)
+                                               plan.ledger_after, self._grasp_retries)
             except GameError as exc:
                 self._log(f'robot move {plan.san} not applied: {exc}')
                 return
@@ -557,6 +559,7 @@ class Session:
         self._set_activity(gen, 'executing', f'{plan.san}: {len(plan.motions) - first} '
                            f'motion(s)')
         retries = cfg.grasp_retries
+        self._grasp_retries = 0
         done = first
         while True:
             result = robot.execute(path)
@@ -582,6 +585,7 @@ class Session:
             if grasp and retries > 0 and self._current(gen):
                 assert failed is not None and i is not None
                 retries -= 1
+                self._grasp_retries += 1
                 self._log(f'{failed.what}: nothing felt ({result.message}); trying again '
                           f'from above')
                 self._set_activity(gen, 'executing', f'{plan.san}: grasp failed, trying '

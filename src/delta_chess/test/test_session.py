@@ -166,7 +166,8 @@ def test_a_grasp_that_feels_nothing_is_tried_again_from_above() -> None:
     robot = FakeRobot([failing()])
     robot.t = 10.0
     s.step(robot)
-    assert [r.san for r in s.drain_records()] == ['exd5']
+    records = s.drain_records()
+    assert [(r.san, r.grasp_retries) for r in records] == [('exd5', 1)]
     assert len(robot.paths) == 2
     again = robot.paths[1]
     assert again[0].role == 'above_pick' and again[0].motion == 1 and again[1].role == 'grasp'
@@ -320,6 +321,7 @@ def test_self_play_makes_both_sides_moves_each_on_its_own_clock() -> None:
     for _ in range(4):
         s.step(robot)
     records = s.drain_records()
+    assert all(r.grasp_retries == 0 for r in records)
     assert [(r.san, r.by_robot, r.color) for r in records] == [
         ('e4', True, chess.WHITE), ('e5', True, chess.BLACK), ('Nf3', True, chess.WHITE),
         ('Nc6', True, chess.BLACK)]

@@ -14,3 +14,4 @@ float64 white_clock             # left on White's clock after the move, incremen
 float64 black_clock             # left on Black's clock after the move
 string fen_after                # the position after the move
 builtin_interfaces/Time stamp   # hardware time of the clock press that ended the move
+uint32 grasp_retries            # grasps the robot tried again from above to make it
