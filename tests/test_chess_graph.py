@@ -30,6 +30,7 @@ from harness import spin_until
 import pytest
 
 from delta_chess.board import BoardGeometry
+from delta_chess.reading import check_world, pieces_from_world
 from delta_chess.script import SPECIAL_MOVES_GAME
 
 pytestmark = pytest.mark.ros
@@ -134,8 +135,6 @@ def chess_node(rclpy_context: None) -> Any:
 @pytest.mark.slow
 def test_a_scripted_game_with_every_special_move_ends_with_the_pieces_on_their_squares(
         launcher: Any, chess_node: Any, tmp_path: Path) -> None:
-    from delta_chess.board import BoardGeometry
-
     pgn = tmp_path / 'game.pgn'
     procs = start_chess_graph(
         launcher,
@@ -156,44 +155,16 @@ def test_a_scripted_game_with_every_special_move_ends_with_the_pieces_on_their_s
     for uci in SCRIPT.split():
         final.push_uci(uci)
     assert st.fen == final.fen() and st.result == '*'
-    g = BoardGeometry()
-    objects = view.worlds[-1].objects
-    assert not any(o.lying for o in objects), [o.name for o in objects if o.lying]
-    on_board: dict[int, Any] = {}
-    off_board = []
-    for o in objects:
-        sq = g.square_at(o.position.x, o.position.y)
-        if sq is None:
-            off_board.append(o)
-        else:
-            assert sq not in on_board, f'{o.name} and {on_board[sq].name} on one square'
-            on_board[sq] = o
-    expected = final.piece_map()
-    assert set(on_board) == set(expected), (sorted(map(chess.square_name, on_board)),
-                                           sorted(map(chess.square_name, expected)))
-    worst = 0.0
-    for sq, piece in expected.items():
-        o = on_board[sq]
-        assert (o.piece_type, o.color) == (chess.piece_name(piece.piece_type),
-                                           1 if piece.color else 2), chess.square_name(sq)
-        x, y = g.square_xy(sq)
-        err = math.hypot(o.position.x - x, o.position.y - y)
-        worst = max(worst, err)
-        assert err <= 0.005, f'{o.name} on {chess.square_name(sq)}: {err * 1e3:.2f} mm off'
-    # The robot's captures (and its promoted pawn) stand in the graveyard slots the ledger
-    # names, in order; the reserve's white queen left its slot.
-    slots = {s.name: s.xy for s in g.slots()}
-    ledger = dict(item.split(':') for item in st.ledger.split())
-    assert ledger == {'rq': 'q', 'rN': 'N', 'rn': 'n', 'g0': 'p', 'g1': 'p', 'g2': 'n',
-                      'g3': 'P'}
-    for name, sym in ledger.items():
-        piece = chess.Piece.from_symbol(sym)
-        near = [o for o in off_board if math.dist((o.position.x, o.position.y),
-                                                  slots[name]) <= 0.005]
-        assert len(near) == 1, f'slot {name}: {[o.name for o in near]}'
-        assert (near[0].piece_type, near[0].color) == (chess.piece_name(piece.piece_type),
-                                                       1 if piece.color else 2)
-    assert len(off_board) == len(ledger)
+    # Every piece stands on the square the final FEN says, within 5 mm of its centre, none
+    # lies; the robot's captures (and its promoted pawn) stand in the graveyard slots the
+    # ledger names, in order; the reserve's white queen left its slot.
+    ledger = [tuple(item.split(':')) for item in st.ledger.split()]
+    assert dict(ledger) == {'rq': 'q', 'rN': 'N', 'rn': 'n', 'g0': 'p', 'g1': 'p', 'g2': 'n',
+                            'g3': 'P'}
+    check = check_world(final, pieces_from_world(view.worlds[-1].objects), BoardGeometry(),
+                        ledger, tolerance=0.005)
+    assert check.ok, check.problems
+    worst = check.worst
     # The PGN has the script's moves, with clocks.
     game = chess.pgn.read_game(io.StringIO(pgn.read_text()))
     assert [m.uci() for m in game.mainline_moves()] == SCRIPT.split()

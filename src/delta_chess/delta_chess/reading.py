@@ -6,21 +6,23 @@ under its centre (board.square_at) and notes what cannot be read (a piece lying 
 board, two on one square, one in the gripper); `infer_move` finds the legal moves of the
 current position whose result is exactly that placement: one is the move, none means the
 board disagrees (the reason lists the squares that differ), an unchanged board means no
-move yet.
+move yet. `check_world` holds the world against a position and the ledger of slots (what a
+test or the demo checks at the end of a game).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Iterable, Mapping, Optional
+import math
+from typing import Any, Iterable, Mapping, Optional, Sequence
 
 import chess
 
 from delta_chess.board import BoardGeometry
 from delta_chess.motions import piece_words
 
-__all__ = ['BoardReading', 'MoveReading', 'SeenPiece', 'differences', 'infer_move',
-           'pieces_from_world', 'read_placement']
+__all__ = ['BoardReading', 'MoveReading', 'SeenPiece', 'WorldCheck', 'check_world',
+           'differences', 'infer_move', 'pieces_from_world', 'read_placement']
 
 COLOR_WHITE = 1
 """delta_msgs/WorldObject.COLOR_WHITE."""
@@ -148,3 +150,92 @@ def infer_move(board: chess.Board, reading: BoardReading) -> MoveReading:
     diff = differences(board.piece_map(), seen)
     shown = '; '.join(diff[:6]) + (f'; and {len(diff) - 6} more' if len(diff) > 6 else '')
     return MoveReading('board_disagrees', None, f'no legal move explains the board ({shown})')
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldCheck:
+    """How well the pieces in the world agree with a position and a ledger of slots."""
+
+    errors: Mapping[str, float]
+    """Square ('e4') or slot ('slot g0') -> distance of the piece standing there from the
+    centre, m: every piece the position or the ledger puts somewhere."""
+    problems: tuple[str, ...]
+    """Everything that disagrees, in words (empty: the world matches)."""
+    tolerance: float
+    """The largest distance from a centre that still counts as placed (m)."""
+
+    @property
+    def ok(self) -> bool:
+        """Whether the world matches: every piece where it belongs, within the tolerance."""
+        return not self.problems
+
+    @property
+    def worst(self) -> float:
+        """The largest distance of a piece from its centre (m; 0 with no piece)."""
+        return max(self.errors.values(), default=0.0)
+
+
+def check_world(board: chess.BaseBoard, pieces: Iterable[SeenPiece], geometry: BoardGeometry,
+                ledger: Sequence[tuple[str, str]] = (), tolerance: float = 0.005) -> WorldCheck:
+    """Check the world against a position: square by square, and slot by slot.
+
+    Every square of `board` holds exactly its piece (type and colour), standing, within
+    `tolerance` of the square's centre, and no other square holds one; each slot of
+    `ledger` ((slot name, symbol) pairs, as Ledger.occupied gives) holds its piece within
+    `tolerance` of the slot's centre; no piece lies anywhere, and no piece off the board
+    stands outside the ledger's slots.
+    """
+    problems: list[str] = []
+    errors: dict[str, float] = {}
+    slots = {s.name: s.xy for s in geometry.slots()}
+    on_board: dict[int, list[SeenPiece]] = {}
+    off_board: list[SeenPiece] = []
+    for p in pieces:
+        if p.lying:
+            problems.append(f'the {piece_words(p.piece)} {p.name} lies at '
+                            f'({p.x:.4f}, {p.y:.4f}) m')
+            continue
+        sq = geometry.square_at(p.x, p.y)
+        (off_board if sq is None else on_board.setdefault(sq, [])).append(p)
+    expected = board.piece_map()
+    for sq in chess.SQUARES:
+        name = chess.square_name(sq)
+        want, there = expected.get(sq), on_board.get(sq, [])
+        if len(there) > 1:
+            problems.append(f'{name}: {len(there)} pieces ({", ".join(p.name for p in there)})')
+            continue
+        got = there[0] if there else None
+        if want is None:
+            if got is not None:
+                problems.append(f'{name}: the {piece_words(got.piece)} {got.name}, not empty')
+            continue
+        if got is None:
+            problems.append(f'{name}: empty, not the {piece_words(want)}')
+            continue
+        if got.piece != want:
+            problems.append(f'{name}: the {piece_words(got.piece)} {got.name}, not the '
+                            f'{piece_words(want)}')
+            continue
+        cx, cy = geometry.square_xy(sq)
+        errors[name] = math.hypot(got.x - cx, got.y - cy)
+        if errors[name] > tolerance:
+            problems.append(f'{name}: the {piece_words(want)} stands {errors[name] * 1e3:.1f} '
+                            f'mm from the centre (more than {tolerance * 1e3:.1f} mm)')
+    left = list(off_board)
+    for slot, sym in ledger:
+        want = chess.Piece.from_symbol(sym)
+        if slot not in slots:
+            problems.append(f'slot {slot}: no such slot')
+            continue
+        sx, sy = slots[slot]
+        near = [p for p in left if math.hypot(p.x - sx, p.y - sy) <= tolerance]
+        if len(near) != 1 or near[0].piece != want:
+            problems.append(f'slot {slot}: {", ".join(p.name for p in near) or "nothing"}, '
+                            f'not the {piece_words(want)}')
+            continue
+        left.remove(near[0])
+        errors[f'slot {slot}'] = math.hypot(near[0].x - sx, near[0].y - sy)
+    for p in left:
+        problems.append(f'the {piece_words(p.piece)} {p.name} stands off the board at '
+                        f'({p.x:.4f}, {p.y:.4f}) m, in no slot of the ledger')
+    return WorldCheck(errors, tuple(problems), tolerance)

@@ -11,7 +11,7 @@ import pytest
 
 from delta_chess.board import BoardGeometry
 from delta_chess.hand import hand_ops, HandError, put_down_offset, WorldOp
-from delta_chess.reading import infer_move, read_placement, SeenPiece
+from delta_chess.reading import check_world, infer_move, read_placement, SeenPiece
 from delta_chess.script import Script, ScriptError
 
 G = BoardGeometry()
@@ -159,3 +159,41 @@ def test_put_down_offsets_stay_within_their_discs() -> None:
     mixed = [math.hypot(*put_down_offset(rng, 0.003, 0.008, 0.25)) for _ in range(4000)]
     large = [r for r in mixed if r > 0.003]
     assert max(mixed) <= 0.008 and 800 < len(large) < 1200
+
+
+# --- the world against a position -----------------------------------------------------------
+
+def slot_pieces(ledger: list[tuple[str, str]]) -> list[SeenPiece]:
+    xy = {s.name: s.xy for s in G.slots()}
+    return [SeenPiece(f'slot_{name}', chess.Piece.from_symbol(sym), *xy[name])
+            for name, sym in ledger]
+
+
+def test_check_world_holds_every_square_and_slot_to_the_position() -> None:
+    board = chess.Board()
+    for uci in 'e2e4 d7d5 e4d5'.split():
+        board.push_uci(uci)
+    ledger = [('rQ', 'Q'), ('rq', 'q'), ('rN', 'N'), ('rn', 'n'), ('g0', 'p')]
+    pieces = world_of(board, (0.003, -0.002)) + slot_pieces(ledger)
+    check = check_world(board, pieces, G, ledger)
+    assert check.ok, check.problems
+    assert len(check.errors) == 31 + 5
+    assert check.worst == pytest.approx(math.hypot(0.003, 0.002))
+    # Each way of disagreeing is named.
+    cases = {
+        'd5: empty, not the white pawn': [p for p in pieces if p.name != 'white_pawn_d5'],
+        'e1: the white king stands 6.3 mm from the centre': [
+            SeenPiece(p.name, p.piece, p.x + 0.003, p.y) if p.name == 'white_king_e1' else p
+            for p in pieces],
+        'lies at': [SeenPiece(p.name, p.piece, p.x, p.y, lying=True)
+                    if p.name == 'black_rook_a8' else p for p in pieces],
+        'slot g0: nothing, not the black pawn': [p for p in pieces if p.name != 'slot_g0'],
+        'in no slot of the ledger': pieces + [SeenPiece('x', chess.Piece.from_symbol('b'),
+                                                        0.0, 0.2)],
+        'e4: the white queen x, not empty': pieces + [
+            SeenPiece('x', chess.Piece.from_symbol('Q'), *G.square_xy('e4'))],
+    }
+    for words, seen in cases.items():
+        check = check_world(board, seen, G, ledger)
+        assert not check.ok and any(words in p for p in check.problems), (words,
+                                                                          check.problems)
