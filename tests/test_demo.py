@@ -1,4 +1,4 @@
-"""`delta demo` (the README's main job) end to end, and its client's start-up retry."""
+"""`delta demo grasp` (the block demo) end to end, and its client's start-up retry."""
 
 import json
 from pathlib import Path
@@ -20,7 +20,7 @@ def test_delta_demo_moves_the_block_and_writes_its_summary(tmp_path: Path) -> No
     out = tmp_path / 'demo'
     delta = shutil.which('delta')
     assert delta, 'the delta command is not on PATH (source ros2_ws/env.sh)'
-    run = subprocess.run([delta, 'demo', '--out', str(out)],
+    run = subprocess.run([delta, 'demo', 'grasp', '--out', str(out)],
                          capture_output=True, text=True, timeout=300,
                          env=harness.test_environment(DOMAIN_ID))
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]

@@ -33,16 +33,13 @@ def _cmd_run(argv: Sequence[str]) -> int:
 
 
 def _cmd_demo(argv: Sequence[str]) -> int:
-    """`delta demo`: the main job on the simulator (pick and place with a soft grasp)."""
-    try:
-        demo = importlib.import_module('delta_bringup.demo')
-    except ImportError:
-        print('delta demo: not there yet. The demo (sim_hardware + impedance_controller + '
-              'trajectory_generator moving a block with a soft grasp) needs the simulator and '
-              'the controller nodes, which are not built yet; nothing was run.',
-              file=sys.stderr)
-        return 3
-    return demo.main(list(argv))
+    """`delta demo [chess|grasp] ...`: the main job on the simulator (default: chess)."""
+    args = list(argv)
+    if args and args[0] == 'grasp':
+        return importlib.import_module('delta_bringup.demo').main(args[1:])
+    if args and args[0] == 'chess':
+        args = args[1:]
+    return importlib.import_module('delta_bringup.chess_demo').main(args)
 
 
 def _cmd_bench(argv: Sequence[str]) -> int:
@@ -65,7 +62,8 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     'estop': (lambda a: _ops().cmd_mode('estop', a), 'e-stop the hardware and the controller'),
     'reset': (lambda a: _ops().cmd_mode('reset', a), 'clear a latched e-stop or error'),
     'gains': (lambda a: _ops().cmd_gains(a), 'send impedance gains (kp, kv, k*, ramp)'),
-    'demo': (_cmd_demo, 'the main job on the simulator'),
+    'demo': (_cmd_demo, 'the main job on the simulator: a game of speed chess (grasp: the '
+             'block demo)'),
     'bench': (_cmd_bench, 'run the benchmarks (medians, p99, machine load) into JSON'),
     'bag': (lambda argv: importlib.import_module('delta_bringup.bagfile').bag_main(argv),
             'record, play and inspect MCAP bags'),

@@ -1,4 +1,4 @@
-"""`delta demo`: the main job on the simulator, through the node graph.
+"""`delta demo grasp`: the block demo on the simulator, through the node graph.
 
 Starts sim_hardware (a table and a Jenga block), impedance_controller and
 trajectory_generator as separate processes, arms them, moves the block from one place to
@@ -204,7 +204,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     from delta_bringup.graph import Graph, sim_graph, with_fifo
     from delta_bringup.ops import OperatorNode
 
-    parser = argparse.ArgumentParser(prog='delta demo', description=__doc__,
+    parser = argparse.ArgumentParser(prog='delta demo grasp', description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep',
                         help='simulator clock (default: %(default)s, deterministic)')

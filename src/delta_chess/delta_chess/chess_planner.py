@@ -77,6 +77,8 @@ PARAMS = [
     ParamSpec('move_source', 'typed', "how the opponent's move is learnt: vision (the board "
               'reader on /chess/observed), typed (chess/move), world (the simulated pieces on '
               'world/state, ground truth)', read_only=True, choices=MOVE_SOURCES),
+    ParamSpec('max_plies', 0, 'stop the game after this many plies (status stopped: nobody '
+              'moves, the clocks stop); 0: play it to its end', 0, 10000, read_only=True),
     ParamSpec('robot_script', '', "the robot's moves while the game follows them: UCI words "
               'or a path to a UCI or PGN file (empty: the engine alone)', read_only=True),
     ParamSpec('execute_moves', True, "make the robot's moves with the robot (false: only "
@@ -232,6 +234,7 @@ class ChessPlanner(Node):
             think=ThinkSettings(p['moves_to_go'], p['increment_share'],
                                 p['execution_reserve'], p['min_think'], p['max_think']),
             grasp_retries=p['grasp_retries'], check_paths=p['check_paths'],
+            max_plies=p['max_plies'],
             ready_opening=p['ready_opening'],
             robot_script=script)
         self.engine = EngineSupervisor(

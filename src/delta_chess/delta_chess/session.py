@@ -129,6 +129,9 @@ class SessionConfig:
     before sending it; the generator validates every path it is sent anyway."""
     robot_script: Optional[Script] = None
     names: tuple[str, str] = ('delta robot', 'opponent')
+    max_plies: int = 0
+    """Stop the game (state 'stopped': nobody moves, the clocks stop) once it has this many
+    plies; 0: play to its end. The game is not over: its PGN says unterminated."""
 
     def __post_init__(self) -> None:
         """Check the move source."""
@@ -405,6 +408,12 @@ class Session:
                 self._log(f'game over: {game.describe_end()}')
                 self._changed()
                 return
+            if self._at_ply_limit(game):
+                if game.clock.running is not None:
+                    game.clock.stop(now)
+                    self._log(f'stopped: ply limit {self.config.max_plies} reached')
+                    self._changed()
+                return
             if game.over or not game.robot_to_move or self.paused is not None or \
                     self.board_mismatch:
                 return
@@ -440,6 +449,10 @@ class Session:
             self.activity = ''
             self._changed()
         return True
+
+    def _at_ply_limit(self, game: Game) -> bool:
+        n = self.config.max_plies
+        return n > 0 and not game.over and len(game.board.move_stack) >= n
 
     def _current(self, gen: int) -> bool:
         return not self.stopping and self.generation == gen and self.game is not None and \
@@ -649,6 +662,8 @@ class Session:
                                   0.0, 0.0, '', '', 0, '', '', '*', '', '', pid or 0)
             if game.over:
                 state, reason = 'over', game.describe_end()
+            elif self._at_ply_limit(game):
+                state, reason = 'stopped', f'ply limit {self.config.max_plies} reached'
             elif self.paused is not None:
                 state, reason = 'paused', self.paused.reason
             elif self._ready_pending:

@@ -337,3 +337,17 @@ def test_self_play_makes_both_sides_moves_each_on_its_own_clock() -> None:
     assert s.resign(robot.t) == (True, '0-1: White resigned')
     game = chess.pgn.read_game(io.StringIO(s.game.pgn()))
     assert game.headers['White'] == game.headers['Black'] == 'delta robot'
+
+
+def test_the_ply_limit_stops_the_game_and_its_clocks() -> None:
+    s = session('e2e4 e7e5 g1f3 b8c6', robot_color=BOTH, max_plies=3)
+    robot = FakeRobot()
+    for _ in range(6):
+        s.step(robot)
+    assert [r.san for r in s.drain_records()] == ['e4', 'e5', 'Nf3']
+    st = s.status(robot.t)
+    assert (st.state, st.reason, st.clock_running, st.result) == (
+        'stopped', 'ply limit 3 reached', '', '*')
+    robot.t += 100.0
+    assert s.status(robot.t).black_clock == st.black_clock      # no clock runs
+    assert '[Termination "unterminated"]' in s.game.pgn()

@@ -3,7 +3,8 @@
 
 builtin_interfaces/Time stamp   # hardware time of this status
 string state         # idle | starting (the robot gets ready; no clock yet) | opponent_to_move |
-                     # reading | thinking | executing | paused | over
+                     # reading | thinking | executing | paused | stopped (the ply limit: nobody
+                     # moves, the clocks stopped; the game is not over) | over
 string reason        # what it waits for (opponent_to_move, reading), what went wrong (paused),
                      # how it ended (over)
 string fen           # the position
