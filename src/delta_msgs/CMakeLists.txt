@@ -19,6 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PathWaypoint.msg"
   "msg/WorldObject.msg"
   "msg/WorldState.msg"
+  "msg/BoardObservation.msg"
   "srv/SetMode.srv"
   "srv/SetObject.srv"
   "action/ExecutePath.action"
