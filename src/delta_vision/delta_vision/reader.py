@@ -1,0 +1,455 @@
+"""Read the board: per-square occupancy and colour, and the move that was made.
+
+`infer_move` scores every legal move of the position before the move (and 'no move') by how
+well its resulting occupancy and colours explain the image after it, with a model of the
+squares fitted on that image itself (delta_vision.model; the position labels all but the
+two to four squares a move changes) and, when there is one, the image before the move
+(exactly labelled by the position, and the strongest cue: what changed). The answer is a
+move only when it clearly beats every other hypothesis and leaves no square contradicting
+it; otherwise a status says why not (`STATUSES`). A wrong move is never the answer by
+design: an ambiguous or contradicted reading is reported, never guessed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Final, Sequence
+
+import chess
+import cv2
+import numpy as np
+
+from delta_vision.calibration import BoardCalibration
+from delta_vision.errors import ImageError, PositionError
+from delta_vision.features import extract, light_squares, PatchSampler, SquareFeatures
+from delta_vision.model import BLACK, EMPTY, LABEL_CHARS, SquareModel, WHITE
+
+__all__ = [
+    'NO_MOVE', 'STATUSES', 'ReaderConfig', 'MoveReading', 'BoardReading', 'BoardReader',
+    'labels_of', 'move_kind',
+]
+
+NO_MOVE: Final = '0000'
+"""The no-move hypothesis in alternatives (UCI's null move)."""
+STATUSES: Final = ('ok', 'ambiguous', 'no_change', 'illegal', 'no_board', 'occluded')
+"""What a single reading can say (the node adds board_disagrees and unstable)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReaderConfig:
+    """Thresholds of the reader (calibrated on the accuracy benchmark, docs/board_reader.md)."""
+
+    patch_px: int = 32
+    """Side of a square's sampling patch (px)."""
+    lean_shift: float = 0.15
+    """Sampling moved outward by this fraction of a tall piece's lean (see PatchSampler)."""
+    square_clip: float = 12.0
+    """Most a single square can count against a hypothesis (nats)."""
+    temperature: float = 2.0
+    """Hypothesis scores (nats) are divided by this before the softmax."""
+    min_confidence: float = 0.9
+    """A move (or no move) is reported as ok / no_change at or above this confidence."""
+    contradiction: float = 8.0
+    """A square whose reading is this much (nats) more likely under another label than the
+    best hypothesis's contradicts it."""
+    outlier_d2: float = 400.0
+    """A square farther than this (squared Mahalanobis) from every class fits nothing."""
+    occluded_squares: int = 5
+    """This many contradicting or unexplained squares make the view occluded."""
+    change_z0: float = 4.0
+    """Before/after difference (robust z) at which a square is as likely changed as not."""
+    change_weight: float = 1.5
+    """Nats per unit of z of the change cue."""
+    change_clip: float = 8.0
+    """Most the change cue of one square counts (nats)."""
+    change_unexplained_z: float = 14.0
+    """A square that changed this much (robust z) but the best hypothesis leaves alone is
+    unexplained."""
+    min_parity_contrast: float = 2.5
+    """Empty light squares must be this much (in their spread) lighter than empty dark ones."""
+
+
+def labels_of(board: chess.Board) -> np.ndarray:
+    """Return the (64,) labels EMPTY / WHITE / BLACK of a position, a1 first."""
+    out = np.zeros(64, dtype=np.int8)
+    for sq, piece in board.piece_map().items():
+        out[sq] = WHITE if piece.color == chess.WHITE else BLACK
+    return out
+
+
+def move_kind(board: chess.Board, move: chess.Move) -> str:
+    """Return 'quiet', 'capture', 'castling', 'en_passant' or 'promotion' for a legal move."""
+    if move.promotion:
+        return 'promotion'
+    if board.is_castling(move):
+        return 'castling'
+    if board.is_en_passant(move):
+        return 'en_passant'
+    if board.is_capture(move):
+        return 'capture'
+    return 'quiet'
+
+
+@dataclasses.dataclass
+class BoardReading:
+    """Per-square reading of one image."""
+
+    squares: str
+    """64 characters a1, b1, ..., h8: '.' empty, 'w' white, 'b' black, '?' fits nothing."""
+    probabilities: np.ndarray
+    """(64, 3) probability of empty, white, black for each square."""
+    status: str = 'ok'
+    reason: str = ''
+
+    def to_json(self) -> dict:
+        """Return a JSON-able dict: status, squares and per-square scores by name."""
+        per = {}
+        for sq in range(64):
+            p = self.probabilities[sq]
+            per[chess.square_name(sq)] = {
+                'reading': {'.': 'empty', 'w': 'white', 'b': 'black', '?': 'unknown'}[
+                    self.squares[sq]],
+                'empty': round(float(p[EMPTY]), 4), 'white': round(float(p[WHITE]), 4),
+                'black': round(float(p[BLACK]), 4)}
+        ranks = [self.squares[8 * r: 8 * r + 8] for r in range(7, -1, -1)]
+        return {'status': self.status, 'reason': self.reason, 'squares': self.squares,
+                'diagram': ranks, 'per_square': per}
+
+
+@dataclasses.dataclass
+class MoveReading:
+    """What the reader concluded from an image after a move."""
+
+    move: str | None
+    """UCI of the move read, None unless status is 'ok'."""
+    status: str
+    """One of STATUSES."""
+    confidence: float
+    """0..1: the best hypothesis's probability minus the next best's."""
+    alternatives: list[tuple[str, float]]
+    """Next-best hypotheses (UCI, NO_MOVE for no move) with their probabilities."""
+    squares: str
+    """Per-square reading, 64 characters a1..h8 ('.', 'w', 'b', '?')."""
+    reason: str
+    """Why, in words."""
+    best: str | None = None
+    """The best hypothesis whatever the status (UCI, NO_MOVE for no move, None if unread)."""
+    kind: str = ''
+    """Kind of the best move (move_kind) or '' ."""
+
+    def to_json(self) -> dict:
+        """Return the CLI's JSON object."""
+        return {'move': self.move, 'status': self.status,
+                'confidence': round(float(self.confidence), 4),
+                'alternatives': [[m, round(float(p), 4)] for m, p in self.alternatives],
+                'squares': self.squares, 'reason': self.reason}
+
+
+@dataclasses.dataclass
+class _Hypothesis:
+    move: chess.Move | None
+    labels: np.ndarray
+    changed: np.ndarray
+    kind: str
+
+    @property
+    def name(self) -> str:
+        return NO_MOVE if self.move is None else self.move.uci()
+
+
+def _hypotheses(board: chess.Board) -> list[_Hypothesis]:
+    """Return 'no move' and every legal move with its labels and changed squares."""
+    before = labels_of(board)
+    pieces = board.piece_map()
+    out = [_Hypothesis(None, before, np.zeros(64, dtype=bool), 'none')]
+    for move in board.legal_moves:
+        kind = move_kind(board, move)
+        board.push(move)
+        after = labels_of(board)
+        now = board.piece_map()
+        board.pop()
+        changed = np.array([pieces.get(s) != now.get(s) for s in range(64)])
+        out.append(_Hypothesis(move, after, changed, kind))
+    return out
+
+
+def _softmax(x: np.ndarray) -> np.ndarray:
+    e = np.exp(x - np.max(x))
+    return e / e.sum()
+
+
+def _check_image(image: np.ndarray, name: str) -> np.ndarray:
+    """Return a 3-channel BGR image, or raise ImageError naming what is wrong."""
+    if not isinstance(image, np.ndarray):
+        raise ImageError(f'{name}: expected a numpy image, got {type(image).__name__}')
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise ImageError(f'{name}: expected an HxWx3 BGR image, got shape {image.shape}')
+    if image.shape[2] == 4:
+        image = image[:, :, :3]
+    if image.dtype not in (np.uint8, np.float32):
+        raise ImageError(f'{name}: expected uint8 or float32 pixels, got {image.dtype}')
+    if image.shape[0] < 16 or image.shape[1] < 16:
+        raise ImageError(f'{name}: image of {image.shape[1]}x{image.shape[0]} px is too small')
+    return np.ascontiguousarray(image)
+
+
+class BoardReader:
+    """The reader for one calibration: resampling maps cached, a reading per image."""
+
+    def __init__(self, calib: BoardCalibration, config: ReaderConfig | None = None) -> None:
+        """Prepare the per-calibration resampling."""
+        self.calib = calib
+        self.config = ReaderConfig() if config is None else config
+        self.sampler = PatchSampler(calib, self.config.patch_px, self.config.lean_shift)
+        self.light = light_squares()
+
+    # --- helpers ----------------------------------------------------------------------
+    def _image(self, image: np.ndarray, name: str) -> np.ndarray:
+        image = _check_image(image, name)
+        w, h = self.calib.image_size
+        if image.shape[1] != w or image.shape[0] != h:
+            raise ImageError(f'{name}: image is {image.shape[1]}x{image.shape[0]} px, the '
+                             f'calibration is for {w}x{h}')
+        return image
+
+    def features(self, image: np.ndarray, empty: np.ndarray | None) -> SquareFeatures:
+        """Return the per-square features of an image (see delta_vision.features)."""
+        return extract(self.sampler, self._image(image, 'image'), empty)
+
+    def _parity_problem(self, feats: SquareFeatures) -> str:
+        c = feats.parity_contrast
+        if c >= self.config.min_parity_contrast:
+            return ''
+        if c <= -self.config.min_parity_contrast:
+            return (f'the squares a1 should be dark on look lighter than the others (contrast '
+                    f'{c:.1f}): are the corners in the order a1, h1, h8, a8?')
+        return (f'no board between the corners: the empty squares do not alternate light and '
+                f'dark (contrast {c:.1f}, needed {self.config.min_parity_contrast})')
+
+    def _change(self, fa: SquareFeatures, fb: SquareFeatures) -> np.ndarray:
+        """Return (64,) robust z of how much each square changed between two images."""
+        disc = self.sampler.disc
+        d = np.abs(fa.patches[:, disc] - fb.patches[:, disc]).mean(axis=(1, 2)) * 255.0
+        med = np.median(d)
+        mad = 1.4826 * np.median(np.abs(d - med))
+        return (d - med) / max(mad, 1.0)
+
+    def thumbnail(self, image: np.ndarray, side: int = 64) -> np.ndarray:
+        """Return the board as a small grey image (side x side, float32 0..255).
+
+        Two frames' thumbnails tell whether the board is still (see MoveTracker).
+        """
+        image = self._image(image, 'image')
+        gray: np.ndarray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        if image.dtype != np.uint8:
+            gray = gray * np.float32(255.0)
+        cal = self.calib
+        k = min(1.0, side / (8.0 * cal.px_per_square))
+        if k < 1.0:   # average the pixels first: a thumbnail of single pixels is all noise
+            cal = cal.scaled(k)
+            gray = cv2.resize(gray, cal.image_size, interpolation=cv2.INTER_AREA)
+        A = np.array([[8.0 / side, 0.0, 0.0], [0.0, -8.0 / side, 8.0], [0.0, 0.0, 1.0]])
+        return cv2.warpPerspective(gray, cal.homography @ A, (side, side),
+                                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+
+    # --- the reading ------------------------------------------------------------------
+    def read_board(self, image: np.ndarray, fen: str | None = None) -> BoardReading:
+        """Read each square of one image: occupied or not, and which side's piece.
+
+        With a FEN, the squares are modelled on that position's labels (all but a few
+        right); without, on labels bootstrapped from the image (contrast, then the two
+        colours of the occupied squares), refined three times.
+        """
+        image = self._image(image, 'image')
+        if fen is not None:
+            labels = labels_of(_board(fen))
+        else:
+            f0 = extract(self.sampler, image, None)
+            labels = _bootstrap_labels(f0.x, self.light)
+        feats = extract(self.sampler, image, labels == EMPTY)
+        problem = self._parity_problem(feats)
+        if problem and fen is not None:
+            return BoardReading('?' * 64, np.full((64, 3), 1.0 / 3.0), 'no_board', problem)
+        for _ in range(3 if fen is None else 1):
+            model = SquareModel(feats.x, labels, self.light)
+            ll = model.loglik(feats.x, self.light)
+            new = np.argmax(ll, axis=1).astype(np.int8)
+            if np.array_equal(new, labels):
+                break
+            labels = new
+            feats = extract(self.sampler, image, labels == EMPTY)
+        model = SquareModel(feats.x, labels, self.light)
+        ll = model.loglik(feats.x, self.light)
+        p = np.exp(ll - ll.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        out = model.fit_distance(feats.x, self.light) > self.config.outlier_d2
+        chars = ''.join('?' if out[s] else LABEL_CHARS[int(np.argmax(p[s]))] for s in range(64))
+        problem = self._parity_problem(feats)
+        return BoardReading(chars, p, 'no_board' if problem else 'ok', problem)
+
+    def infer_move(self, after: np.ndarray, fen: str,
+                   before: np.ndarray | None = None) -> MoveReading:
+        """Read the move made from position `fen` in image `after` (and `before`)."""
+        board = _board(fen)
+        after = self._image(after, 'after image')
+        if before is not None:
+            before = self._image(before, 'before image')
+        cfg = self.config
+        hyps = _hypotheses(board)
+        labels0 = hyps[0].labels
+        fa = extract(self.sampler, after, labels0 == EMPTY)
+        problem = self._parity_problem(fa)
+        if problem:
+            return MoveReading(None, 'no_board', 0.0, [], '?' * 64, problem)
+        fb = extract(self.sampler, before, labels0 == EMPTY) if before is not None else None
+        zc = self._change(fa, fb) if fb is not None else None
+
+        L = np.array([h.labels for h in hyps])             # (H, 64)
+        C = np.array([h.changed for h in hyps])            # (H, 64)
+        change_score = np.zeros(len(hyps))
+        if zc is not None:
+            llr = np.clip(cfg.change_weight * (zc - cfg.change_z0),
+                          -cfg.change_clip, cfg.change_clip)
+            change_score = C.astype(np.float64) @ llr
+
+        def score(fa: SquareFeatures, labels: np.ndarray
+                  ) -> tuple[SquareModel, np.ndarray, np.ndarray]:
+            if fb is not None:
+                model = SquareModel(np.vstack([fb.x, fa.x]), np.concatenate([labels0, labels]),
+                                    np.concatenate([self.light, self.light]))
+            else:
+                model = SquareModel(fa.x, labels, self.light)
+            ll = model.loglik(fa.x, self.light)
+            rel = np.maximum(ll - ll.max(axis=1, keepdims=True), -cfg.square_clip)
+            sq_score = rel[np.arange(64)[None, :], L].sum(axis=1)
+            return model, rel, sq_score + change_score
+
+        # Fit on the position before the move, then again on the best hypothesis's labels.
+        best_labels = labels0
+        model, rel, scores = score(fa, best_labels)
+        for _ in range(2):
+            new_labels = hyps[int(np.argmax(scores))].labels
+            if np.array_equal(new_labels, best_labels):
+                break
+            best_labels = new_labels
+            fa = extract(self.sampler, after, best_labels == EMPTY)
+            model, rel, scores = score(fa, best_labels)
+
+        probs = _softmax(scores / cfg.temperature)
+        order = np.argsort(-probs)
+        ib = int(order[0])
+        hb = hyps[ib]
+        # Hypotheses that predict exactly the same image (the promotion types) are one.
+        same = [int(i) for i in order if np.array_equal(L[i], L[ib])
+                and np.array_equal(C[i], C[ib])]
+        others = [int(i) for i in order if int(i) not in same]
+        p_group = float(probs[same].sum())
+        p_next = float(probs[others[0]]) if others else 0.0
+        confidence = p_group - p_next
+        alternatives = [(hyps[i].name, float(probs[i])) for i in order[1:6]]
+
+        fit = model.fit_distance(fa.x, self.light)
+        unexplained = fit > cfg.outlier_d2
+        contra = rel[np.arange(64), hb.labels] < -cfg.contradiction
+        chg_bad = np.zeros(64, dtype=bool)
+        if zc is not None:
+            chg_bad = (zc > cfg.change_unexplained_z) & ~hb.changed
+        read = np.argmax(rel, axis=1)
+        chars = ''.join('?' if unexplained[s] else LABEL_CHARS[int(read[s])] for s in range(64))
+        contra &= ~unexplained
+        bad = contra | chg_bad
+        odd = bad | unexplained
+        names = ', '.join(chess.square_name(int(s)) for s in np.flatnonzero(bad))
+        odd_names = ', '.join(chess.square_name(int(s)) for s in np.flatnonzero(odd))
+        best_name = hb.name
+
+        def result(status: str, reason: str, move: str | None = None) -> MoveReading:
+            return MoveReading(move, status, max(0.0, min(1.0, confidence)), alternatives,
+                               chars, reason, best_name, hb.kind if hb.move else '')
+
+        if odd.sum() >= cfg.occluded_squares:
+            return result('occluded', f'{int(odd.sum())} squares fit no legal move, look like '
+                          f'nothing on a board or changed unexpectedly ({odd_names}): '
+                          'something is over the board?')
+        if bad.any():
+            return result('illegal', f'the board matches no legal move: {names} '
+                          f'contradict the best one ({best_name})')
+        if len(same) > 1:
+            return result('ambiguous', 'the promotion is seen but not the piece it made: one '
+                          'of ' + ', '.join(hyps[i].name for i in same))
+        if confidence < cfg.min_confidence:
+            nxt = hyps[others[0]].name if others else '-'
+            return result('ambiguous', f'{best_name} is not clearly better than {nxt} '
+                          f'(confidence {confidence:.2f} < {cfg.min_confidence})')
+        if hb.move is None:
+            return result('no_change', 'the board still shows the position before the move')
+        return result('ok', f'{hb.kind} move {best_name}', best_name)
+
+
+def _board(fen: str) -> chess.Board:
+    """Parse a FEN, raising PositionError naming what is wrong."""
+    try:
+        board = chess.Board(fen)
+    except ValueError as exc:
+        raise PositionError(f'invalid FEN {fen!r}: {exc}') from None
+    status = board.status()
+    if status != chess.STATUS_VALID:
+        raise PositionError(f'FEN {fen!r} is not a legal position ({status!r})')
+    return board
+
+
+def _bootstrap_labels(x: np.ndarray, light: np.ndarray) -> np.ndarray:
+    """Return rough labels of an image without a position: contrast, then colour.
+
+    Per parity, a square whose contrast features (local L difference, edges, outlines) are
+    far above the parity's quietest half is occupied; the occupied squares split into two
+    colour groups by L, the lighter being white.
+    """
+    labels = np.zeros(64, dtype=np.int8)
+    occ = np.zeros(64, dtype=bool)
+    for par in (True, False):
+        m = light == par
+        c = np.column_stack([np.abs(x[m, 3]), x[m, 5], x[m, 6]])
+        low = c <= np.quantile(c, 0.5, axis=0)
+        med = np.array([np.median(c[low[:, j], j]) for j in range(3)])
+        mad = np.array([1.4826 * np.median(np.abs(c[low[:, j], j] - med[j])) for j in range(3)])
+        z = (c - med) / np.maximum(mad, [1.0, 0.05, 0.1])
+        occ[m] = np.max(z, axis=1) > 6.0
+    if occ.sum() >= 2:
+        lum = x[occ, 0]
+        thr = _otsu(lum)
+        labels[occ] = np.where(lum > thr, WHITE, BLACK)
+    return labels
+
+
+def _otsu(v: np.ndarray) -> float:
+    """Return the threshold splitting values into two groups of least within-group spread."""
+    s = np.sort(v)
+    best, thr = math.inf, float(s[0])
+    for i in range(1, len(s)):
+        a, b = s[:i], s[i:]
+        cost = a.var() * len(a) + b.var() * len(b)
+        if cost < best:
+            best, thr = cost, float(0.5 * (s[i - 1] + s[i]))
+    return thr
+
+
+def infer_move(after: np.ndarray, fen: str, corners: Sequence[float] | np.ndarray,
+               before: np.ndarray | None = None,
+               config: ReaderConfig | None = None) -> MoveReading:
+    """Read the move from images and four corner pixels (a1, h1, h8, a8): one-shot helper.
+
+    A bad calibration gives status no_board (with the reason) rather than an error.
+    """
+    from delta_vision.errors import BoardNotFoundError
+
+    after = _check_image(after, 'after image')
+    try:
+        calib = BoardCalibration.from_corners(np.asarray(corners, dtype=np.float64).reshape(4, 2),
+                                              (after.shape[1], after.shape[0]))
+    except BoardNotFoundError as exc:
+        return MoveReading(None, 'no_board', 0.0, [], '?' * 64, str(exc))
+    return BoardReader(calib, config).infer_move(after, fen, before)
