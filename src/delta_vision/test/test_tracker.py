@@ -1,0 +1,62 @@
+"""Temporal agreement: frames to accept, unstable frames, the board-disagrees latch."""
+
+import pytest
+
+from delta_vision.reader import MoveReading
+from delta_vision.tracker import MoveTracker, TrackerConfig
+
+
+def reading(status: str, move: str | None = None) -> MoveReading:
+    return MoveReading(move, status, 0.99, [], '.' * 64, status)
+
+
+def test_a_move_is_accepted_after_n_agreeing_frames() -> None:
+    t = MoveTracker(TrackerConfig(frames_to_accept=3))
+    t.reset('fen1')
+    out = [t.update(reading('ok', 'e2e4'), 0.5) for _ in range(4)]
+    assert [o.accepted for o in out] == [False, False, True, True]
+    assert [o.frames_agreeing for o in out] == [1, 2, 3, 4]
+    assert out[0].move == 'e2e4' and '1 of 3' in out[0].reason
+
+
+def test_a_different_reading_or_an_unstable_frame_restarts_the_count() -> None:
+    t = MoveTracker(TrackerConfig(frames_to_accept=2))
+    t.reset('fen1')
+    assert not t.update(reading('ok', 'e2e4'), 0.1).accepted
+    assert not t.update(reading('ok', 'e2e3'), 0.1).accepted
+    assert t.update(reading('ok', 'e2e3'), 0.1).accepted
+    o = t.update(reading('ok', 'e2e3'), 50.0)
+    assert (o.status, o.accepted, o.frames_agreeing) == ('unstable', False, 0)
+    assert not t.update(reading('ok', 'e2e3'), 0.1).accepted
+    assert t.update(reading('ok', 'e2e3'), 0.1).accepted
+
+
+def test_ambiguous_frames_never_accept() -> None:
+    t = MoveTracker(TrackerConfig(frames_to_accept=1))
+    t.reset('fen1')
+    assert not any(t.update(reading('ambiguous'), 0.1).accepted for _ in range(5))
+
+
+def test_a_board_matching_no_move_pauses_until_it_matches_again() -> None:
+    t = MoveTracker(TrackerConfig(frames_to_accept=2))
+    t.reset('fen1')
+    assert t.update(reading('illegal'), 0.1).status == 'illegal'
+    assert t.update(reading('illegal'), 0.1).status == 'board_disagrees'
+    # still paused while the view is occluded or ambiguous
+    assert t.update(reading('occluded'), 0.1).status == 'board_disagrees'
+    assert t.update(reading('ambiguous'), 0.1).status == 'board_disagrees'
+    o = t.update(reading('no_change'), 0.1)
+    assert o.status == 'no_change' and not t.disagrees
+
+
+def test_a_new_position_starts_over() -> None:
+    t = MoveTracker(TrackerConfig(frames_to_accept=2))
+    t.reset('fen1')
+    t.update(reading('ok', 'e2e4'), 0.1)
+    t.reset('fen2')
+    assert not t.update(reading('ok', 'e2e4'), 0.1).accepted
+
+
+def test_bad_config_is_refused() -> None:
+    with pytest.raises(ValueError, match='frames_to_accept'):
+        TrackerConfig(frames_to_accept=0)
