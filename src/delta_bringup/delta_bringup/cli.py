@@ -71,6 +71,8 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
             'record, play and inspect MCAP bags'),
     'experiment': (lambda a: importlib.import_module('delta_bringup.experiments.cli').main(a),
                    "reproduce the paper's figures"),
+    'vision': (lambda a: importlib.import_module('delta_vision.cli').main(a),
+               'read the board from saved images (infer-move, read-board)'),
 }
 
 
