@@ -6,12 +6,15 @@ package_name = 'delta_vision'
 
 # Executables go to lib/delta_vision/ (setup.cfg), where 'ros2 run' and 'delta run' find them.
 console_scripts: list[str] = [
+    'board_reader = delta_vision.board_reader:main',
 ]
 
 setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
+    # The benchmark's games (Stockfish self-play, see delta_vision/selfplay.py).
+    package_data={package_name: ['data/*.pgn']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
