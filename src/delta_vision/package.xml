@@ -10,8 +10,12 @@
   <depend>rclpy</depend>
   <depend>delta_msgs</depend>
   <depend>sensor_msgs</depend>
+  <depend>std_msgs</depend>
+  <depend>delta_control</depend>
+  <depend>delta_chess</depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-chess-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
