@@ -66,7 +66,8 @@ class SquareFeatures:
     patches: np.ndarray
     """(64, size, size, 3) float32 BGR sampling patches after the lighting gain, 0..1."""
     frame: np.ndarray
-    """(64, size, size, 3) float32 BGR patches of the squares themselves (no shift), 0..1."""
+    """(64, size, size, 3) float32 BGR patches of the squares themselves (no shift, no
+    lighting gain), 0..1."""
     gain: np.ndarray
     """(64,) lighting gain applied to each square."""
     parity_contrast: float
@@ -87,12 +88,29 @@ class PatchSampler:
         self.calib = calib
         self.size = int(size)
         s = self.size
-        # The source image is shrunk first when a square spans more pixels than a patch,
-        # and blurred a little: resampled noise then has the same level at any sub-pixel
-        # phase (bilinear interpolation between pixels averages noise, at pixels not).
-        self.prescale = min(1.0, 1.1 * s / max(calib.px_per_square, 1e-6))
-        cal = calib.scaled(self.prescale) if self.prescale < 1.0 else calib
-        self.src_size = cal.image_size
+        # Only the board's surroundings are prepared: a crop around the playing area. It is
+        # shrunk first when a square spans far more pixels than a patch, and blurred a
+        # little: resampled noise then has the same level at any sub-pixel phase (bilinear
+        # interpolation between pixels averages noise, at pixels not).
+        w, h = calib.image_size
+        ring = calib.to_image(np.array([[-1.0, -1.0], [9.0, -1.0], [9.0, 9.0], [-1.0, 9.0],
+                                        [4.0, -1.0], [9.0, 4.0], [4.0, 9.0], [-1.0, 4.0]]))
+        x0 = int(np.clip(np.floor(ring[:, 0].min()), 0, w - 1))
+        y0 = int(np.clip(np.floor(ring[:, 1].min()), 0, h - 1))
+        x1 = int(np.clip(np.ceil(ring[:, 0].max()) + 1, x0 + 1, w))
+        y1 = int(np.clip(np.ceil(ring[:, 1].max()) + 1, y0 + 1, h))
+        self.crop = (x0, y0, x1, y1)
+        self.prescale = min(1.0, 1.5 * s / max(calib.px_per_square, 1e-6))
+        T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        cw, ch = x1 - x0, y1 - y0
+        if self.prescale < 1.0:
+            k = self.prescale
+            self.src_size = (max(1, round(cw * k)), max(1, round(ch * k)))
+            S = np.diag([self.src_size[0] / cw, self.src_size[1] / ch, 1.0])
+        else:
+            self.src_size = (cw, ch)
+            S = np.eye(3)
+        to_src = S @ T @ calib.homography
         g = (np.arange(s) + 0.5) / s - 0.5
         gu, gv = np.meshgrid(g, -g)       # patch rows from the square's far (higher v) edge
         centers = np.array([[(sq % 8) + 0.5, (sq // 8) + 0.5] for sq in range(64)])
@@ -106,7 +124,7 @@ class PatchSampler:
             u = (centers[:, 0] + offsets[:, 0])[:, None, None] + gu[None]
             v = (centers[:, 1] + offsets[:, 1])[:, None, None] + gv[None]
             uv = np.stack([u, v], axis=-1).reshape(-1, 1, 2)
-            xy = cv2.perspectiveTransform(uv, cal.homography).reshape(64 * s, s, 2)
+            xy = cv2.perspectiveTransform(uv, to_src).reshape(64 * s, s, 2)
             return xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32)
 
         self._sample_maps = maps(shift)
@@ -123,7 +141,9 @@ class PatchSampler:
         self.corner_quadrant = q
 
     def prepare(self, image: np.ndarray) -> np.ndarray:
-        """Return the image as the maps expect it (shrunk when the squares are large, blurred)."""
+        """Return the image as the maps expect it: the crop, shrunk when large, blurred."""
+        x0, y0, x1, y1 = self.crop
+        image = image[y0:y1, x0:x1]
         if self.prescale < 1.0:
             image = cv2.resize(image, self.src_size, interpolation=cv2.INTER_AREA)
         return cv2.GaussianBlur(image, (0, 0), PRE_BLUR)
@@ -179,14 +199,15 @@ def _log_lum(p: np.ndarray) -> np.ndarray:
     return np.log(y + 0.03)
 
 
-def extract(sampler: PatchSampler, image: np.ndarray,
+def extract(sampler: PatchSampler, image: np.ndarray | tuple[np.ndarray, np.ndarray],
             empty: np.ndarray | None) -> SquareFeatures:
     """Compute the features of an image; `empty` (64,) bool marks squares believed empty.
 
     The believed-empty squares (from the position before the move: at most a few are
-    wrong, the fit is robust to them) set the lighting gain; None: no gain.
+    wrong, the fit is robust to them) set the lighting gain; None: no gain. `image` may
+    be the pair sampler.sample(image) returned, to sample once for several labellings.
     """
-    patches, frame = sampler.sample(image)
+    patches, frame = image if isinstance(image, tuple) else sampler.sample(image)
     s = sampler.size
     light = light_squares()
     centers = np.array([[(sq % 8) + 0.5, (sq // 8) + 0.5] for sq in range(64)])
@@ -201,20 +222,22 @@ def extract(sampler: PatchSampler, image: np.ndarray,
         if m.sum() >= 2:
             gain = gain * float(np.median(lum_disc[m] / gain[m])) / LIGHT_LEVEL
     patches = patches / gain[:, None, None, None].astype(np.float32)
-    frame = frame / gain[:, None, None, None].astype(np.float32)
     np.clip(patches, 0.0, 1.5, out=patches)
-    np.clip(frame, 0.0, 1.5, out=frame)
 
-    lab = cv2.cvtColor(np.clip(patches, 0, 1).reshape(64 * s, s, 3),
-                       cv2.COLOR_BGR2LAB).reshape(64, s, s, 3)
-    flab = cv2.cvtColor(np.clip(frame, 0, 1).reshape(64 * s, s, 3),
-                        cv2.COLOR_BGR2LAB).reshape(64, s, s, 3)
-    disc_lab = lab[:, sampler.disc].mean(axis=1)
+    inner = np.clip(patches[:, sampler.inner], 0, 1)        # (64, n, 3)
+    n_i = inner.shape[1]
+    lab = cv2.cvtColor(inner.reshape(64 * n_i, 1, 3), cv2.COLOR_BGR2LAB).reshape(64, n_i, 3)
+    in_disc = sampler.disc[sampler.inner]
+    disc_lab = lab[:, in_disc].mean(axis=1)
+    ring_l = lab[:, ~in_disc, 0].mean(axis=1)
     # The corners of the square itself: the median of the four corner patches' L.
-    corner_l = np.median(np.column_stack([
-        flab[:, sampler.corners & (sampler.corner_quadrant == q), 0].mean(axis=1)
-        for q in range(4)]), axis=1)
-    ring_l = lab[:, sampler.ring, 0].mean(axis=1)
+    g32 = gain.astype(np.float32)[:, None, None]
+    cpx = np.clip(frame[:, sampler.corners] / g32, 0, 1)    # (64, n, 3)
+    n_c = cpx.shape[1]
+    cl = cv2.cvtColor(cpx.reshape(64 * n_c, 1, 3), cv2.COLOR_BGR2LAB).reshape(64, n_c, 3)[..., 0]
+    quad = sampler.corner_quadrant[sampler.corners]
+    corner_l = np.median(np.column_stack([cl[:, quad == q].mean(axis=1) for q in range(4)]),
+                         axis=1)
 
     ll = _log_lum(patches).reshape(64 * s, s)
     sigma = max(0.6, 0.02 * s)
@@ -230,7 +253,7 @@ def extract(sampler: PatchSampler, image: np.ndarray,
     lmin = np.maximum(lmin, 0.0).reshape(64, s, s)
     edge = np.log(mag[:, sampler.inner].mean(axis=1) + 1e-3)
     iso = np.log(lmin[:, sampler.inner].mean(axis=1) + 1e-5)
-    spread = np.log(lab[:, sampler.disc, 0].std(axis=1) + 0.5)
+    spread = np.log(lab[:, in_disc, 0].std(axis=1) + 0.5)
 
     x = np.column_stack([disc_lab[:, 0], disc_lab[:, 1], disc_lab[:, 2],
                          disc_lab[:, 0] - corner_l, ring_l - corner_l, edge, iso, spread])

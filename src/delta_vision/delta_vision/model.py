@@ -34,6 +34,8 @@ _COLOUR: Final = slice(0, 3)
 _CONTRAST: Final = slice(3, _D)
 NU: Final = 4.0
 """Degrees of freedom of the Student-t class densities (heavy tails: outliers stay finite)."""
+OUTLIER: Final = 0.02
+"""Weight of the wide background density mixed into each class."""
 SHRINK: Final = 8.0
 """Pseudo-count of the pooled covariance in each class's covariance."""
 
@@ -99,11 +101,17 @@ class _ClassDensity:
 class SquareModel:
     """Class densities of empty / white / black squares on each parity, fit on one image."""
 
-    def __init__(self, x: np.ndarray, labels: np.ndarray, light: np.ndarray) -> None:
+    def __init__(self, x: np.ndarray, labels: np.ndarray, light: np.ndarray,
+                 keep: float = 0.85, outlier: float = OUTLIER) -> None:
         """Fit on features x (n, d), labels (n,) in {EMPTY, WHITE, BLACK}, parity (n,) bool.
 
-        n may exceed 64 (the squares of two images of the same scene).
+        n may exceed 64 (the squares of two images of the same scene). `keep` is the share
+        of each class's examples its covariance is estimated from (the rest, farthest, may
+        be mislabelled); `outlier` the weight of a wide background density in each class
+        (a square that fits no class then tells little about which one it is).
         """
+        self.keep = keep
+        self.outlier = outlier
         x = np.asarray(x, dtype=np.float64)
         labels = np.asarray(labels)
         light = np.asarray(light, dtype=bool)
@@ -113,7 +121,8 @@ class SquareModel:
 
         def pooled_of(labs: tuple[int, ...]) -> np.ndarray:
             res = [x[i] - locs[k] for k, i in groups.items() if k[0] in labs and len(i) >= 2]
-            return _trimmed_cov(np.concatenate(res)) if res else np.diag(_FLOOR ** 2 * 4.0)
+            return (_trimmed_cov(np.concatenate(res), keep) if res
+                    else np.diag(_FLOOR ** 2 * 4.0))
 
         # Empty squares vary little; pieces (six types, off centre, leaning) much more:
         # each kind pools its own residuals.
@@ -123,13 +132,16 @@ class SquareModel:
         for k, idx in groups.items():
             if len(idx) >= 2:
                 base = self.pooled if k[0] == EMPTY else self.pooled_pieces
-                own = _trimmed_cov(x[idx] - locs[k]) if len(idx) >= 3 else base
+                own = _trimmed_cov(x[idx] - locs[k], keep) if len(idx) >= 3 else base
                 w = len(idx) / (len(idx) + SHRINK)
                 self.classes[k] = _ClassDensity(locs[k], w * own + (1 - w) * base, len(idx))
         for lab in (EMPTY, WHITE, BLACK):
             for par in (True, False):
                 if (lab, par) not in self.classes:
                     self.classes[(lab, par)] = self._borrow(lab, par, x, groups, locs)
+        spread = np.cov(x, rowvar=False) if len(x) > _D else np.diag(_FLOOR ** 2 * 100.0)
+        self.background = _ClassDensity(np.median(x, axis=0),
+                                        4.0 * spread + np.diag(_FLOOR ** 2), len(x))
 
     def _borrow(self, lab: int, par: bool, x: np.ndarray,
                 groups: dict[tuple[int, bool], np.ndarray],
@@ -169,6 +181,9 @@ class SquareModel:
                 m = light == par
                 if m.any():
                     out[m, lab] = self.classes[(lab, par)].logpdf(x[m])
+        if self.outlier > 0.0:
+            bg = self.background.logpdf(x)[:, None] + math.log(self.outlier)
+            out = np.logaddexp(out + math.log1p(-self.outlier), bg)
         return out
 
     def fit_distance(self, x: np.ndarray, light: np.ndarray) -> np.ndarray:

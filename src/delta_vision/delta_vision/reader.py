@@ -46,6 +46,14 @@ class ReaderConfig:
     """Sampling moved outward by this fraction of a tall piece's lean (see PatchSampler)."""
     square_clip: float = 12.0
     """Most a single square can count against a hypothesis (nats)."""
+    refit_hypotheses: int = 8
+    """The model is fitted again without the squares the best this many hypotheses change."""
+    refit_keep: float = 1.0
+    """Share of each class's examples its spread is estimated from in that second fit
+    (the squares left are settled: their odd looks, shadows and leaning neighbours, belong
+    to the class)."""
+    outlier: float = 0.02
+    """Weight of a wide background density in each square class (SquareModel)."""
     temperature: float = 2.0
     """Hypothesis scores (nats) are divided by this before the softmax."""
     min_confidence: float = 0.9
@@ -57,6 +65,8 @@ class ReaderConfig:
     """A square farther than this (squared Mahalanobis) from every class fits nothing."""
     occluded_squares: int = 5
     """This many contradicting or unexplained squares make the view occluded."""
+    occluded_changes: int = 10
+    """This many squares changed and not explained make the view occluded."""
     change_z0: float = 4.0
     """Before/after difference (robust z) at which a square is as likely changed as not."""
     change_weight: float = 1.5
@@ -66,7 +76,7 @@ class ReaderConfig:
     change_unexplained_z: float = 14.0
     """A square that changed this much (robust z) but the best hypothesis leaves alone is
     unexplained."""
-    min_parity_contrast: float = 2.5
+    min_parity_contrast: float = 1.5
     """Empty light squares must be this much (in their spread) lighter than empty dark ones."""
 
 
@@ -266,10 +276,12 @@ class BoardReader:
         image = self._image(image, 'image')
         if fen is not None:
             labels = labels_of(_board(fen))
+            sampled = self.sampler.sample(image)
         else:
-            f0 = extract(self.sampler, image, None)
+            sampled = self.sampler.sample(image)
+            f0 = extract(self.sampler, sampled, None)
             labels = _bootstrap_labels(f0.x, self.light)
-        feats = extract(self.sampler, image, labels == EMPTY)
+        feats = extract(self.sampler, sampled, labels == EMPTY)
         problem = self._parity_problem(feats)
         if problem and fen is not None:
             return BoardReading('?' * 64, np.full((64, 3), 1.0 / 3.0), 'no_board', problem)
@@ -280,7 +292,7 @@ class BoardReader:
             if np.array_equal(new, labels):
                 break
             labels = new
-            feats = extract(self.sampler, image, labels == EMPTY)
+            feats = extract(self.sampler, sampled, labels == EMPTY)
         model = SquareModel(feats.x, labels, self.light)
         ll = model.loglik(feats.x, self.light)
         p = np.exp(ll - ll.max(axis=1, keepdims=True))
@@ -300,7 +312,8 @@ class BoardReader:
         cfg = self.config
         hyps = _hypotheses(board)
         labels0 = hyps[0].labels
-        fa = extract(self.sampler, after, labels0 == EMPTY)
+        sampled = self.sampler.sample(after)
+        fa = extract(self.sampler, sampled, labels0 == EMPTY)
         problem = self._parity_problem(fa)
         if problem:
             return MoveReading(None, 'no_board', 0.0, [], '?' * 64, problem)
@@ -315,28 +328,38 @@ class BoardReader:
                           -cfg.change_clip, cfg.change_clip)
             change_score = C.astype(np.float64) @ llr
 
-        def score(fa: SquareFeatures, labels: np.ndarray
+        def score(fa: SquareFeatures, labels: np.ndarray, fit: np.ndarray
                   ) -> tuple[SquareModel, np.ndarray, np.ndarray]:
+            """Fit on the squares `fit` of the after image (and all of the before image)."""
+            keep = 0.85 if fit.all() else cfg.refit_keep
             if fb is not None:
-                model = SquareModel(np.vstack([fb.x, fa.x]), np.concatenate([labels0, labels]),
-                                    np.concatenate([self.light, self.light]))
+                model = SquareModel(np.vstack([fb.x, fa.x[fit]]),
+                                    np.concatenate([labels0, labels[fit]]),
+                                    np.concatenate([self.light, self.light[fit]]), keep,
+                                    cfg.outlier)
             else:
-                model = SquareModel(fa.x, labels, self.light)
+                model = SquareModel(fa.x[fit], labels[fit], self.light[fit], keep, cfg.outlier)
             ll = model.loglik(fa.x, self.light)
             rel = np.maximum(ll - ll.max(axis=1, keepdims=True), -cfg.square_clip)
             sq_score = rel[np.arange(64)[None, :], L].sum(axis=1)
             return model, rel, sq_score + change_score
 
-        # Fit on the position before the move, then again on the best hypothesis's labels.
-        best_labels = labels0
-        model, rel, scores = score(fa, best_labels)
+        # Fit on the position before the move; then again leaving out the squares that the
+        # leading hypotheses disagree on (a moved piece's squares must not teach the model
+        # their old look), labelled by the best one.
+        everywhere = np.ones(64, dtype=bool)
+        model, rel, scores = score(fa, labels0, everywhere)
         for _ in range(2):
-            new_labels = hyps[int(np.argmax(scores))].labels
-            if np.array_equal(new_labels, best_labels):
+            top = np.argsort(-scores)[:cfg.refit_hypotheses]
+            best_labels = hyps[int(top[0])].labels
+            settled = ~np.any(L[top] != best_labels[None, :], axis=0)
+            settled &= ~np.any(C[top], axis=0)
+            fa = extract(self.sampler, sampled, best_labels == EMPTY)
+            model, rel, new_scores = score(fa, best_labels, settled)
+            same_best = int(np.argmax(new_scores)) == int(top[0])
+            scores = new_scores
+            if same_best:
                 break
-            best_labels = new_labels
-            fa = extract(self.sampler, after, best_labels == EMPTY)
-            model, rel, scores = score(fa, best_labels)
 
         probs = _softmax(scores / cfg.temperature)
         order = np.argsort(-probs)
@@ -358,10 +381,19 @@ class BoardReader:
         if zc is not None:
             chg_bad = (zc > cfg.change_unexplained_z) & ~hb.changed
         read = np.argmax(rel, axis=1)
+        if zc is not None:
+            # A square that looks as it did in the before image (labelled exactly by the
+            # position) still holds what the position says, whatever the model thinks.
+            # And a square the best hypothesis changes must have changed.
+            steady = zc < cfg.change_z0
+            contra = (contra & ~steady) | (hb.changed & steady)
+            read = np.where(steady, labels0, read)
         chars = ''.join('?' if unexplained[s] else LABEL_CHARS[int(read[s])] for s in range(64))
         contra &= ~unexplained
-        bad = contra | chg_bad
-        odd = bad | unexplained
+        # A square that changed but the best hypothesis leaves alone may be a moved piece's
+        # shadow or lean: it counts only towards occlusion, with the squares fitting nothing.
+        bad = contra
+        odd = contra | unexplained | chg_bad
         names = ', '.join(chess.square_name(int(s)) for s in np.flatnonzero(bad))
         odd_names = ', '.join(chess.square_name(int(s)) for s in np.flatnonzero(odd))
         best_name = hb.name
@@ -370,7 +402,8 @@ class BoardReader:
             return MoveReading(move, status, max(0.0, min(1.0, confidence)), alternatives,
                                chars, reason, best_name, hb.kind if hb.move else '')
 
-        if odd.sum() >= cfg.occluded_squares:
+        if (contra | unexplained).sum() >= cfg.occluded_squares or \
+                chg_bad.sum() >= cfg.occluded_changes:
             return result('occluded', f'{int(odd.sum())} squares fit no legal move, look like '
                           f'nothing on a board or changed unexpectedly ({odd_names}): '
                           'something is over the board?')
