@@ -42,6 +42,12 @@ def _recorder_soak(out: Path) -> dict[str, Any]:
     return dict(module.soak(out))
 
 
+def _board_reader(out: Path) -> dict[str, Any]:
+    from delta_vision import bench_reader
+
+    return bench_reader.run(1000, out=out)
+
+
 # (name, function): each takes the output folder and returns a JSON-able dict. They run
 # one after the other, never in parallel (2-core machines).
 BENCHMARKS: list[tuple[str, Callable[[Path], dict]]] = [
@@ -50,6 +56,7 @@ BENCHMARKS: list[tuple[str, Callable[[Path], dict]]] = [
     ('loop_timing', _loop_timing),
     ('recorder', _recorder),
     ('recorder_soak', _recorder_soak),
+    ('board_reader', _board_reader),
 ]
 #: Run only when asked for with --only (it takes 10 minutes).
 ON_REQUEST = {'recorder_soak'}

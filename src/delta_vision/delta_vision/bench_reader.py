@@ -1,0 +1,401 @@
+"""The board reader's accuracy benchmark: positions of real games, rendered with perturbations.
+
+Positions come from the committed Stockfish self-play games (data/selfplay.pgn, made by
+delta_vision.selfplay), each with the move played from it. Each is rendered before and after
+its move by delta_vision.render with a random perturbation (its `perturb`: light level and
+direction, shadows, fall-off, tint, noise, blur, JPEG, vignetting, pieces off centre up to
+6 mm, the camera off by millimetres and a degree, piece and board colour schemes, wood or
+paper textures, gloss) in one of four camera settings:
+
+- ``d435``: the simulated robot's camera (render.DEFAULT_MOUNT), 640x480;
+- ``webcam``: a wide-angle webcam 0.27-0.40 m almost straight above the board (up to 6
+  degrees off), turned to any angle about its axis (a1 in any corner of the image),
+  640x480: tall pieces lean up to a square into their neighbours;
+- ``webcam_hd`` and ``webcam_small``: the same at 1280x720 and 320x240.
+
+The reader is given the rendered image's true corners plus a click error of half a pixel
+and reads each position twice, with the image before the move and without it. Reported:
+right moves, wrong moves applied (status ok with another move: must be 0), abstentions by
+status, the same per kind of move and per setting, and the reader's latency per 640x480
+frame (median, p99). `delta bench --only board_reader` runs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import importlib.resources
+import json
+import math
+from pathlib import Path
+import sys
+import time
+from typing import Any, Iterator, Sequence
+
+import chess
+import chess.pgn
+import numpy as np
+
+from delta_vision import render
+from delta_vision.calibration import BoardCalibration
+from delta_vision.reader import BoardReader, move_kind, ReaderConfig
+
+__all__ = ['Case', 'load_positions', 'choose_cases', 'render_case', 'run', 'main']
+
+SETTINGS = ('d435', 'webcam', 'webcam_hd', 'webcam_small')
+SETTING_WEIGHTS = (0.4, 0.4, 0.1, 0.1)
+LENS_DISTORTION = 0.0
+"""Scale of the webcams' barrel distortion (1: k1 in [-0.08, 0.02]); 0 while the renderer's
+distorted path needs cv2.undistortPointsIter, which this OpenCV does not have."""
+TAMPERS = ('removed', 'illegal', 'knocked')
+KINDS = ('quiet', 'capture', 'castling', 'en_passant', 'promotion')
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One benchmark position and how it is rendered."""
+
+    index: int
+    fen: str
+    """The position before the move."""
+    move: str
+    """The move played from it in the game (UCI)."""
+    kind: str
+    """move_kind of the move."""
+    game: int
+    ply: int
+    setting: str
+    seed: int
+    extra: bool = False
+    """Drawn on top of the uniform sample (a rare kind of move)."""
+    tamper: str = ''
+    """'' for the move as played; 'removed' (a piece taken off the board), 'illegal' (a
+    piece moved where it cannot go) or 'knocked' (a piece lying on its side) for a board
+    that matches no legal move: the reader must not read a move there."""
+
+
+def pgn_path() -> Path:
+    """Return the committed games' file."""
+    return Path(str(importlib.resources.files('delta_vision') / 'data' / 'selfplay.pgn'))
+
+
+def load_positions(path: Path | None = None) -> list[tuple[str, str, str, int, int]]:
+    """Return every (fen, uci, kind, game, ply) of the games in a PGN file."""
+    out = []
+    with open(path or pgn_path(), encoding='utf-8') as f:
+        game_no = 0
+        while True:
+            game = chess.pgn.read_game(f)
+            if game is None:
+                break
+            board = game.board()
+            for ply, move in enumerate(game.mainline_moves()):
+                out.append((board.fen(), move.uci(), move_kind(board, move), game_no, ply))
+                board.push(move)
+            game_no += 1
+    return out
+
+
+def choose_cases(n: int, seed: int = 16, special: int = 40, tampered: int = 0,
+                 positions: Sequence[tuple[str, str, str, int, int]] | None = None
+                 ) -> list[Case]:
+    """Return n positions drawn uniformly and extra ones.
+
+    Up to `special` more of each rare kind of move, and `tampered` positions whose board is
+    changed in a way no legal move explains.
+
+    The rare kinds (castling, en passant, promotion) are a few per cent of a game's moves;
+    drawing extra ones of each makes their per-kind numbers mean something.
+    """
+    pos = list(load_positions() if positions is None else positions)
+    rng = np.random.default_rng(seed)
+    picked = [(int(i), False) for i in rng.choice(len(pos), size=min(n, len(pos)),
+                                                  replace=False)]
+    chosen = {i for i, _ in picked}
+    for kind in ('castling', 'en_passant', 'promotion'):
+        have = sum(1 for i in chosen if pos[i][2] == kind)
+        more = [i for i in range(len(pos)) if pos[i][2] == kind and i not in chosen]
+        rng.shuffle(more)
+        for i in more[:max(0, special - have)]:
+            chosen.add(int(i))
+            picked.append((int(i), True))
+    tampers = [(int(i), True) for i in rng.choice(len(pos), size=tampered, replace=False)]
+    cases = []
+    for k, (i, extra) in enumerate(picked + tampers):
+        fen, uci, kind, game, ply = pos[i]
+        setting = SETTINGS[int(rng.choice(len(SETTINGS), p=SETTING_WEIGHTS))]
+        tamper = str(rng.choice(TAMPERS)) if k >= len(picked) else ''
+        cases.append(Case(k, fen, uci, kind, game, ply, setting, int(rng.integers(2**31)),
+                          extra, tamper))
+    return cases
+
+
+def _webcam(rng: np.random.Generator, g: Any, width: int, height: int) -> render.CameraModel:
+    """Return a webcam almost straight above the board, at any turn about its axis.
+
+    Drawn again until the playing area lies inside the image with a margin.
+    """
+    cx, cy = g.center
+    corners = [(x, y, g.surface_z) for x, y in g.corners().values()]
+    cam = None
+    for _ in range(50):
+        h = float(rng.uniform(0.27, 0.40))
+        f = float(rng.uniform(0.88, 1.13)) * height     # vertical field of view 47-59 deg
+        off = rng.uniform(-0.03, 0.03, 2)
+        tilt = math.radians(float(rng.uniform(0.0, 6.0)))
+        az = float(rng.uniform(0, 2 * math.pi))
+        pos = (cx + off[0], cy + off[1], g.surface_z - h)
+        target = (pos[0] + h * math.tan(tilt) * math.cos(az),
+                  pos[1] + h * math.tan(tilt) * math.sin(az), g.surface_z)
+        turn = float(rng.uniform(0, 2 * math.pi))
+        k1 = float(rng.uniform(-0.08, 0.02)) * LENS_DISTORTION
+        cam = render.CameraModel.looking_at(pos, target, (math.cos(turn), math.sin(turn), 0.0),
+                                       width=width, height=height, fx=f, fy=f,
+                                       cx=width / 2 - 0.5, cy=height / 2 - 0.5,
+                                       distortion=(k1, 0.0, 0.0, 0.0, 0.0))
+        px = cam.project(corners)
+        m = 0.04 * height
+        if (np.all(np.isfinite(px)) and px[:, 0].min() > m and px[:, 1].min() > m
+                and px[:, 0].max() < width - m and px[:, 1].max() < height - m):
+            return cam
+    assert cam is not None
+    return cam
+
+
+def camera_for(setting: str, rng: np.random.Generator, g: Any) -> render.CameraModel:
+    """Return the nominal camera of a setting (perturb moves it further)."""
+    if setting == 'd435':
+        return render.DEFAULT_MOUNT
+    size = {'webcam': (640, 480), 'webcam_hd': (1280, 720), 'webcam_small': (320, 240)}[setting]
+    return _webcam(rng, g, *size)
+
+
+def _after_scene(scene: render.Scene, board: chess.Board, move: chess.Move,
+                 rng: np.random.Generator, offset: float) -> render.Scene:
+    """Return the scene after the move: the moved piece(s) off centre anew, the rest stay."""
+    g = scene.geometry
+    by_square: dict[int, render.Piece] = {}
+    for p in scene.pieces:
+        sq = g.square_at(p.x, p.y)
+        if sq is not None:
+            by_square[sq] = p
+    after = board.copy()
+    after.push(move)
+    pieces = []
+    for sq, pc in after.piece_map().items():
+        before_pc = board.piece_at(sq)
+        old = by_square.get(sq)
+        if before_pc == pc and old is not None:
+            pieces.append(old)
+            continue
+        pieces.append(_piece_at(g, sq, pc, rng, offset))
+    return dataclasses.replace(scene, pieces=tuple(pieces))
+
+
+def _piece_at(g: Any, sq: int, pc: chess.Piece, rng: np.random.Generator,
+              offset: float) -> render.Piece:
+    x, y = g.square_xy(sq)
+    rad = offset * math.sqrt(float(rng.uniform()))
+    ang = float(rng.uniform(0, 2 * math.pi))
+    return render.Piece(render.PIECE_TYPES[pc.piece_type - 1],
+                   'white' if pc.color == chess.WHITE else 'black',
+                   x + rad * math.cos(ang), y + rad * math.sin(ang),
+                   yaw=float(rng.uniform(0, 2 * math.pi)))
+
+
+def tampered_scene(scene: render.Scene, board: chess.Board, tamper: str,
+                   rng: np.random.Generator) -> render.Scene:
+    """Return the scene of `board` changed so that no legal move explains it.
+
+    'removed': a piece other than a king taken away; 'illegal': a piece moved to an empty
+    square it cannot reach by a legal move (nor by a pawn's promotion); 'knocked': a piece
+    lying on its side where it stood, pointing in a random direction.
+    """
+    g = scene.geometry
+    pieces = list(scene.pieces)
+    movable = [k for k, p in enumerate(pieces) if p.piece_type != 'king'] or \
+        list(range(len(pieces)))
+    k = int(rng.choice(movable))
+    p = pieces[k]
+    sq = g.square_at(p.x, p.y)
+    if tamper == 'removed' or sq is None:
+        del pieces[k]
+    elif tamper == 'knocked':
+        ang = float(rng.uniform(0, 2 * math.pi))
+        pieces[k] = dataclasses.replace(p, lying=True, axis=(math.cos(ang), math.sin(ang), 0.0))
+    else:
+        reach = {m.to_square for m in board.legal_moves if m.from_square == sq}
+        empty = [s for s in chess.SQUARES if board.piece_at(s) is None and s not in reach]
+        dest = int(rng.choice(empty))
+        pc = board.piece_at(sq)
+        assert pc is not None
+        pieces[k] = _piece_at(g, dest, pc, rng, 0.003)
+    return dataclasses.replace(scene, pieces=tuple(pieces))
+
+
+def render_case(case: Case, variation: render.Variation | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """Render a case: (before BGR, after BGR, corners (4, 2) as a user would click, info)."""
+    rng = np.random.default_rng(case.seed)
+    var = render.Variation() if variation is None else variation
+    board = chess.Board(case.fen)
+    move = chess.Move.from_uci(case.move)
+    base = render.Scene.from_board(board)
+    cam0 = camera_for(case.setting, rng, base.geometry)
+    scene, cam, light, look, sensor = render.perturb(base, cam0, rng, var)
+    if case.tamper:
+        after_scene = tampered_scene(scene, board, case.tamper, rng)
+    else:
+        after_scene = _after_scene(scene, board, move, rng, var.piece_offset)
+    light_after = dataclasses.replace(light, level=float(np.clip(
+        light.level * rng.uniform(0.93, 1.07), 0.05, 4.0)))
+    fb = render.render(scene, cam, light, look, sensor, seed=int(rng.integers(2**31)))
+    fa = render.render(after_scene, cam, light_after, look, sensor, seed=int(rng.integers(2**31)))
+    corners = np.array([fa.corners_px[n] for n in ('a1', 'h1', 'h8', 'a8')])
+    corners = corners + rng.normal(0.0, 0.5, corners.shape)
+    info = {'pieces': look.white_pieces, 'board': look.light_square, 'texture': look.texture,
+            'jpeg': sensor.jpeg_quality, 'noise': round(sensor.noise_sigma, 2),
+            'level': round(light.level, 2)}
+    return fb.bgr(), fa.bgr(), corners, info
+
+
+def _pct(a: int, b: int) -> float:
+    return round(100.0 * a / b, 3) if b else float('nan')
+
+
+def evaluate(cases: Sequence[Case], config: ReaderConfig | None = None,
+             progress: bool = True, images: Iterator[tuple] | None = None
+             ) -> list[dict[str, Any]]:
+    """Render and read every case (with and without the before image); return the records."""
+    cfg = ReaderConfig() if config is None else config
+    records = []
+    t_start = time.monotonic()
+    source = images if images is not None else (render_case(c) for c in cases)
+    for k, (case, (before, after, corners, info)) in enumerate(zip(cases, source)):
+        calib = BoardCalibration.from_corners(corners, (after.shape[1], after.shape[0]))
+        reader = BoardReader(calib, cfg)
+        for mode, prev in (('before', before), ('after_only', None)):
+            t0 = time.perf_counter()
+            r = reader.infer_move(after, case.fen, prev)
+            dt = time.perf_counter() - t0
+            records.append({
+                'case': case.index, 'mode': mode, 'kind': case.kind,
+                'setting': case.setting, 'truth': case.move, 'extra': case.extra,
+                'tamper': case.tamper, 'status': r.status, 'move': r.move, 'best': r.best,
+                'confidence': r.confidence, 'ms': 1e3 * dt,
+                'width': after.shape[1], 'height': after.shape[0], 'fen': case.fen,
+                **info})
+        if progress and (k + 1) % 50 == 0:
+            recs = records
+            right = sum(1 for r in recs if r['status'] == 'ok' and r['move'] == r['truth'])
+            wrong = sum(1 for r in recs if r['status'] == 'ok' and r['move'] != r['truth'])
+            print(f'  {k + 1}/{len(cases)} positions, {time.monotonic() - t_start:.0f} s: '
+                  f'right {_pct(right, len(recs)):.2f} %, wrong {wrong}', flush=True)
+    return records
+
+
+def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Return the benchmark's numbers from the per-reading records."""
+    def block(recs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        n = len(recs)
+        right = sum(1 for r in recs if r['status'] == 'ok' and r['move'] == r['truth'])
+        wrong = [r for r in recs if r['status'] == 'ok' and r['move'] != r['truth']]
+        abst = collections.Counter(r['status'] for r in recs if r['status'] != 'ok')
+        return {'n': n, 'right': right, 'right_pct': _pct(right, n), 'wrong_applied':
+                len(wrong), 'abstained': dict(sorted(abst.items())),
+                'abstained_pct': _pct(sum(abst.values()), n),
+                'wrong_cases': [(r['case'], r['truth'], r['move']) for r in wrong][:20]}
+
+    out: dict[str, Any] = {}
+    for mode in ('before', 'after_only'):
+        recs = [r for r in records if r['mode'] == mode]
+        played = [r for r in recs if not r['tamper']]
+        if not recs:
+            continue
+        m = block(played)
+        m['uniform_sample'] = block([r for r in played if not r['extra']])
+        m['uniform_sample'].pop('wrong_cases')
+        m['by_kind'] = {k: block([r for r in played if r['kind'] == k]) for k in KINDS}
+        m['by_setting'] = {s: block([r for r in played if r['setting'] == s])
+                           for s in SETTINGS}
+        for b in list(m['by_kind'].values()) + list(m['by_setting'].values()):
+            b.pop('wrong_cases')
+        tampered = [r for r in recs if r['tamper']]
+        if tampered:
+            moved = [r for r in tampered if r['status'] == 'ok']
+            m['tampered'] = {
+                'n': len(tampered),
+                'move_applied': len(moved),
+                'statuses': dict(sorted(collections.Counter(
+                    r['status'] for r in tampered).items())),
+                'by_tamper': {t: dict(sorted(collections.Counter(
+                    r['status'] for r in tampered if r['tamper'] == t).items()))
+                    for t in TAMPERS}}
+        vga = [r['ms'] for r in recs if (r['width'], r['height']) == (640, 480)]
+        if vga:
+            m['latency_ms_640x480'] = {'median': round(float(np.median(vga)), 2),
+                                       'p99': round(float(np.percentile(vga, 99)), 2),
+                                       'n': len(vga)}
+        out[mode] = m
+    return out
+
+
+def run(n: int = 1000, seed: int = 16, out: Path | None = None, progress: bool = True,
+        special: int = 40, tampered: int = 60) -> dict[str, Any]:
+    """Run the benchmark on n (+ rare-kind, + tampered) positions; return (and write) it."""
+    cases = choose_cases(n, seed, special, tampered)
+    if progress:
+        kinds = collections.Counter(c.kind for c in cases)
+        print(f'  {len(cases)} positions from {pgn_path().name} (Stockfish self-play): '
+              f'{dict(kinds)}', flush=True)
+    t0 = time.monotonic()
+    records = evaluate(cases, progress=progress)
+    summary = summarize(records)
+    summary['positions'] = len(cases)
+    summary['seconds'] = round(time.monotonic() - t0, 1)
+    if progress:
+        for mode, m in summary.items():
+            if not isinstance(m, dict):
+                continue
+            u = m['uniform_sample']
+            print(f'  {mode}: right {m["right_pct"]} % ({m["right"]}/{m["n"]}; uniform sample '
+                  f'{u["right_pct"]} % of {u["n"]}), wrong applied {m["wrong_applied"]}, '
+                  f'abstained {m["abstained"]}, latency 640x480 '
+                  f'{m.get("latency_ms_640x480")}')
+            if 'tampered' in m:
+                t = m['tampered']
+                print(f'    tampered boards: {t["n"]}, a move applied {t["move_applied"]}, '
+                      f'{t["by_tamper"]}')
+            for kind, b in m['by_kind'].items():
+                print(f'    {kind:11s} right {b["right_pct"]} % of {b["n"]}, wrong '
+                      f'{b["wrong_applied"]}, abstained {b["abstained"]}')
+            for s, b in m['by_setting'].items():
+                print(f'    {s:12s} right {b["right_pct"]} % of {b["n"]}, wrong '
+                      f'{b["wrong_applied"]}, abstained {b["abstained"]}')
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'board_reader.json').write_text(json.dumps(summary, indent=2))
+        (out / 'board_reader_records.json').write_text(json.dumps(records))
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark from the shell."""
+    parser = argparse.ArgumentParser(prog='python -m delta_vision.bench_reader',
+                                     description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('-n', type=int, default=1000, help='positions drawn uniformly')
+    parser.add_argument('--seed', type=int, default=16)
+    parser.add_argument('--special', type=int, default=40,
+                        help='extra positions of each rare kind of move')
+    parser.add_argument('--tampered', type=int, default=60,
+                        help='boards changed so that no legal move explains them')
+    parser.add_argument('--out', type=Path, default=None)
+    args = parser.parse_args(argv)
+    run(args.n, args.seed, args.out, special=args.special, tampered=args.tampered)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
