@@ -61,6 +61,9 @@ class ReaderConfig:
     contradiction: float = 8.0
     """A square whose reading is this much (nats) more likely under another label than the
     best hypothesis's contradicts it."""
+    weak_contradiction: float = 4.0
+    """With a before image: a square that changed and is this much (nats) more likely
+    another label than the best hypothesis's contradicts it."""
     outlier_d2: float = 400.0
     """A square farther than this (squared Mahalanobis) from every class fits nothing."""
     occluded_squares: int = 5
@@ -354,6 +357,8 @@ class BoardReader:
             best_labels = hyps[int(top[0])].labels
             settled = ~np.any(L[top] != best_labels[None, :], axis=0)
             settled &= ~np.any(C[top], axis=0)
+            if zc is not None:     # and whatever changed since the before image
+                settled &= zc < 2.0 * cfg.change_z0
             fa = extract(self.sampler, sampled, best_labels == EMPTY)
             model, rel, new_scores = score(fa, best_labels, settled)
             same_best = int(np.argmax(new_scores)) == int(top[0])
@@ -385,8 +390,13 @@ class BoardReader:
             # A square that looks as it did in the before image (labelled exactly by the
             # position) still holds what the position says, whatever the model thinks.
             # And a square the best hypothesis changes must have changed.
+            # With the before image to compare, what changed is known: each square that
+            # changed must look like what the best hypothesis puts there.
             steady = zc < cfg.change_z0
-            contra = (contra & ~steady) | (hb.changed & steady)
+            weak = rel[np.arange(64), hb.labels] < -cfg.weak_contradiction
+            strong_change = zc > cfg.change_unexplained_z
+            contra = ((contra & ~steady) | (hb.changed & steady)
+                      | (weak & (hb.changed | strong_change)))
             read = np.where(steady, labels0, read)
         chars = ''.join('?' if unexplained[s] else LABEL_CHARS[int(read[s])] for s in range(64))
         contra &= ~unexplained
