@@ -210,7 +210,7 @@ def tampered_scene(scene: render.Scene, board: chess.Board, tamper: str,
 
     'removed': a piece other than a king taken away; 'illegal': a piece moved to an empty
     square it cannot reach by a legal move (nor by a pawn's promotion); 'knocked': a piece
-    lying on its side where it stood, pointing in a random direction.
+    tipped over in a random direction, lying across its square and the next.
     """
     g = scene.geometry
     pieces = list(scene.pieces)
@@ -222,8 +222,12 @@ def tampered_scene(scene: render.Scene, board: chess.Board, tamper: str,
     if tamper == 'removed' or sq is None:
         del pieces[k]
     elif tamper == 'knocked':
+        # tipped over about its base's edge: its middle half its height from its base
         ang = float(rng.uniform(0, 2 * math.pi))
-        pieces[k] = dataclasses.replace(p, lying=True, axis=(math.cos(ang), math.sin(ang), 0.0))
+        ux, uy = math.cos(ang), math.sin(ang)
+        half = 0.5 * g.piece(chess.PIECE_NAMES.index(p.piece_type)).height
+        pieces[k] = dataclasses.replace(p, lying=True, axis=(ux, uy, 0.0), x=p.x + half * ux,
+                                        y=p.y + half * uy)
     else:
         reach = {m.to_square for m in board.legal_moves if m.from_square == sq}
         empty = [s for s in chess.SQUARES if board.piece_at(s) is None and s not in reach]
@@ -284,6 +288,10 @@ def evaluate(cases: Sequence[Case], config: ReaderConfig | None = None,
                 'setting': case.setting, 'truth': case.move, 'extra': case.extra,
                 'tamper': case.tamper, 'status': r.status, 'move': r.move, 'best': r.best,
                 'confidence': r.confidence, 'ms': 1e3 * dt,
+                'change_z': None if r.change_z is None else [round(float(v), 1)
+                                                            for v in r.change_z],
+                'fit_d2': None if r.fit_d2 is None else [round(float(v), 1)
+                                                        for v in r.fit_d2],
                 'width': after.shape[1], 'height': after.shape[0], 'fen': case.fen,
                 **info})
         if progress and (k + 1) % 50 == 0:

@@ -72,6 +72,9 @@ class SquareFeatures:
     """(64,) lighting gain applied to each square."""
     parity_contrast: float
     """Light minus dark squares' L among the empty ones, in units of their spread."""
+    parity_pairs: tuple[int, int, int] = (0, 0, 0)
+    """Pairs of neighbouring empty squares where the light one is clearly lighter, where it
+    is clearly darker, and all such pairs."""
 
 
 class PatchSampler:
@@ -258,12 +261,25 @@ def extract(sampler: PatchSampler, image: np.ndarray | tuple[np.ndarray, np.ndar
     x = np.column_stack([disc_lab[:, 0], disc_lab[:, 1], disc_lab[:, 2],
                          disc_lab[:, 0] - corner_l, ring_l - corner_l, edge, iso, spread])
     contrast = 0.0
+    pairs = (0, 0, 0)
     if empty is not None:
         e = np.asarray(empty, dtype=bool)
         lo, hi = disc_lab[e & ~light, 0], disc_lab[e & light, 0]
         if lo.size >= 2 and hi.size >= 2:
-            spread_l = 1.4826 * np.median(np.abs(np.concatenate([lo - np.median(lo),
-                                                                 hi - np.median(hi)])))
-            contrast = float((np.median(hi) - np.median(lo)) / max(spread_l, 0.5))
+            spread_l = max(0.5, 1.4826 * np.median(np.abs(np.concatenate(
+                [lo - np.median(lo), hi - np.median(hi)]))))
+            contrast = float((np.median(hi) - np.median(lo)) / spread_l)
+            # Neighbouring empty squares, one light and one dark: which is lighter?
+            agree = swapped = total = 0
+            for sq in range(64):
+                for nb in ((sq + 1) if sq % 8 < 7 else -1, (sq + 8) if sq < 56 else -1):
+                    if nb < 0 or not (e[sq] and e[nb]):
+                        continue
+                    lit, dim = (sq, nb) if light[sq] else (nb, sq)
+                    d = (disc_lab[lit, 0] - disc_lab[dim, 0]) / spread_l
+                    total += 1
+                    agree += int(d > 2.0)
+                    swapped += int(d < -2.0)
+            pairs = (agree, swapped, total)
     return SquareFeatures(x=x.astype(np.float64), patches=patches, frame=frame, gain=gain,
-                          parity_contrast=contrast)
+                          parity_contrast=contrast, parity_pairs=pairs)

@@ -48,6 +48,9 @@ class ReaderConfig:
     """Most a single square can count against a hypothesis (nats)."""
     refit_hypotheses: int = 8
     """The model is fitted again without the squares the best this many hypotheses change."""
+    first_keep: float = 0.85
+    """Share of each class's examples its spread is estimated from in the first fit (the
+    rest, farthest, may be mislabelled or covered)."""
     refit_keep: float = 1.0
     """Share of each class's examples its spread is estimated from in that second fit
     (the squares left are settled: their odd looks, shadows and leaning neighbours, belong
@@ -79,6 +82,10 @@ class ReaderConfig:
     change_unexplained_z: float = 14.0
     """A square that changed this much (robust z) but the best hypothesis leaves alone is
     unexplained."""
+    disturbed_z: float = 28.0
+    """With a before image: a piece the best hypothesis leaves in place whose square changed
+    this much (robust z) was knocked over or swapped (the benchmark's legal moves leave
+    their other pieces below 25)."""
     min_parity_contrast: float = 1.5
     """Empty light squares must be this much (in their spread) lighter than empty dark ones."""
 
@@ -150,6 +157,10 @@ class MoveReading:
     """The best hypothesis whatever the status (UCI, NO_MOVE for no move, None if unread)."""
     kind: str = ''
     """Kind of the best move (move_kind) or '' ."""
+    change_z: np.ndarray | None = None
+    """(64,) robust z of each square's change since the before image (None without one)."""
+    fit_d2: np.ndarray | None = None
+    """(64,) squared Mahalanobis distance of each square to the nearest class."""
 
     def to_json(self) -> dict:
         """Return the CLI's JSON object."""
@@ -232,15 +243,31 @@ class BoardReader:
         """Return the per-square features of an image (see delta_vision.features)."""
         return extract(self.sampler, self._image(image, 'image'), empty)
 
-    def _parity_problem(self, feats: SquareFeatures) -> str:
+    def _parity_problem(self, feats: SquareFeatures) -> tuple[str, str]:
+        """Return ('', '') for a board, else the status (no_board, occluded) and why.
+
+        Neighbouring empty squares must mostly show the light one lighter; where only part
+        of them do, the rest of the board is covered (occluded); where few or none do, the
+        corners are not on a board (or not in the order a1, h1, h8, a8).
+        """
         c = feats.parity_contrast
-        if c >= self.config.min_parity_contrast:
-            return ''
-        if c <= -self.config.min_parity_contrast:
-            return (f'the squares a1 should be dark on look lighter than the others (contrast '
-                    f'{c:.1f}): are the corners in the order a1, h1, h8, a8?')
-        return (f'no board between the corners: the empty squares do not alternate light and '
-                f'dark (contrast {c:.1f}, needed {self.config.min_parity_contrast})')
+        agree, swapped, total = feats.parity_pairs
+        need = self.config.min_parity_contrast
+        if total == 0:
+            if c >= need:
+                return '', ''
+            return 'no_board', (f'no board between the corners: light and dark squares do not '
+                                f'differ (contrast {c:.1f}, needed {need})')
+        if agree >= 0.7 * total and c >= need:
+            return '', ''
+        if swapped >= 0.7 * total:
+            return 'no_board', ('the squares a1 should be dark on look lighter than the others: '
+                                'are the corners in the order a1, h1, h8, a8?')
+        if agree >= max(6, 0.25 * total):
+            return 'occluded', (f'only {agree} of {total} pairs of neighbouring empty squares '
+                                'look like a board: something covers the rest')
+        return 'no_board', (f'no board between the corners: the empty squares do not alternate '
+                            f'light and dark ({agree} of {total} neighbouring pairs do)')
 
     def _change(self, fa: SquareFeatures, fb: SquareFeatures) -> np.ndarray:
         """Return (64,) robust z of how much each square changed between two images."""
@@ -285,9 +312,9 @@ class BoardReader:
             f0 = extract(self.sampler, sampled, None)
             labels = _bootstrap_labels(f0.x, self.light)
         feats = extract(self.sampler, sampled, labels == EMPTY)
-        problem = self._parity_problem(feats)
+        status, problem = self._parity_problem(feats)
         if problem and fen is not None:
-            return BoardReading('?' * 64, np.full((64, 3), 1.0 / 3.0), 'no_board', problem)
+            return BoardReading('?' * 64, np.full((64, 3), 1.0 / 3.0), status, problem)
         for _ in range(3 if fen is None else 1):
             model = SquareModel(feats.x, labels, self.light)
             ll = model.loglik(feats.x, self.light)
@@ -302,8 +329,8 @@ class BoardReader:
         p /= p.sum(axis=1, keepdims=True)
         out = model.fit_distance(feats.x, self.light) > self.config.outlier_d2
         chars = ''.join('?' if out[s] else LABEL_CHARS[int(np.argmax(p[s]))] for s in range(64))
-        problem = self._parity_problem(feats)
-        return BoardReading(chars, p, 'no_board' if problem else 'ok', problem)
+        status, problem = self._parity_problem(feats)
+        return BoardReading(chars, p, status or 'ok', problem)
 
     def infer_move(self, after: np.ndarray, fen: str,
                    before: np.ndarray | None = None) -> MoveReading:
@@ -317,10 +344,13 @@ class BoardReader:
         labels0 = hyps[0].labels
         sampled = self.sampler.sample(after)
         fa = extract(self.sampler, sampled, labels0 == EMPTY)
-        problem = self._parity_problem(fa)
-        if problem:
-            return MoveReading(None, 'no_board', 0.0, [], '?' * 64, problem)
+        status, problem = self._parity_problem(fa)
         fb = extract(self.sampler, before, labels0 == EMPTY) if before is not None else None
+        if problem and fb is not None and status == 'no_board' and not self._parity_problem(fb)[0]:
+            status, problem = 'occluded', (f'the board was seen in the before image but not '
+                                           f'now: {problem}')
+        if problem:
+            return MoveReading(None, status, 0.0, [], '?' * 64, problem)
         zc = self._change(fa, fb) if fb is not None else None
 
         L = np.array([h.labels for h in hyps])             # (H, 64)
@@ -334,7 +364,7 @@ class BoardReader:
         def score(fa: SquareFeatures, labels: np.ndarray, fit: np.ndarray
                   ) -> tuple[SquareModel, np.ndarray, np.ndarray]:
             """Fit on the squares `fit` of the after image (and all of the before image)."""
-            keep = 0.85 if fit.all() else cfg.refit_keep
+            keep = cfg.first_keep if fit.all() else cfg.refit_keep
             if fb is not None:
                 model = SquareModel(np.vstack([fb.x, fa.x[fit]]),
                                     np.concatenate([labels0, labels[fit]]),
@@ -352,6 +382,7 @@ class BoardReader:
         # their old look), labelled by the best one.
         everywhere = np.ones(64, dtype=bool)
         model, rel, scores = score(fa, labels0, everywhere)
+        rel_first = rel
         for _ in range(2):
             top = np.argsort(-scores)[:cfg.refit_hypotheses]
             best_labels = hyps[int(top[0])].labels
@@ -382,6 +413,10 @@ class BoardReader:
         fit = model.fit_distance(fa.x, self.light)
         unexplained = fit > cfg.outlier_d2
         contra = rel[np.arange(64), hb.labels] < -cfg.contradiction
+        # The refit learns from the settled squares, a knocked piece's or a stray object's
+        # too: the first fit (trimmed) still sees what does not belong.
+        contra |= ((rel_first[np.arange(64), hb.labels] < -cfg.contradiction)
+                   & (rel[np.arange(64), hb.labels] < -cfg.weak_contradiction))
         chg_bad = np.zeros(64, dtype=bool)
         if zc is not None:
             chg_bad = (zc > cfg.change_unexplained_z) & ~hb.changed
@@ -395,8 +430,11 @@ class BoardReader:
             steady = zc < cfg.change_z0
             weak = rel[np.arange(64), hb.labels] < -cfg.weak_contradiction
             strong_change = zc > cfg.change_unexplained_z
+            # A piece that stays by the hypothesis but looks very different from before
+            # was knocked over or swapped.
+            disturbed = (zc > cfg.disturbed_z) & ~hb.changed & (labels0 != EMPTY)
             contra = ((contra & ~steady) | (hb.changed & steady)
-                      | (weak & (hb.changed | strong_change)))
+                      | (weak & (hb.changed | strong_change)) | disturbed)
             read = np.where(steady, labels0, read)
         chars = ''.join('?' if unexplained[s] else LABEL_CHARS[int(read[s])] for s in range(64))
         contra &= ~unexplained
@@ -410,7 +448,8 @@ class BoardReader:
 
         def result(status: str, reason: str, move: str | None = None) -> MoveReading:
             return MoveReading(move, status, max(0.0, min(1.0, confidence)), alternatives,
-                               chars, reason, best_name, hb.kind if hb.move else '')
+                               chars, reason, best_name, hb.kind if hb.move else '', zc,
+                               fit)
 
         if (contra | unexplained).sum() >= cfg.occluded_squares or \
                 chg_bad.sum() >= cfg.occluded_changes:
