@@ -15,6 +15,7 @@ NODES = [
     ('delta_control', 'impedance_controller', 'disarmed until controller/set_mode ARM'),
     ('delta_control', 'trajectory_generator', 'trajectory_generator'),
     ('delta_bringup', 'hardware_monitor', 'no samples on /delta/hardware/state'),
+    ('delta_vision', 'board_reader', 'board_reader: calibration markers'),
 ]
 
 
