@@ -14,7 +14,6 @@ from typing import Any, Callable
 
 import chess
 from harness import spin_until
-import numpy as np
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -61,12 +60,12 @@ class Camera:
     """Publishes the chosen frames at 10 Hz from the test node, and the position."""
 
     def __init__(self, node: Any, rendered: dict[str, Any]) -> None:
+        from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import CameraInfo, Image
         from std_msgs.msg import String
 
         from delta_control import topics
         from delta_msgs.msg import BoardObservation
-        from rclpy.qos import qos_profile_sensor_data
 
         self.node = node
         self.rendered = rendered
