@@ -14,29 +14,31 @@ ROS-free (numpy and OpenCV only). One call::
 Inputs, all frozen dataclasses (hashable, so the renderer caches per camera and per look):
 
 - `Scene`: the board geometry (delta_chess.board.BoardGeometry: delta_base, z DOWN, metres),
-  the pieces (`Piece`: type, side, x, y, optional z, lying and axis, yaw), the robot's nine
-  joint angles q11..q33 (or None: no robot) and the gripper's pad separation.
+  the pieces (`Piece`: type, side, x, y, optional z, lying and axis, yaw, optional size),
+  the robot's nine joint angles q11..q33 (or None: no robot), the gripper's pad separation
+  and hands over the board (`Hand`: a palm, fingers and the forearm reaching in).
 - `CameraModel`: pinhole intrinsics (640x480, fx = fy = 615 px by default: see below),
   Brown-Conrady (plumb_bob) distortion k1 k2 p1 p2 k3, and the mount: the optical frame's
   position and orientation (quaternion x y z w) in delta_base; `CameraModel.looking_at`
   builds one from a position, a target and the base direction that is up in the image.
 - `Lighting`: exposure level, direction toward the light, ambient share, shadow darkness,
-  a brightness gradient across the scene (a lamp's fall-off) and a colour tint.
-- `Appearance`: square, border, table, graveyard-mat and piece colours, robot colour,
-  wood / paper / plain texture, piece gloss.
+  a brightness gradient across the scene (a lamp's fall-off), a colour tint and a lamp's
+  reflection (glare) on the board.
+- `Appearance`: square, border, table, graveyard-mat and piece colours, robot and skin
+  colour, wood / paper / plain texture, piece gloss and wood grain.
 - `SensorModel`: pixel noise, optical blur, JPEG quality, vignetting, depth noise, the
   depth sensor's minimum range and the invalid depth at edges.
 
 The output's `labels` image says which object each pixel shows (`BACKGROUND` = board,
-table or mat; `ROBOT`; else the index of the piece in `scene.pieces`), `markers_px` where
+table or mat; `ROBOT`; `HAND`; else the index of the piece in `scene.pieces`), `markers_px` where
 the four ArUco markers' corners are (DICT_4X4_50, ids 0..3 beside a1, h1, h8, a8, corners in
 the order cv2.aruco reports them), `grid_px` the 9 x 9 crossings of the playing area's
 lines and `squares_px` each square's centre on the board surface.
 
 For benchmarks: `Variation` holds the ranges of a random perturbation (light level and
-direction, noise, blur, JPEG, pieces off centre up to 6 mm, the camera off by millimetres
-and a degree, piece and board colour schemes, textures) and `perturb(scene, camera, rng)`
-draws one.
+direction, glare, noise, blur, JPEG, pieces off centre up to 6 mm, the camera off by
+millimetres and a degree, piece and board colour schemes, textures, piece grain) and
+`perturb(scene, camera, rng)` draws one.
 
 How it draws: the board, its markers, the mat and the table are one texture in the board's
 plane (built once per geometry and look), warped into the image by the plane's homography
@@ -84,9 +86,11 @@ from delta_control.model import DeltaParams
 
 __all__ = [
     'Appearance', 'BACKGROUND', 'BOARD_PALETTES', 'CameraModel', 'DEFAULT_MOUNT', 'Frame',
-    'Lighting', 'PIECE_PALETTES', 'PIECE_TYPES', 'Piece', 'ROBOT', 'RenderError', 'Renderer',
-    'Scene', 'SensorModel', 'Variation', 'marker_dictionary', 'perturb', 'region_masks',
-    'render',
+    'HAND', 'Hand',
+    'Lighting', 'MARKER_IDS', 'MOUNT_IMAGE_UP', 'MOUNT_POSITION', 'MOUNT_TARGET',
+    'PIECE_PALETTES', 'PIECE_TYPES', 'Piece', 'ROBOT', 'RenderError', 'Renderer', 'Scene',
+    'SensorModel', 'Variation', 'look_rotation', 'marker_dictionary', 'perturb',
+    'region_masks', 'render',
 ]
 
 FloatArray = NDArray[np.float64]
@@ -106,6 +110,8 @@ BACKGROUND: Final = -1
 """`Frame.labels` value of the board, the mat, the table."""
 ROBOT: Final = -2
 """`Frame.labels` value of the robot."""
+HAND: Final = -3
+"""`Frame.labels` value of a hand (Scene.hands)."""
 
 MARKER_DICT: Final = cv2.aruco.DICT_4X4_50
 """ArUco dictionary of the four board markers."""
@@ -188,6 +194,31 @@ def _rotvec_matrix(v: Vec) -> FloatArray:
 
 
 # --- camera ---------------------------------------------------------------------------------
+def look_rotation(position: Vec, target: Vec, image_up: Vec) -> FloatArray:
+    """Return the optical frame's rotation (3, 3) in delta_base for a camera looking at target.
+
+    `image_up` is a delta_base direction that appears up in the image; it must not be
+    parallel to the optical axis.
+    """
+    c = np.asarray(position, dtype=np.float64)
+    z = _unit(np.asarray(target, dtype=np.float64) - c, 'target - position')
+    up = _unit(image_up, 'image_up')
+    y = -(up - np.dot(up, z) * z)
+    if np.linalg.norm(y) < 1e-6:
+        raise RenderError('image_up is parallel to the optical axis')
+    y /= np.linalg.norm(y)
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+MOUNT_POSITION: Final = (0.0, -0.09, 0.03)
+"""The default mount's optical centre, delta_base (m): just under the base plate, 9 cm from
+its centre toward the board's rank-1 side, away from home (see docs/vision.md)."""
+MOUNT_TARGET: Final = (0.0, 0.0, 0.499)
+"""The default mount looks at the board's centre (11 degrees from straight down)."""
+MOUNT_IMAGE_UP: Final = (1.0, 0.0, 0.0)
+"""Base +x (the h-file side) is up in the default image; rank 8 and home are to the right."""
+
+
 @dataclasses.dataclass(frozen=True)
 class CameraModel:
     """A pinhole camera with plumb_bob distortion, mounted in delta_base.
@@ -211,10 +242,11 @@ class CameraModel:
     """Principal point y (px)."""
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     """Brown-Conrady (OpenCV, ROS plumb_bob) coefficients k1, k2, p1, p2, k3."""
-    position: tuple[float, float, float] = (0.0, -0.06, 0.02)
-    """Optical centre in delta_base (m)."""
-    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
-    """Unit quaternion (x, y, z, w): optical frame -> delta_base."""
+    position: tuple[float, float, float] = MOUNT_POSITION
+    """Optical centre in delta_base (m); the default mount's by default."""
+    orientation: tuple[float, float, float, float] = matrix_to_quat(
+        look_rotation(MOUNT_POSITION, MOUNT_TARGET, MOUNT_IMAGE_UP))
+    """Unit quaternion (x, y, z, w): optical frame -> delta_base; the default mount's."""
 
     def __post_init__(self) -> None:
         """Check the numbers; normalise the quaternion."""
@@ -251,8 +283,8 @@ class CameraModel:
         object.__setattr__(self, 'cy', float(self.cy))
 
     @classmethod
-    def looking_at(cls, position: Sequence[float], target: Sequence[float],
-                   image_up: Sequence[float] = (1.0, 0.0, 0.0), **intrinsics: object,
+    def looking_at(cls, position: Vec, target: Vec, image_up: Vec = (1.0, 0.0, 0.0),
+                   **intrinsics: object,
                    ) -> CameraModel:
         """Return a camera at `position` whose optical axis passes through `target`.
 
@@ -260,14 +292,7 @@ class CameraModel:
         parallel to the optical axis). Other fields (width, fx, distortion...) by keyword.
         """
         c = np.asarray(position, dtype=np.float64)
-        z = _unit(np.asarray(target, dtype=np.float64) - c, 'target - position')
-        up = _unit(image_up, 'image_up')
-        y = -(up - np.dot(up, z) * z)
-        if np.linalg.norm(y) < 1e-6:
-            raise RenderError('image_up is parallel to the optical axis')
-        y /= np.linalg.norm(y)
-        x = np.cross(y, z)
-        r = np.column_stack([x, y, z])
+        r = look_rotation(c, target, image_up)
         return cls(position=_tuple3(c), orientation=matrix_to_quat(r),
                    **intrinsics)  # type: ignore[arg-type]
 
@@ -332,14 +357,8 @@ class CameraModel:
 ArrayLike3 = Sequence[Sequence[float]] | NDArray[np.float64]
 
 
-def _default_mount() -> CameraModel:
-    return CameraModel.looking_at((0.0, -0.06, 0.02), (0.0, 0.0, 0.499), (1.0, 0.0, 0.0))
-
-
-DEFAULT_MOUNT: Final = _default_mount()
-"""The default mount: under the robot's base plate, 6 cm off its centre away from home,
-looking at the board's centre (7 degrees from straight down), the board's file-h side up
-in the image. See docs/vision.md for why."""
+DEFAULT_MOUNT: Final = CameraModel()
+"""The default mount (CameraModel's defaults): see MOUNT_POSITION, MOUNT_TARGET."""
 
 
 # --- scene ----------------------------------------------------------------------------------
@@ -365,9 +384,17 @@ class Piece:
     yaw: float | None = None
     """Turn about its own axis (rad, about base z for a standing piece: the direction a
     knight faces); None: facing the other side (a knight looks across the board)."""
+    size: tuple[float, float] | None = None
+    """(diameter, height) in m; None: the board geometry's PieceSpec of its type."""
 
     def __post_init__(self) -> None:
         """Check the type, side and numbers."""
+        if self.size is not None:
+            sz = tuple(float(c) for c in self.size)
+            if len(sz) != 2 or not all(math.isfinite(c) and 0.001 <= c <= 0.2 for c in sz):
+                raise RenderError(f'piece size must be (diameter, height) in [0.001, 0.2] m, '
+                                  f'got {self.size!r}')
+            object.__setattr__(self, 'size', (sz[0], sz[1]))
         if self.piece_type not in PIECE_TYPES:
             raise RenderError(f'piece_type must be one of {PIECE_TYPES}, got '
                               f'{self.piece_type!r}')
@@ -393,6 +420,30 @@ class Piece:
 
 
 @dataclasses.dataclass(frozen=True)
+class Hand:
+    """A person's hand over the board, its forearm reaching in from outside the picture."""
+
+    x: float
+    """Palm centre x, delta_base (m)."""
+    y: float
+    z: float
+    """Palm centre height, delta_base (m, z down: e.g. the board's surface_z - 0.05)."""
+    heading: float = math.pi / 2
+    """Direction from the wrist to the fingertips in the base's xy plane (rad)."""
+    rise_deg: float = 25.0
+    """How steeply the forearm rises behind the wrist, degrees above horizontal."""
+
+    def __post_init__(self) -> None:
+        """Check the numbers."""
+        for name in ('x', 'y', 'z', 'heading', 'rise_deg'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise RenderError(f'hand {name} must be finite, got {v!r}')
+        if not 0.0 <= self.rise_deg <= 80.0:
+            raise RenderError(f'hand rise_deg must be in [0, 80], got {self.rise_deg!r}')
+
+
+@dataclasses.dataclass(frozen=True)
 class Scene:
     """What is in front of the camera: the board, the pieces, the robot."""
 
@@ -406,10 +457,16 @@ class Scene:
     """Pad separation of the gripper (m)."""
     robot: DeltaParams = dataclasses.field(default_factory=DeltaParams)
     """The robot's geometry (l0..l4)."""
+    hands: tuple[Hand, ...] = ()
+    """Hands over the board (labelled HAND): a person moving a piece."""
 
     def __post_init__(self) -> None:
         """Check the joints and the opening."""
         object.__setattr__(self, 'pieces', tuple(self.pieces))
+        object.__setattr__(self, 'hands', tuple(self.hands))
+        for hnd in self.hands:
+            if not isinstance(hnd, Hand):
+                raise RenderError(f'scene hands must be Hand objects, got {hnd!r}')
         for p in self.pieces:
             if not isinstance(p, Piece):
                 raise RenderError(f'scene pieces must be Piece objects, got {p!r}')
@@ -468,6 +525,12 @@ class Lighting:
     """Brightest point of the board plane, delta_base x, y (m)."""
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Per-channel gains R, G, B (a warm or cold light, white balance)."""
+    glare: float = 0.0
+    """A lamp's reflection on the board: its peak brightness added (0 none, 1 white)."""
+    glare_at: tuple[float, float] = (0.03, 0.04)
+    """Where on the board plane the reflection is, delta_base x, y (m)."""
+    glare_radius: float = 0.03
+    """Its size on the plane (m, one standard deviation)."""
 
     def __post_init__(self) -> None:
         """Check the ranges."""
@@ -483,6 +546,11 @@ class Lighting:
                 raise RenderError(f'light {name} must be in [{lo}, {hi}], got {v!r}')
         if len(self.tint) != 3 or not all(0.3 <= float(c) <= 3.0 for c in self.tint):
             raise RenderError(f'light tint must be 3 gains in [0.3, 3], got {self.tint!r}')
+        if not 0.0 <= self.glare <= 1.0:
+            raise RenderError(f'light glare must be in [0, 1], got {self.glare!r}')
+        if not 0.002 <= self.glare_radius <= 0.5:
+            raise RenderError(f'glare_radius must be in [0.002, 0.5] m, got '
+                              f'{self.glare_radius!r}')
 
 
 TEXTURES: Final = ('none', 'wood', 'paper')
@@ -512,6 +580,10 @@ class Appearance:
     texture_seed: int = 0
     piece_gloss: float = 0.25
     """Specular highlight on the pieces, 0 matte .. 1 glossy."""
+    piece_grain: float = 0.3
+    """Wood grain on the pieces: 0 none .. 1 strong (a brightness pattern of +-15 %)."""
+    skin: RGB = (214, 166, 136)
+    """Colour of a hand (Scene.hands)."""
 
     def __post_init__(self) -> None:
         """Check colours and ranges."""
@@ -520,7 +592,7 @@ class Appearance:
                 object.__setattr__(self, f.name, _rgb(getattr(self, f.name), f.name))
         if self.texture not in TEXTURES:
             raise RenderError(f'texture must be one of {TEXTURES}, got {self.texture!r}')
-        for name in ('texture_strength', 'piece_gloss'):
+        for name in ('texture_strength', 'piece_gloss', 'piece_grain'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise RenderError(f'{name} must be in [0, 1], got {v!r}')
@@ -578,7 +650,7 @@ class Frame:
     camera: CameraModel
     """The camera (intrinsics, distortion, pose) that took it."""
     labels: NDArray[np.int16]
-    """(H, W): BACKGROUND, ROBOT or the index of the piece in scene.pieces."""
+    """(H, W): BACKGROUND, ROBOT, HAND or the index of the piece in scene.pieces."""
     corners_px: dict[str, tuple[float, float]]
     """The playing area's outer corners beside a1, h1, h8, a8 (distorted pixels)."""
     grid_px: NDArray[np.float64]
@@ -739,11 +811,13 @@ def _piece_mesh(piece_type: str, diameter: float, height: float) -> _Mesh:
             top[:, 2] = h
             b.hexahedron(bottom, top)
     elif piece_type == 'knight':
+        # a turned foot, then a neck leaning back, a long head dipping forward over the
+        # front of the foot (empty below the muzzle), a mane behind, ears on top
         b.revolve(prof(foot + [(0.26, 0.70), (0.30, 0.70)]), n)
-        b.box((-0.05 * r, 0.0, 0.48 * h), (0.55 * r, 0.42 * r, 0.20 * h), tilt=-0.25)
-        b.box((0.32 * r, 0.0, 0.80 * h), (0.72 * r, 0.36 * r, 0.12 * h), tilt=0.5)
-        b.box((-0.45 * r, 0.0, 0.70 * h), (0.28 * r, 0.32 * r, 0.24 * h))
-        b.box((-0.15 * r, 0.0, 0.97 * h), (0.14 * r, 0.34 * r, 0.03 * h))
+        b.box((-0.10 * r, 0.0, 0.50 * h), (0.48 * r, 0.38 * r, 0.21 * h), tilt=-0.3)
+        b.box((0.42 * r, 0.0, 0.76 * h), (0.88 * r, 0.33 * r, 0.10 * h), tilt=0.62)
+        b.box((-0.48 * r, 0.0, 0.66 * h), (0.26 * r, 0.30 * r, 0.26 * h))
+        b.box((-0.22 * r, 0.0, 0.95 * h), (0.12 * r, 0.30 * r, 0.05 * h))
     elif piece_type == 'bishop':
         body = prof(foot + [(0.26, 0.52), (0.52, 0.36), (0.55, 0.62), (0.59, 0.62),
                             (0.62, 0.40), (0.66, 0.55), (0.72, 0.66), (0.80, 0.64),
@@ -876,9 +950,15 @@ def _smooth_noise(rng: np.random.Generator, n: int, cells: int) -> NDArray[np.fl
 
 
 def _modulation(g: BoardGeometry, kind: str, strength: float, seed: int) -> NDArray[np.float32]:
-    """Brightness modulation (N, N) float32 around 1 of the texture: grain or fibres."""
-    return _MODULATIONS.get((_geometry_key(g), kind, strength, seed),
-                            lambda: _make_modulation(g, kind, strength, seed))
+    """Return the texture's brightness modulation (N, N) around 1: grain or fibres.
+
+    Cached at full strength per kind and seed; `strength` scales it.
+    """
+    full = _MODULATIONS.get((_geometry_key(g), kind, seed),
+                            lambda: _make_modulation(g, kind, 1.0, seed))
+    if strength == 1.0:
+        return full
+    return np.clip(1.0 + np.float32(strength) * (full - 1.0), 0.3, 1.6).astype(np.float32)
 
 
 def _make_modulation(g: BoardGeometry, kind: str, strength: float,
@@ -909,6 +989,10 @@ def _make_modulation(g: BoardGeometry, kind: str, strength: float,
         speck = (rng.standard_normal((n, n)) * 0.02).astype(np.float32)
         mod = 1.0 + fibres + blotch + speck
     out = 1.0 + strength * (mod - 1.0)
+    # the printed markers keep most of their contrast
+    reg = _regions(g)
+    printed = (reg == _R_MK_BLACK) | (reg == _R_MK_WHITE)
+    out = np.where(printed, 1.0 + 0.3 * (out - 1.0), out)
     return np.clip(out, 0.3, 1.6).astype(np.float32)
 
 
@@ -919,7 +1003,7 @@ def _texture(g: BoardGeometry, look: Appearance) -> NDArray[np.uint8]:
 
 def _make_texture(g: BoardGeometry, look: Appearance) -> NDArray[np.uint8]:
     reg = _regions(g)
-    lut = np.zeros((8, 3), dtype=np.float32)
+    lut = np.zeros((8, 3), dtype=np.uint8)
     lut[_R_TABLE] = look.table
     lut[_R_MAT] = look.mat
     lut[_R_BORDER] = look.border
@@ -929,11 +1013,8 @@ def _make_texture(g: BoardGeometry, look: Appearance) -> NDArray[np.uint8]:
     lut[_R_MK_WHITE] = (238, 238, 232)
     lut[_R_RING] = look.slot_ring
     mod = _modulation(g, look.texture, float(look.texture_strength), int(look.texture_seed))
-    # the printed markers keep their contrast: their modulation is halved
-    printed = (reg == _R_MK_BLACK) | (reg == _R_MK_WHITE)
-    m = np.where(printed, 1.0 + 0.3 * (mod - 1.0), mod)
-    tex = lut[reg] * m[..., None]
-    return np.clip(tex, 0, 255).astype(np.uint8)
+    return np.asarray(cv2.multiply(lut[reg], cv2.merge([mod] * 3), dtype=cv2.CV_8U),
+                      dtype=np.uint8)
 
 
 # --- the renderer ---------------------------------------------------------------------------
@@ -964,6 +1045,8 @@ class _Parts:
 
     def __init__(self) -> None:
         self.objects: list[tuple[FloatArray, int]] = []
+        self.casters: list[FloatArray] = []
+        """Vertex sets (V, 3) that cast one shadow each."""
         self._quads: list[FloatArray] = []
         self._normals: list[FloatArray] = []
         self._albedo: list[FloatArray] = []
@@ -978,16 +1061,22 @@ class _Parts:
         self._albedo.append(np.broadcast_to(np.asarray(albedo, dtype=np.float64), (f, 3)))
         self._obj.append(np.full(f, len(self.objects)))
         self.objects.append((verts, label))
+        self.casters.append(verts)
 
     def add_many(self, verts: FloatArray, quads: NDArray[np.int64], normals: FloatArray,
-                 albedo: FloatArray, labels: Sequence[int]) -> None:
-        """Add k objects of one mesh: vertices (k, V, 3), normals (k, F, 3), albedo (k, 3)."""
+                 albedo: FloatArray, labels: Sequence[int], shadows: bool = True) -> None:
+        """Add k objects of one mesh: vertices (k, V, 3), normals (k, F, 3), albedo (k, 3).
+
+        With `shadows`, each casts its own shadow.
+        """
         k, f = len(verts), len(quads)
         self._quads.append(verts[:, quads].reshape(k * f, 4, 3))
-        self._normals.append(normals.reshape(k * f, 3))
+        self._normals.append(np.asarray(normals).reshape(k * f, 3))
         self._albedo.append(np.repeat(albedo, f, axis=0))
         self._obj.append(np.repeat(np.arange(len(self.objects), len(self.objects) + k), f))
         self.objects += [(verts[j], int(labels[j])) for j in range(k)]
+        if shadows:
+            self.casters += [verts[j] for j in range(k)]
 
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64]]:
         """Return quads (F, 4, 3), normals (F, 3), albedo (F, 3), object index (F,)."""
@@ -1007,8 +1096,9 @@ class Renderer:
         self._cameras: collections.OrderedDict[tuple, _CameraCache] = collections.OrderedDict()
         self._warped: collections.OrderedDict[tuple, Image] = \
             collections.OrderedDict()
-        self._lit: collections.OrderedDict[tuple, tuple] = collections.OrderedDict()
+        self._lit: collections.OrderedDict[tuple, Image] = collections.OrderedDict()
         self._bank: dict[tuple[int, int], tuple[NDArray[np.int8], NDArray[np.float32]]] = {}
+        self._grain_map: NDArray[np.float32] | None = None
 
     # --- caches ---
     def _camera(self, cam: CameraModel, surface_z: float) -> _CameraCache:
@@ -1025,9 +1115,10 @@ class Renderer:
         if cam.has_distortion:
             uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
             pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
-            und = cv2.undistortPointsIter(  # type: ignore[attr-defined]
-                pts, k, np.asarray(cam.distortion), None, k,
-                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-6)).reshape(h, w, 2)
+            und = cv2.undistortPoints(
+                pts, k, np.asarray(cam.distortion), R=None, P=k,
+                criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-6),
+            ).reshape(h, w, 2)
             if not np.all(np.isfinite(und)):
                 raise RenderError('camera distortion cannot be inverted over the image')
             lo = np.floor(und.reshape(-1, 2).min(axis=0))
@@ -1062,6 +1153,18 @@ class Renderer:
             self._cameras.popitem(last=False)
         return entry
 
+    def _grain(self, w: int, h: int) -> NDArray[np.float32]:
+        """Return the pieces' grain pattern (h, w), about +-0.15 around 0 (cached)."""
+        if self._grain_map is None or self._grain_map.shape != (h, w):
+            rng = np.random.default_rng(777)
+            n = max(w, h)
+            warp = _smooth_noise(rng, n, 24)[:h, :w]
+            vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+            rings = np.sin(2 * math.pi * (0.09 * vv + 0.03 * uu + 2.5 * warp)) ** 3
+            fine = _smooth_noise(rng, n, n // 3)[:h, :w]
+            self._grain_map = (0.12 * rings + 0.03 * fine).astype(np.float32)
+        return self._grain_map
+
     def _banks(self, w: int, h: int) -> tuple[NDArray[np.int8], NDArray[np.float32]]:
         """Return the noise banks: pixel noise (int8, sigma 32) and unit normal noise.
 
@@ -1078,12 +1181,11 @@ class Renderer:
 
     def _lit_board(self, cam: CameraModel, cc: _CameraCache, g: BoardGeometry,
                    look: Appearance, light: Lighting, vignetting: float,
-                   ) -> tuple[Image, NDArray[np.float32]]:
-        """Return the lit board plane as the camera sees it, and the gain map.
+                   ) -> Image:
+        """Return the lit board plane as the camera sees it, without shadows (cached).
 
-        The first is the canvas without shadows (uint8 RGB), the second the low-resolution
-        gain (30, 40, 3) of the light's fall-off, the tint and the vignetting over the
-        canvas, for the faces drawn over it (both cached).
+        The canvas (uint8 RGB) with the direct and ambient light, the lamp's fall-off
+        across the plane, the tint and the lens's vignetting.
         """
         key = (cam, _geometry_key(g), look, light, vignetting)
         hit = self._lit.get(key)
@@ -1101,7 +1203,7 @@ class Renderer:
         else:
             self._warped.move_to_end(warped_key)
         # the gain map: brightest at the spot, falling off across the plane; vignetting
-        gw, gh = 40, 30
+        gw, gh = (160, 120) if light.glare > 0.0 else (40, 30)
         us = (np.arange(gw) + 0.5) * wc / gw
         vs = (np.arange(gh) + 0.5) * hc / gh
         uu, vv = np.meshgrid(us, vs)
@@ -1123,8 +1225,15 @@ class Renderer:
         direct = (1.0 - light.ambient) * max(0.0, -light.direction[2])
         plane = np.float32(light.level * (light.ambient + direct))
         full = cv2.resize(gain_small * plane, (wc, hc), interpolation=cv2.INTER_LINEAR)
-        lit = cv2.multiply(warped, full, dtype=cv2.CV_8U)
-        out = (lit, gain_small)
+        out = cv2.multiply(warped, full, dtype=cv2.CV_8U)
+        if light.glare > 0.0:
+            gx = hx + light.spot[0] - light.glare_at[0]
+            gy = hy + light.spot[1] - light.glare_at[1]
+            blob = light.glare * 255.0 * np.exp(-(gx * gx + gy * gy)
+                                                / (2.0 * light.glare_radius ** 2))
+            small = np.where(t < 1e3, blob, 0.0).astype(np.float32)
+            add = cv2.resize(small, (wc, hc), interpolation=cv2.INTER_CUBIC)
+            out = cv2.add(out, cv2.merge([np.clip(add, 0, 255).astype(np.uint8)] * 3))
         self._lit[key] = out
         if len(self._lit) > 4:
             self._lit.popitem(last=False)
@@ -1157,15 +1266,15 @@ class Renderer:
     def _piece_faces(self, scene: Scene, look: Appearance, parts: _Parts) -> None:
         """Add every piece's quads, normals, albedo and object to parts (delta_base)."""
         g = scene.geometry
-        by_type: dict[str, list[tuple[int, FloatArray, FloatArray]]] = {}
+        by_type: dict[tuple[str, float, float], list[tuple[int, FloatArray, FloatArray]]] = {}
         for i, p in enumerate(scene.pieces):
-            spec: PieceSpec = g.piece(_TYPE_BY_NAME[p.piece_type])
+            diameter, height = _piece_size(p, g)
             if p.lying:
                 up = np.asarray(p.axis)
-                zc = g.surface_z - 0.5 * spec.diameter if p.z is None else p.z
+                zc = g.surface_z - 0.5 * diameter if p.z is None else p.z
             else:
                 up = np.array([0.0, 0.0, -1.0])
-                zc = g.surface_z - 0.5 * spec.height if p.z is None else p.z
+                zc = g.surface_z - 0.5 * height if p.z is None else p.z
             yaw = p.yaw
             if yaw is None:
                 yaw = g.yaw + (0.5 * math.pi if p.side == 'white' else -0.5 * math.pi)
@@ -1179,11 +1288,10 @@ class Renderer:
                 ea = ref - np.dot(ref, up) * up
                 ea /= np.linalg.norm(ea)
                 rot = np.column_stack([ea, np.cross(up, ea), up])
-            origin = np.array([p.x, p.y, zc]) - up * (0.5 * spec.height)
-            by_type.setdefault(p.piece_type, []).append((i, rot, origin))
-        for ptype, items in by_type.items():
-            spec = g.piece(_TYPE_BY_NAME[ptype])
-            mesh = _piece_mesh(ptype, spec.diameter, spec.height)
+            origin = np.array([p.x, p.y, zc]) - up * (0.5 * height)
+            by_type.setdefault((p.piece_type, diameter, height), []).append((i, rot, origin))
+        for (ptype, diameter, height), items in by_type.items():
+            mesh = _piece_mesh(ptype, diameter, height)
             rots = np.stack([r for _, r, _ in items])
             origins = np.stack([o for _, _, o in items])
             verts = np.einsum('vj,kij->kvi', mesh.verts, rots) + origins[:, None, :]
@@ -1193,59 +1301,71 @@ class Renderer:
             parts.add_many(verts, mesh.quads, normals, albedo, [i for i, _, _ in items])
 
     def _robot_faces(self, scene: Scene, look: Appearance, parts: _Parts) -> None:
-        """Add the robot's parts (links, rods, flange, gripper) to parts (delta_base)."""
+        """Add the robot's parts (links, rods, flange, gripper) to parts (delta_base).
+
+        Each rod is drawn as five segments (painter's order along its length) and casts
+        one shadow.
+        """
         if scene.joints is None:
             return
         prm = scene.robot
         q = np.asarray(scene.joints)
         p = kin.end_effector_position(q, prm)
-        base_color = np.asarray(look.robot, dtype=np.float64)
+        base = np.asarray(look.robot, dtype=np.float64)
 
-        def emit(builder: _MeshBuilder, color_scale: float) -> None:
-            mesh = builder.build()
-            col = np.clip(base_color * color_scale, 0, 255)
-            parts.add(mesh.verts, mesh.quads, mesh.normals, col, ROBOT)
+        def shade(name: str) -> FloatArray:
+            return np.clip(base * _ROBOT_SHADES[name], 0, 255)
 
-        rod_half_gap = 0.025
-        for i in range(3):
-            rot = kin.ARM_ROTATIONS[i]
-            q1 = q[3 * i]
-            servo = rot @ np.array([0.0, prm.l0, 0.0])
-            elbow = rot @ np.array([0.0, prm.l0 + prm.l1 * math.cos(q1), prm.l1 * math.sin(q1)])
-            wrist = p + rot @ np.array([0.0, prm.l3, -prm.l4])
-            side = rot @ np.array([1.0, 0.0, 0.0])
-            b = _MeshBuilder()
-            _prism(b, servo, elbow, 0.012, 4, side)
-            emit(b, _ROBOT_SHADES['link'])
-            for sgn in (-1.0, 1.0):
-                a0, a1 = elbow + sgn * rod_half_gap * side, wrist + sgn * rod_half_gap * side
-                segs = 5
-                for k in range(segs):
-                    b = _MeshBuilder()
-                    _prism(b, a0 + (a1 - a0) * k / segs, a0 + (a1 - a0) * (k + 1) / segs,
-                           0.004, 6, side)
-                    emit(b, _ROBOT_SHADES['rod'])
-        # flange: a 12-sided plate at the rods' lower ends
+        rots = kin.ARM_ROTATIONS                                   # (3, 3, 3)
+        q1 = q[[0, 3, 6]]
+        servo = np.einsum('kij,j->ki', rots, [0.0, prm.l0, 0.0])
+        elbow = np.einsum('kij,kj->ki', rots, np.column_stack(
+            [np.zeros(3), prm.l0 + prm.l1 * np.cos(q1), prm.l1 * np.sin(q1)]))
+        wrist = p + np.einsum('kij,j->ki', rots, [0.0, prm.l3, -prm.l4])
+        side = rots[:, :, 0]                                       # each arm's x axis
+        links = _prisms(servo, elbow, 0.012, 4, side)
+        parts.add_many(links.verts, links.quads, links.normals,
+                       np.tile(shade('link'), (3, 1)), [ROBOT] * 3)
+        # two parallel rods per arm, 25 mm either side of the arm's plane
+        gap = 0.025
+        a0 = np.concatenate([elbow - gap * side, elbow + gap * side])     # (6, 3)
+        a1 = np.concatenate([wrist - gap * side, wrist + gap * side])
+        ref = np.concatenate([side, side])
+        segs = 5
+        f = np.arange(segs + 1) / segs
+        pts = a0[:, None, :] + f[None, :, None] * (a1 - a0)[:, None, :]  # (6, 6, 3)
+        starts = pts[:, :-1].reshape(-1, 3)
+        ends = pts[:, 1:].reshape(-1, 3)
+        rods = _prisms(starts, ends, 0.004, 6, np.repeat(ref, segs, axis=0))
+        parts.add_many(rods.verts, rods.quads, rods.normals,
+                       np.tile(shade('rod'), (6 * segs, 1)), [ROBOT] * (6 * segs),
+                       shadows=False)
+        whole = _prisms(a0, a1, 0.004, 6, ref)
+        for v in whole.verts:
+            parts.casters.append(v)
+        # the flange: a 12-sided plate at the rods' lower ends
         flange_z = p[2] - prm.l4
-        b = _MeshBuilder()
-        b.revolve([(flange_z - 0.008, prm.l3 + 0.012), (flange_z, prm.l3 + 0.012)], 12)
-        b.verts[-1] += np.array([p[0], p[1], 0.0])
-        emit(b, _ROBOT_SHADES['flange'])
+        r_fl = prm.l3 + 0.012
+        unit = _unit_plate()
+        verts = unit.verts * np.array([r_fl, r_fl, 0.008]) + np.array([p[0], p[1], flange_z])
+        parts.add_many(verts[None], unit.quads, unit.normals[None], shade('flange')[None],
+                       [ROBOT])
         # the gripper: a column, the palm, two fingers closing along x
         zc = p[2]
-        b = _MeshBuilder()
         col_half = 0.5 * (prm.l4 - 0.05)
-        b.box((p[0], p[1], flange_z + col_half), (0.012, 0.012, col_half))
-        emit(b, _ROBOT_SHADES['palm'])
-        b = _MeshBuilder()
-        b.box((p[0], p[1], zc - 0.04), (0.035, 0.015, 0.01))
-        emit(b, _ROBOT_SHADES['palm'])
         half_open = 0.5 * scene.gripper_opening
-        for sgn in (-1.0, 1.0):
-            b = _MeshBuilder()
-            b.box((p[0] + sgn * (half_open + 0.5 * FINGER_THICKNESS), p[1], zc),
-                  (0.5 * FINGER_THICKNESS, FINGER_HALF_WIDTH, FINGER_LENGTH))
-            emit(b, _ROBOT_SHADES['finger'])
+        centres = np.array([[p[0], p[1], flange_z + col_half],
+                            [p[0], p[1], zc - 0.04],
+                            [p[0] - half_open - 0.5 * FINGER_THICKNESS, p[1], zc],
+                            [p[0] + half_open + 0.5 * FINGER_THICKNESS, p[1], zc]])
+        halves = np.array([[0.012, 0.012, col_half], [0.035, 0.015, 0.01],
+                           [0.5 * FINGER_THICKNESS, FINGER_HALF_WIDTH, FINGER_LENGTH],
+                           [0.5 * FINGER_THICKNESS, FINGER_HALF_WIDTH, FINGER_LENGTH]])
+        box = _unit_box()
+        verts = centres[:, None, :] + halves[:, None, :] * box.verts[None]
+        colors = np.stack([shade('palm'), shade('palm'), shade('finger'), shade('finger')])
+        parts.add_many(verts, box.quads, np.broadcast_to(box.normals, (4, 6, 3)), colors,
+                       [ROBOT] * 4)
 
     # --- the frame ---
     def render(self, scene: Scene, camera: CameraModel | None = None,
@@ -1259,16 +1379,19 @@ class Renderer:
         rng = np.random.default_rng(seed)
         g = scene.geometry
         cc = self._camera(cam, g.surface_z)
-        lit, gain_small = self._lit_board(cam, cc, g, look, light, float(sens.vignetting))
-        color: Image = lit.copy()
+        color: Image = self._lit_board(cam, cc, g, look, light, float(sens.vignetting)).copy()
         parts = _Parts()
         self._piece_faces(scene, look, parts)
         self._robot_faces(scene, look, parts)
+        for hand in scene.hands:
+            _hand_faces(hand, look, parts)
         self._shadows(parts, g, cam, cc, light, color)
         depth: Image = cc.plane_depth.copy()
         labels: Image = np.full(depth.shape, BACKGROUND, dtype=np.int16)
+        roi = None
         if parts.objects:
-            self._draw_faces(parts, cam, cc, light, look, gain_small, color, depth, labels)
+            roi = self._draw_faces(parts, cam, cc, light, look, float(sens.vignetting), color,
+                                   depth, labels)
         # the lens: canvas -> distorted output
         if cc.maps is not None:
             m0, m1 = cc.maps
@@ -1276,8 +1399,9 @@ class Renderer:
             depth = cv2.remap(depth, m0, m1, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
             labels = cv2.remap(labels, m0, m1, cv2.INTER_NEAREST,
                                borderMode=cv2.BORDER_REPLICATE)
+            roi = None if roi is None else (0, 0, cam.width, cam.height)
         color = self._sensor_color(color, cam, light, sens, rng)
-        depth_mm = self._sensor_depth(depth, cam, sens, rng)
+        depth_mm = self._sensor_depth(depth, cam, sens, rng, roi)
         return self._truth(scene, cam, color, depth_mm, labels)
 
     def _shadows(self, parts: _Parts, g: BoardGeometry, cam: CameraModel, cc: _CameraCache,
@@ -1292,8 +1416,8 @@ class Renderer:
         cpos = np.asarray(cam.position)
         rot = cam.rotation
         shadow = np.zeros((hc, wc), dtype=np.uint8)
-        verts = np.concatenate([v for v, _ in parts.objects])
-        bounds = np.cumsum([0] + [len(v) for v, _ in parts.objects])
+        verts = np.concatenate(parts.casters)
+        bounds = np.cumsum([0] + [len(v) for v in parts.casters])
         t = (g.surface_z - verts[:, 2]) / -ldir[2]
         pc = (verts - t[:, None] * ldir - cpos) @ rot
         kc = cc.k_canvas
@@ -1305,7 +1429,7 @@ class Renderer:
         fixed = np.round(np.where(ok[:, None], px, 0.0) * 16).astype(np.int32)
         lo = np.array([np.inf, np.inf])
         hi = -lo
-        for j in range(len(parts.objects)):
+        for j in range(len(parts.casters)):
             a, b = bounds[j], bounds[j + 1]
             if not ok[a:b].all():
                 continue
@@ -1325,9 +1449,13 @@ class Renderer:
                                            scale=1.0 / 255.0)
 
     def _draw_faces(self, parts: _Parts, cam: CameraModel, cc: _CameraCache, light: Lighting,
-                    look: Appearance, gain_small: NDArray[np.float32],
-                    color: Image, depth: Image, labels: Image) -> None:
-        """Cull, shade, sort and draw every face; write colour, depth and labels."""
+                    look: Appearance, vignetting: float,
+                    color: Image, depth: Image, labels: Image,
+                    ) -> tuple[int, int, int, int] | None:
+        """Cull, shade, sort and draw every face; write colour, depth and labels.
+
+        Return the canvas rectangle (x0, y0, x1, y1) drawn into, None if nothing was.
+        """
         quads, normals, albedo, obj = parts.arrays()
         rot = cam.rotation
         cpos = np.asarray(cam.position)
@@ -1338,7 +1466,7 @@ class Renderer:
         vis = (np.einsum('ij,ij->i', normals, view) > 0.0) & (pc[..., 2].min(axis=1) > NEAR_M)
         idx = np.nonzero(vis)[0]
         if len(idx) == 0:
-            return
+            return None
         pcv = pc[idx]
         kc = cc.k_canvas
         u = kc[0, 0] * pcv[..., 0] / pcv[..., 2] + kc[0, 2]
@@ -1349,7 +1477,7 @@ class Renderer:
             (umin > -1e5) & (umax < 1e5) & (vmin > -1e5) & (vmax < 1e5)
         idx, u, v, pcv = idx[inside], u[inside], v[inside], pcv[inside]
         if len(idx) == 0:
-            return
+            return None
         n = normals[idx]
         ldir = np.asarray(light.direction)
         vd = view[idx]
@@ -1357,13 +1485,22 @@ class Renderer:
         diff = np.maximum(0.0, n @ ldir)
         hv = vd + ldir
         hv /= np.maximum(np.linalg.norm(hv, axis=1, keepdims=True), 1e-9)
-        spec = look.piece_gloss * np.maximum(0.0, np.einsum('ij,ij->i', n, hv)) ** 24
+        # a highlight on the pieces only: on the robot's large flat parts a per-face
+        # highlight would show the facets
+        obj_ids = obj[idx]
+        is_piece = parts.labels()[obj_ids] >= 0
+        spec = (look.piece_gloss * is_piece) * np.maximum(
+            0.0, np.einsum('ij,ij->i', n, hv)) ** 24
         shade = light.ambient + (1.0 - light.ambient) * diff
-        gh, gw = gain_small.shape[:2]
-        gi = np.clip((v.mean(axis=1) * (gh / hc)).astype(np.int64), 0, gh - 1)
-        gj = np.clip((u.mean(axis=1) * (gw / wc)).astype(np.int64), 0, gw - 1)
-        gain = gain_small[gi, gj]
-        col = (albedo[idx] * shade[:, None] + 200.0 * spec[:, None]) * (light.level * gain)
+        # the lamp's fall-off at the face itself, the lens's vignetting at its pixel
+        cw = centre[idx]
+        d2 = (cw[:, 0] - light.spot[0]) ** 2 + (cw[:, 1] - light.spot[1]) ** 2
+        fall = np.maximum(1.0 - light.falloff * np.minimum(d2 / 0.0625, 2.0), 0.05)
+        ru = (u.mean(axis=1) - kc[0, 2]) / (0.5 * cam.width)
+        rv = (v.mean(axis=1) - kc[1, 2]) / (0.5 * cam.height)
+        vig = 1.0 - vignetting * np.minimum((ru * ru + rv * rv) / 2.0, 1.5)
+        gain = (light.level * fall * vig)[:, None] * np.asarray(light.tint)
+        col = (albedo[idx] * shade[:, None] + 200.0 * spec[:, None]) * gain
         nf = len(idx)
         lut_col = np.zeros((nf + 1, 3), dtype=np.uint8)
         lut_col[1:] = np.clip(col, 0, 255)
@@ -1373,7 +1510,9 @@ class Renderer:
         lut_plane[1:, :3] = nc
         lut_plane[1:, 3] = np.einsum('ij,ij->i', nc, pcv.mean(axis=1))
         lut_plane[0, 2] = 1.0
-        obj_ids = obj[idx]
+        lut_range = np.zeros((nf + 1, 2), dtype=np.float32)   # a face's nearest, farthest
+        lut_range[1:, 0] = pcv[..., 2].min(axis=1) - 0.0002
+        lut_range[1:, 1] = pcv[..., 2].max(axis=1) + 0.0002
         lut_lab = np.zeros(nf + 1, dtype=np.int16)
         lut_lab[1:] = parts.labels()[obj_ids]
         # far to near: by object (its mean depth), then by face within the object
@@ -1395,17 +1534,27 @@ class Renderer:
             fill(ids, poly, face_id, line, 4)
         drawn = ids > 0
         fid = ids[drawn]
-        color[y0:y1, x0:x1][drawn] = lut_col[fid]
-        labels[y0:y1, x0:x1][drawn] = lut_lab[fid]
+        vals = lut_col[fid]
+        lab = lut_lab[fid]
+        labels[y0:y1, x0:x1][drawn] = lab
+        if look.piece_grain > 0.0:
+            on_piece = lab >= 0
+            if np.any(on_piece):
+                grain = self._grain(wc, hc)[y0:y1, x0:x1][drawn][on_piece]
+                k = 1.0 + np.float32(look.piece_grain) * grain
+                vals[on_piece] = np.clip(vals[on_piece] * k[:, None], 0, 255).astype(np.uint8)
+        color[y0:y1, x0:x1][drawn] = vals
         pl = lut_plane[fid]
         ray = cc.rays[y0:y1, x0:x1][drawn]
         denom = np.einsum('ij,ij->i', pl[:, :3], ray)
         with np.errstate(divide='ignore', invalid='ignore'):
             dz = pl[:, 3] / denom
-        bad = ~np.isfinite(dz) | (dz <= 0)
+        bad = ~np.isfinite(dz)
         if np.any(bad):  # a face seen edge-on: its mean depth
             dz[bad] = np.concatenate([[0.0], face_depth]).astype(np.float32)[fid[bad]]
-        depth[y0:y1, x0:x1][drawn] = dz
+        rng_ = lut_range[fid]
+        depth[y0:y1, x0:x1][drawn] = np.clip(dz, rng_[:, 0], rng_[:, 1])
+        return (x0, y0, x1, y1)
 
     def _sensor_color(self, color: Image, cam: CameraModel, light: Lighting,
                       sens: SensorModel, rng: np.random.Generator) -> Image:
@@ -1433,8 +1582,13 @@ class Renderer:
         return out
 
     def _sensor_depth(self, depth: Image, cam: CameraModel, sens: SensorModel,
-                      rng: np.random.Generator) -> Image:
-        """Depth noise growing with z^2, the range limits, holes at depth edges; to mm."""
+                      rng: np.random.Generator,
+                      roi: tuple[int, int, int, int] | None) -> Image:
+        """Add depth noise growing with z^2, the range limits, holes at depth edges; to mm.
+
+        Depth edges are looked for only inside `roi` (where objects were drawn): the
+        board plane has none.
+        """
         h, w = cam.height, cam.width
         _, unit = self._banks(w, h)
         finite = np.isfinite(depth)
@@ -1443,17 +1597,20 @@ class Renderer:
             oy, ox = (int(v) for v in rng.integers(0, 64, size=2))
             d = d + unit[oy:oy + h, ox:ox + w] * (np.float32(sens.depth_rms_at_1m) * d * d)
         valid = finite & (d >= sens.depth_min) & (d <= sens.depth_max)
-        mm = (d * np.float32(1000.0) + np.float32(0.5)).astype(np.uint16)
+        mm = (np.clip(d, 0.0, 65.535) * np.float32(1000.0) + np.float32(0.5)).astype(np.uint16)
         mm[~valid] = 0
-        if sens.depth_edge_dropout > 0:
+        if sens.depth_edge_dropout > 0 and roi is not None:
+            x0, y0 = max(0, roi[0] - 2), max(0, roi[1] - 2)
+            x1, y1 = min(w, roi[2] + 2), min(h, roi[3] + 2)
+            part = mm[y0:y1, x0:x1]
             kernel = np.ones((3, 3), np.uint8)
-            jump = cv2.absdiff(cv2.dilate(mm, kernel), cv2.erode(mm, kernel))
-            edge = jump >= 10
+            edge = cv2.absdiff(cv2.dilate(part, kernel), cv2.erode(part, kernel)) >= 10
             if np.any(edge):
                 oy, ox = (int(v) for v in rng.integers(0, 64, size=2))
                 thr = np.float32(statistics.NormalDist().inv_cdf(
                     min(max(sens.depth_edge_dropout, 1e-6), 1 - 1e-6)))
-                mm[edge & (unit[oy:oy + h, ox:ox + w] < thr)] = 0
+                noise = unit[oy + y0:oy + y1, ox + x0:ox + x1]
+                part[edge & (noise < thr)] = 0
         return mm
 
     def _truth(self, scene: Scene, cam: CameraModel, color: Image, depth: Image,
@@ -1486,8 +1643,8 @@ class Renderer:
             name = None if sq is None else chess.square_name(sq)
             if p.lying:
                 lying.append((name, p.side, p.piece_type))
-            elif name is not None and (p.z is None or abs(
-                    p.z - (z - 0.5 * g.piece(_TYPE_BY_NAME[p.piece_type]).height)) < 0.002):
+            elif name is not None and (p.z is None
+                                       or abs(p.z - (z - 0.5 * _piece_size(p, g)[1])) < 0.002):
                 occupancy[name] = (p.side, p.piece_type)
         return Frame(color=np.asarray(color, dtype=np.uint8),
                      depth=np.asarray(depth, dtype=np.uint16), camera=cam,
@@ -1497,24 +1654,79 @@ class Renderer:
                      robot_pixels=int(np.count_nonzero(labels == ROBOT)))
 
 
-def _prism(b: _MeshBuilder, a: FloatArray, c: FloatArray, radius: float, sides: int,
-           ref: FloatArray) -> None:
-    """Add an open prism (a rod) of `sides` faces from a to c."""
+def _hand_faces(hand: Hand, look: Appearance, parts: _Parts) -> None:
+    """Add a hand: palm, four fingers curling down, a thumb, and the forearm behind it."""
+    h = hand.heading
+    a = np.array([math.cos(h), math.sin(h), 0.0])
+    up = np.array([0.0, 0.0, -1.0])
+    left = np.cross(up, a)
+    rot = np.column_stack([a, left, up])        # hand frame: x to the fingers, z up
+    centre = np.array([hand.x, hand.y, hand.z])
+    b = _MeshBuilder()
+    b.box((0.0, 0.0, 0.0), (0.045, 0.042, 0.013))                       # palm
+    for k, off in enumerate((-0.03, -0.01, 0.01, 0.03)):                # fingers
+        length = 0.032 if k in (0, 3) else 0.038
+        b.box((0.045 + length * 0.9, off, -0.012), (length, 0.0085, 0.008), tilt=0.35)
+    b.box((0.012, 0.055, -0.006), (0.026, 0.011, 0.01), tilt=0.2)       # thumb
+    mesh = b.build()
+    verts = mesh.verts @ rot.T + centre
+    skin = np.asarray(look.skin, dtype=np.float64)
+    parts.add(verts, mesh.quads, mesh.normals @ rot.T, skin, HAND)
+    rise = math.radians(hand.rise_deg)
+    wrist = centre - 0.04 * a
+    elbow = wrist - 0.40 * math.cos(rise) * a + 0.40 * math.sin(rise) * up
+    arm = _prisms(wrist[None], elbow[None], 0.032, 8, left[None])
+    parts.add_many(arm.verts, arm.quads, arm.normals, (skin * 0.92)[None], [HAND])
+
+
+def _piece_size(p: Piece, g: BoardGeometry) -> tuple[float, float]:
+    """Return a piece's (diameter, height): its own, or its type's in the geometry."""
+    if p.size is not None:
+        return p.size
+    spec: PieceSpec = g.piece(_TYPE_BY_NAME[p.piece_type])
+    return spec.diameter, spec.height
+
+
+def _prisms(a: FloatArray, c: FloatArray, radius: float, sides: int,
+            ref: FloatArray) -> _Mesh:
+    """Return n open prisms (rods) from a (n, 3) to c (n, 3).
+
+    Vertices (n, 2 sides, 3), normals (n, sides, 3), the quads shared; `ref` (n, 3) fixes
+    the direction of each prism's first side.
+    """
     axis = c - a
-    length = float(np.linalg.norm(axis))
-    if length < 1e-9:
-        return
-    ez = axis / length
-    ex = ref - np.dot(ref, ez) * ez
-    if np.linalg.norm(ex) < 1e-6:
-        ex = np.cross(ez, [0.0, 0.0, 1.0])
-    ex /= np.linalg.norm(ex)
-    ey = np.cross(ez, ex)
+    ez = axis / np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+    ex = ref - np.sum(ref * ez, axis=1, keepdims=True) * ez
+    ex /= np.maximum(np.linalg.norm(ex, axis=1, keepdims=True), 1e-12)
+    ey = np.stack([ez[:, 1] * ex[:, 2] - ez[:, 2] * ex[:, 1],
+                   ez[:, 2] * ex[:, 0] - ez[:, 0] * ex[:, 2],
+                   ez[:, 0] * ex[:, 1] - ez[:, 1] * ex[:, 0]], axis=1)
     th = np.arange(sides) * (2 * math.pi / sides)
-    ring = np.cos(th)[:, None] * ex + np.sin(th)[:, None] * ey
-    verts = np.vstack([a + radius * ring, c + radius * ring])
-    quads = [(j, (j + 1) % sides, sides + (j + 1) % sides, sides + j) for j in range(sides)]
-    b.add(verts, quads)
+    ring = (np.cos(th)[None, :, None] * ex[:, None, :]
+            + np.sin(th)[None, :, None] * ey[:, None, :])            # (n, sides, 3)
+    verts = np.concatenate([a[:, None, :] + radius * ring, c[:, None, :] + radius * ring],
+                           axis=1)
+    mid = ring + np.roll(ring, -1, axis=1)
+    normals = mid / np.linalg.norm(mid, axis=2, keepdims=True)
+    quads = np.array([(j, (j + 1) % sides, sides + (j + 1) % sides, sides + j)
+                      for j in range(sides)], dtype=np.int64)
+    return _Mesh(verts, quads, normals)
+
+
+@functools.lru_cache(maxsize=1)
+def _unit_box() -> _Mesh:
+    """Return the box [-1, 1]^3 (normals stay right under a per-axis positive scale)."""
+    b = _MeshBuilder()
+    b.box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    return b.build()
+
+
+@functools.lru_cache(maxsize=1)
+def _unit_plate() -> _Mesh:
+    """Return a 12-sided plate of radius 1 from z = -1 to 0 (z down: 0 is its lower face)."""
+    b = _MeshBuilder()
+    b.revolve([(-1.0, 1.0), (0.0, 1.0)], 12)
+    return b.build()
 
 
 def _project_canvas(points: FloatArray, cpos: FloatArray, rot: FloatArray,
@@ -1614,6 +1826,10 @@ class Variation:
     board_palettes: tuple[str, ...] = tuple(BOARD_PALETTES)
     textures: tuple[str, ...] = TEXTURES
     gloss: tuple[float, float] = (0.0, 0.7)
+    piece_grain: tuple[float, float] = (0.0, 0.8)
+    glare_probability: float = 0.3
+    """Share of the draws with a lamp's reflection somewhere on the board."""
+    glare: tuple[float, float] = (0.2, 0.8)
     color_jitter: float = 18.0
     """Largest change of each colour channel of the palette drawn (grey levels)."""
 
@@ -1647,11 +1863,14 @@ def perturb(scene: Scene, camera: CameraModel, rng: np.random.Generator,
     az = float(rng.uniform(0, 2 * math.pi))
     direction = (math.cos(elev) * math.cos(az), math.cos(elev) * math.sin(az), -math.sin(elev))
     g = scene.geometry
+    glare = uni(var.glare) if rng.uniform() < var.glare_probability else 0.0
     light = Lighting(level=uni(var.light_level), direction=direction,
                      ambient=uni(var.ambient), shadow=uni(var.shadow), falloff=uni(var.falloff),
                      spot=(g.center[0] + float(rng.uniform(-0.2, 0.2)),
                            g.center[1] + float(rng.uniform(-0.2, 0.2))),
-                     tint=_tuple3(1.0 + rng.uniform(-var.tint, var.tint, 3)))
+                     tint=_tuple3(1.0 + rng.uniform(-var.tint, var.tint, 3)), glare=glare,
+                     glare_at=g.to_base(*(float(v) for v in rng.uniform(-g.half, g.half, 2))),
+                     glare_radius=float(rng.uniform(0.015, 0.05)))
 
     def jitter(c: RGB) -> RGB:
         d = rng.uniform(-var.color_jitter, var.color_jitter, 3)
@@ -1664,7 +1883,8 @@ def perturb(scene: Scene, camera: CameraModel, rng: np.random.Generator,
                       white_pieces=jitter(wp), black_pieces=jitter(bp),
                       texture=var.textures[int(rng.integers(len(var.textures)))],
                       texture_strength=float(rng.uniform(0.2, 1.0)),
-                      texture_seed=int(rng.integers(0, 4)), piece_gloss=uni(var.gloss))
+                      texture_seed=int(rng.integers(0, 4)), piece_gloss=uni(var.gloss),
+                      piece_grain=uni(var.piece_grain))
     jpeg = (int(rng.integers(var.jpeg_quality[0], var.jpeg_quality[1] + 1))
             if rng.uniform() < var.jpeg_probability else 0)
     sensor = SensorModel(noise_sigma=uni(var.noise_sigma), blur_sigma=uni(var.blur_sigma),
