@@ -9,8 +9,9 @@ paper textures, gloss) in one of four camera settings:
 
 - ``d435``: the simulated robot's camera (render.DEFAULT_MOUNT), 640x480;
 - ``webcam``: a wide-angle webcam 0.27-0.40 m almost straight above the board (up to 6
-  degrees off), turned to any angle about its axis (a1 in any corner of the image),
-  640x480: tall pieces lean up to a square into their neighbours;
+  degrees off), turned to any angle about its axis (a1 in any corner of the image), with
+  lens distortion the reader is not told about, 640x480: tall pieces lean up to a square
+  into their neighbours;
 - ``webcam_hd`` and ``webcam_small``: the same at 1280x720 and 320x240.
 
 The reader is given the rendered image's true corners plus a click error of half a pixel
@@ -45,9 +46,9 @@ __all__ = ['Case', 'load_positions', 'choose_cases', 'render_case', 'run', 'main
 
 SETTINGS = ('d435', 'webcam', 'webcam_hd', 'webcam_small')
 SETTING_WEIGHTS = (0.4, 0.4, 0.1, 0.1)
-LENS_DISTORTION = 0.0
-"""Scale of the webcams' barrel distortion (1: k1 in [-0.08, 0.02]); 0 while the renderer's
-distorted path needs cv2.undistortPointsIter, which this OpenCV does not have."""
+LENS_DISTORTION = 1.0
+"""Scale of the webcams' lens distortion (1: k1 in [-0.08, 0.02], mostly barrel), which the
+reader is not told about (a homography of four corners)."""
 TAMPERS = ('removed', 'illegal', 'knocked')
 KINDS = ('quiet', 'capture', 'castling', 'en_passant', 'promotion')
 
