@@ -240,8 +240,13 @@ def tampered_scene(scene: render.Scene, board: chess.Board, tamper: str,
 
 
 def render_case(case: Case, variation: render.Variation | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-    """Render a case: (before BGR, after BGR, corners (4, 2) as a user would click, info)."""
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any],
+                           tuple[np.ndarray, np.ndarray]]:
+    """Render a case: images, corners as a user would click them, info, depth.
+
+    Returns the before and after images (BGR), the corners (4, 2), a description of the
+    look, and the after frame's depth (metres, NaN where none) with the camera's K.
+    """
     rng = np.random.default_rng(case.seed)
     var = render.Variation() if variation is None else variation
     board = chess.Board(case.fen)
@@ -262,7 +267,9 @@ def render_case(case: Case, variation: render.Variation | None = None
     info = {'pieces': look.white_pieces, 'board': look.light_square, 'texture': look.texture,
             'jpeg': sensor.jpeg_quality, 'noise': round(sensor.noise_sigma, 2),
             'level': round(light.level, 2)}
-    return fb.bgr(), fa.bgr(), corners, info
+    depth = fa.depth.astype(np.float32) * np.float32(0.001)
+    depth[fa.depth == 0] = np.nan
+    return fb.bgr(), fa.bgr(), corners, info, (depth, fa.camera.K)
 
 
 def _pct(a: int, b: int) -> float:
@@ -277,12 +284,18 @@ def evaluate(cases: Sequence[Case], config: ReaderConfig | None = None,
     records = []
     t_start = time.monotonic()
     source = images if images is not None else (render_case(c) for c in cases)
-    for k, (case, (before, after, corners, info)) in enumerate(zip(cases, source)):
+    for k, (case, rendered) in enumerate(zip(cases, source)):
+        before, after, corners, info = rendered[:4]
+        depth, K = rendered[4] if len(rendered) > 4 else (None, None)
         calib = BoardCalibration.from_corners(corners, (after.shape[1], after.shape[0]))
         reader = BoardReader(calib, cfg)
-        for mode, prev in (('before', before), ('after_only', None)):
+        modes: list[tuple[str, np.ndarray | None, np.ndarray | None]] = [
+            ('before', before, None), ('after_only', None, None)]
+        if case.kind == 'promotion' and depth is not None:
+            modes.append(('before_depth', before, depth))
+        for mode, prev, dep in modes:
             t0 = time.perf_counter()
-            r = reader.infer_move(after, case.fen, prev)
+            r = reader.infer_move(after, case.fen, prev, dep, K if dep is not None else None)
             dt = time.perf_counter() - t0
             records.append({
                 'case': case.index, 'mode': mode, 'kind': case.kind,
@@ -307,6 +320,7 @@ def evaluate(cases: Sequence[Case], config: ReaderConfig | None = None,
 def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Return the benchmark's numbers from the per-reading records."""
     def block(recs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        """Count right moves, wrong ones applied and abstentions of some readings."""
         n = len(recs)
         right = sum(1 for r in recs if r['status'] == 'ok' and r['move'] == r['truth'])
         wrong = [r for r in recs if r['status'] == 'ok' and r['move'] != r['truth']]
@@ -317,7 +331,7 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
                 'wrong_cases': [(r['case'], r['truth'], r['move']) for r in wrong][:20]}
 
     out: dict[str, Any] = {}
-    for mode in ('before', 'after_only'):
+    for mode in ('before', 'after_only', 'before_depth'):
         recs = [r for r in records if r['mode'] == mode]
         played = [r for r in recs if not r['tamper']]
         if not recs:

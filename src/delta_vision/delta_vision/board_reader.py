@@ -2,9 +2,11 @@
 
 Subscribes to camera/color/image_raw (sensor_msgs/Image rgb8/bgr8/rgba8/bgra8/mono8, sensor
 data QoS), camera/color/camera_info (the focal length and the lens distortion: images are
-undistorted when it has any) and /chess/board (std_msgs/String FEN of the position, latched,
-from chess_planner). Publishes /chess/observed (delta_msgs/BoardObservation, one per
-processed frame) and board_reader/debug_image (the grid and the reading drawn).
+undistorted when it has any), camera/aligned_depth_to_color/image_raw when there is one
+(16UC1 mm or 32FC1 m: what a pawn was promoted to, by the piece's height) and /chess/board
+(std_msgs/String FEN of the position, latched, from chess_planner). Publishes
+/chess/observed (delta_msgs/BoardObservation, one per processed frame) and
+board_reader/debug_image (the grid and the reading drawn).
 
 The board is calibrated from its four ArUco markers (calibration:=markers, the default; the
 calibration is kept while the arm hides a marker, and a marker that goes missing marks the
@@ -41,6 +43,7 @@ BOARD_TOPIC = '/chess/board'
 OBSERVED_TOPIC = '/chess/observed'
 IMAGE_TOPIC = 'camera/color/image_raw'
 INFO_TOPIC = 'camera/color/camera_info'
+DEPTH_TOPIC = 'camera/aligned_depth_to_color/image_raw'
 DEBUG_TOPIC = 'board_reader/debug_image'
 
 PARAMS = [
@@ -110,6 +113,7 @@ class BoardReaderNode(Node):
         self.cam_k: Optional[np.ndarray] = None
         self.cam_d: Optional[np.ndarray] = None
         self._latest: Optional[Image] = None
+        self._depth: Optional[Image] = None
         self.frames = 0
         self.read_ms: list[float] = []
         self.obs_pub = self.create_publisher(BoardObservation, OBSERVED_TOPIC, topics.STATUS_QOS)
@@ -117,6 +121,7 @@ class BoardReaderNode(Node):
                           if self.debug else None)
         self.create_subscription(Image, IMAGE_TOPIC, self._on_image, qos_profile_sensor_data)
         self.create_subscription(CameraInfo, INFO_TOPIC, self._on_info, qos_profile_sensor_data)
+        self.create_subscription(Image, DEPTH_TOPIC, self._on_depth, qos_profile_sensor_data)
         self.create_subscription(String, BOARD_TOPIC, self._on_board, topics.LATCHED_QOS)
         self.create_timer(1.0 / float(p['rate']), self._process)
         self.get_logger().info(f'board_reader: calibration {self.mode}, '
@@ -150,6 +155,30 @@ class BoardReaderNode(Node):
 
     def _on_image(self, msg: Image) -> None:
         self._latest = msg
+
+    def _on_depth(self, msg: Image) -> None:
+        self._depth = msg
+
+    def _depth_for(self, msg: Image, shape: tuple[int, ...]) -> Optional[np.ndarray]:
+        """Return the depth (m) taken with colour image msg (within 0.1 s), aligned, or None."""
+        d = self._depth
+        if d is None or self.cam_k is None:
+            return None
+        dt = abs((d.header.stamp.sec - msg.header.stamp.sec)
+                 + 1e-9 * (d.header.stamp.nanosec - msg.header.stamp.nanosec))
+        if dt > 0.1:
+            return None
+        try:
+            depth = image_codec.to_depth_m(d)
+        except VisionError:
+            return None
+        if depth.shape != shape[:2]:
+            return None
+        if self.undistort is not None:
+            import cv2
+
+            depth = cv2.remap(depth, self.undistort[0], self.undistort[1], cv2.INTER_NEAREST)
+        return depth
 
     # --- processing ---------------------------------------------------------------------
     def _calibrate(self, image: np.ndarray,
@@ -209,7 +238,8 @@ class BoardReaderNode(Node):
                   else float(np.mean(np.abs(thumb - self.prev_thumb))))
         self.prev_thumb = thumb
         try:
-            reading = self.reader.infer_move(image, self.fen, self.before)
+            reading = self.reader.infer_move(image, self.fen, self.before,
+                                             self._depth_for(msg, image.shape), self.cam_k)
         except VisionError as exc:
             self.get_logger().error(f'cannot read against {self.fen!r}: {exc}',
                                     throttle_duration_sec=5.0)

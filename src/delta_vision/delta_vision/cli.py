@@ -1,7 +1,7 @@
 r"""`delta vision`: read the board from saved images (check a camera and a calibration).
 
-    delta vision infer-move --image AFTER [--before BEFORE] --fen FEN \\
-        --corners A1X A1Y H1X H1Y H8X H8Y A8X A8Y
+    delta vision infer-move --image AFTER [--before BEFORE] --fen FEN \
+        --corners A1X A1Y H1X H1Y H8X H8Y A8X A8Y [--depth DEPTH --intrinsics FX FY CX CY]
     delta vision read-board --image IMG --corners ... [--fen FEN]
 
 The corners are the pixel coordinates (x right, y down) of the outer corners of the 8x8
@@ -46,14 +46,15 @@ def _read_image(path: str, what: str) -> np.ndarray:
     return img
 
 
-def _calibration(args: argparse.Namespace, image: np.ndarray) -> BoardCalibration:
+def _calibration(args: argparse.Namespace, image: np.ndarray,
+                 focal: float | None = None) -> BoardCalibration:
     """Return the calibration from --corners or --markers (BoardNotFoundError if none)."""
     size = (image.shape[1], image.shape[0])
     if args.markers:
         layout = MarkerLayout(square=args.square_m, border=args.border_m,
                               marker_side=args.marker_m)
-        return BoardCalibration.from_markers(image, layout)
-    return BoardCalibration.from_corners(np.array(args.corners).reshape(4, 2), size)
+        return BoardCalibration.from_markers(image, layout, focal)
+    return BoardCalibration.from_corners(np.array(args.corners).reshape(4, 2), size, focal)
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -82,6 +83,10 @@ def _parser() -> argparse.ArgumentParser:
     im.add_argument('--image', required=True, help='image after the move (PNG or JPEG)')
     im.add_argument('--before', help='image before the move, same camera (optional)')
     im.add_argument('--fen', required=True, help='the position before the move (full FEN)')
+    im.add_argument('--depth', help='depth aligned to AFTER, 16-bit PNG in millimetres (0: '
+                    'none), to tell a promoted piece by its height (needs --intrinsics)')
+    im.add_argument('--intrinsics', type=float, nargs=4, metavar=('FX', 'FY', 'CX', 'CY'),
+                    help="the colour camera's focal lengths and principal point (pixels)")
     _add_common(im)
     rb = sub.add_parser('read-board', help='print the per-square reading of an image',
                         description='Print each square of IMG as empty, white or black with '
@@ -106,12 +111,38 @@ def _infer(args: argparse.Namespace) -> dict:
         chess.Board(args.fen)
     except ValueError as exc:
         raise UsageError(f'invalid --fen {args.fen!r}: {exc}') from None
+    depth, K = _depth(args, after)
     try:
-        calib = _calibration(args, after)
+        calib = _calibration(args, after, None if K is None else float(K[0, 0]))
     except BoardNotFoundError as exc:
         return MoveReading(None, 'no_board', 0.0, [], '?' * 64, str(exc)).to_json()
-    reading = BoardReader(calib, ReaderConfig()).infer_move(after, args.fen, before)
+    reading = BoardReader(calib, ReaderConfig()).infer_move(after, args.fen, before, depth, K)
     return reading.to_json()
+
+
+def _depth(args: argparse.Namespace, after: np.ndarray
+           ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Return the depth (metres, NaN where none) and K from --depth and --intrinsics."""
+    K = None
+    if args.intrinsics is not None:
+        fx, fy, cx, cy = args.intrinsics
+        if not (fx > 0 and fy > 0):
+            raise UsageError(f'--intrinsics: focal lengths must be > 0, got {fx}, {fy}')
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    if args.depth is None:
+        return None, K
+    if K is None:
+        raise UsageError("--depth needs --intrinsics FX FY CX CY (the colour camera's)")
+    raw = cv2.imread(args.depth, cv2.IMREAD_ANYDEPTH)
+    if raw is None or raw.ndim != 2:
+        raise UsageError(f'cannot read the depth image {args.depth!r} (a one-channel 16-bit '
+                         'PNG in millimetres)')
+    if raw.shape != after.shape[:2]:
+        raise UsageError(f'the depth image is {raw.shape[1]}x{raw.shape[0]} px and the after '
+                         f'image {after.shape[1]}x{after.shape[0]}: it must be aligned to it')
+    depth = raw.astype(np.float32) * np.float32(0.001)
+    depth[raw == 0] = np.nan
+    return depth, K
 
 
 def _read(args: argparse.Namespace) -> dict:

@@ -176,6 +176,14 @@ class _Hypothesis:
     labels: np.ndarray
     changed: np.ndarray
     kind: str
+    fen_before: str = ''
+
+    @property
+    def board_after(self) -> chess.Board:
+        b = chess.Board(self.fen_before)
+        if self.move is not None:
+            b.push(self.move)
+        return b
 
     @property
     def name(self) -> str:
@@ -186,7 +194,8 @@ def _hypotheses(board: chess.Board) -> list[_Hypothesis]:
     """Return 'no move' and every legal move with its labels and changed squares."""
     before = labels_of(board)
     pieces = board.piece_map()
-    out = [_Hypothesis(None, before, np.zeros(64, dtype=bool), 'none')]
+    fen = board.fen()
+    out = [_Hypothesis(None, before, np.zeros(64, dtype=bool), 'none', fen)]
     for move in board.legal_moves:
         kind = move_kind(board, move)
         board.push(move)
@@ -194,7 +203,7 @@ def _hypotheses(board: chess.Board) -> list[_Hypothesis]:
         now = board.piece_map()
         board.pop()
         changed = np.array([pieces.get(s) != now.get(s) for s in range(64)])
-        out.append(_Hypothesis(move, after, changed, kind))
+        out.append(_Hypothesis(move, after, changed, kind, fen))
     return out
 
 
@@ -332,9 +341,48 @@ class BoardReader:
         status, problem = self._parity_problem(feats)
         return BoardReading(chars, p, status or 'ok', problem)
 
-    def infer_move(self, after: np.ndarray, fen: str,
-                   before: np.ndarray | None = None) -> MoveReading:
-        """Read the move made from position `fen` in image `after` (and `before`)."""
+    def _promotion(self, hb: _Hypothesis, group: list[_Hypothesis],
+                   depth: np.ndarray | None, intrinsics: np.ndarray | None
+                   ) -> tuple[_Hypothesis | None, str]:
+        """Return the promotion hypothesis whose piece height the depth shows, and why."""
+        if depth is None or intrinsics is None:
+            return None, 'no depth to tell the piece by its height'
+        from delta_vision import depth as dp
+
+        dm = np.asarray(depth, dtype=np.float32)
+        if dm.shape != (self.calib.image_size[1], self.calib.image_size[0]):
+            return None, f"depth image {dm.shape[1]}x{dm.shape[0]} is not the colour image's"
+        K = np.asarray(intrinsics, dtype=np.float64).reshape(3, 3)
+        plane = dp.fit_plane(dm, K, self.calib, hb.labels == EMPTY)
+        if plane is None:
+            return None, 'too little depth on the empty squares for the board plane'
+        assert hb.move is not None
+        dest = hb.move.to_square
+        after = hb.board_after
+        occupied = list(after.piece_map())
+        heights = dp.square_heights(dm, K, self.calib, plane, occupied)
+        if dest not in heights:
+            return None, f'no depth on {chess.square_name(dest)}'
+        known: dict[int, list[float]] = {}
+        for sq, h in heights.items():
+            pc = after.piece_at(sq)
+            if sq != dest and pc is not None:
+                known.setdefault(pc.piece_type, []).append(h)
+        types = {int(h.move.promotion): h for h in group if h.move and h.move.promotion}
+        t = dp.promotion_type(heights[dest], known, _nominal_heights(), types)
+        measured = f'{heights[dest]:.2f} squares high'
+        if t is None:
+            return None, f'the piece is {measured}, between the candidates'
+        return types[t], f'the piece is {measured}: a {chess.piece_name(t)}'
+
+    def infer_move(self, after: np.ndarray, fen: str, before: np.ndarray | None = None,
+                   depth: np.ndarray | None = None,
+                   intrinsics: np.ndarray | None = None) -> MoveReading:
+        """Read the move made from position `fen` in image `after` (and `before`).
+
+        `depth` (H, W metres, NaN where none) aligned to `after`, with the colour camera's
+        3x3 `intrinsics`, tells what a pawn was promoted to (by the piece's height).
+        """
         board = _board(fen)
         after = self._image(after, 'after image')
         if before is not None:
@@ -460,8 +508,14 @@ class BoardReader:
             return result('illegal', f'the board matches no legal move: {names} '
                           f'contradict the best one ({best_name})')
         if len(same) > 1:
-            return result('ambiguous', 'the promotion is seen but not the piece it made: one '
-                          'of ' + ', '.join(hyps[i].name for i in same))
+            pick, why = self._promotion(hb, [hyps[i] for i in same], depth, intrinsics)
+            if pick is None:
+                return result('ambiguous', 'the promotion is seen but not the piece it made '
+                              f'({why}): one of ' + ', '.join(hyps[i].name for i in same))
+            if confidence >= cfg.min_confidence:
+                best_name = pick.name
+                alternatives = [(m, p) for m, p in alternatives if m != pick.name]
+                return result('ok', f'promotion {pick.name} ({why})', pick.name)
         if confidence < cfg.min_confidence:
             nxt = hyps[others[0]].name if others else '-'
             return result('ambiguous', f'{best_name} is not clearly better than {nxt} '
@@ -469,6 +523,13 @@ class BoardReader:
         if hb.move is None:
             return result('no_change', 'the board still shows the position before the move')
         return result('ok', f'{hb.kind} move {best_name}', best_name)
+
+
+def _nominal_heights() -> dict[int, float]:
+    """Return each piece type's height in squares (delta_chess.board's set)."""
+    from delta_chess.board import default_pieces
+
+    return {t: p.height for t, p in default_pieces(1.0).items()}
 
 
 def _board(fen: str) -> chess.Board:
