@@ -10,6 +10,7 @@
   <depend>rclpy</depend>
   <depend>delta_msgs</depend>
   <depend>sensor_msgs</depend>
+  <depend>std_msgs</depend>
   <exec_depend>delta_chess</exec_depend>
   <exec_depend>delta_control</exec_depend>
   <exec_depend>python3-opencv</exec_depend>

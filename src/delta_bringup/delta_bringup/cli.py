@@ -71,6 +71,8 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
                    "reproduce the paper's figures"),
     'chess': (lambda a: importlib.import_module('delta_bringup.chess_cli').main(a),
               'play against the robot: new, move, press, resign, resume, status'),
+    'vision': (lambda a: importlib.import_module('delta_vision.cli').main(a),
+               'read the board from saved images (infer-move, read-board)'),
 }
 
 
