@@ -43,6 +43,11 @@ game and the board reader's observations."""
 CAMERA_RECORD_HZ = 1.0
 """Compressed camera frames in the bag, per second of simulated time."""
 
+HAND_LARGE_OFFSET = 0.005
+"""The simulated hand's careless put-downs reach this far from a square's centre (m): the
+demo holds every piece to 5 mm at the end, and a person's 8 mm (the node's default) is not
+the robot's error."""
+
 
 @dataclasses.dataclass
 class DemoSettings:
@@ -58,6 +63,8 @@ class DemoSettings:
     reading_timeout: float = 90.0
     timeout: float = 900.0
     fifo: int = 0
+    script: str = ''
+    """UCI moves both sides play while the game follows them (then the engines)."""
 
 
 def graph_specs(s: DemoSettings, out: Path) -> list[Any]:
@@ -68,10 +75,11 @@ def graph_specs(s: DemoSettings, out: Path) -> list[Any]:
         'autostart': False, 'robot_color': 'both' if s.self_play else 'white',
         'move_source': 'world' if s.self_play else 'vision',
         'pgn_file': str(out / 'game.pgn'), 'max_think': s.think, 'max_plies': s.plies,
-        'min_think': min(0.1, s.think),
+        'min_think': min(0.1, s.think), 'robot_script': s.script,
     }
     opponent: Optional[dict[str, object]] = None if s.self_play else {
-        'color': 'black', 'skill_level': s.opponent_skill, 'seed': s.seed}
+        'color': 'black', 'skill_level': s.opponent_skill, 'seed': s.seed,
+        'script': s.script, 'large_offset': HAND_LARGE_OFFSET}
     specs = chess_graph(s.mode, planner, opponent, {
         'sim_hardware': {'lockstep_timeout': 0.2, 'piece_offset_seed': s.seed,
                          'stats_file': str(out / 'sim_timing.json')}})
@@ -430,6 +438,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     p.add_argument('--opponent-skill', type=int, default=1,
                    help="the simulated opponent's Stockfish Skill Level 0-20 (default: "
                    '%(default)s)')
+    p.add_argument('--script', default='', metavar='UCI',
+                   help='moves both sides play while the game follows them, as UCI words '
+                   "('e2e4 e7e5 ...'; then the engines)")
     p.add_argument('--out', type=Path, default=None,
                    help='output folder (default: a new temp folder, printed)')
     p.add_argument('--timeout', type=float, default=900.0, help='wall-clock limit, s')
@@ -444,9 +455,16 @@ def main(argv: Optional[list[str]] = None) -> int:
         p.error(f'--opponent-skill {a.opponent_skill}: must be in 0..20')
     if not 0 <= a.fifo <= 99:
         p.error(f'--fifo {a.fifo}: the priority must be 0..99')
+    if a.script:
+        from delta_chess.script import Script, ScriptError
+
+        try:
+            Script.parse(a.script)
+        except ScriptError as exc:
+            p.error(f'--script: {exc}')
     s = DemoSettings(mode=a.mode, plies=a.plies, self_play=a.self_play, seed=a.seed,
                      think=a.think, opponent_skill=a.opponent_skill, timeout=a.timeout,
-                     fifo=a.fifo)
+                     fifo=a.fifo, script=a.script)
     out = a.out or Path(tempfile.mkdtemp(prefix='delta_chess_demo_'))
     out.mkdir(parents=True, exist_ok=True)
     graph = Graph(graph_specs(s, out), out / 'logs')
