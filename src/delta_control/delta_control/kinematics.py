@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Iterable
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -157,14 +157,40 @@ def virtual_jacobian(q: ArrayLike, params: DeltaParams) -> FloatArray:
                       for i in range(3)]) / 3.0
 
 
+def _rcond_from_inverse(a: FloatArray, inv: NDArray[np.floating[Any]]) -> FloatArray:
+    """Return 1 / (|A|_1 |A^-1|_1) over a stack (..., n, n), 0 where it is not finite."""
+    with np.errstate(all='ignore'):
+        value = 1.0 / (np.abs(a).sum(axis=-2).max(axis=-1)
+                       * np.abs(inv).sum(axis=-2).max(axis=-1))
+    result: FloatArray = np.where(np.isfinite(value), value, 0.0)
+    return result
+
+
+def rcond_1_many(a: ArrayLike) -> FloatArray:
+    """Return the reciprocal 1-norm condition numbers of a stack (..., n, n), 0 if singular.
+
+    One batched inverse for the whole stack; only when some matrix of it is exactly
+    singular (LAPACK refuses the stack) are the matrices inverted one by one.
+    """
+    arr = np.asarray(a, dtype=np.float64)
+    try:
+        return _rcond_from_inverse(arr, np.linalg.inv(arr))
+    except np.linalg.LinAlgError:
+        pass
+    flat = arr.reshape((-1,) + arr.shape[-2:])
+    out = np.zeros(flat.shape[0])
+    for i, m in enumerate(flat):
+        try:
+            out[i] = _rcond_from_inverse(m, np.linalg.inv(m))
+        except np.linalg.LinAlgError:
+            out[i] = 0.0
+    result: FloatArray = out.reshape(arr.shape[:-2])
+    return result
+
+
 def rcond_1(a: FloatArray) -> float:
     """Return the reciprocal 1-norm condition number 1 / (|A|_1 |A^-1|_1), 0 if singular."""
-    try:
-        inv = np.linalg.inv(a)
-    except np.linalg.LinAlgError:
-        return 0.0
-    value = 1.0 / (np.linalg.norm(a, 1) * np.linalg.norm(inv, 1))
-    return float(value) if math.isfinite(value) else 0.0
+    return float(rcond_1_many(a))
 
 
 def implicit_jacobian(q: ArrayLike, params: DeltaParams,
@@ -330,32 +356,234 @@ class WorkspaceMargins:
     (SimConfig.servo_max = 1.25 rad, arm lowered)."""
 
 
-def _ik_arm(p_arm: FloatArray, params: DeltaParams, point: Iterable[float], arm: int,
-            k_max: float) -> FloatArray:
-    """Solve one arm's inverse kinematics, outward elbow; raise UnreachableError."""
-    x, y, z = (float(v) for v in p_arm)
+REACH_CHECKS: tuple[str, ...] = (
+    ('non-finite',)
+    + tuple(f'arm {i} {c}' for i in (1, 2, 3) for c in ('|x|', 'r', '|K|', 'dz'))
+    + tuple(f'arm {i} {c}' for i in (1, 2, 3) for c in ('servo', 's2', 'c3'))
+    + ('rcond dh/dx', 'dg/dy', 'rcond Jc'))
+"""The conditions of the reachability check, in the order they are checked.
+
+Finite coordinates; per arm the inverse kinematics (|x| < l2 in the arm's frame, the
+gripper off the servo axis r > 0, |K| <= k_max, the distal rod pointing down z - elbow >
+0); per arm the margins (servo angle within [servo_min, servo_max], sin(q_i2) >= s2_min,
+cos(q_i3) >= c3_min); rcond(dh/dx) >= rcond_min; dg/dy defined (rcond(dh/dx) >=
+FK_RCOND_MIN, else SingularityError); rcond(J_c) >= jc_rcond_min.
+"""
+_IK_END = 13
+"""REACH_CHECKS[:_IK_END] are the inverse kinematics' own conditions."""
+_MARGINS_END = 22
+"""REACH_CHECKS[_IK_END:_MARGINS_END] are the servo and chart margins of the three arms."""
+_RC, _DGDY, _RCJ = 22, 23, 24
+"""Indices of rcond(dh/dx), dg/dy defined and rcond(J_c) in REACH_CHECKS."""
+
+
+def _condition_text(check: int, value: float, params: DeltaParams, k_max: float,
+                    margins: WorkspaceMargins) -> str:
+    """Return the message of a failed REACH_CHECKS[check] whose tested value is `value`."""
+    if check == 0:
+        return 'non-finite coordinates'
+    if check < _IK_END:
+        arm, kind = divmod(check - 1, 4)
+        arm += 1
+        if kind == 0:
+            return f'arm {arm}: |x|={value:.6g} m >= l2={params.l2} m'
+        if kind == 1:
+            return f'arm {arm}: gripper on the servo axis (r = 0)'
+        if kind == 2:
+            return f'arm {arm}: |K|={value:.6g} > {k_max:.6g} (arm stretched or folded)'
+        return f'arm {arm}: distal rod would point up (z - elbow = {value:.6g} m)'
+    if check < _MARGINS_END:
+        arm, kind = divmod(check - _IK_END, 3)
+        arm += 1
+        if kind == 0:
+            return (f'servo {arm} angle {value:.4f} rad outside [{margins.servo_min}, '
+                    f'{margins.servo_max}] (hard-stop margin)')
+        if kind == 1:
+            return f'arm {arm}: sin(q{arm}2)={value:.4g} < {margins.s2_min} (chart margin)'
+        return f'arm {arm}: cos(q{arm}3)={value:.4g} < {margins.c3_min} (chart margin)'
+    if check == _RC:
+        return (f'rcond(dh/dx)={value:.3e} < {margins.rcond_min:.1e} '
+                '(near type-2 singularity)')
+    if check == _DGDY:
+        return f'rcond={value:.3e} < {FK_RCOND_MIN:.1e} (type-2 singularity)'
+    return f'rcond(Jc)={value:.3e} < {margins.jc_rcond_min:.1e} (near type-1 singularity)'
+
+
+def _ik_many(pts: FloatArray, params: DeltaParams, k_max: float, fails: NDArray[np.bool_],
+             values: FloatArray) -> FloatArray:
+    """Solve the three arms' inverse kinematics (outward elbow) for N points (N, 3) at once.
+
+    Returns q (N, 9). Writes, for the first _IK_END conditions of REACH_CHECKS, which
+    failed into fails[:, :_IK_END] and the value each one tests into values[:, :_IK_END]
+    (column 0, finiteness, is left as it is). Past a failed condition the numbers of that
+    point are meaningless (often NaN). Call it inside np.errstate(all='ignore').
+    """
+    n = pts.shape[0]
     l1, l2 = params.l1, params.l2
-    if not abs(x) < l2:
-        raise UnreachableError(point, f'arm {arm}: |x|={abs(x):.6g} m >= l2={l2} m')
+    q = np.empty((n, 3, 3))  # (N, arm, joint)
+    ax, r, ak, dz = (values[:, c:_IK_END:4] for c in (1, 2, 3, 4))  # (N, arm) views
+    arm = np.matmul(pts, ARM_ROTATIONS)  # (arm, N, 3): R_i^T p
+    x, y, z = arm[..., 0].T, arm[..., 1].T, arm[..., 2].T  # (N, arm)
     yy = y - (params.l0 - params.l3)
     zz = z - params.l4
     ll2 = l2 * l2 - x * x
-    r = math.hypot(yy, zz)
-    if r == 0.0:
-        raise UnreachableError(point, f'arm {arm}: gripper on the servo axis (r = 0)')
+    np.hypot(yy, zz, out=r)
     k = (yy * yy + zz * zz + l1 * l1 - ll2) / (2.0 * l1 * r)
-    if not abs(k) <= k_max:
-        raise UnreachableError(
-            point, f'arm {arm}: |K|={abs(k):.6g} > {k_max:.6g} (arm stretched or folded)')
-    q1 = math.atan2(zz, yy) - math.acos(k)
-    c2 = (yy - l1 * math.cos(q1)) / l2
-    q2 = math.acos(min(1.0, max(-1.0, c2)))
-    dz = zz - l1 * math.sin(q1)
-    if not dz > 0.0:
-        raise UnreachableError(
-            point, f'arm {arm}: distal rod would point up (z - elbow = {dz:.6g} m)')
-    q3 = math.atan2(x, dz)
-    return np.array([q1, q2, q3])
+    q1 = np.subtract(np.arctan2(zz, yy), np.arccos(k), out=q[..., 0])
+    c2 = (yy - l1 * np.cos(q1)) / l2
+    np.arccos(np.clip(c2, -1.0, 1.0), out=q[..., 1])
+    np.subtract(zz, l1 * np.sin(q1), out=dz)
+    np.arctan2(x, dz, out=q[..., 2])
+    np.abs(x, out=ax)
+    np.abs(k, out=ak)
+    fails[:, 0] = ~np.isfinite(pts).all(axis=1)
+    np.logical_not(ax < l2, out=fails[:, 1:_IK_END:4])
+    np.equal(r, 0.0, out=fails[:, 2:_IK_END:4])
+    np.logical_not(ak <= k_max, out=fails[:, 3:_IK_END:4])
+    np.logical_not(dz > 0.0, out=fails[:, 4:_IK_END:4])
+    return q.reshape(n, 9)
+
+
+def _closure_jacobians(q: FloatArray,
+                       params: DeltaParams) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return dh/dx (M, 6, 6), dh/dy (M, 6, 3) and J_psi(q_1) (M, 3, 3) for q (M, 9).
+
+    The columns of H(q) (constraint_jacobian) at X_INDEX and Y_INDEX, built for all M
+    configurations at once from J_psi of each arm (psi_jacobian) rotated into delta_base.
+    """
+    m = q.shape[0]
+    l1, l2 = params.l1, params.l2
+    sq = np.sin(q).reshape(m, 3, 3)  # (M, arm, joint)
+    cq = np.cos(q).reshape(m, 3, 3)
+    s1, s2, s3 = sq[..., 0], sq[..., 1], sq[..., 2]
+    c1, c2, c3 = cq[..., 0], cq[..., 1], cq[..., 2]
+    l2c2, l2s2 = l2 * c2, l2 * s2
+    jp = np.zeros((m, 3, 3, 3))  # (M, arm, 3, 3) J_psi(q_i), arm i's frame
+    np.multiply(l2c2, s3, out=jp[..., 0, 1])
+    np.multiply(l2s2, c3, out=jp[..., 0, 2])
+    np.multiply(-l1, s1, out=jp[..., 1, 0])
+    np.negative(l2s2, out=jp[..., 1, 1])
+    np.multiply(l1, c1, out=jp[..., 2, 0])
+    np.multiply(l2c2, c3, out=jp[..., 2, 1])
+    np.negative(np.multiply(l2s2, s3, out=jp[..., 2, 2]), out=jp[..., 2, 2])
+    j1 = jp[:, 0]  # R_1 = I
+    nj = -np.matmul(ARM_ROTATIONS[1:], jp[:, 1:])  # -R_i J_psi(q_i), i = 2, 3
+    hx = np.zeros((m, 6, 6))
+    hx.reshape(m, 2, 3, 6)[..., 0:2] = j1[:, None, :, 1:]
+    hx[:, 0:3, 2:4] = nj[:, 0, :, 1:]
+    hx[:, 3:6, 4:6] = nj[:, 1, :, 1:]
+    hy = np.zeros((m, 6, 3))
+    hy.reshape(m, 2, 3, 3)[..., 0] = j1[:, None, :, 0]
+    hy[:, 0:3, 1] = nj[:, 0, :, 0]
+    hy[:, 3:6, 2] = nj[:, 1, :, 0]
+    return hx, hy, jp[:, 0]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Reachability:
+    """The reachability check of N points at once (see reachability); row k is point k."""
+
+    points: FloatArray
+    """(N, 3) the points checked (m, delta_base, z down)."""
+    q: FloatArray
+    """(N, 9) the outward-elbow inverse kinematics; meaningful only where reachable."""
+    failure: NDArray[np.intp]
+    """(N,) index in REACH_CHECKS of each point's first failed condition, -1 if none."""
+    values: FloatArray
+    """(N, len(REACH_CHECKS)) the quantity each condition tested, NaN where not tested."""
+    params: DeltaParams
+    """Robot parameters of the check."""
+    margins: WorkspaceMargins
+    """Margins of the check."""
+
+    @property
+    def reachable(self) -> NDArray[np.bool_]:
+        """Return (N,) True where the point passes every condition."""
+        result: NDArray[np.bool_] = self.failure < 0
+        return result
+
+    def first_failure(self) -> int | None:
+        """Return the index of the first point that fails a condition, None if none does."""
+        bad = np.flatnonzero(self.failure >= 0)
+        return int(bad[0]) if bad.size else None
+
+    def condition(self, index: int) -> str | None:
+        """Return the message of point `index`'s first failed condition, None if reachable."""
+        check = int(self.failure[index])
+        if check < 0:
+            return None
+        text = _condition_text(check, float(self.values[index, check]), self.params,
+                               self.margins.k_max, self.margins)
+        if check == _DGDY:
+            text = (f'dh/dx is ill-conditioned at q={np.round(self.q[index], 6).tolist()} '
+                    f'rad: {text}')
+        return text
+
+    def error(self, index: int) -> UnreachableError | SingularityError:
+        """Return the exception check_reachable raises for point `index` (which must fail).
+
+        UnreachableError naming the point and condition; SingularityError (as
+        implicit_jacobian raises it) when dh/dx passes rcond_min but is too ill-conditioned
+        for dg/dy (possible only with rcond_min < FK_RCOND_MIN).
+        """
+        text = self.condition(index)
+        if text is None:
+            raise ValueError(f'point {index} is reachable')
+        if int(self.failure[index]) == _DGDY:
+            return SingularityError(text, float(self.values[index, _DGDY]))
+        return UnreachableError(self.points[index], text)
+
+
+def reachability(points: ArrayLike, params: DeltaParams,
+                 margins: WorkspaceMargins = WorkspaceMargins()) -> Reachability:
+    """Check N points (N, 3) (m, delta_base, z down) against the workspace margins at once.
+
+    The one implementation of the reachability rule (check_reachable and
+    check_segment_reachable call it). Every point gets the conditions of REACH_CHECKS in
+    order: the three arms' inverse kinematics with |K| <= k_max, the servo hard-stop
+    margins, the sin(q_i2) and cos(q_i3) chart margins, then, for the points that pass
+    those, rcond(dh/dx) and rcond(J_c) (paper eqs. 13-14), with batched inverses and
+    solves. Returns a Reachability; raises nothing for an unreachable point.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f'points must have shape (N, 3), got {pts.shape}')
+    n = pts.shape[0]
+    fails = np.zeros((n, len(REACH_CHECKS)), dtype=bool)
+    values = np.full((n, len(REACH_CHECKS)), np.nan)
+    with np.errstate(all='ignore'):
+        q = _ik_many(pts, params, margins.k_max, fails, values)
+        servo = q[:, 0::3]
+        s2 = np.sin(q[:, 1::3], out=values[:, _IK_END + 1:_MARGINS_END:3])
+        c3 = np.cos(q[:, 2::3], out=values[:, _IK_END + 2:_MARGINS_END:3])
+        np.logical_not((margins.servo_min <= servo) & (servo <= margins.servo_max),
+                       out=fails[:, _IK_END:_MARGINS_END:3])
+        np.less(s2, margins.s2_min, out=fails[:, _IK_END + 1:_MARGINS_END:3])
+        np.less(c3, margins.c3_min, out=fails[:, _IK_END + 2:_MARGINS_END:3])
+    values[:, _IK_END:_MARGINS_END:3] = servo
+    rows = np.flatnonzero(~fails[:, :_MARGINS_END].any(axis=1))
+    if rows.size:
+        hx, hy, jpsi1 = _closure_jacobians(q[rows], params)
+        rc = rcond_1_many(hx)
+        values[rows, _RC] = rc
+        values[rows, _DGDY] = rc
+        fail_rc = rc < margins.rcond_min
+        fail_dgdy = rc < FK_RCOND_MIN
+        fails[rows, _RC] = fail_rc
+        fails[rows, _DGDY] = fail_dgdy
+        keep = ~(fail_rc | fail_dgdy)
+        if not keep.all():
+            rows, hx, hy, jpsi1 = rows[keep], hx[keep], hy[keep], jpsi1[keep]
+        if rows.size:
+            dgdy = -np.linalg.solve(hx, hy)  # (M, 6, 3), paper eq. 14
+            t1 = np.zeros((rows.size, 3, 3))  # arm-1 rows of the velocity map
+            t1[:, 0, 0] = 1.0
+            t1[:, 1:3, :] = dgdy[:, 0:2, :]
+            rcj = rcond_1_many(np.matmul(jpsi1, t1))  # J_c = J_psi(q_1) T_1
+            values[rows, _RCJ] = rcj
+            fails[rows, _RCJ] = rcj < margins.jc_rcond_min
+    failure = np.where(fails.any(axis=1), fails.argmax(axis=1), -1)
+    return Reachability(pts, q, failure, values, params, margins)
 
 
 def inverse_kinematics(p: ArrayLike, params: DeltaParams) -> FloatArray:
@@ -364,46 +592,29 @@ def inverse_kinematics(p: ArrayLike, params: DeltaParams) -> FloatArray:
     Raises UnreachableError naming the point and the failed condition.
     """
     pa = _as_vector(p, 3, 'p')
-    if not np.all(np.isfinite(pa)):
-        raise UnreachableError(pa, 'non-finite coordinates')
-    q = np.empty(9)
-    for i in range(3):
-        q[3 * i:3 * i + 3] = _ik_arm(ARM_ROTATIONS[i].T @ pa, params, pa, i + 1, 1.0)
-    return q
+    fails = np.zeros((1, _IK_END), dtype=bool)
+    values = np.full((1, _IK_END), np.nan)
+    with np.errstate(all='ignore'):
+        q = _ik_many(pa[None, :], params, 1.0, fails, values)
+    if fails[0].any():
+        check = int(fails[0].argmax())
+        raise UnreachableError(pa, _condition_text(check, float(values[0, check]), params,
+                                                   1.0, WorkspaceMargins()))
+    return q[0]
 
 
 def check_reachable(p: ArrayLike, params: DeltaParams,
                     margins: WorkspaceMargins = WorkspaceMargins()) -> FloatArray:
-    """Return q (9,) if p is reachable with margins; else raise UnreachableError."""
+    """Return q (9,) if p is reachable with margins; else raise UnreachableError.
+
+    One point through reachability; SingularityError only in its rcond_min <
+    FK_RCOND_MIN corner (Reachability.error).
+    """
     pa = _as_vector(p, 3, 'p')
-    if not np.all(np.isfinite(pa)):
-        raise UnreachableError(pa, 'non-finite coordinates')
-    q = np.empty(9)
-    for i in range(3):
-        q[3 * i:3 * i + 3] = _ik_arm(ARM_ROTATIONS[i].T @ pa, params, pa, i + 1,
-                                     margins.k_max)
-    for i in range(3):
-        if not margins.servo_min <= q[3 * i] <= margins.servo_max:
-            raise UnreachableError(
-                pa, f'servo {i + 1} angle {q[3 * i]:.4f} rad outside [{margins.servo_min}, '
-                f'{margins.servo_max}] (hard-stop margin)')
-        s2, c3 = math.sin(q[3 * i + 1]), math.cos(q[3 * i + 2])
-        if s2 < margins.s2_min:
-            raise UnreachableError(
-                pa, f'arm {i + 1}: sin(q{i + 1}2)={s2:.4g} < {margins.s2_min} (chart margin)')
-        if c3 < margins.c3_min:
-            raise UnreachableError(
-                pa, f'arm {i + 1}: cos(q{i + 1}3)={c3:.4g} < {margins.c3_min} (chart margin)')
-    rc = rcond_1(constraint_jacobian(q, params)[:, X_INDEX])
-    if rc < margins.rcond_min:
-        raise UnreachableError(
-            pa, f'rcond(dh/dx)={rc:.3e} < {margins.rcond_min:.1e} (near type-2 singularity)')
-    jc = control_jacobian(q, params)
-    rcj = rcond_1(jc)
-    if rcj < margins.jc_rcond_min:
-        raise UnreachableError(
-            pa, f'rcond(Jc)={rcj:.3e} < {margins.jc_rcond_min:.1e} (near type-1 singularity)')
-    return q
+    result = reachability(pa[None, :], params, margins)
+    if result.failure[0] >= 0:
+        raise result.error(0)
+    return result.q[0]
 
 
 def is_reachable(p: ArrayLike, params: DeltaParams,
@@ -421,20 +632,24 @@ def check_segment_reachable(p0: ArrayLike, p1: ArrayLike, params: DeltaParams,
                             max_step: float = 0.002) -> None:
     """Raise UnreachableError unless every sample of the straight segment p0-p1 is reachable.
 
-    Samples are at most max_step (m) apart, end points included; the error names the
-    first failing sample and its fraction along the segment.
+    Samples are at most max_step (m) apart, end points included, and are checked in one
+    call of reachability; the error names the first failing sample and its fraction
+    along the segment.
     """
     a = _as_vector(p0, 3, 'p0')
     b = _as_vector(p1, 3, 'p1')
     if not max_step > 0.0:
         raise ValueError(f'max_step must be > 0, got {max_step}')
     n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / max_step)))
-    for k in range(n + 1):
-        s = k / n
-        p = a + s * (b - a)
-        try:
-            check_reachable(p, params, margins)
-        except UnreachableError as exc:
-            raise UnreachableError(
-                p, f'segment {np.round(a, 6).tolist()} -> {np.round(b, 6).tolist()} fails at '
-                f'fraction {s:.3f}: {exc.condition}') from None
+    s = np.arange(n + 1) / n
+    samples = a + s[:, None] * (b - a)
+    result = reachability(samples, params, margins)
+    k = result.first_failure()
+    if k is None:
+        return
+    exc = result.error(k)
+    if not isinstance(exc, UnreachableError):
+        raise exc
+    raise UnreachableError(
+        samples[k], f'segment {np.round(a, 6).tolist()} -> {np.round(b, 6).tolist()} fails '
+        f'at fraction {s[k]:.3f}: {exc.condition}') from None
