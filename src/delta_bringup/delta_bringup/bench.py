@@ -17,6 +17,20 @@ def _control_step(out: Path) -> dict[str, Any]:
     return json.loads((out / 'control_step.json').read_text())
 
 
+def _reach(out: Path) -> dict[str, Any]:
+    from delta_control import bench as control_bench
+
+    result = control_bench.run_reach()
+    one, seg = result['single_point_call'], result['segment']
+    print(f'  check_reachable, one point per call: median {one["median_us"]:.1f} us, p99 '
+          f'{one["p99_us"]:.1f} us ({result["points"]} points)')
+    print(f'  reachability, {result["points"]} points in one call: '
+          f'{result["batch_us_per_point"]:.2f} us per point')
+    print(f'  check_segment_reachable: median {seg["median_us"]:.1f} us, p99 '
+          f'{seg["p99_us"]:.1f} us (median {result["segment_samples_median"]:.0f} samples)')
+    return result
+
+
 def _protocol(out: Path) -> dict[str, Any]:
     from delta_hw import protocol
 
@@ -58,6 +72,7 @@ def _recorder_soak(out: Path) -> dict[str, Any]:
 # one after the other, never in parallel (2-core machines).
 BENCHMARKS: list[tuple[str, Callable[[Path], dict]]] = [
     ('control_step', _control_step),
+    ('reach', _reach),
     ('protocol', _protocol),
     ('loop_timing', _loop_timing),
     ('render', _render),

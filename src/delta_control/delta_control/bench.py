@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from delta_control import control as ctl
 from delta_control import fast
 from delta_control import kinematics as kin
+from delta_control.errors import UnreachableError
 from delta_control.model import DeltaParams
 
 FloatArray = NDArray[np.float64]
@@ -298,6 +299,44 @@ def _sample_answer(p: DeltaParams, ys: FloatArray, yds: FloatArray, r: FloatArra
         max_diff = max(max_diff, max(abs(a - b) for a, b in zip(tau_py, tau_nat)))
     return {'python': _stats_us(py_ns), 'native': _stats_us(nat_ns),
             'max_abs_tau_diff_Nm': max_diff, 'samples': n}
+
+
+def run_reach(params: DeltaParams | None = None, points: int = 10000,
+              segments: int = 300, seed: int = 7) -> dict[str, Any]:
+    """Time the reachability checks: one point per call, N points per call, segments.
+
+    Points in the chess working volume (|x|, |y| <= 0.12 m, z 0.40-0.56 m); segments
+    between two such points (sampled 2 mm apart, as check_segment_reachable does).
+    """
+    p = DeltaParams() if params is None else params
+    rng = np.random.default_rng(seed)
+    low, high = [-0.12, -0.12, 0.40], [0.12, 0.12, 0.56]
+    pts = rng.uniform(low, high, (points, 3))
+    load_start = os.getloadavg()
+    single_ns: list[int] = []
+    for pt in pts:
+        t0 = time.perf_counter_ns()
+        kin.is_reachable(pt, p)
+        single_ns.append(time.perf_counter_ns() - t0)
+    t0 = time.perf_counter_ns()
+    result = kin.reachability(pts, p)
+    batch_ns = time.perf_counter_ns() - t0
+    starts = rng.uniform(low, high, (segments, 3))
+    ends = rng.uniform(low, high, (segments, 3))
+    segment_ns: list[int] = []
+    for a, b in zip(starts, ends):
+        t0 = time.perf_counter_ns()
+        try:
+            kin.check_segment_reachable(a, b, p)
+        except UnreachableError:
+            pass
+        segment_ns.append(time.perf_counter_ns() - t0)
+    samples = np.ceil(np.linalg.norm(ends - starts, axis=1) / 0.002) + 1
+    return {'points': points, 'reachable_fraction': float(np.mean(result.reachable)),
+            'single_point_call': _stats_us(single_ns),
+            'batch_us_per_point': batch_ns / 1000.0 / points,
+            'segment': _stats_us(segment_ns), 'segment_samples_median': float(np.median(samples)),
+            'loadavg_start': list(load_start), 'loadavg_end': list(os.getloadavg())}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
