@@ -222,6 +222,19 @@ def test_the_rcond_values_match_the_reference(params: DeltaParams) -> None:
     assert checked > 200
 
 
+def test_a_point_gets_the_same_numbers_alone_as_in_a_batch(params: DeltaParams) -> None:
+    """Bit for bit: check_reachable(p) and a segment's sample at p cannot disagree."""
+    margins = MARGIN_SETS['free_chart']
+    pts = _points(seed=2, n=400)
+    batch = kin.reachability(pts, params, margins)
+    for i, point in enumerate(pts):
+        alone = kin.reachability(point[None, :], params, margins)
+        assert alone.failure[0] == batch.failure[i]
+        np.testing.assert_array_equal(alone.values[0], batch.values[i])
+        if batch.reachable[i]:
+            np.testing.assert_array_equal(alone.q[0], batch.q[i])
+
+
 def test_a_point_on_the_servo_axis_and_empty_or_misshapen_input(params: DeltaParams) -> None:
     on_axis = np.array([0.0, params.l0 - params.l3, params.l4])
     with pytest.raises(UnreachableError, match=r'arm 1: gripper on the servo axis \(r = 0\)'):
