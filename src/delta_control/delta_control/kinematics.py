@@ -166,26 +166,32 @@ def _rcond_from_inverse(a: FloatArray, inv: NDArray[np.floating[Any]]) -> FloatA
     return result
 
 
-def rcond_1_many(a: ArrayLike) -> FloatArray:
-    """Return the reciprocal 1-norm condition numbers of a stack (..., n, n), 0 if singular.
+def _inverse_and_rcond(a: FloatArray) -> tuple[NDArray[np.floating[Any]], FloatArray]:
+    """Return the inverses (NaN where singular) and rcond_1 of a stack (..., n, n).
 
     One batched inverse for the whole stack; only when some matrix of it is exactly
     singular (LAPACK refuses the stack) are the matrices inverted one by one.
     """
-    arr = np.asarray(a, dtype=np.float64)
     try:
-        return _rcond_from_inverse(arr, np.linalg.inv(arr))
+        inv = np.linalg.inv(a)
+        return inv, _rcond_from_inverse(a, inv)
     except np.linalg.LinAlgError:
         pass
-    flat = arr.reshape((-1,) + arr.shape[-2:])
-    out = np.zeros(flat.shape[0])
+    flat = a.reshape((-1,) + a.shape[-2:])
+    inv = np.full(flat.shape, np.nan)
+    rc = np.zeros(flat.shape[0])
     for i, m in enumerate(flat):
         try:
-            out[i] = _rcond_from_inverse(m, np.linalg.inv(m))
+            inv[i] = np.linalg.inv(m)
         except np.linalg.LinAlgError:
-            out[i] = 0.0
-    result: FloatArray = out.reshape(arr.shape[:-2])
-    return result
+            continue
+        rc[i] = _rcond_from_inverse(m, inv[i])
+    return inv.reshape(a.shape), rc.reshape(a.shape[:-2])
+
+
+def rcond_1_many(a: ArrayLike) -> FloatArray:
+    """Return the reciprocal 1-norm condition numbers of a stack (..., n, n), 0 if singular."""
+    return _inverse_and_rcond(np.asarray(a, dtype=np.float64))[1]
 
 
 def rcond_1(a: FloatArray) -> float:
@@ -431,7 +437,7 @@ def _ik_many(pts: FloatArray, params: DeltaParams, k_max: float, fails: NDArray[
     k = (yy * yy + zz * zz + l1 * l1 - ll2) / (2.0 * l1 * r)
     q1 = np.subtract(np.arctan2(zz, yy), np.arccos(k), out=q[..., 0])
     c2 = (yy - l1 * np.cos(q1)) / l2
-    np.arccos(np.clip(c2, -1.0, 1.0), out=q[..., 1])
+    np.arccos(np.minimum(np.maximum(c2, -1.0), 1.0), out=q[..., 1])
     np.subtract(zz, l1 * np.sin(q1), out=dz)
     np.arctan2(x, dz, out=q[..., 2])
     np.abs(x, out=ax)
@@ -490,7 +496,8 @@ class Reachability:
     failure: NDArray[np.intp]
     """(N,) index in REACH_CHECKS of each point's first failed condition, -1 if none."""
     values: FloatArray
-    """(N, len(REACH_CHECKS)) the quantity each condition tested, NaN where not tested."""
+    """(N, len(REACH_CHECKS)) the quantity each condition tested, NaN where not tested
+    (the dg/dy condition tests rcond(dh/dx), in its own column)."""
     params: DeltaParams
     """Robot parameters of the check."""
     margins: WorkspaceMargins
@@ -512,8 +519,9 @@ class Reachability:
         check = int(self.failure[index])
         if check < 0:
             return None
-        text = _condition_text(check, float(self.values[index, check]), self.params,
-                               self.margins.k_max, self.margins)
+        value = self.values[index, _RC if check == _DGDY else check]
+        text = _condition_text(check, float(value), self.params, self.margins.k_max,
+                               self.margins)
         if check == _DGDY:
             text = (f'dh/dx is ill-conditioned at q={np.round(self.q[index], 6).tolist()} '
                     f'rad: {text}')
@@ -530,7 +538,7 @@ class Reachability:
         if text is None:
             raise ValueError(f'point {index} is reachable')
         if int(self.failure[index]) == _DGDY:
-            return SingularityError(text, float(self.values[index, _DGDY]))
+            return SingularityError(text, float(self.values[index, _RC]))
         return UnreachableError(self.points[index], text)
 
 
@@ -563,25 +571,25 @@ def reachability(points: ArrayLike, params: DeltaParams,
     values[:, _IK_END:_MARGINS_END:3] = servo
     rows = np.flatnonzero(~fails[:, :_MARGINS_END].any(axis=1))
     if rows.size:
-        hx, hy, jpsi1 = _closure_jacobians(q[rows], params)
-        rc = rcond_1_many(hx)
-        values[rows, _RC] = rc
-        values[rows, _DGDY] = rc
+        at: slice | NDArray[np.intp] = slice(None) if rows.size == n else rows
+        hx, hy, jpsi1 = _closure_jacobians(q[at], params)
+        hx_inv, rc = _inverse_and_rcond(hx)
+        values[at, _RC] = rc
         fail_rc = rc < margins.rcond_min
         fail_dgdy = rc < FK_RCOND_MIN
-        fails[rows, _RC] = fail_rc
-        fails[rows, _DGDY] = fail_dgdy
+        fails[at, _RC] = fail_rc
+        fails[at, _DGDY] = fail_dgdy
         keep = ~(fail_rc | fail_dgdy)
         if not keep.all():
-            rows, hx, hy, jpsi1 = rows[keep], hx[keep], hy[keep], jpsi1[keep]
-        if rows.size:
-            dgdy = -np.linalg.solve(hx, hy)  # (M, 6, 3), paper eq. 14
-            t1 = np.zeros((rows.size, 3, 3))  # arm-1 rows of the velocity map
+            at, hx_inv, hy, jpsi1 = rows[keep], hx_inv[keep], hy[keep], jpsi1[keep]
+        if hy.shape[0]:
+            dgdy = -np.matmul(hx_inv, hy)  # (M, 6, 3), paper eq. 14
+            t1 = np.zeros((hy.shape[0], 3, 3))  # arm-1 rows of the velocity map
             t1[:, 0, 0] = 1.0
             t1[:, 1:3, :] = dgdy[:, 0:2, :]
             rcj = rcond_1_many(np.matmul(jpsi1, t1))  # J_c = J_psi(q_1) T_1
-            values[rows, _RCJ] = rcj
-            fails[rows, _RCJ] = rcj < margins.jc_rcond_min
+            values[at, _RCJ] = rcj
+            fails[at, _RCJ] = rcj < margins.jc_rcond_min
     failure = np.where(fails.any(axis=1), fails.argmax(axis=1), -1)
     return Reachability(pts, q, failure, values, params, margins)
 

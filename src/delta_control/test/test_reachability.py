@@ -202,7 +202,7 @@ def test_batch_and_single_point_checks_match_the_reference(params: DeltaParams) 
 
 
 def test_the_rcond_values_match_the_reference(params: DeltaParams) -> None:
-    """The batch's rcond of dh/dx and of J_c agree with one-at-a-time ones to 1e-12."""
+    """The batch's rcond of dh/dx and of J_c agree with one-at-a-time ones."""
     margins = kin.WorkspaceMargins(**FREE_CHART, rcond_min=0.0, jc_rcond_min=0.0)
     pts = _points(seed=9, n=600)
     result = kin.reachability(pts, params, margins)
@@ -216,8 +216,9 @@ def test_the_rcond_values_match_the_reference(params: DeltaParams) -> None:
         hx[0:3, 2:4] = -j[1][:, 1:]
         hx[3:6, 4:6] = -j[2][:, 1:]
         assert result.values[i, rc_col] == pytest.approx(_rcond(hx), rel=1e-12)
+        # J_c from the inverse of dh/dx (the batch) or from a solve (control_jacobian)
         assert result.values[i, rcj_col] == pytest.approx(
-            _rcond(kin.control_jacobian(q, params)), rel=1e-12)
+            _rcond(kin.control_jacobian(q, params)), rel=1e-10)
         checked += 1
     assert checked > 200
 
