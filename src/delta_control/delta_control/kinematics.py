@@ -550,8 +550,8 @@ def reachability(points: ArrayLike, params: DeltaParams,
     check_segment_reachable call it). Every point gets the conditions of REACH_CHECKS in
     order: the three arms' inverse kinematics with |K| <= k_max, the servo hard-stop
     margins, the sin(q_i2) and cos(q_i3) chart margins, then, for the points that pass
-    those, rcond(dh/dx) and rcond(J_c) (paper eqs. 13-14), with batched inverses and
-    solves. Returns a Reachability; raises nothing for an unreachable point.
+    those, rcond(dh/dx) and rcond(J_c) (paper eqs. 13-14), from batched inverses.
+    Returns a Reachability; raises nothing for an unreachable point.
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
