@@ -34,7 +34,6 @@ import chess
 import numpy as np
 
 from delta_control import kinematics as kin
-from delta_control.errors import UnreachableError
 from delta_control.model import DeltaParams
 
 __all__ = [
@@ -471,35 +470,34 @@ class BoardGeometry:
         if not tz < min(zs):
             raise GeometryError(f'travel height {tz:.4f} m is not above the grasp heights')
 
-        def check(p: Sequence[float], what: str) -> None:
-            try:
-                kin.check_reachable(p, params, margins)
-            except UnreachableError as exc:
-                raise GeometryError(
-                    f'{what} at ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m is out of reach: '
-                    f'{exc.condition}') from None
-
-        try:
-            check(self.home, 'home')
-        except GeometryError as exc:
-            raise GeometryError(f'{exc}; move home') from None
+        # Every point to check, in the order the first failure is reported, with what it is.
+        points: list[tuple[float, float, float]] = [self.home]
+        labels: list[str] = ['home']
         named = self.named_points()
         for name, (x, y) in named:
             # the vertical from travel to the lowest grasp, 2 mm apart (both ends included)
             n = max(1, math.ceil((zs[0] - tz) / 0.002))
             for k in range(n + 1):
-                z = tz + (zs[0] - tz) * k / n
-                check((x, y, z), f'{name} ({"travel" if k == 0 else "grasp descent"})')
+                points.append((x, y, tz + (zs[0] - tz) * k / n))
+                labels.append(f'{name} ({"travel" if k == 0 else "grasp descent"})')
             hx, hy, hz = self.home
-            d = math.dist((hx, hy, hz), (x, y, tz))
-            m = max(1, math.ceil(d / 0.002))
+            m = max(1, math.ceil(math.dist((hx, hy, hz), (x, y, tz)) / 0.002))
             for k in range(1, m):
-                s = k / m
-                check((hx + s * (x - hx), hy + s * (y - hy), hz + s * (tz - hz)),
-                      f'the way from home to {name}')
-        pts = np.array([xy for _, xy in named])
-        for x, y in _hull_grid(pts, grid_step):
-            check((x, y, tz), 'a travel segment between squares and slots, at the point')
+                f = k / m
+                points.append((hx + f * (x - hx), hy + f * (y - hy), hz + f * (tz - hz)))
+                labels.append(f'the way from home to {name}')
+        for x, y in _hull_grid(np.array([xy for _, xy in named]), grid_step):
+            points.append((x, y, tz))
+            labels.append('a travel segment between squares and slots, at the point')
+        # One batched check of them all (delta_control's rule, its margins).
+        result = kin.reachability(np.array(points), params, margins)
+        i = result.first_failure()
+        if i is None:
+            return
+        x, y, z = points[i]
+        text = (f'{labels[i]} at ({x:.4f}, {y:.4f}, {z:.4f}) m is out of reach: '
+                f'{result.condition(i)}')
+        raise GeometryError(text + ('; move home' if i == 0 else ''))
 
     def validate(self, params: DeltaParams | None = None) -> BoardGeometry:
         """Check the geometry as a whole (reach, slot spacing); return self."""

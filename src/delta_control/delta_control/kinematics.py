@@ -648,6 +648,9 @@ def check_segment_reachable(p0: ArrayLike, p1: ArrayLike, params: DeltaParams,
     b = _as_vector(p1, 3, 'p1')
     if not max_step > 0.0:
         raise ValueError(f'max_step must be > 0, got {max_step}')
+    for name, end in (('p0', a), ('p1', b)):
+        if not np.all(np.isfinite(end)):
+            raise UnreachableError(end, f'segment end {name} has non-finite coordinates')
     n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / max_step)))
     s = np.arange(n + 1) / n
     samples = a + s[:, None] * (b - a)

@@ -407,3 +407,10 @@ def test_rcond_1_many_matches_one_at_a_time_even_with_a_singular_matrix() -> Non
     assert many[0, 0] > 0.0
     healthy = kin.rcond_1_many(stack[0])  # no singular matrix: the batched path
     np.testing.assert_array_equal(healthy, many[0])
+
+
+def test_a_segment_with_a_non_finite_end_is_refused_naming_it(params: DeltaParams) -> None:
+    with pytest.raises(UnreachableError, match='segment end p1 has non-finite coordinates'):
+        kin.check_segment_reachable((0.0, 0.0, 0.45), (0.0, math.nan, 0.45), params)
+    with pytest.raises(UnreachableError, match='segment end p0 has non-finite coordinates'):
+        kin.check_segment_reachable((math.inf, 0.0, 0.45), (0.0, 0.0, 0.45), params)
