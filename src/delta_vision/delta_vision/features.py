@@ -72,9 +72,9 @@ class SquareFeatures:
     """(64,) lighting gain applied to each square."""
     parity_contrast: float
     """Light minus dark squares' L among the empty ones, in units of their spread."""
-    parity_pairs: tuple[int, int, int] = (0, 0, 0)
-    """Pairs of neighbouring empty squares where the light one is clearly lighter, where it
-    is clearly darker, and all such pairs."""
+    parity_pairs: tuple[int, int, int, int] = (0, 0, 0, 0)
+    """Pairs of neighbouring empty squares (one light, one dark) where the light one is the
+    lighter, where it is the darker, where it is clearly lighter, and all such pairs."""
 
 
 class PatchSampler:
@@ -261,7 +261,7 @@ def extract(sampler: PatchSampler, image: np.ndarray | tuple[np.ndarray, np.ndar
     x = np.column_stack([disc_lab[:, 0], disc_lab[:, 1], disc_lab[:, 2],
                          disc_lab[:, 0] - corner_l, ring_l - corner_l, edge, iso, spread])
     contrast = 0.0
-    pairs = (0, 0, 0)
+    pairs = (0, 0, 0, 0)
     if empty is not None:
         e = np.asarray(empty, dtype=bool)
         lo, hi = disc_lab[e & ~light, 0], disc_lab[e & light, 0]
@@ -270,7 +270,7 @@ def extract(sampler: PatchSampler, image: np.ndarray | tuple[np.ndarray, np.ndar
                 [lo - np.median(lo), hi - np.median(hi)]))))
             contrast = float((np.median(hi) - np.median(lo)) / spread_l)
             # Neighbouring empty squares, one light and one dark: which is lighter?
-            agree = swapped = total = 0
+            lighter = darker = clear = total = 0
             for sq in range(64):
                 for nb in ((sq + 1) if sq % 8 < 7 else -1, (sq + 8) if sq < 56 else -1):
                     if nb < 0 or not (e[sq] and e[nb]):
@@ -278,8 +278,9 @@ def extract(sampler: PatchSampler, image: np.ndarray | tuple[np.ndarray, np.ndar
                     lit, dim = (sq, nb) if light[sq] else (nb, sq)
                     d = (disc_lab[lit, 0] - disc_lab[dim, 0]) / spread_l
                     total += 1
-                    agree += int(d > 2.0)
-                    swapped += int(d < -2.0)
-            pairs = (agree, swapped, total)
+                    lighter += int(d > 0.0)
+                    darker += int(d < 0.0)
+                    clear += int(d > 2.0)
+            pairs = (lighter, darker, clear, total)
     return SquareFeatures(x=x.astype(np.float64), patches=patches, frame=frame, gain=gain,
                           parity_contrast=contrast, parity_pairs=pairs)

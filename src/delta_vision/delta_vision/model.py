@@ -102,13 +102,15 @@ class SquareModel:
     """Class densities of empty / white / black squares on each parity, fit on one image."""
 
     def __init__(self, x: np.ndarray, labels: np.ndarray, light: np.ndarray,
-                 keep: float = 0.85, outlier: float = OUTLIER) -> None:
+                 keep: float = 0.85, outlier: float = OUTLIER,
+                 fallback: SquareModel | None = None) -> None:
         """Fit on features x (n, d), labels (n,) in {EMPTY, WHITE, BLACK}, parity (n,) bool.
 
         n may exceed 64 (the squares of two images of the same scene). `keep` is the share
         of each class's examples its covariance is estimated from (the rest, farthest, may
         be mislabelled); `outlier` the weight of a wide background density in each class
-        (a square that fits no class then tells little about which one it is).
+        (a square that fits no class then tells little about which one it is). A side with
+        no example on either parity takes its classes from `fallback`.
         """
         self.keep = keep
         self.outlier = outlier
@@ -136,9 +138,13 @@ class SquareModel:
                 w = len(idx) / (len(idx) + SHRINK)
                 self.classes[k] = _ClassDensity(locs[k], w * own + (1 - w) * base, len(idx))
         for lab in (EMPTY, WHITE, BLACK):
+            few = len(groups[(lab, True)]) + len(groups[(lab, False)]) == 0
             for par in (True, False):
                 if (lab, par) not in self.classes:
-                    self.classes[(lab, par)] = self._borrow(lab, par, x, groups, locs)
+                    if few and fallback is not None:
+                        self.classes[(lab, par)] = fallback.classes[(lab, par)]
+                    else:
+                        self.classes[(lab, par)] = self._borrow(lab, par, x, groups, locs)
         spread = np.cov(x, rowvar=False) if len(x) > _D else np.diag(_FLOOR ** 2 * 100.0)
         self.background = _ClassDensity(np.median(x, axis=0),
                                         4.0 * spread + np.diag(_FLOOR ** 2), len(x))

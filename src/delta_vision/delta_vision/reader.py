@@ -64,6 +64,9 @@ class ReaderConfig:
     contradiction: float = 8.0
     """A square whose reading is this much (nats) more likely under another label than the
     best hypothesis's contradicts it."""
+    min_support: float = 0.0
+    """Each square a move changes must favour its new label over its old one by this much
+    (nats, the change since the before image included)."""
     weak_contradiction: float = 4.0
     """With a before image: a square that changed and is this much (nats) more likely
     another label than the best hypothesis's contradicts it."""
@@ -161,6 +164,8 @@ class MoveReading:
     """(64,) robust z of each square's change since the before image (None without one)."""
     fit_d2: np.ndarray | None = None
     """(64,) squared Mahalanobis distance of each square to the nearest class."""
+    support: float = math.nan
+    """Least evidence (nats) a square the best move changes gives for its change."""
 
     def to_json(self) -> dict:
         """Return the CLI's JSON object."""
@@ -260,23 +265,23 @@ class BoardReader:
         corners are not on a board (or not in the order a1, h1, h8, a8).
         """
         c = feats.parity_contrast
-        agree, swapped, total = feats.parity_pairs
+        lighter, darker, clear, total = feats.parity_pairs
         need = self.config.min_parity_contrast
         if total == 0:
             if c >= need:
                 return '', ''
             return 'no_board', (f'no board between the corners: light and dark squares do not '
                                 f'differ (contrast {c:.1f}, needed {need})')
-        if agree >= 0.7 * total and c >= need:
+        if lighter >= 0.8 * total and c >= need:
             return '', ''
-        if swapped >= 0.7 * total:
+        if darker >= 0.8 * total:
             return 'no_board', ('the squares a1 should be dark on look lighter than the others: '
                                 'are the corners in the order a1, h1, h8, a8?')
-        if agree >= max(6, 0.25 * total):
-            return 'occluded', (f'only {agree} of {total} pairs of neighbouring empty squares '
+        if clear >= max(6, 0.25 * total):
+            return 'occluded', (f'only {lighter} of {total} pairs of neighbouring empty squares '
                                 'look like a board: something covers the rest')
         return 'no_board', (f'no board between the corners: the empty squares do not alternate '
-                            f'light and dark ({agree} of {total} neighbouring pairs do)')
+                            f'light and dark ({lighter} of {total} neighbouring pairs do)')
 
     def _change(self, fa: SquareFeatures, fb: SquareFeatures) -> np.ndarray:
         """Return (64,) robust z of how much each square changed between two images."""
@@ -404,22 +409,27 @@ class BoardReader:
         L = np.array([h.labels for h in hyps])             # (H, 64)
         C = np.array([h.changed for h in hyps])            # (H, 64)
         change_score = np.zeros(len(hyps))
+        llr = np.zeros(64)
         if zc is not None:
             llr = np.clip(cfg.change_weight * (zc - cfg.change_z0),
                           -cfg.change_clip, cfg.change_clip)
             change_score = C.astype(np.float64) @ llr
 
-        def score(fa: SquareFeatures, labels: np.ndarray, fit: np.ndarray
+        def score(fa: SquareFeatures, labels: np.ndarray, fit: np.ndarray,
+                  first: SquareModel | None = None
                   ) -> tuple[SquareModel, np.ndarray, np.ndarray]:
             """Fit on the squares `fit` of the after image (and all of the before image)."""
             keep = cfg.first_keep if fit.all() else cfg.refit_keep
+            # A side left with no settled piece (an endgame's few pieces may all be able to
+            # move) keeps the look the first fit gave it.
             if fb is not None:
                 model = SquareModel(np.vstack([fb.x, fa.x[fit]]),
                                     np.concatenate([labels0, labels[fit]]),
                                     np.concatenate([self.light, self.light[fit]]), keep,
-                                    cfg.outlier)
+                                    cfg.outlier, first)
             else:
-                model = SquareModel(fa.x[fit], labels[fit], self.light[fit], keep, cfg.outlier)
+                model = SquareModel(fa.x[fit], labels[fit], self.light[fit], keep, cfg.outlier,
+                                    first)
             ll = model.loglik(fa.x, self.light)
             rel = np.maximum(ll - ll.max(axis=1, keepdims=True), -cfg.square_clip)
             sq_score = rel[np.arange(64)[None, :], L].sum(axis=1)
@@ -430,7 +440,7 @@ class BoardReader:
         # their old look), labelled by the best one.
         everywhere = np.ones(64, dtype=bool)
         model, rel, scores = score(fa, labels0, everywhere)
-        rel_first = rel
+        rel_first, first_model = rel, model
         for _ in range(2):
             top = np.argsort(-scores)[:cfg.refit_hypotheses]
             best_labels = hyps[int(top[0])].labels
@@ -439,7 +449,7 @@ class BoardReader:
             if zc is not None:     # and whatever changed since the before image
                 settled &= zc < 2.0 * cfg.change_z0
             fa = extract(self.sampler, sampled, best_labels == EMPTY)
-            model, rel, new_scores = score(fa, best_labels, settled)
+            model, rel, new_scores = score(fa, best_labels, settled, first_model)
             same_best = int(np.argmax(new_scores)) == int(top[0])
             scores = new_scores
             if same_best:
@@ -465,6 +475,8 @@ class BoardReader:
         # too: the first fit (trimmed) still sees what does not belong.
         contra |= ((rel_first[np.arange(64), hb.labels] < -cfg.contradiction)
                    & (rel[np.arange(64), hb.labels] < -cfg.weak_contradiction))
+        # Every square the move changes must itself look like what the move puts there.
+        contra |= hb.changed & (rel[np.arange(64), hb.labels] < -cfg.weak_contradiction)
         chg_bad = np.zeros(64, dtype=bool)
         if zc is not None:
             chg_bad = (zc > cfg.change_unexplained_z) & ~hb.changed
@@ -494,10 +506,12 @@ class BoardReader:
         odd_names = ', '.join(chess.square_name(int(s)) for s in np.flatnonzero(odd))
         best_name = hb.name
 
+        least = math.nan
+
         def result(status: str, reason: str, move: str | None = None) -> MoveReading:
             return MoveReading(move, status, max(0.0, min(1.0, confidence)), alternatives,
                                chars, reason, best_name, hb.kind if hb.move else '', zc,
-                               fit)
+                               fit, least)
 
         if (contra | unexplained).sum() >= cfg.occluded_squares or \
                 chg_bad.sum() >= cfg.occluded_changes:
@@ -516,6 +530,18 @@ class BoardReader:
                 best_name = pick.name
                 alternatives = [(m, p) for m, p in alternatives if m != pick.name]
                 return result('ok', f'promotion {pick.name} ({why})', pick.name)
+        # Each square the move changes must show the change itself: its new label more
+        # likely than its old one (with the change since the before image, if any).
+        if hb.move is not None:
+            idx = np.arange(64)
+            support = rel[idx, hb.labels] - rel[idx, labels0] + llr
+            moved = hb.changed & (hb.labels != labels0)
+            least = float(support[moved].min()) if moved.any() else math.nan
+            weak_sq = np.flatnonzero(moved & (support < cfg.min_support))
+            if len(weak_sq):
+                where = ', '.join(chess.square_name(int(q)) for q in weak_sq)
+                return result('ambiguous', f'{best_name} is the best reading but {where} '
+                              'does not clearly show the change')
         if confidence < cfg.min_confidence:
             nxt = hyps[others[0]].name if others else '-'
             return result('ambiguous', f'{best_name} is not clearly better than {nxt} '

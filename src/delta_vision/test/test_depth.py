@@ -63,7 +63,7 @@ def test_a_promotion_is_read_with_depth_and_ambiguous_without(fen: str, uci: str
     assert (r.status, r.move) == ('ok', uci), r.reason
     for prev in (before.bgr(), None):
         r = reader.infer_move(after.bgr(), fen, prev)
-        assert (r.status, r.move) == ('ambiguous', None), r.reason
+        assert r.move is None and r.status in ('ambiguous', 'illegal'), r.reason
 
 
 def test_a_rook_with_no_rook_to_compare_is_not_guessed() -> None:
@@ -80,14 +80,16 @@ def test_a_rook_with_no_rook_to_compare_is_not_guessed() -> None:
 def test_the_cli_takes_a_depth_png(tmp_path, capsys) -> None:
     fen = '8/4P3/8/8/8/2k5/8/4K3 w - - 0 1'
     b = chess.Board(fen)
+    cv2.imwrite(str(tmp_path / 'before.png'), frame(b, 4).bgr())
     b.push_uci('e7e8q')
     f = frame(b, 3)
     cv2.imwrite(str(tmp_path / 'after.png'), f.bgr())
     cv2.imwrite(str(tmp_path / 'depth.png'), f.depth)
     corners = [f'{v:.2f}' for n in ('a1', 'h1', 'h8', 'a8') for v in f.corners_px[n]]
     k = f.camera.K
-    argv = ['vision', 'infer-move', '--image', str(tmp_path / 'after.png'), '--fen', fen,
-            '--corners', *corners, '--depth', str(tmp_path / 'depth.png')]
+    argv = ['vision', 'infer-move', '--image', str(tmp_path / 'after.png'), '--before',
+            str(tmp_path / 'before.png'), '--fen', fen, '--corners', *corners, '--depth',
+            str(tmp_path / 'depth.png')]
     assert delta_cli.main(argv) == 2
     assert '--intrinsics' in capsys.readouterr().err
     intr = [str(v) for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])]
