@@ -179,3 +179,57 @@ def test_corners_calibration_without_corners_is_refused(launcher) -> None:
     code = proc.popen.wait(timeout=30.0)
     assert code == 2, proc.output()
     assert 'calibration:=corners needs corners:=' in proc.output()
+
+
+def test_the_simulated_chess_world_seen_by_sim_camera(launcher, ros_node) -> None:
+    """sim_hardware world:=chess, sim_camera and board_reader: a move in the world is read."""
+    import shutil
+
+    from std_msgs.msg import String
+
+    from delta_chess.board import BoardGeometry
+    from delta_control import topics
+    from delta_msgs.msg import BoardObservation
+    from delta_msgs.srv import SetObject
+
+    g = BoardGeometry()
+    seen: list[Any] = []
+    ros_node.create_subscription(BoardObservation, '/chess/observed', seen.append,
+                                 topics.STATUS_QOS)
+    fen_pub = ros_node.create_publisher(String, '/chess/board', topics.LATCHED_QOS)
+    fen_pub.publish(String(data=chess.STARTING_FEN))
+    sim = launcher.spawn([shutil.which('delta'), 'run', 'delta_hw', 'sim_hardware',
+                          '--ros-args', '-p', 'world:=chess'], 'sim_hardware')
+    cam = launcher.run('delta_vision', 'sim_camera', ros_args=['-p', 'rate:=5.0'])
+    reader = launcher.run('delta_vision', 'board_reader', ros_args=['-p', 'rate:=5.0'])
+    procs = [sim, cam, reader]
+
+    def wait(pred: Callable[[Any], bool], timeout: float, what: str) -> Any:
+        start = len(seen)
+        launcher.wait_for(lambda: spin_until(ros_node, lambda: any(
+            pred(o) for o in seen[start:]), 0.2), timeout, what, procs)
+        return next(o for o in seen[start:] if pred(o))
+
+    wait(lambda o: o.status == 'no_change' and o.frames_agreeing >= 3, 120.0,
+         'the start position read as no change')
+    client = ros_node.create_client(SetObject, '/delta/world/set_object')
+    assert client.wait_for_service(timeout_sec=20.0)
+
+    def move(name: str, square: str) -> None:
+        req = SetObject.Request(operation=SetObject.Request.MOVE)
+        req.object.name = name
+        req.object.position.x, req.object.position.y = g.square_xy(square)
+        fut = client.call_async(req)
+        assert spin_until(ros_node, fut.done, 10.0) and fut.result().success
+
+    move('white_pawn_e2', 'e4')
+    o = wait(lambda o: o.accepted, 30.0, 'e2e4 accepted')
+    assert (o.move_uci, o.fen_before) == ('e2e4', chess.STARTING_FEN)
+    # the planner would now publish the new position; instead the board goes back and a
+    # knight jumps where it cannot
+    move('white_pawn_e2', 'e2')        # names stay: the pawn that went to e4 goes back
+    wait(lambda o: o.status == 'no_change', 30.0, 'the start position again')
+    move('white_knight_g1', 'g3')
+    wait(lambda o: o.status == 'board_disagrees', 30.0, 'board_disagrees for Ng1-g3')
+    assert sum(o.accepted for o in seen) >= 1
+    assert all(o.move_uci in ('', 'e2e4') for o in seen)
