@@ -63,6 +63,7 @@ NODES = [
     Case('delta_bringup', 'bag_player', 'playing',
          lambda tmp, case: [str(COMMITTED_BAG), '--loop']),
     Case('delta_vision', 'sim_camera', 'rendering'),
+    Case('delta_vision', 'board_reader', 'board_reader: calibration'),
     Case('delta_chess', 'chess_planner', 'chess_planner: robot'),
     Case('delta_chess', 'sim_opponent', 'sim_opponent: plays'),
 ]
