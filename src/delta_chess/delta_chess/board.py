@@ -192,7 +192,13 @@ class BoardGeometry:
     travel_clearance: float = 0.008
     """A carried piece's bottom above the tallest standing piece in travel (m)."""
     offset_tolerance: float = 0.003
-    """How far a piece may stand off its square's centre and still be grasped (m)."""
+    """How far a piece may stand off its square's centre and still be grasped wherever its
+    neighbours stand (m): the room kept clear of each neighbour, and the least a grasp
+    opens for."""
+    grasp_reach: float = 0.005
+    """How far off its centre a piece is still taken where the neighbours leave room (m, at
+    least offset_tolerance): the pads open that much wider when they can. A person puts a
+    piece down a few millimetres off; closing the extra 4 mm at 50 mm/s costs 0.08 s."""
     slot_offset: float = 0.016
     """Slot centres beyond the playing area's edge (m)."""
     slot_pitch: float = 0.024
@@ -222,7 +228,8 @@ class BoardGeometry:
     def __post_init__(self) -> None:
         """Check the numbers, fill in the pieces."""
         for name in ('surface_z', 'square', 'border', 'tip_clearance', 'travel_clearance',
-                     'offset_tolerance', 'slot_offset', 'slot_pitch', 'slot_pitch_y_side',
+                     'offset_tolerance', 'grasp_reach', 'slot_offset', 'slot_pitch',
+                     'slot_pitch_y_side',
                      'outer_slot', 'marker_side', 'yaw'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
@@ -231,6 +238,9 @@ class BoardGeometry:
                 raise GeometryError(f'{name} must be >= 0, got {v!r}')
         if not self.square > 0.0:
             raise GeometryError(f'square must be > 0, got {self.square}')
+        if self.grasp_reach < self.offset_tolerance:
+            raise GeometryError(f'grasp_reach {self.grasp_reach} m must be at least '
+                                f'offset_tolerance {self.offset_tolerance} m')
         for name, size in (('center', 2), ('home', 3)):
             v = getattr(self, name)
             if len(v) != size or not all(math.isfinite(c) for c in v):
@@ -400,8 +410,8 @@ class BoardGeometry:
                      neighbours: Iterable[tuple[Sequence[float], int]]) -> GraspWindow:
         """Return where to open the pads for grasping the piece standing (nominally) at xy.
 
-        Wanted: pads `GRASP_MARGIN` beyond the piece's tolerance band (its radius plus
-        `offset_tolerance`) on both sides. A neighbour that leaves less room on one side
+        Wanted: pads `GRASP_MARGIN` beyond the piece's reach band (its radius plus
+        `grasp_reach`) on both sides. A neighbour that leaves less room on one side
         moves that pad in (clear of the neighbour's tolerance band, or half-way across the
         gap when that leaves the piece less: `finger_limits` with its radius), and the
         gripper centre moves away from it (the closing pads and the tactile loop centre
@@ -409,7 +419,7 @@ class BoardGeometry:
         `MIN_GRASP_CLEARANCE` to the piece at its nominal centre.
         """
         a = 0.5 * self.piece(piece_type).diameter
-        want = a + self.offset_tolerance + GRASP_MARGIN
+        want = a + self.grasp_reach + GRASP_MARGIN
         lo, hi = self.finger_limits(xy, neighbours, a)
         lo, hi = max(lo, -want), min(hi, want)
         if hi - lo > MAX_OPENING:

@@ -187,14 +187,20 @@ def test_bad_numbers_are_refused_naming_the_field(kwargs: dict, field: str) -> N
 
 # --- the fingers --------------------------------------------------------------------------
 
-def test_grasp_window_without_neighbours_takes_the_whole_tolerance(geometry: BoardGeometry
-                                                                   ) -> None:
+def test_grasp_window_without_neighbours_takes_the_whole_reach(geometry: BoardGeometry
+                                                               ) -> None:
+    # With room, the pads take a piece up to grasp_reach (5 mm) off its centre: wider
+    # than the opening every grasp is guaranteed (offset_tolerance, 3 mm).
     for t in PIECE_NAMES:
         w = geometry.grasp_window((0.0, 0.0), t, [])
         assert w.center_dx == 0.0
-        assert w.opening == pytest.approx(geometry.opening_needed(t))
-        expect = geometry.offset_tolerance + board_mod.GRASP_MARGIN
+        d = geometry.piece(t).diameter
+        assert w.opening == pytest.approx(d + 2 * (0.005 + board_mod.GRASP_MARGIN))
+        assert w.opening > geometry.opening_needed(t)
+        expect = geometry.grasp_reach + board_mod.GRASP_MARGIN
         assert w.clearance == pytest.approx((expect, expect))
+    with pytest.raises(GeometryError, match='grasp_reach 0.002 m must be at least'):
+        BoardGeometry(grasp_reach=0.002)
 
 
 def wide_set() -> BoardGeometry:
@@ -222,7 +228,7 @@ def test_grasp_window_moves_away_from_a_close_neighbour() -> None:
     assert w.clearance[0] == pytest.approx(0.5 * gap)
     assert w.center_dx > 0.0                               # away from the queen
     assert w.center_dx + 0.5 * w.opening == pytest.approx(
-        a + geometry.offset_tolerance + board_mod.GRASP_MARGIN)   # the free side: all of it
+        a + geometry.grasp_reach + board_mod.GRASP_MARGIN)   # the free side: all its reach
     # A neighbour with room for its whole tolerance keeps it: the pad stays clear of it.
     lo, _ = geometry.finger_limits(e1, [(geometry.square_xy('c1'), chess.QUEEN)], a)
     assert lo == pytest.approx(-(2 * geometry.square - rq - geometry.offset_tolerance - t))

@@ -139,11 +139,12 @@ def test_castling_moves_the_king_then_the_rook(fen: str, uci: str, king: tuple, 
 
 def test_kingside_castling_grasps_the_king_away_from_the_queen_beside_it() -> None:
     fen = 'rnbqk2r/pppppppp/8/8/8/8/PPPPPPPP/RNBQK2R w KQkq - 0 1'
-    # The default set leaves the king its whole opening beside the queen ...
+    # The default set leaves the king at least the opening every grasp is owed beside the
+    # queen (its offset_tolerance), but not its whole reach: the pads shift away from d1 ...
     king = plan(fen, 'e1g1').motions[0]
-    assert king.pick[:2] == pytest.approx(G.square_xy('e1'))
-    assert king.opening == pytest.approx(G.opening_needed(chess.KING))
-    # ... a set with a tournament's wider king and queen does not: the pads shift away.
+    assert king.pick[0] > G.square_xy('e1')[0]
+    assert king.opening >= G.opening_needed(chess.KING) - 1e-12
+    # ... a set with a tournament's wider king and queen leaves less than that.
     pieces = dict(board_mod.default_pieces(0.028))
     for t, d in ((chess.KING, 0.01904), (chess.QUEEN, 0.01792)):
         pieces[t] = dataclasses.replace(pieces[t], diameter=d)
@@ -152,7 +153,9 @@ def test_kingside_castling_grasps_the_king_away_from_the_queen_beside_it() -> No
     king = p.motions[0]
     e1 = wide.square_xy('e1')
     assert king.pick[0] > e1[0]              # the queen stands on d1 (at -x)
-    assert king.opening < wide.opening_needed(chess.KING)
+    # the -x pad comes down nearer the king than its offset_tolerance (the queen's room)
+    owed = 0.5 * wide.piece(chess.KING).diameter + wide.offset_tolerance + board_mod.GRASP_MARGIN
+    assert king.pick[0] - 0.5 * king.opening > e1[0] - owed
     # The rook then goes down beside the king just set down on g1.
     rook = p.motions[1]
     assert rook.release < wide.piece(chess.ROOK).diameter + 2 * board_mod.RELEASE_MARGIN + 1e-12
