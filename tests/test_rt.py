@@ -63,7 +63,7 @@ def test_cdr_layouts_match_rclpy_serialization() -> None:
     for seq in (0, 1, 2**40 + 3, 2**64 - 1):
         m = _state(seq, rng)
         data = serialize_message(m)
-        # rclpy may append bytes that are not CDR (ENVIRONMENT.md): compare the prefix.
+        # rclpy may append non-CDR bytes that vary per run: compare the prefix.
         rec = np.frombuffer(data[:rt.STATE_DTYPE.itemsize], dtype=rt.STATE_DTYPE)[0]
         assert rec['encapsulation'] == rt.CDR_LE
         assert _same_state(rec, m)

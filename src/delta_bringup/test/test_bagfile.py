@@ -206,7 +206,7 @@ def test_known_good_cdr_is_what_rclpy_makes_of_the_same_message() -> None:
     msg = serialization.deserialize_message(cdr, msgs.HardwareState)
     assert msg.seq == 4242 and msg.missed_commands == 7 + 4242
     assert list(msg.tactile_force) == [0.125, 3.75]
-    # serialize_message appends bytes that are not CDR (ENVIRONMENT.md); the CDR is the prefix.
+    # serialize_message appends non-CDR bytes that vary per run; the CDR is the prefix.
     raw = serialization.serialize_message(msg)
     assert raw[:len(cdr)] == cdr
 

@@ -38,7 +38,7 @@ def _vec(value: ArrayLike, size: int, name: str) -> FloatArray:
 
 
 def mass_matrix_arm(q_arm: ArrayLike, params: DeltaParams) -> FloatArray:
-    """Return the 3x3 inertia matrix M_arm of one unconstrained arm (MODEL.md)."""
+    """Return the 3x3 inertia matrix M_arm of one unconstrained arm (docs/model.md)."""
     q1, q2, q3 = (float(a) for a in _vec(q_arm, 3, 'q_arm'))
     s1, c1, s2, c2, s3, c3 = (math.sin(q1), math.cos(q1), math.sin(q2), math.cos(q2),
                               math.sin(q3), math.cos(q3))

@@ -1,4 +1,4 @@
-"""Physical parameters of the MERL delta robot (paper Table 1 and MODEL.md defaults)."""
+"""Physical parameters of the MERL delta robot (paper Table 1 and docs/model.md defaults)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ class DeltaParams:
     """Geometry, mass properties, friction and limits of the delta robot (SI units).
 
     Frame ``delta_base``: origin at the base centre, z axis pointing DOWN, arm 1 along +y.
-    Masses and friction are assumptions (MODEL.md); the geometry is the paper's Table 1.
+    Masses and friction are assumptions (docs/model.md); the geometry is the paper's Table 1.
     The defaults of ``I1`` and ``I2`` are the thin-rod values ``m1 l1^2/12`` and
     ``m2 l2^2/12`` for the default masses; they are not recomputed when a mass changes.
     """

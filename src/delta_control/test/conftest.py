@@ -14,7 +14,7 @@ from delta_control.model import DeltaParams
 
 @pytest.fixture(scope='session')
 def params() -> DeltaParams:
-    """Return the default parameters of MODEL.md."""
+    """Return the default parameters of docs/model.md."""
     return DeltaParams()
 
 

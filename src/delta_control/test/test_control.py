@@ -338,7 +338,7 @@ def test_closed_loop_paper_mode_misses_design(params: DeltaParams, compiled: flo
 def test_tactile_loop_yields_towards_the_contact_force(params: DeltaParams,
                                                        compiled: float) -> None:
     # A constant push of 0.2 N on finger 1 (the -x finger) acts on the robot along -x.
-    # Static x admittance from MODEL.md: x_ss = -F (1/m_x + k_star) / kp.
+    # Static x admittance from docs/model.md: x_ss = -F (1/m_x + k_star) / kp.
     q0 = kin.inverse_kinematics([0.0, 0.0, 0.45], params)
     m_x = ctl.task_space_inertia(q0, params)[0, 0]
     force = 0.2

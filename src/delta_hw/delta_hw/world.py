@@ -1,7 +1,8 @@
 """ROS-free simulated world of the delta robot: finger drive, tactile pads, surface, objects."""
 
 # The model, in the order a reader needs it (frame delta_base, metres, z pointing DOWN,
-# gravity along +z; the paper's section 3 and Figs. 4-7; DESIGN.md "The simulated world").
+# gravity along +z; the paper's section 3 and Figs. 4-7; the README's sim_hardware entry
+# and docs/chess_world.md).
 #
 # Interface. `World.step(dt, p, pd, finger_velocity_command)` advances the world by dt for
 # a gripper centre at p (3,) moving with pd (3,) (the robot's state at the start of the
@@ -368,7 +369,7 @@ class WorldParams:
 
     surface_z: float = 0.55
     """Height of the board/table top in delta_base (m, z down): objects lie at z < surface_z.
-    Reachable over a 0.2 m radius at the grasp height p_z = 0.518 (MODEL.md kinematics)."""
+    Reachable over a 0.2 m radius at the grasp height p_z = 0.518 (docs/model.md, kinematics)."""
     g: float = 9.81
     """Gravity along +z of delta_base (m/s^2), as DeltaParams.g."""
     mu_static: float = 0.5

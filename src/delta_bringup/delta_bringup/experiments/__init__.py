@@ -25,7 +25,7 @@ SAMPLE_PERIOD = 1.0 / 1100.0
 """Servo interrupt period of the simulated board, s (delta_hw.plant.SimConfig default)."""
 
 DEFAULT_PARAMS = DeltaParams()
-"""Robot parameters of every experiment (MODEL.md defaults)."""
+"""Robot parameters of every experiment (docs/model.md defaults)."""
 
 
 def default_out_dir() -> Path:

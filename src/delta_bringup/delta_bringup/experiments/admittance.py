@@ -1,6 +1,6 @@
 """x-axis admittance with and without the tactile loop: analytic and simulated (Fig. 5).
 
-The linearised closed loop (MODEL.md, "Control"): the feedback linearisation makes the
+The linearised closed loop (docs/model.md, "Control"): the feedback linearisation makes the
 x axis a unit mass driven by v1 = -kp x - kv x_dot + k* ks/(s + ks) F (the tactile term
 with the sensor low-pass), while an external force F on the gripper accelerates the true
 task-space mass m_x. So
