@@ -369,7 +369,8 @@ class WorldParams:
 
     surface_z: float = 0.55
     """Height of the board/table top in delta_base (m, z down): objects lie at z < surface_z.
-    Reachable over a 0.2 m radius at the grasp height p_z = 0.518 (docs/model.md, kinematics)."""
+    At the grasp height above it (p_z = 0.518) the planner's reachability check, with its
+    hard-stop margins, accepts every point within 0.125 m of the base's axis."""
     g: float = 9.81
     """Gravity along +z of delta_base (m/s^2), as DeltaParams.g."""
     mu_static: float = 0.5
