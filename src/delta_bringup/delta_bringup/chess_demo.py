@@ -21,6 +21,7 @@ import argparse
 import dataclasses
 import json
 from pathlib import Path
+import re
 import sys
 import tempfile
 import time
@@ -28,9 +29,9 @@ from typing import Any, Optional
 
 import chess
 
-DEFAULT_PLIES = 40
-"""Ply cap of the default game: about 4 minutes of wall time on a 2-core machine in lockstep
-(README, the demo's output)."""
+DEFAULT_PLIES = 150
+"""Ply cap of the default game: a game seldom lasts longer, and 150 plies take about 6
+minutes of wall time on a 2-core machine in lockstep (2.3 s a ply measured; README)."""
 
 BAG_TOPICS = (
     '/delta/hardware/state', '/delta/controller/state', '/delta/world/state',
@@ -150,7 +151,8 @@ class DemoView:
     def _on_observed(self, msg: Any) -> None:
         self.observed += 1
         if msg.status not in ('ok', 'no_change'):
-            key = f'{msg.status}: {msg.reason}'[:160]
+            # counted by status and reason, its numbers left out ('changed by # grey levels')
+            key = f'{msg.status}: ' + re.sub(r'\d+(\.\d+)?', '#', msg.reason)[:120]
             self.observations[key] = self.observations.get(key, 0) + 1
 
     def spin_for(self, seconds: float) -> None:
