@@ -152,7 +152,7 @@ class DemoView:
         self.observed += 1
         if msg.status not in ('ok', 'no_change'):
             # counted by status and reason, its numbers left out ('changed by # grey levels')
-            key = f'{msg.status}: ' + re.sub(r'\d+(\.\d+)?', '#', msg.reason)[:120]
+            key = f'{msg.status}: ' + re.sub(r'(?<![a-h])\d+(\.\d+)?', '#', msg.reason)[:120]
             self.observations[key] = self.observations.get(key, 0) + 1
 
     def spin_for(self, seconds: float) -> None:
