@@ -216,7 +216,12 @@ def test_large_and_small_images(width: int, height: int) -> None:
 
 def test_a1_at_the_top_right_of_the_image() -> None:
     fen = ITALIAN
-    cam = webcam(turn_deg=165.0)
+    g = render.Scene().geometry
+    # The image's up is the delta_base direction (cos t, sin t) and its right (-sin t, cos t)
+    # (the camera looks down +z): a1's corner, at angle theta from the board's centre, is
+    # up and right for t = theta - 45 deg; 15 deg more keeps the board turned in the image.
+    (ax, ay), (cx, cy) = g.corners()['a1'], g.center
+    cam = webcam(turn_deg=math.degrees(math.atan2(ay - cy, ax - cx)) - 45.0 + 15.0)
     before, after, corners = shoot(render.Scene.from_board(fen),
                                    render.Scene.from_board(after_move(fen, 'a7a5')), cam)
     a1 = corners[0]
