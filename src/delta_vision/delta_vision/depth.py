@@ -134,19 +134,31 @@ def promotion_type(measured: float, known: Mapping[int, Sequence[float]],
 
     `nominal` gives each type's height (squares); `known` the measured heights of pieces of
     each type on the board (either side). A type seen on the board is expected at its own
-    measured height; the others at their nominal height times the median measured/nominal
-    ratio of the pieces seen. The nearest candidate wins only when it is nearer to it than
-    a third of the gap between its height and any other candidate's.
+    measured height; the others at their nominal height times the set's scale. The scale is
+    the mean of each seen type's median measured/nominal ratio and of 1 (the nominal set),
+    which counts as one more type: a type's ratio is off by a few per cent by the shape of
+    its top alone (a king's cross reads low, a rook's flat top high), so kings alone tell the
+    scale only half way. The nearest candidate wins when the measured height lies nearer to
+    it than a third of the gap to the next candidate on the same side (a height above a
+    knight's is farther still from a rook's); beyond the highest or lowest candidate, the
+    gap to its neighbour on the other side sets the tolerance.
     """
-    ratios = [m / nominal[t] for t, ms in known.items() for m in ms
-              if nominal.get(t, 0.0) > 0 and m > 0]
-    scale = float(np.median(ratios)) if ratios else 1.0
+    per_type = []
+    for t, ms in known.items():
+        r = [m / nominal[t] for m in ms if m > 0] if nominal.get(t, 0.0) > 0 else []
+        if r:
+            per_type.append(float(np.median(r)))
+    scale = (1.0 + sum(per_type)) / (1.0 + len(per_type))
     expect = {t: (float(np.median(known[t])) if known.get(t) else nominal[t] * scale)
               for t in candidates}
     if not expect:
         return None
     best = min(expect, key=lambda t: abs(measured - expect[t]))
-    gaps = [abs(expect[t] - expect[best]) for t in expect if t != best]
-    if not gaps or abs(measured - expect[best]) < min(gaps) / 3.0:
+    side = measured - expect[best]
+    gaps = [abs(expect[t] - expect[best]) for t in expect
+            if t != best and (expect[t] - expect[best]) * side > 0]
+    if not gaps:
+        gaps = [abs(expect[t] - expect[best]) for t in expect if t != best]
+    if not gaps or abs(side) < min(gaps) / 3.0:
         return best
     return None

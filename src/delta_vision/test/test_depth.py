@@ -96,3 +96,20 @@ def test_the_cli_takes_a_depth_png(tmp_path, capsys) -> None:
     assert delta_cli.main(argv + ['--intrinsics', *intr]) == 0
     res = json.loads(capsys.readouterr().out)
     assert (res['status'], res['move']) == ('ok', 'e7e8q'), res['reason']
+
+
+def test_promotion_type_decides_a_clear_height_and_refuses_a_midway_one() -> None:
+    cands = (chess.QUEEN, chess.ROOK, chess.BISHOP, chess.KNIGHT)
+    kings = {chess.KING: [0.983 * NOMINAL[chess.KING]] * 2}     # a king's cross reads low
+    # a knight reading a little above its nominal height, towards the far-away bishop
+    assert dp.promotion_type(1.18, kings, NOMINAL, cands) == chess.KNIGHT
+    assert dp.promotion_type(1.13, kings, NOMINAL, cands) == chess.KNIGHT
+    # midway between a rook and a knight, with no rook on the board to compare: no guess
+    mid = 0.5 * (NOMINAL[chess.ROOK] + NOMINAL[chess.KNIGHT])
+    assert dp.promotion_type(mid, kings, NOMINAL, cands) is None
+    # a rook on the board to compare: its own measured height is expected
+    with_rook = {**kings, chess.ROOK: [1.09]}
+    assert dp.promotion_type(1.09, with_rook, NOMINAL, cands) == chess.ROOK
+    # far above every candidate (a hand, a stack): not the queen
+    assert dp.promotion_type(2.5, kings, NOMINAL, cands) is None
+    assert dp.promotion_type(NOMINAL[chess.QUEEN], kings, NOMINAL, cands) == chess.QUEEN
