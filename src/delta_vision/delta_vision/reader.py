@@ -283,13 +283,32 @@ class BoardReader:
         return 'no_board', (f'no board between the corners: the empty squares do not alternate '
                             f'light and dark ({lighter} of {total} neighbouring pairs do)')
 
-    def _change(self, fa: SquareFeatures, fb: SquareFeatures) -> np.ndarray:
-        """Return (64,) robust z of how much each square changed between two images."""
+    def _change(self, raw_a: np.ndarray, raw_b: np.ndarray, gain_b: np.ndarray) -> np.ndarray:
+        """Return (64,) robust z of how much each square changed between two images.
+
+        `raw_a`, `raw_b` are the two images' sampling patches before any lighting gain,
+        `gain_b` the before image's (its labels are exact; the after image's gain is fitted
+        on squares a hand or an arm may cover). Both are seen through that gain, the after
+        image scaled by the median ratio of the squares' brightness (an exposure change).
+        The z's location and scale come from the quieter squares: the median and MAD again
+        over those below 3 (twice), so that an occluder over many squares does not widen
+        the scale that should measure noise.
+        """
         disc = self.sampler.disc
-        d = np.abs(fa.patches[:, disc] - fb.patches[:, disc]).mean(axis=(1, 2)) * 255.0
-        med = np.median(d)
-        mad = 1.4826 * np.median(np.abs(d - med))
-        return (d - med) / max(mad, 1.0)
+        a, b = raw_a[:, disc], raw_b[:, disc]
+        la, lb = a.mean(axis=(1, 2)), b.mean(axis=(1, 2))
+        k = float(np.median(la / np.maximum(lb, 1e-3)))
+        k = k if math.isfinite(k) and k > 0.0 else 1.0
+        d = (np.abs(a / np.float32(k) - b).mean(axis=(1, 2)) / gain_b) * 255.0
+        use = np.ones(64, dtype=bool)
+        for _ in range(3):
+            med = float(np.median(d[use]))
+            mad = max(1.4826 * float(np.median(np.abs(d[use] - med))), 1.0)
+            z = (d - med) / mad
+            use = z < 3.0
+            if use.sum() < 16:
+                break
+        return z
 
     def thumbnail(self, image: np.ndarray, side: int = 64) -> np.ndarray:
         """Return the board as a small grey image (side x side, float32 0..255).
@@ -398,13 +417,15 @@ class BoardReader:
         sampled = self.sampler.sample(after)
         fa = extract(self.sampler, sampled, labels0 == EMPTY)
         status, problem = self._parity_problem(fa)
-        fb = extract(self.sampler, before, labels0 == EMPTY) if before is not None else None
+        sampled_b = self.sampler.sample(before) if before is not None else None
+        fb = extract(self.sampler, sampled_b, labels0 == EMPTY) if sampled_b is not None else None
         if problem and fb is not None and status == 'no_board' and not self._parity_problem(fb)[0]:
             status, problem = 'occluded', (f'the board was seen in the before image but not '
                                            f'now: {problem}')
         if problem:
             return MoveReading(None, status, 0.0, [], '?' * 64, problem)
-        zc = self._change(fa, fb) if fb is not None else None
+        zc = (self._change(sampled[0], sampled_b[0], fb.gain)
+              if fb is not None and sampled_b is not None else None)
 
         L = np.array([h.labels for h in hyps])             # (H, 64)
         C = np.array([h.changed for h in hyps])            # (H, 64)
