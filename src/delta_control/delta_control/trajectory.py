@@ -1,11 +1,19 @@
-"""Straight-line, jerk-limited, C2 task-space reference trajectories between waypoints (ruckig)."""
+"""Jerk-limited, C2 task-space reference trajectories along straight lines between waypoints.
+
+Each straight segment is a 1-DoF ruckig profile along its line (minimum time within the
+per-axis limits, rest to rest). A waypoint with a blend radius is passed without stopping:
+the next segment's profile starts before the previous one has ended, and the two are added
+(`plan_path`, docs/trajectories.md), so the path leaves the first line and joins the
+second within the radius, and is exactly on the lines elsewhere. `check_path` samples a
+plan at the control loop's period and checks limits, lines, blends, workspace and
+continuity.
+"""
 
 from __future__ import annotations
 
 import bisect
 from dataclasses import dataclass
 import enum
-import functools
 import math
 from typing import Callable, Iterable, Sequence
 
@@ -18,6 +26,7 @@ from delta_control.errors import DeltaControlError, KinematicsError
 __all__ = [
     'APPROACH_LIMITS',
     'CHECK_ERRORS',
+    'CHECK_PERIOD_S',
     'NOMINAL_CLOSE_S',
     'NOMINAL_OPEN_S',
     'STOP_COLLINEAR_TOL',
@@ -28,6 +37,7 @@ __all__ = [
     'GripperCommand',
     'GripperEvent',
     'Path',
+    'PathCheck',
     'PathError',
     'PlannedPath',
     'SegmentLimits',
@@ -35,6 +45,7 @@ __all__ = [
     'TrajectoryError',
     'TrajectorySample',
     'Waypoint',
+    'check_path',
     'pick_and_place_path',
     'plan_path',
     'stop_trajectory',
@@ -52,6 +63,10 @@ PointCheck = Callable[[np.ndarray], object]
 SegmentCheck = Callable[[np.ndarray, np.ndarray], object]
 """``check_segment(p0, p1)``: raises a ValueError or KinematicsError when p0->p1 is bad."""
 
+PointsCheck = Callable[[np.ndarray], object]
+"""``check_points(points)``: points (N, 3); raises a ValueError or KinematicsError naming the
+first bad one (e.g. with delta_control.kinematics.reachability, N points in one call)."""
+
 CHECK_ERRORS = (ValueError, KinematicsError)
 """Errors of the injected checks that plan_path reports as PathError; others propagate.
 
@@ -59,7 +74,11 @@ KinematicsError is listed because errors.SingularityError is not a ValueError.
 """
 
 STRAIGHTNESS_TOL_M = 1e-9
-"""Largest distance (m) of a planned sample from its segment's line that plan_path accepts."""
+"""Largest distance (m) of a sample from its segment's line that check_path accepts outside
+the blends (relative to max(1 m, |position|))."""
+
+CHECK_PERIOD_S = 1.0 / 1100.0
+"""Sampling period (s) of check_path by default: the hardware loop's (1.1 kHz)."""
 
 # Nominal durations of the gripper events. The executing node watches the finger state
 # and may hold the path clock inside an event (the reference is at rest there); these
@@ -256,7 +275,7 @@ _NO_ACTION = GripperAction()
 
 @dataclass(frozen=True)
 class Waypoint:
-    """A point the reference moves to in a straight line, comes to rest at, then acts."""
+    """A point the reference moves to in a straight line; it stops there or blends past it."""
 
     position: Vector3
     """Target gripper centre (m) in frame ``delta_base`` (z down)."""
@@ -266,10 +285,21 @@ class Waypoint:
     """Gripper action (or dwell) once at rest here."""
     gains: GainProfile | None = None
     """Gains for the segment ending here and its action; None: the controller's schedule."""
+    blend_radius: float = 0.0
+    """Blend tolerance (m), >= 0: the path may leave the lines to and from this waypoint
+    within this distance of it and not stop; 0: come to rest here. A waypoint with an
+    action, the last one, and one next to a zero-length segment always come to rest."""
 
     def __post_init__(self) -> None:
-        """Validate: a finite 3-vector, and typed limits/action/gains."""
+        """Validate: a finite 3-vector, typed limits/action/gains, a blend radius >= 0."""
         object.__setattr__(self, 'position', _vector3(self.position, 'Waypoint.position'))
+        radius = self.blend_radius
+        if isinstance(radius, bool) or not isinstance(radius, (int, float, np.floating,
+                                                              np.integer)):
+            raise ValueError(f'Waypoint.blend_radius must be a number, got {radius!r}')
+        if not (math.isfinite(float(radius)) and float(radius) >= 0.0):
+            raise ValueError(f'Waypoint.blend_radius must be finite and >= 0, got {radius!r}')
+        object.__setattr__(self, 'blend_radius', float(radius))
         if self.limits is not None and not isinstance(self.limits, SegmentLimits):
             raise ValueError(f'Waypoint.limits must be SegmentLimits or None, '
                              f'got {type(self.limits).__name__}')
@@ -334,9 +364,10 @@ class SegmentTiming:
     start_s: float
     """Time (s) the motion starts."""
     motion_end_s: float
-    """Time (s) the reference comes to rest at the waypoint (= action start)."""
+    """Time (s) this segment's motion ends at the waypoint (= action start); the reference
+    is at rest there unless the waypoint is blended (``blend_s`` > 0)."""
     end_s: float
-    """Time (s) the action ends and the next segment starts."""
+    """Time (s) the action ends; the next segment's motion starts at ``end_s - blend_s``."""
     start_position: Vector3
     """Where the motion starts (m, ``delta_base``)."""
     end_position: Vector3
@@ -347,6 +378,16 @@ class SegmentTiming:
     """The action at the end of the segment."""
     gains: GainProfile | None
     """Gains attached to the segment (None: the controller's schedule)."""
+    blend_radius: float = 0.0
+    """The waypoint's blend tolerance (m) as planned: 0 where the reference comes to rest."""
+    blend_s: float = 0.0
+    """How long (s) before this motion ends the next one starts (they add up: the blend);
+    0: at rest at the waypoint."""
+
+    @property
+    def stops(self) -> bool:
+        """Return whether the reference comes to rest at the end of this segment."""
+        return self.blend_s == 0.0
 
 
 @dataclass(frozen=True)
@@ -367,32 +408,139 @@ class GripperEvent:
     """The action's target (see GripperAction.target)."""
 
 
-_CHECK_FRACTIONS = (0.07, 0.19, 0.31, 0.5, 0.63, 0.77, 0.93)
-"""Fractions of a segment's duration at which plan_path checks that it is straight."""
+class _LineMotion:
+    """A 1-DoF ruckig motion s(τ) along the straight line r = origin + s u, by jerk phases.
+
+    The phases (constant jerk each: s piecewise cubic) are integrated from the start state,
+    so that many times are evaluated at once and the extrema of two motions added together
+    are found exactly at their knots; test_trajectory holds it equal to ruckig's at_time.
+    Before 0 the motion is at its start state, after ``duration`` at its end state.
+    """
+
+    __slots__ = ('origin', 'u', 'length', 'duration', 'knots', 'end_state', '_knot_list',
+                 '_s', '_v', '_a', '_j', '_traj')
+
+    def __init__(self, origin: np.ndarray, u: np.ndarray, length: float,
+                 traj: ruckig.Trajectory, v0: float = 0.0, a0: float = 0.0) -> None:
+        """Build from a solved 1-DoF trajectory starting at s = 0 with ṡ = v0, s̈ = a0."""
+        self.origin = np.array(origin, dtype=float)
+        self.u = np.array(u, dtype=float)
+        self.length = float(length)
+        """Planned length (m) for a segment to a waypoint; the stop's travel for a stop."""
+        self.duration = float(traj.duration)
+        self._traj = traj
+        prof = traj.profiles[0][0]
+        phases: list[tuple[float, float]] = []
+        if prof.brake.duration > 0.0:
+            phases += list(zip(prof.brake.t, prof.brake.j))
+        phases += list(zip(prof.t, prof.j))
+        if prof.accel.duration > 0.0:
+            phases += list(zip(prof.accel.t, prof.accel.j))
+        phases = [(float(dt), float(j)) for dt, j in phases if dt > 0.0] or [(0.0, 0.0)]
+        knots, s_list, v_list, a_list, j_list = [0.0], [], [], [], []
+        s, v, a = 0.0, float(v0), float(a0)
+        for dt, j in phases:
+            s_list.append(s)
+            v_list.append(v)
+            a_list.append(a)
+            j_list.append(j)
+            s, v, a = (s + dt * (v + dt * (a / 2.0 + dt * j / 6.0)), v + dt * (a + dt * j / 2.0),
+                       a + dt * j)
+            knots.append(knots[-1] + dt)
+        self.knots = np.array(knots)
+        """Phase boundaries (s), from 0 to the sum of the phases (= duration, rounding)."""
+        self.end_state = (s, v, a)
+        """(s, ṡ, s̈) at the end."""
+        self._knot_list = knots[:-1]
+        self._s, self._v = np.array(s_list), np.array(v_list)
+        self._a, self._j = np.array(a_list), np.array(j_list)
+
+    def scalar(self, tau: float) -> tuple[float, float, float, float]:
+        """Return s, ṡ, s̈, s⃛ at local time ``tau`` (s), clamped to [0, duration]."""
+        if tau <= 0.0:
+            k, dt = 0, 0.0
+        else:
+            tau = min(tau, float(self.knots[-1]))
+            k = bisect.bisect_right(self._knot_list, tau) - 1
+            dt = tau - self._knot_list[k]
+        s, v, a, j = (float(self._s[k]), float(self._v[k]), float(self._a[k]),
+                      float(self._j[k]))
+        return (s + dt * (v + dt * (a / 2.0 + dt * j / 6.0)), v + dt * (a + dt * j / 2.0),
+                a + dt * j, j)
+
+    def many(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return s, ṡ, s̈, s⃛ at many local times (clamped; s⃛ = 0 outside (0, duration))."""
+        tc = np.clip(tau, 0.0, self.knots[-1])
+        k = np.clip(np.searchsorted(self.knots, tc, side='right') - 1, 0, self._s.size - 1)
+        dt = tc - self.knots[k]
+        s, v, a, j = self._s[k], self._v[k], self._a[k], self._j[k]
+        jerk = np.where((tau > 0.0) & (tau < self.knots[-1]), j, 0.0)
+        return (s + dt * (v + dt * (a / 2.0 + dt * j / 6.0)), v + dt * (a + dt * j / 2.0),
+                a + dt * j, jerk)
+
+    def state(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return r, ṙ, r̈ at local time ``tau`` (s)."""
+        s, v, a, _ = self.scalar(tau)
+        return self.origin + s * self.u, v * self.u, a * self.u
+
+    def time_at(self, s: float) -> float:
+        """Return the first local time (s) at which the motion reaches arc length ``s``."""
+        if s <= 0.0:
+            return 0.0
+        found = self._traj.get_first_time_at_position(0, s)
+        if found is not None:
+            return float(found)
+        lo, hi = 0.0, self.duration        # monotone s: bisect
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if self.scalar(mid)[0] < s else (lo, mid)
+        return hi
+
+
+class _FreeMotion:
+    """A 3-DoF ruckig trajectory (a stop that is not along a line), sampled by at_time."""
+
+    __slots__ = ('traj', 'duration')
+
+    def __init__(self, traj: ruckig.Trajectory) -> None:
+        """Wrap a solved 3-DoF trajectory."""
+        self.traj = traj
+        self.duration = float(traj.duration)
+
+    def state(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return r, ṙ, r̈ at local time ``tau`` (s)."""
+        p, v, a = self.traj.at_time(min(max(tau, 0.0), self.duration))
+        return np.array(p), np.array(v), np.array(a)
+
+
+_Motion = _LineMotion | _FreeMotion
 
 
 class PlannedPath:
-    """A planned reference: segments of ruckig trajectories and holds, sampled by time."""
+    """A planned reference: one motion per segment (or none), holds, blends; sampled by time.
+
+    Segment i's motion runs from ``start_s`` to ``motion_end_s``; at a blended waypoint
+    the next motion starts ``blend_s`` before that and, while both run, the reference is
+    the sum of the two (at most two run at once).
+    """
 
     def __init__(self, start: Vector3, segments: Sequence[SegmentTiming],
-                 trajectories: Sequence[ruckig.Trajectory | None],
-                 lines: Sequence[tuple[np.ndarray, np.ndarray] | None] | None = None) -> None:
-        """Build from the segment schedule and one ruckig trajectory (or None) per segment.
+                 motions: Sequence[_Motion | None]) -> None:
+        """Build from the segment schedule and one motion (or None) per segment.
 
-        A segment's trajectory is 3-DoF in ``delta_base``, or, where ``lines`` gives an
-        (origin, unit direction) pair, 1-DoF in the arc length s along that line
-        (r = origin + s u). Use plan_path or stop_trajectory rather than this constructor.
+        Use plan_path or stop_trajectory rather than this constructor.
         """
-        lines = [None] * len(trajectories) if lines is None else list(lines)
-        if not segments or not len(segments) == len(trajectories) == len(lines):
-            raise TrajectoryError('PlannedPath needs one trajectory slot per segment, >= 1')
+        if not segments or len(segments) != len(motions):
+            raise TrajectoryError('PlannedPath needs one motion slot per segment, >= 1')
         self._start = start
         self._segments = tuple(segments)
-        self._trajectories = tuple(trajectories)
-        self._lines = tuple(lines)
+        self._motions = tuple(motions)
         self._starts = [seg.start_s for seg in self._segments]
+        self._motion_ends = [seg.motion_end_s for seg in self._segments]
         self._motion_durations = [seg.motion_end_s - seg.start_s for seg in self._segments]
         self._ends = [seg.end_position for seg in self._segments]
+        self._ends_arr = np.array(self._ends)
+        self._first_arr = np.array([seg.start_position for seg in self._segments])
         self._duration = self._segments[-1].end_s
         self._events = tuple(
             GripperEvent(seg.index, seg.action.command, seg.motion_end_s, seg.end_s,
@@ -407,7 +555,8 @@ class PlannedPath:
     @property
     def path(self) -> Path:
         """The planned path: start and waypoints with the limits actually used."""
-        return Path(tuple(Waypoint(seg.end_position, seg.limits, seg.action, seg.gains)
+        return Path(tuple(Waypoint(seg.end_position, seg.limits, seg.action, seg.gains,
+                                   seg.blend_radius)
                           for seg in self._segments), self._start)
 
     @property
@@ -417,7 +566,7 @@ class PlannedPath:
 
     @property
     def duration(self) -> float:
-        """Total time (s), motions plus actions."""
+        """Total time (s), motions plus actions, less the blends' overlaps."""
         return self._duration
 
     @property
@@ -430,8 +579,24 @@ class PlannedPath:
         """Gripper events and dwells in time order (every action that is not none)."""
         return self._events
 
+    def runs(self) -> list[tuple[int, int]]:
+        """Return (first, last) segment indices of each stretch that ends at rest, in order.
+
+        The reference is at rest at the start and at the end of each run, and moves without
+        stopping through the waypoints inside one (their blends).
+        """
+        out, first = [], 0
+        for seg in self._segments:
+            if seg.stops:
+                out.append((first, seg.index))
+                first = seg.index + 1
+        return out
+
     def segment_index_at(self, t: float) -> int:
-        """Return the index of the segment containing time ``t`` (s), clamped to the path."""
+        """Return the index of the segment containing time ``t`` (s), clamped to the path.
+
+        Within a blend that is the segment after the blended waypoint.
+        """
         i = bisect.bisect_right(self._starts, t) - 1
         return 0 if i < 0 else i
 
@@ -442,8 +607,8 @@ class PlannedPath:
     def sample(self, t: float) -> TrajectorySample:
         """Return r, ṙ, r̈ at time ``t`` (s) from the start (before 0: the start state).
 
-        After ``duration`` the last point is held at rest. Cost: one bisect and one
-        ``Trajectory.at_time``.
+        After ``duration`` the last point is held at rest. Cost: one bisect and one or two
+        motion evaluations.
         """
         if not math.isfinite(t):
             raise ValueError(f'sample time must be finite, got {t!r}')
@@ -452,59 +617,72 @@ class PlannedPath:
         if i < 0:
             i = 0
         tau = tc - self._starts[i]
-        traj = self._trajectories[i]
-        if traj is not None and tau < self._motion_durations[i]:
-            p, v, a = traj.at_time(tau)
-            line = self._lines[i]
-            if line is None:
-                return TrajectorySample(t, np.array(p), np.array(v), np.array(a), i, False)
-            origin, u = line
-            return TrajectorySample(t, origin + p[0] * u, v[0] * u, a[0] * u, i, False)
+        motion = self._motions[i]
+        if motion is not None and tau < self._motion_durations[i]:
+            r, v, a = motion.state(tau)
+            if i > 0 and tc < self._motion_ends[i - 1]:
+                before = self._motions[i - 1]
+                assert before is not None
+                r0, v0, a0 = before.state(tc - self._starts[i - 1])
+                r, v, a = r + (r0 - self._ends_arr[i - 1]), v + v0, a + a0
+            return TrajectorySample(t, r, v, a, i, False)
         return TrajectorySample(t, np.array(self._ends[i]), np.zeros(3), np.zeros(3), i,
                                 tc >= self._duration)
 
     def sample_many(self, times: Iterable[float]) -> tuple[np.ndarray, np.ndarray,
                                                             np.ndarray, np.ndarray]:
         """Sample at many times; return r, ṙ, r̈ as (n, 3) arrays and the segment indices."""
-        t_arr = np.asarray(list(times), dtype=float)
-        r = np.empty((t_arr.size, 3))
-        rd = np.empty((t_arr.size, 3))
-        rdd = np.empty((t_arr.size, 3))
-        idx = np.empty(t_arr.size, dtype=np.int64)
-        for k, t in enumerate(t_arr):
-            s = self.sample(float(t))
-            r[k], rd[k], rdd[k], idx[k] = s.r, s.rd, s.rdd, s.segment_index
+        r, rd, rdd, _, idx = self._sample_arrays(np.asarray(list(times), dtype=float))
         return r, rd, rdd, idx
 
+    def _sample_arrays(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                     np.ndarray, np.ndarray]:
+        """Return r, ṙ, r̈, r⃛ (n, 3) and segment indices at times ``t`` (vectorised).
 
-def _phase_limits(displacement: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """Return per-axis limits under which ruckig's Phase synchronisation cannot fall back.
+        r⃛ is exact for line motions and 0 for a 3-DoF stop (not needed there).
+        """
+        tc = np.maximum(t, 0.0)
+        starts = np.asarray(self._starts)
+        idx = np.maximum(np.searchsorted(starts, tc, side='right') - 1, 0)
+        moving = tc < np.asarray(self._motion_ends)[idx]
+        r = np.where(moving[:, None], self._first_arr[idx], self._ends_arr[idx])
+        rd = np.zeros((t.size, 3))
+        rdd = np.zeros((t.size, 3))
+        rddd = np.zeros((t.size, 3))
+        for k, motion in enumerate(self._motions):
+            if motion is None:
+                continue
+            own = moving & (idx == k)
+            nxt = (moving & (idx == k + 1) & (tc < self._motion_ends[k])
+                   if self._segments[k].blend_s > 0.0 else None)
+            for mask, base in ((own, None), (nxt, self._ends_arr[k])):
+                if mask is None or not mask.any():
+                    continue
+                tau = tc[mask] - self._starts[k]
+                if isinstance(motion, _LineMotion):
+                    # r starts as the segment's start (= the motion's origin): add s u.
+                    s, v, a, j = motion.many(tau)
+                    step = np.outer(s, motion.u)
+                    r[mask] += step if base is None else step + (motion.origin - base)
+                    rd[mask] += np.outer(v, motion.u)
+                    rdd[mask] += np.outer(a, motion.u)
+                    rddd[mask] += np.outer(j, motion.u)
+                else:
+                    states = [motion.state(float(x)) for x in tau]
+                    r[mask] = np.array([x[0] for x in states])
+                    rd[mask] = np.array([x[1] for x in states])
+                    rdd[mask] = np.array([x[2] for x in states])
+        return r, rd, rdd, rddd, idx
 
-    Along the line p0 + u s, |ẋ_i| = |u_i| ṡ, so the per-axis bounds give the path-parameter
-    bound min_i(limit_i / |u_i|). Scaling it back to each axis in proportion to |d_i| makes
-    every axis the same normalised problem, which Phase synchronisation solves exactly on
-    the line (with the raw per-axis limits ruckig silently falls back to Time
-    synchronisation, off the line, whenever the scaled profile of a non-limiting axis
-    breaks that axis's own bound). Axes that hardly move keep a floor of 1e-3 of their own
-    limit, never below what the line needs, to spare ruckig vanishing limits.
+
+def _line_limits(u: np.ndarray, limits: SegmentLimits) -> tuple[float, float, float]:
+    """Return the bounds on ṡ, s̈, s⃛ along r = r0 + s u that the per-axis limits give.
+
+    |ẋ_i| = |u_i| ṡ: the path bound is min over the moving axes of limit_i / |u_i|.
     """
-    moving_distance = np.abs(displacement)
-    moving = moving_distance > 0.0
-    if not np.any(moving):
-        return limit.copy()
-    per_metre = float(np.min(limit[moving] / moving_distance[moving]))
-    return np.minimum(np.maximum(moving_distance * per_metre, 1e-3 * limit), limit)
-
-
-def _distances_from_line(points: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
-    """Return the distances (m) of the rows of ``points`` from the line through p0 and p1."""
-    d = p1 - p0
-    rel = points - p0
-    length2 = float(d @ d)
-    if length2 == 0.0:
-        return np.linalg.norm(rel, axis=1)
-    s = (rel @ d) / length2
-    return np.linalg.norm(rel - np.outer(s, d), axis=1)
+    moving = np.abs(u) > 0.0
+    return tuple(float(np.min(lim[moving] / np.abs(u[moving])))  # type: ignore[return-value]
+                 for lim in limits.per_axis())
 
 
 def _calculate_once(otg: ruckig.Ruckig, inp: ruckig.InputParameter, what: str,
@@ -574,7 +752,8 @@ def _as_waypoint(item: Waypoint | npt.ArrayLike, index: int) -> Waypoint:
     try:
         if isinstance(item, Waypoint):
             # Re-validate: a frozen dataclass can still be bypassed with object.__setattr__.
-            return Waypoint(item.position, item.limits, item.action, item.gains)
+            return Waypoint(item.position, item.limits, item.action, item.gains,
+                            item.blend_radius)
         return Waypoint(item)  # type: ignore[arg-type]
     except ValueError as exc:
         position = item.position if isinstance(item, Waypoint) else item
@@ -590,20 +769,187 @@ def _run_check(check: Callable[..., object], args: tuple[np.ndarray, ...], what:
         raise PathError(f'{what}: {type(exc).__name__}: {exc}', index, position) from exc
 
 
+def _plan_line(p0: np.ndarray, p1: np.ndarray, limits: SegmentLimits, label: str,
+               index: int, jerk_scale: float = 1.0) -> _LineMotion | None:
+    """Plan the rest-to-rest, minimum-time 1-DoF motion along p0 -> p1 (None: no motion).
+
+    ``jerk_scale`` (<= 1) lowers the jerk bound, for a segment whose blends would add two
+    motions' jerks beyond the limits.
+    """
+    d = p1 - p0
+    length = float(np.linalg.norm(d))
+    if length == 0.0:
+        return None
+    u = d / length
+    v, a, j = _line_limits(u, limits)
+    j *= jerk_scale
+    inp = ruckig.InputParameter(1)
+    inp.control_interface = ruckig.ControlInterface.Position
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [a], [j]
+    what = f'segment to {label}'
+    holder: list[_LineMotion] = []
+
+    def verify(traj: ruckig.Trajectory) -> None:
+        motion = _LineMotion(p0, u, length, traj)
+        s_end, v_end, a_end = motion.end_state
+        if abs(s_end - length) > STRAIGHTNESS_TOL_M * max(1.0, length):
+            raise PathError(f'{what}: ruckig ended {s_end - length:.3g} m off the waypoint',
+                            index, p1.tolist())
+        if abs(v_end) > 1e-9 or abs(a_end) > 1e-6 or float(np.min(motion._v)) < -1e-12:
+            raise PathError(f'{what}: ruckig did not end at rest or went backwards '
+                            f'(v {v_end}, a {a_end})', index, p1.tolist())
+        holder.append(motion)
+
+    _calculate(ruckig.Ruckig(1), inp, what, index, p1.tolist(), verify)
+    motion = holder[-1]
+    return motion if motion.duration > 0.0 else None
+
+
+def _window_extrema(first: _LineMotion, second: _LineMotion, delta: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the exact per-axis maxima of |ṙ|, |r̈|, |r⃛| while two motions overlap.
+
+    The first motion's last ``delta`` seconds run with the second's first ``delta``
+    seconds; between the knots of both each axis is one cubic, so |r̈| peaks at a knot,
+    |r⃛| is constant and |ṙ| peaks at a knot or where r̈ = 0.
+    """
+    off = first.duration - delta
+    x = np.concatenate(([0.0, delta], first.knots - off, second.knots))
+    x = np.unique(x[(x >= 0.0) & (x <= delta)])
+    _, v1, a1, _ = first.many(off + x)
+    _, v2, a2, _ = second.many(x)
+    vel = np.outer(v1, first.u) + np.outer(v2, second.u)
+    acc = np.outer(a1, first.u) + np.outer(a2, second.u)
+    mid = 0.5 * (x[:-1] + x[1:])
+    _, _, _, j1 = first.many(off + mid)
+    _, _, _, j2 = second.many(mid)
+    jerk = np.outer(j1, first.u) + np.outer(j2, second.u)
+    v_max = np.max(np.abs(vel), axis=0)
+    if mid.size:
+        with np.errstate(divide='ignore', invalid='ignore'):
+            root = -acc[:-1] / jerk             # where r̈ = 0 inside the piece, per axis
+            inside = (jerk != 0.0) & (root > 0.0) & (root < np.diff(x)[:, None])
+            peak = np.abs(vel[:-1] - acc[:-1] ** 2 / (2.0 * jerk))
+        v_max = np.maximum(v_max, np.max(np.where(inside, peak, 0.0), axis=0))
+    a_max = np.max(np.abs(acc), axis=0)
+    j_max = np.max(np.abs(jerk), axis=0) if mid.size else np.zeros(3)
+    return v_max, a_max, j_max
+
+
+_BLEND_BISECTIONS = 24
+"""Bisection steps for the largest overlap within the limits (2^-24 of the longest)."""
+
+_LIMIT_SLACK = 1e-9
+"""Relative slack on the limits in the blend search (rounding of the sums)."""
+
+
+def _blend_overlap(first: _LineMotion, second: _LineMotion, radius: float,
+                   limits: tuple[np.ndarray, np.ndarray, np.ndarray]) -> float:
+    """Return how long (s) the second motion may start before the first one ends.
+
+    The largest overlap with (1) the path leaving the first line no more than ``radius``
+    before the waypoint and joining the second no more than ``radius`` after it (not
+    needed when both run the same way: the sum stays on the line), (2) neither motion
+    overlapped for more than half its duration (so a segment's middle belongs to it
+    alone, and at most two motions ever add up), (3) the sum within ``limits`` on every
+    axis (velocity, acceleration, jerk). (1) and (2) bound the overlap from above; (3) is
+    found by bisection. While they overlap, the first motion is decelerating and the second
+    accelerating, so the blend stays in the triangle of the waypoint and the two points
+    where it leaves and joins the lines: within ``radius`` of the waypoint.
+    """
+    same_way = float(first.u @ second.u) >= 1.0 - 1e-12
+    d1 = 0.5 * first.length if same_way else min(radius, 0.5 * first.length)
+    d2 = 0.5 * second.length if same_way else min(radius, 0.5 * second.length)
+    cap = min(first.duration - first.time_at(first.length - d1), second.time_at(d2),
+              0.5 * first.duration, 0.5 * second.duration)
+    if not cap > 0.0:
+        return 0.0
+    v_lim, a_lim, j_lim = (x * (1.0 + _LIMIT_SLACK) for x in limits)
+
+    def within(delta: float) -> bool:
+        v, a, j = _window_extrema(first, second, delta)
+        return bool(np.all(v <= v_lim) and np.all(a <= a_lim) and np.all(j <= j_lim))
+
+    if within(cap):
+        return cap
+    lo, hi = 0.0, cap
+    for _ in range(_BLEND_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if within(mid) else (lo, mid)
+    return lo
+
+
+def _corner_jerk_scale(first: _LineMotion, second: _LineMotion, j_lim: np.ndarray) -> float:
+    """Return the jerk scale (<= 1) of both motions that lets their blend keep the jerk limit.
+
+    While two motions overlap, the first one's last phase (jerk +j1 along u1, its
+    deceleration ending) runs with the second's first (+j2 along u2); per axis the sum
+    must stay within the limit. Along box axes at right angles it does (scale 1).
+    """
+    j1 = float(np.max(np.abs(first._j)))
+    j2 = float(np.max(np.abs(second._j)))
+    total = np.abs(j1 * first.u + j2 * second.u)
+    with np.errstate(divide='ignore'):
+        scale = float(np.min(np.where(total > 0.0, j_lim / total, np.inf)))
+    return min(1.0, scale * (1.0 - 1e-9))
+
+
+def _jerk_scales(motions: list[_LineMotion | None], waypoints: Sequence[Waypoint],
+                 blend_limits: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                 line: Callable[[int, float], _LineMotion | None]) -> list[float]:
+    """Return each segment's jerk scale, dropping blends that would not save time.
+
+    A blend whose corner needs a lower jerk (`_corner_jerk_scale`) is kept only if its
+    overlap, planned with both segments at that jerk, saves more than the slower segments
+    cost (each corner judged on its own; a segment takes the lowest scale of its kept
+    blends). Dropped blends are removed from ``blend_limits``: the waypoint stops.
+    """
+    scales = [1.0] * len(motions)
+    for k in list(blend_limits):
+        first, second = motions[k], motions[k + 1]
+        assert first is not None and second is not None
+        scale = _corner_jerk_scale(first, second, blend_limits[k][2])
+        if scale >= 1.0:
+            continue
+        slow_first, slow_second = line(k, scale), line(k + 1, scale)
+        assert slow_first is not None and slow_second is not None
+        overlap = _blend_overlap(slow_first, slow_second, waypoints[k].blend_radius,
+                                 blend_limits[k])
+        cost = (slow_first.duration - first.duration + slow_second.duration
+                - second.duration)
+        if overlap > cost:
+            scales[k] = min(scales[k], scale)
+            scales[k + 1] = min(scales[k + 1], scale)
+        else:
+            del blend_limits[k]
+    return scales
+
+
 def plan_path(start: npt.ArrayLike, waypoints: Sequence[Waypoint | npt.ArrayLike],
               default_limits: SegmentLimits,
               check_point: PointCheck | None = None,
-              check_segment: SegmentCheck | None = None) -> PlannedPath:
-    """Plan straight, jerk-limited, rest-to-rest segments from ``start`` through waypoints.
+              check_segment: SegmentCheck | None = None,
+              check_points: PointsCheck | None = None,
+              period: float = CHECK_PERIOD_S) -> PlannedPath:
+    """Plan straight, jerk-limited segments from ``start`` through waypoints, blending some.
 
     Every input is validated before anything is planned: positions finite 3-vectors,
-    limits finite and > 0, ``check_point(p)`` for the start and each waypoint and
-    ``check_segment(p0, p1)`` for each segment. Both checks raise ValueError or
-    KinematicsError (e.g. the kinematics' UnreachableError, SingularityError); other
-    exceptions propagate. The first problem is raised as a PathError naming the waypoint
-    by index and value. Each segment is then solved by ruckig offline with Phase
-    synchronisation (a straight line, minimum time along it within the per-axis limits),
-    and the result is checked: status, finite duration, end point at rest, straightness.
+    limits finite and > 0, blend radii finite and >= 0, ``check_point(p)`` for the start
+    and each waypoint and ``check_segment(p0, p1)`` for each segment. Both checks raise
+    ValueError or KinematicsError (e.g. the kinematics' UnreachableError,
+    SingularityError); other exceptions propagate. The first problem is raised as a
+    PathError naming the waypoint by index and value.
+
+    Each segment is a 1-DoF ruckig motion along its line, rest to rest in minimum time
+    within the segment's per-axis limits (projected on the line). At a waypoint with a
+    blend radius, no action, and motions on both sides, the next motion starts before this
+    one ends and the two add up (`_blend_overlap`: the path within the radius, at most
+    half of either motion overlapped, the sum within the larger of the two segments'
+    limits on each axis); everywhere else the path is exactly on the lines. The plan is
+    then checked (`check_path`, sampled every ``period`` s, ``check_points`` for the
+    blends' samples) and any failure raised as a PathError.
     """
     try:
         start_vec = _vector3(start, 'start')
@@ -620,7 +966,6 @@ def plan_path(start: npt.ArrayLike, waypoints: Sequence[Waypoint | npt.ArrayLike
 
     # Validate everything first, in waypoint order, so the first bad one is named.
     checked: list[Waypoint] = []
-    axis_limits: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     previous = np.array(start_vec)
     for index, item in enumerate(waypoints):
         wp = _as_waypoint(item, index)
@@ -638,74 +983,191 @@ def plan_path(start: npt.ArrayLike, waypoints: Sequence[Waypoint | npt.ArrayLike
             _run_check(check_segment, (previous.copy(), position.copy()),
                        f'segment to {label} from {previous.tolist()} is not allowed', index,
                        wp.position)
-        checked.append(Waypoint(wp.position, limits, wp.action, wp.gains))
-        axis_limits.append(limits.per_axis())
+        checked.append(Waypoint(wp.position, limits, wp.action, wp.gains, wp.blend_radius))
         previous = position
 
-    otg = ruckig.Ruckig(3)
-    inp = ruckig.InputParameter(3)
-    inp.synchronization = ruckig.Synchronization.Phase
-    inp.control_interface = ruckig.ControlInterface.Position
-    inp.current_velocity = [0.0, 0.0, 0.0]
-    inp.current_acceleration = [0.0, 0.0, 0.0]
-    inp.target_velocity = [0.0, 0.0, 0.0]
-    inp.target_acceleration = [0.0, 0.0, 0.0]
+    starts = [np.array(start_vec)] + [np.array(wp.position) for wp in checked[:-1]]
+    labels = [_waypoint_label(i, wp.position) for i, wp in enumerate(checked)]
+
+    def line(k: int, scale: float = 1.0) -> _LineMotion | None:
+        limits = checked[k].limits
+        assert limits is not None  # filled in above
+        return _plan_line(starts[k], np.array(checked[k].position), limits, labels[k], k,
+                          scale)
+
+    motions = [line(k) for k in range(len(checked))]
+    blend_limits: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for k in range(len(checked) - 1):
+        wp, first, second = checked[k], motions[k], motions[k + 1]
+        if (wp.blend_radius > 0.0 and wp.action.command is GripperCommand.NONE
+                and first is not None and second is not None):
+            lim_a, lim_b = checked[k].limits, checked[k + 1].limits
+            assert lim_a is not None and lim_b is not None
+            (va, aa, ja), (vb, ab, jb) = lim_a.per_axis(), lim_b.per_axis()
+            blend_limits[k] = (np.maximum(va, vb), np.maximum(aa, ab), np.maximum(ja, jb))
+    scales = _jerk_scales(motions, checked, blend_limits, line)
+    for k, scale in enumerate(scales):
+        if scale < 1.0:
+            motions[k] = line(k, scale)
+    overlaps = [0.0] * len(checked)
+    for k, bounds in blend_limits.items():
+        first, second = motions[k], motions[k + 1]
+        assert first is not None and second is not None
+        overlaps[k] = _blend_overlap(first, second, checked[k].blend_radius, bounds)
 
     segments: list[SegmentTiming] = []
-    trajectories: list[ruckig.Trajectory | None] = []
     t = 0.0
-    p0 = np.array(start_vec)
     p0_tuple = start_vec
     for index, wp in enumerate(checked):
-        p1 = np.array(wp.position)
-        displacement = p1 - p0
-        label = _waypoint_label(index, wp.position)
-        traj: ruckig.Trajectory | None = None
-        motion_s = 0.0
-        if np.any(displacement != 0.0):
-            v_max, a_max, j_max = axis_limits[index]
-            inp.current_position = p0.tolist()
-            inp.target_position = p1.tolist()
-            inp.max_velocity = _phase_limits(displacement, v_max).tolist()
-            inp.max_acceleration = _phase_limits(displacement, a_max).tolist()
-            inp.max_jerk = _phase_limits(displacement, j_max).tolist()
-            verify = functools.partial(_verify_segment, p0=p0, p1=p1, label=label,
-                                       index=index)
-            traj = _calculate(otg, inp, f'segment to {label}', index, wp.position, verify)
-            motion_s = float(traj.duration)
-            if motion_s == 0.0:
-                traj = None
-        assert wp.limits is not None  # filled in above
+        assert wp.limits is not None
+        motion = motions[index]
+        motion_s = motion.duration if motion is not None else 0.0
+        end_s = t + motion_s + wp.action.duration_s
         segments.append(SegmentTiming(
-            index=index, start_s=t, motion_end_s=t + motion_s,
-            end_s=t + motion_s + wp.action.duration_s, start_position=p0_tuple,
-            end_position=wp.position, limits=wp.limits, action=wp.action, gains=wp.gains))
-        trajectories.append(traj)
-        t += motion_s + wp.action.duration_s
-        p0 = p1
+            index=index, start_s=t, motion_end_s=t + motion_s, end_s=end_s,
+            start_position=p0_tuple, end_position=wp.position, limits=wp.limits,
+            action=wp.action, gains=wp.gains,
+            blend_radius=wp.blend_radius if overlaps[index] > 0.0 else 0.0,
+            blend_s=overlaps[index]))
+        t = end_s - overlaps[index]
         p0_tuple = wp.position
-    return PlannedPath(start_vec, segments, trajectories)
+    planned = PlannedPath(start_vec, segments, motions)
+    check_path(planned, period, check_points)
+    return planned
 
 
-def _verify_segment(traj: ruckig.Trajectory, p0: np.ndarray, p1: np.ndarray, label: str,
-                    index: int) -> None:
-    """Check that a planned segment ends at p1 at rest and stays on the line p0 -> p1."""
-    duration = float(traj.duration)
-    scale = max(1.0, float(np.max(np.abs(p1))))
-    end_p, end_v, end_a = (np.array(x) for x in traj.at_time(duration))
-    if float(np.max(np.abs(end_p - p1))) > STRAIGHTNESS_TOL_M * scale:
-        raise PathError(f'segment to {label}: ruckig ended at {end_p.tolist()}', index,
-                        p1.tolist())
-    if float(np.max(np.abs(end_v))) > 1e-9 or float(np.max(np.abs(end_a))) > 1e-6:
-        raise PathError(f'segment to {label}: ruckig did not end at rest '
-                        f'(v {end_v.tolist()}, a {end_a.tolist()})', index, p1.tolist())
-    # Interior samples at fixed fractions; ruckig's profiles are piecewise cubic, so a
-    # profile off the line is off it at almost every time.
-    points = np.array([traj.at_time(duration * f)[0] for f in _CHECK_FRACTIONS])
-    off = float(np.max(_distances_from_line(points, p0, p1)))
-    if off > STRAIGHTNESS_TOL_M * scale:
-        raise PathError(f'segment to {label}: not straight ({off:.3g} m off the line; '
-                        f'phase synchronisation failed)', index, p1.tolist())
+@dataclass(frozen=True)
+class PathCheck:
+    """What check_path measured on a plan (ratios: 1 is the bound)."""
+
+    samples: int
+    """Number of sample times (every ``period`` from 0, and the end)."""
+    limit_ratio: tuple[float, float, float]
+    """Largest |ṙ_i| / v_max_i, |r̈_i| / a_max_i, |r⃛_i| / j_max_i over samples and axes,
+    the limits in force at each sample (in a blend: the larger of its two segments')."""
+    line_deviation_m: float
+    """Largest distance (m) of a sample outside the blends from its straight segment."""
+    blend_ratio: float
+    """Largest distance from the blended waypoint / blend radius over the blends' samples
+    that are off both lines (0 without such samples)."""
+    continuity_ratio: tuple[float, float, float]
+    """Largest sample-to-sample residuals of r, ṙ, r̈ over what a continuous r̈ with the
+    jerk bound allows: |Δr - h ṙ_mean| / (J h³/12), |Δṙ - h r̈_mean| / (J h²/4),
+    |Δr̈| / (J h) (above 1: a jump)."""
+    blend_samples: int
+    """Samples inside blends (given to check_points)."""
+
+
+_CHECK_SLACK = 1e-6
+"""Relative slack of check_path on the limits, the tolerances and the continuity bounds."""
+
+
+def check_path(path: PlannedPath, period: float = CHECK_PERIOD_S,
+               check_points: PointsCheck | None = None) -> PathCheck:
+    """Check a plan sampled every ``period`` s (and at its end); raise PathError on a fault.
+
+    At every sample: each axis within the velocity, acceleration and jerk limits in force
+    (the segment's; in a blend the larger of its two segments'); outside the blends the
+    position on its straight segment (STRAIGHTNESS_TOL_M); inside a blend either on one of
+    its two segments or within the blend radius of the waypoint; between samples r, ṙ, r̈
+    continuous (the residuals of PathCheck.continuity_ratio at most 1); at rest at the
+    start and the end. ``check_points`` gets the blends' samples in one call (the straight
+    segments are checked as segments by plan_path's ``check_segment``). The PathError
+    names the segment and the time.
+    """
+    if not (math.isfinite(period) and period > 0.0):
+        raise PathError(f'check period must be finite and > 0, got {period!r}')
+    end = path.duration
+    n = int(math.floor(end / period))
+    t = np.arange(n + 1) * period
+    if t[-1] < end:
+        t = np.append(t, end)
+    r, rd, rdd, rddd, idx = path._sample_arrays(t)
+    segs = path.segments
+    lims = np.array([[lim for lim in seg.limits.per_axis()] for seg in segs])   # (n, 3, 3)
+    in_force = lims[idx]
+    starts = np.array([seg.start_s for seg in segs])
+    motion_ends = np.array([seg.motion_end_s for seg in segs])
+    moving = t < motion_ends[idx]
+    prev = np.maximum(idx - 1, 0)
+    blending = moving & (idx > 0) & (t < motion_ends[prev]) & (t >= starts[idx])
+    in_force[blending] = np.maximum(lims[prev[blending]], lims[idx[blending]])
+    ratios = []
+    for k, values in enumerate((rd, rdd, rddd)):
+        ratios.append(float(np.max(np.abs(values) / in_force[:, k, :])))
+
+    def fail(what: str, where: np.ndarray) -> PathError:
+        k = int(np.flatnonzero(where)[0])
+        i = int(idx[k])
+        return PathError(f'planned path fails its check at t = {t[k]:.4f} s (segment to '
+                         f'{_waypoint_label(i, segs[i].end_position)}): {what}', i,
+                         segs[i].end_position)
+
+    for k, (name, values) in enumerate((('velocity', rd), ('acceleration', rdd),
+                                        ('jerk', rddd))):
+        if ratios[k] > 1.0 + _CHECK_SLACK:
+            over = np.any(np.abs(values) > in_force[:, k, :] * (1.0 + _CHECK_SLACK), axis=1)
+            raise fail(f'{name} {np.abs(values[np.flatnonzero(over)[0]]).tolist()} over its '
+                       f'limits {in_force[np.flatnonzero(over)[0], k, :].tolist()}', over)
+
+    first = np.array([seg.start_position for seg in segs])
+    last = np.array([seg.end_position for seg in segs])
+    scale = np.maximum(1.0, np.max(np.abs(r), axis=1))
+    off_own = _distances_from_rows(r, first[idx], last[idx])
+    off_prev = _distances_from_rows(r, first[prev], last[prev])
+    straight = off_own <= STRAIGHTNESS_TOL_M * scale
+    line_dev = float(np.max(np.where(blending, 0.0, off_own)))
+    if np.any(~blending & ~straight):
+        raise fail(f'{line_dev:.3g} m off its straight segment outside any blend',
+                   ~blending & ~straight)
+    off_lines = blending & ~straight & (off_prev > STRAIGHTNESS_TOL_M * scale)
+    blend_ratio = 0.0
+    if np.any(off_lines):
+        radius = np.array([seg.blend_radius for seg in segs])[prev]
+        dist = np.linalg.norm(r - last[prev], axis=1)
+        ratio = np.where(off_lines, dist / np.where(radius > 0.0, radius, np.nan), 0.0)
+        bad = off_lines & ~(ratio <= 1.0 + _CHECK_SLACK)
+        blend_ratio = float(np.nanmax(np.where(off_lines, ratio, 0.0)))
+        if np.any(bad):
+            raise fail(f'the blend leaves its tolerance ({blend_ratio:.4g} of the radius)',
+                       bad)
+    if check_points is not None and np.any(blending):
+        try:
+            check_points(r[blending].copy())
+        except CHECK_ERRORS as exc:
+            raise fail(f'a blend leaves the workspace: {type(exc).__name__}: {exc}',
+                       blending) from exc
+
+    j_bound = np.max(in_force[:, 2, :], axis=1)
+    h = np.diff(t)[:, None]
+    j_step = np.maximum(j_bound[:-1], j_bound[1:])[:, None]
+    residuals = (np.abs(np.diff(r, axis=0) - h * 0.5 * (rd[:-1] + rd[1:]))
+                 / (j_step * h ** 3 / 12.0 + 1e-15 * scale[:-1, None]),
+                 np.abs(np.diff(rd, axis=0) - h * 0.5 * (rdd[:-1] + rdd[1:]))
+                 / (j_step * h ** 2 / 4.0 + 1e-12),
+                 np.abs(np.diff(rdd, axis=0)) / (j_step * h + 1e-9))
+    cont = [float(np.max(x)) if x.size else 0.0 for x in residuals]
+    continuity = (cont[0], cont[1], cont[2])
+    for name, res in zip(('position', 'velocity', 'acceleration'), residuals):
+        if res.size and float(np.max(res)) > 1.0 + _CHECK_SLACK:
+            bad = np.append(np.any(res > 1.0 + _CHECK_SLACK, axis=1), False)
+            raise fail(f'the {name} jumps between samples', bad)
+    for k, what in ((0, 'start'), (-1, 'end')):
+        if np.any(rd[k] != 0.0) or np.any(rdd[k] != 0.0):
+            raise fail(f'not at rest at the {what}', np.arange(t.size) == (k % t.size))
+    return PathCheck(int(t.size), (ratios[0], ratios[1], ratios[2]), line_dev, blend_ratio,
+                     continuity, int(np.count_nonzero(blending)))
+
+
+def _distances_from_rows(points: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Return the distance of each row of ``points`` from the segment of the same row."""
+    d = p1 - p0
+    rel = points - p0
+    length2 = np.einsum('ij,ij->i', d, d)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        s = np.where(length2 > 0.0, np.einsum('ij,ij->i', rel, d) / length2, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(rel - s[:, None] * d, axis=1)
 
 
 STOP_COLLINEAR_TOL = 1e-9
@@ -748,7 +1210,7 @@ def stop_trajectory(r: npt.ArrayLike, rd: npt.ArrayLike, rdd: npt.ArrayLike,
 
     line: tuple[np.ndarray, np.ndarray] | None = None
     if direction is not None:
-        # Along r = r0 + s u the per-axis bounds are bounds on ṡ, s̈, s⃛ (see _phase_limits).
+        # Along r = r0 + s u the per-axis bounds are bounds on ṡ, s̈, s⃛ (see _line_limits).
         moving = np.abs(direction) > 0.0
         inp = ruckig.InputParameter(1)
         inp.current_position = [0.0]
@@ -781,7 +1243,11 @@ def stop_trajectory(r: npt.ArrayLike, rd: npt.ArrayLike, rdd: npt.ArrayLike,
                             action=_NO_ACTION, gains=None)
     if duration == 0.0:
         return PlannedPath(r_vec, [segment], [None])
-    return PlannedPath(r_vec, [segment], [traj], [line])
+    if line is None:
+        return PlannedPath(r_vec, [segment], [_FreeMotion(traj)])
+    motion = _LineMotion(line[0], line[1], float(final[0]), traj,
+                         float(inp.current_velocity[0]), float(inp.current_acceleration[0]))
+    return PlannedPath(r_vec, [segment], [motion])
 
 
 # Demo limits for a small delta robot like the paper's (proximal links l1 = 0.2 m, joint

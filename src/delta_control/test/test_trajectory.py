@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 import time
@@ -14,6 +15,7 @@ import ruckig
 from delta_control.errors import DeltaControlError, SingularityError, UnreachableError
 from delta_control.trajectory import (
     APPROACH_LIMITS,
+    check_path,
     GainProfile,
     GripperAction,
     GripperCommand,
@@ -556,3 +558,285 @@ def test_path_value_object_round_trip() -> None:
     assert planned.path.start == path.start
     with pytest.raises(ValueError, match='Waypoint'):
         Path(((0.0, 0.0, 0.4),), (0.0, 0.0, 0.4))  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------- blends
+
+
+def test_blend_radius_is_validated() -> None:
+    assert Waypoint((0.0, 0.0, 0.4), blend_radius=0.01).blend_radius == 0.01
+    for bad in (-0.001, math.nan, math.inf):
+        with pytest.raises(ValueError, match='blend_radius must be finite and >= 0'):
+            Waypoint((0.0, 0.0, 0.4), blend_radius=bad)
+    for bad in (True, '0.01', None):
+        with pytest.raises(ValueError, match='blend_radius must be a number'):
+            Waypoint((0.0, 0.0, 0.4), blend_radius=bad)  # type: ignore[arg-type]
+    bypassed = Waypoint((0.0, 0.0, 0.42))
+    object.__setattr__(bypassed, 'blend_radius', -1.0)    # plan_path validates again
+    with pytest.raises(PathError, match='waypoint 1 .*blend_radius'):
+        plan_path((0.0, 0.0, 0.4), [(0.0, 0.0, 0.45), bypassed], LIMITS)
+
+
+def test_line_motions_match_ruckig_at_time() -> None:
+    # The planner evaluates ruckig's jerk phases itself (vectorised, and exact extrema of
+    # two motions added up); that evaluation must be ruckig's own trajectory.
+    rng = np.random.default_rng(5)
+    for p0, p1 in segment_pairs(seed=6, n=12):
+        path = plan_path(p0, [p1], PER_AXIS)
+        motion = path._motions[0]
+        assert motion is not None
+        for tau in np.linspace(-0.01, motion.duration + 0.01, 101):
+            p, v, a = motion._traj.at_time(min(max(tau, 0.0), motion.duration))
+            s, sd, sdd, _ = motion.scalar(float(tau))
+            assert abs(s - p[0]) < 1e-12 and abs(sd - v[0]) < 1e-10 and abs(sdd - a[0]) < 1e-8
+        many = motion.many(np.linspace(0.0, motion.duration, 57))
+        single = [motion.scalar(float(x)) for x in np.linspace(0.0, motion.duration, 57)]
+        np.testing.assert_allclose(np.array(many[:3]).T, np.array(single)[:, :3], atol=1e-12)
+    # A stop from outside the limits starts with ruckig's brake phases.
+    for _ in range(10):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        stop = stop_trajectory((0.0, 0.0, 0.4), 2.5 * u, 30.0 * u, LIMITS)
+        motion = stop._motions[0]
+        assert motion is not None and motion._traj.profiles[0][0].brake.duration > 0.0
+        for tau in np.linspace(0.0, motion.duration, 41):
+            p, v, a = motion._traj.at_time(float(tau))
+            s, sd, sdd, _ = motion.scalar(float(tau))
+            assert abs(s - p[0]) < 1e-12 and abs(sd - v[0]) < 1e-9 and abs(sdd - a[0]) < 1e-7
+
+
+def random_blended_path(seed: int, n: int = 8) -> tuple[np.ndarray, list[Waypoint]]:
+    """Return a random start and waypoints with reversals, collinear points, short segments.
+
+    Radii range from 0 to far more than half a segment; some waypoints carry a dwell.
+    """
+    rng = np.random.default_rng(seed)
+    start = random_point(rng)
+    pts = [start]
+    waypoints = []
+    for k in range(n):
+        kind = k % 6 if k else 5
+        prev = pts[-1]
+        if kind == 0:                            # collinear, same way
+            p = prev + (prev - pts[-2]) * rng.uniform(0.3, 1.5)
+        elif kind == 1:                          # reversal
+            p = pts[-2].copy()
+        elif kind == 2:                          # a very short segment
+            p = prev + rng.normal(0.0, 0.0005, 3)
+        elif kind == 3:                          # a right angle
+            d = prev - pts[-2]
+            p = prev + np.cross(d, rng.normal(size=3)) * rng.uniform(1.0, 5.0)
+        else:
+            p = random_point(rng)
+        p = np.clip(p, [-0.15, -0.15, 0.30], [0.15, 0.15, 0.50])
+        radius = float(rng.choice([0.0, 0.003, 0.02, 0.08, 0.5]))
+        action = GripperAction.wait(0.05) if rng.random() < 0.15 else GripperAction()
+        limits = [LIMITS, PER_AXIS, SegmentLimits(0.5, 10.0, 300.0)][int(rng.integers(3))]
+        waypoints.append(Waypoint(tuple(p), limits, action, blend_radius=radius))
+        pts.append(p)
+    return start, waypoints
+
+
+def blend_windows(path: PlannedPath) -> list[tuple[float, float, int]]:
+    """Return (start, end, waypoint index) of every blend: where two motions add up."""
+    segs = path.segments
+    return [(segs[k + 1].start_s, segs[k].motion_end_s, k) for k in range(len(segs) - 1)
+            if segs[k].blend_s > 0.0]
+
+
+@pytest.mark.parametrize('seed', range(40))
+def test_random_blended_paths_keep_limits_tolerance_continuity_and_lines(seed: int) -> None:
+    start, waypoints = random_blended_path(seed)
+    seen: list[np.ndarray] = []
+    path = plan_path(start, waypoints, LIMITS, check_points=seen.append)
+    segs = path.segments
+    windows = blend_windows(path)
+    times, r, rd, rdd, idx = fine_samples(path, dt=2e-4)
+    in_blend = np.zeros(times.size, dtype=bool)
+    for t0, t1, k in windows:
+        inside = (times >= t0) & (times < t1)
+        in_blend |= inside
+        wp = waypoints[k]
+        assert wp.action.command is GripperCommand.NONE and wp.blend_radius > 0.0
+        # Within the tolerance: on one of the two lines or within the radius of the
+        # waypoint.
+        corner = np.array(wp.position)
+        lines = [(np.array(segs[k].start_position), corner),
+                 (corner, np.array(waypoints[k + 1].position))]
+        off = np.min([line_distance(r[inside], a, b) for a, b in lines], axis=0)
+        near = np.linalg.norm(r[inside] - corner, axis=1) <= wp.blend_radius * (1 + 1e-9)
+        assert np.all((off < 1e-9) | near), (k, wp.blend_radius)
+        # The limits in force there: the larger of the two segments' on each axis.
+        lim = [np.maximum(x, y) for x, y in zip(segs[k].limits.per_axis(),
+                                                segs[k + 1].limits.per_axis())]
+        assert np.all(np.abs(rd[inside]) <= lim[0] * (1 + 1e-9))
+        assert np.all(np.abs(rdd[inside]) <= lim[1] * (1 + 1e-9))
+    # Outside the blends: exactly on the segment, within its own limits.
+    for seg in segs:
+        own = ~in_blend & (idx == seg.index)
+        a, b = np.array(seg.start_position), np.array(seg.end_position)
+        assert np.all(line_distance(r[own], a, b) < 1e-12), seg.index
+        v_max, a_max, _ = seg.limits.per_axis()
+        assert np.all(np.abs(rd[own]) <= v_max * (1 + 1e-9))
+        assert np.all(np.abs(rdd[own]) <= a_max * (1 + 1e-9))
+    # C2 with bounded jerk: r, ṙ, r̈ Lipschitz over the whole path (20000 m/s³ is the
+    # largest jerk bound used), the mean jerk of each step within the largest bound.
+    assert np.all(np.abs(np.diff(rd, axis=0)) <= 100.0 * 2e-4 + 1e-12)
+    assert np.all(np.abs(np.diff(rdd, axis=0)) <= 20000.0 * 2e-4 + 1e-9)
+    assert np.all(np.abs(np.diff(r, axis=0)) <= 1.0 * 2e-4 + 1e-12)
+    # Rest at the stops (actions, radius 0, the end), the action's time held there.
+    for seg in segs:
+        if seg.stops:
+            s = path.sample(seg.motion_end_s)
+            np.testing.assert_allclose(s.r, seg.end_position, atol=1e-12)
+            assert not np.any(np.abs(s.rd) > 1e-9)
+    # Every blend sample went to the workspace check, in one call per plan.
+    assert len(seen) == (1 if windows else 0)
+    check = check_path(path, 1e-4)
+    assert max(check.limit_ratio) <= 1.0 + 1e-6 and check.blend_ratio <= 1.0 + 1e-6
+
+
+def line_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return the distances of points from the segment a-b."""
+    d = b - a
+    if not np.any(d):
+        return np.linalg.norm(points - a, axis=1)
+    s = np.clip((points - a) @ d / (d @ d), 0.0, 1.0)
+    return np.linalg.norm(points - a - np.outer(s, d), axis=1)
+
+
+def test_random_sets_include_the_hard_cases_and_blend_most_corners() -> None:
+    # The random sets above do exercise what they claim: reversals, collinear points,
+    # short segments and radii beyond half a segment, most of them blended. A corner
+    # whose two jerks would add beyond the limit is blended with both segments' jerk
+    # lowered, or not at all where that costs more than the blend saves.
+    angles: dict[bool, list[float]] = {True: [], False: []}
+    beyond_half = short = 0
+    for seed in range(40):
+        start, waypoints = random_blended_path(seed)
+        path = plan_path(start, waypoints, LIMITS)
+        for k, seg in enumerate(path.segments[:-1]):
+            nxt = path.segments[k + 1]
+            d1, d2 = (np.subtract(s.end_position, s.start_position) for s in (seg, nxt))
+            l1, l2 = float(np.linalg.norm(d1)), float(np.linalg.norm(d2))
+            eligible = (waypoints[k].blend_radius > 0.0 and min(l1, l2) > 0.0 and
+                        waypoints[k].action.command is GripperCommand.NONE)
+            assert eligible or seg.blend_s == 0.0, (seed, k)
+            if not eligible:
+                continue
+            cos = float(np.clip(d1 @ d2 / (l1 * l2), -1.0, 1.0))
+            angles[seg.blend_s > 0.0].append(math.degrees(math.acos(cos)))
+            beyond_half += seg.blend_s > 0.0 and waypoints[k].blend_radius > 0.5 * min(l1, l2)
+            short += seg.blend_s > 0.0 and min(l1, l2) < 0.002
+    blended = np.array(angles[True])
+    assert blended.size > 0.75 * (blended.size + len(angles[False])) and blended.size > 120
+    assert np.sum(blended < 1.0) >= 3 and np.sum(blended > 179.0) >= 20     # collinear, back
+    assert np.sum((blended > 10.0) & (blended < 170.0)) >= 50
+    assert beyond_half >= 20 and short >= 10
+
+
+def test_a_right_angle_blend_overlaps_by_the_time_of_the_last_radius() -> None:
+    # z up 57 mm then x across 100 mm, the chess corner: with box limits the axes do not
+    # add, so the overlap is the time the lift needs for its last r (the shorter).
+    a, b = SegmentLimits(0.5, 10.0, 300.0), SegmentLimits(1.0, 10.0, 200.0)
+    start, corner, end = (0.0, 0.0, 0.467), (0.0, 0.0, 0.41), (0.1, 0.0, 0.41)
+    stop = plan_path(start, [Waypoint(corner, a), Waypoint(end, b)], b)
+    for radius in (0.005, 0.01, 0.02):
+        path = plan_path(start, [Waypoint(corner, a, blend_radius=radius), Waypoint(end, b)], b)
+        lift, travel = path._motions
+        last = lift.duration - lift.time_at(lift.length - radius)
+        first = travel.time_at(radius)
+        assert path.segments[0].blend_s == pytest.approx(min(last, first), abs=1e-12)
+        assert path.duration == pytest.approx(stop.duration - min(last, first), abs=1e-9)
+        # It leaves the vertical line exactly r below the corner and is r across on the
+        # horizontal one when the lift ends (whichever side is shorter).
+        t0, t1, _ = blend_windows(path)[0]
+        gone_up = 0.467 - path.sample(t0).r[2]
+        across = path.sample(t1).r[0]
+        assert max(0.057 - gone_up, across) == pytest.approx(radius, rel=1e-9)
+
+
+def test_gripper_actions_stop_whatever_the_radius() -> None:
+    wps = [Waypoint((0.05, 0.0, 0.42), blend_radius=0.05),
+           Waypoint((0.05, 0.05, 0.42), action=GripperAction.open(0.2, 0.02), blend_radius=0.05),
+           Waypoint((0.0, 0.05, 0.45), blend_radius=0.05),
+           Waypoint((0.0, 0.0, 0.45), action=GripperAction.close_until_contact(0.3),
+                    blend_radius=0.05),
+           Waypoint((0.0, 0.0, 0.40), blend_radius=0.05)]
+    path = plan_path((0.0, 0.0, 0.42), wps, LIMITS)
+    assert [s.stops for s in path.segments] == [False, True, False, True, True]
+    assert path.runs() == [(0, 1), (2, 3), (4, 4)]
+    for seg in path.segments:
+        if seg.action.command is not GripperCommand.NONE:
+            for t in np.linspace(seg.motion_end_s, seg.end_s, 7):
+                s = path.sample(float(t))
+                np.testing.assert_array_equal(s.r, seg.end_position)
+                assert not np.any(s.rd) and not np.any(s.rdd)
+            assert seg.blend_radius == 0.0
+    # The last waypoint and one before a zero-length segment stop too.
+    path = plan_path((0.0, 0.0, 0.42), [Waypoint((0.05, 0.0, 0.42), blend_radius=0.05),
+                                        Waypoint((0.05, 0.0, 0.42), blend_radius=0.05),
+                                        Waypoint((0.05, 0.05, 0.42), blend_radius=0.05)],
+                     LIMITS)
+    assert [s.stops for s in path.segments] == [True, True, True]
+
+
+def test_blends_shorten_a_path_and_zero_keeps_rest_to_rest() -> None:
+    start, waypoints = random_blended_path(3, n=10)
+    flat = [dataclasses.replace(w, blend_radius=0.0) for w in waypoints]
+    rest = plan_path(start, flat, LIMITS)
+    blended = plan_path(start, waypoints, LIMITS)
+    saved = sum(s.blend_s for s in blended.segments)
+    busy = sum(s.end_s - s.start_s for s in blended.segments)
+    assert blended.duration == pytest.approx(busy - saved, abs=1e-9)
+    assert blended.duration < rest.duration - 0.05
+    # Radius 0 everywhere: the same plan as before blends existed (rest to rest).
+    for seg, (p0, p1) in zip(rest.segments, zip([start, *[w.position for w in flat]],
+                                                [w.position for w in flat])):
+        d = np.subtract(p1, p0)
+        if np.any(d):
+            length = float(np.linalg.norm(d))
+            u = np.abs(d) / length
+            v, a, j = (float(np.min(x[u > 0] / u[u > 0])) for x in seg.limits.per_axis())
+            assert seg.motion_end_s - seg.start_s == pytest.approx(
+                one_dof_duration(length, v, a, j), abs=1e-9)
+        assert seg.stops
+
+
+def test_check_path_finds_jumps_limit_violations_and_a_blend_out_of_tolerance() -> None:
+    start, waypoints = random_blended_path(7)
+    path = plan_path(start, waypoints, LIMITS)
+    segs = list(path.segments)
+
+    def rebuilt(new: list) -> PlannedPath:
+        return PlannedPath(path.start, new, path._motions)
+
+    # Limits lower than those planned with.
+    k = next(i for i, s in enumerate(segs) if s.motion_end_s > s.start_s)
+    slow = dataclasses.replace(segs[k], limits=SegmentLimits(0.01, 10.0, 200.0))
+    with pytest.raises(PathError, match=rf'segment to waypoint {k} .*velocity'):
+        check_path(rebuilt(segs[:k] + [slow] + segs[k + 1:]))
+    # A blend tolerance smaller than the one planned with.
+    def turn(i: int) -> float:
+        d1 = np.subtract(segs[i].end_position, segs[i].start_position)
+        d2 = np.subtract(segs[i + 1].end_position, segs[i].end_position)
+        return float(np.linalg.norm(np.cross(d1, d2)) / (np.linalg.norm(d1) * np.linalg.norm(d2)))
+
+    b = max((i for i, s in enumerate(segs[:-1]) if s.blend_s > 0.0 and turn(i) > 0.1),
+            key=lambda i: segs[i].blend_s)
+    tight = dataclasses.replace(segs[b], blend_radius=1e-4)
+    with pytest.raises(PathError, match='leaves its tolerance'):
+        check_path(rebuilt(segs[:b] + [tight] + segs[b + 1:]))
+    # A motion that starts somewhere else: off its line and a jump.
+    moved = dataclasses.replace(segs[k], start_position=tuple(
+        np.add(segs[k].start_position, 1e-4)))
+    with pytest.raises(PathError, match='off its straight segment|jumps'):
+        check_path(rebuilt(segs[:k] + [moved] + segs[k + 1:]))
+    # The workspace check of the blends: its error is named.
+    def refuse(points: np.ndarray) -> None:
+        raise UnreachableError(points[0], 'outside the test workspace')
+
+    with pytest.raises(PathError, match='blend leaves the workspace.*outside the test'):
+        plan_path(start, waypoints, LIMITS, check_points=refuse)
+    with pytest.raises(PathError, match='period'):
+        check_path(path, 0.0)
