@@ -259,11 +259,11 @@ def _values(status: Any) -> dict[str, str]:
 
 def waypoint(x: float, y: float, z: float, v: float = 0.0, a: float = 0.0, j: float = 0.0,
              action: int = 0, target: float = 0.0, duration: float = 0.0,
-             gains: Optional[tuple] = None) -> Any:
+             gains: Optional[tuple] = None, blend: float = 0.0) -> Any:
     from delta_msgs.msg import ImpedanceGains, PathWaypoint
 
     wp = PathWaypoint(max_velocity=v, max_acceleration=a, max_jerk=j, gripper_action=action,
-                      gripper_target=target, gripper_duration=duration)
+                      gripper_target=target, gripper_duration=duration, blend_radius=blend)
     wp.position.x, wp.position.y, wp.position.z = x, y, z
     if gains is not None:
         wp.use_gains = True
@@ -374,6 +374,68 @@ def test_three_waypoint_goal_runs_straight_segments_within_limits(graph: Graph) 
     assert max(abs(e) for f in fb for e in f.tracking_error) > 0.0
     status = graph.last_status('succeeded')
     assert _values(status)['goal_id'] == goal_id
+
+
+def test_blended_waypoints_run_as_one_trajectory_until_a_gripper_action_stops_it(
+        graph: Graph) -> None:
+    from delta_control.generator_core import GoalLimits, requests_from_msgs, validate_goal
+    from delta_control.model import DeltaParams
+    from delta_msgs.action import ExecutePath
+
+    # Up, across, down to a wait (it stops there whatever its radius), up and across.
+    goal = ExecutePath.Goal(waypoints=[
+        waypoint(0.0, 0.0, 0.42, v=0.5, a=10.0, j=300.0, blend=0.01),
+        waypoint(0.06, 0.02, 0.42, blend=0.01),
+        waypoint(0.06, 0.02, 0.47, v=0.5, a=10.0, j=300.0, action=3, duration=0.1,
+                 blend=0.01),
+        waypoint(0.06, 0.02, 0.42, v=0.5, a=10.0, j=300.0, blend=0.02),
+        waypoint(-0.03, 0.05, 0.42)])
+    handle = graph.send(goal)
+    assert handle is not None, graph.status[-1].message
+    result = graph.result(handle)
+    assert result.result.success, result.result.message
+    goal_id = bytes(handle.goal_id.uuid).hex()
+    fake = graph.fake
+    assert [m.id for _, m in fake.trajectories] == [f'{goal_id}/2', f'{goal_id}/4']
+    # The points are the validated plan's runs, sampled on the hardware grid.
+    plan = validate_goal(START, requests_from_msgs(goal.waypoints),
+                         GoalLimits(1.0, 10.0, 200.0, 2.0, 20.0, 500.0), DeltaParams()).plan
+    assert plan.runs() == [(0, 2), (3, 4)]
+    previous = np.array(START)
+    for (first, last), (_, msg) in zip(plan.runs(), fake.trajectories):
+        t, r, rd, rdd = _arrays(msg)
+        assert np.array_equal(r[0], previous) and np.array_equal(r[-1], goal_end(goal, last))
+        assert np.all(rd[[0, -1]] == 0.0) and np.all(rdd[[0, -1]] == 0.0)
+        seg0 = plan.segments[first]
+        want_r, want_rd, _, _ = plan.sample_many(seg0.start_s + t)
+        # (times are whole nanoseconds: 1 ns of 1 m/s, 10 m/s^2)
+        assert np.max(np.abs(r - want_r)) < 1e-9 and np.max(np.abs(rd - want_rd)) < 1e-8
+        # It passes the blended waypoints moving, within their radius.
+        for k in range(first, last):
+            corner = goal_end(goal, k)
+            near = np.linalg.norm(r - corner, axis=1)
+            closest = int(np.argmin(near))
+            assert near[closest] <= goal.waypoints[k].blend_radius + 1e-12
+            assert np.linalg.norm(rd[closest]) > 0.05, f'stopped at waypoint {k}'
+        assert float(np.max(np.abs(rd))) <= 1.0 + 1e-9
+        assert float(np.max(np.abs(rdd))) <= 10.0 + 1e-9
+        previous = r[-1]
+    # The reference the controller followed held still for the wait at waypoint 2.
+    assert np.array_equal(fake.samples[-1][2], np.array(goal_end(goal, 4)))
+    seen = {f.waypoint for _, f in graph.feedback}
+    assert seen <= set(range(5)) and 0 in seen and max(seen) >= 3, seen
+    # Bad radii are refused, naming the waypoint.
+    for bad, words in ((-0.01, 'blend_radius -0.01 must be in [0, 0.1] m'),
+                       (math.nan, 'blend_radius nan'), (0.5, 'must be in [0, 0.1] m')):
+        assert graph.send(ExecutePath.Goal(waypoints=[
+            waypoint(0.0, 0.0, 0.42, blend=bad), waypoint(0.02, 0.0, 0.42)])) is None
+        status = graph.last_status('rejected')
+        assert 'waypoint 0' in status.message and words in status.message, status.message
+
+
+def goal_end(goal: Any, k: int) -> np.ndarray:
+    """Return waypoint k's position of an ExecutePath goal."""
+    return np.array(_vec(goal.waypoints[k].position))
 
 
 def test_invalid_or_disarmed_goals_are_rejected_with_the_reason(graph: Graph) -> None:

@@ -6,11 +6,14 @@ test/test_trajectory_generator_logic.py); the node converts messages and does th
 * goals: :class:`WaypointRequest` per PathWaypoint (:func:`requests_from_msgs`, which
   reads the message attributes only), :func:`goal_key` (the digest published with every
   execute_path/status message), :func:`validate_goal` (every waypoint finite, reachable
-  with margins, every segment inside the workspace, limits 0 or in (0, maximum], gripper
-  fields consistent, gains finite and >= 0; the whole path planned with nominal gripper
-  durations) raising :class:`GoalRejectedError` naming the first bad waypoint;
-* plans: :func:`plan_segment`, the straight ruckig segment from the controller's actual
-  reference, and :func:`schedule_from`, the gain schedule of the node's parameters;
+  with margins, every segment inside the workspace, limits 0 or in (0, maximum], blend
+  radius in [0, maximum], gripper fields consistent, gains finite and >= 0; the whole path
+  planned with nominal gripper durations and checked at the loop's period, the blends'
+  samples inside the workspace) raising :class:`GoalRejectedError` naming the first bad
+  waypoint;
+* plans: :func:`plan_run`, one run of the path (from a stop to the next: straight ruckig
+  segments, blended where the waypoints ask) from the controller's actual reference, and
+  :func:`schedule_from`, the gain schedule of the node's parameters;
 * points: :class:`GainPlan` (which gains each segment's points carry),
   :func:`point_times` (the hardware sample grid anchored at the trajectory start),
   :func:`segment_arrays` and :func:`stop_arrays` (a jerk-limited stop that continues the
@@ -35,6 +38,7 @@ from delta_control.errors import ParameterError, UnreachableError
 from delta_control.loop import OPEN_DEADBAND
 from delta_control.model import DeltaParams
 from delta_control.trajectory import (
+    CHECK_PERIOD_S,
     GainProfile,
     GripperAction,
     NOMINAL_CLOSE_S,
@@ -42,6 +46,7 @@ from delta_control.trajectory import (
     PathError,
     plan_path,
     PlannedPath,
+    PointsCheck,
     SegmentCheck,
     SegmentLimits,
     stop_trajectory,
@@ -110,6 +115,8 @@ class WaypointRequest:
     """GRIPPER_WAIT: dwell (s); open/close: time-out (s), 0: the node's default."""
     gains: Optional[GainsRequest] = None
     """Gains from this waypoint on (use_gains), or None."""
+    blend_radius: float = 0.0
+    """Blend tolerance (m): pass within this without stopping; 0: come to rest here."""
 
 
 def requests_from_msgs(waypoints: Iterable[Any]) -> list[WaypointRequest]:
@@ -125,7 +132,7 @@ def requests_from_msgs(waypoints: Iterable[Any]) -> list[WaypointRequest]:
             (float(wp.position.x), float(wp.position.y), float(wp.position.z)),
             float(wp.max_velocity), float(wp.max_acceleration), float(wp.max_jerk),
             int(wp.gripper_action), float(wp.gripper_target), float(wp.gripper_duration),
-            gains))
+            gains, float(getattr(wp, 'blend_radius', 0.0))))
     return out
 
 
@@ -165,6 +172,8 @@ class GoalLimits:
     """Largest jerk bound a waypoint may ask for (m/s^3)."""
     max_finger_opening: float = 0.08
     """Largest finger separation an open target may ask for (m)."""
+    max_blend_radius: float = 0.1
+    """Largest blend radius a waypoint may ask for (m)."""
 
     def __post_init__(self) -> None:
         """Check: all finite and > 0, defaults within the maxima."""
@@ -250,16 +259,46 @@ def _resolve_gains(gains: Optional[GainsRequest], label: str,
         raise GoalRejectedError(f'{label}: bad gains: {exc}', index) from exc
 
 
+def reach_check(params: DeltaParams,
+                margins: Optional[kin.WorkspaceMargins] = None) -> PointsCheck:
+    """Return a check of N points at once (kinematics.reachability) for plan_path's blends.
+
+    It raises the first failing point's UnreachableError (or SingularityError).
+    """
+    margins = kin.WorkspaceMargins() if margins is None else margins
+
+    def check_points(points: np.ndarray) -> None:
+        result = kin.reachability(points, params, margins)
+        k = result.first_failure()
+        if k is not None:
+            raise result.error(k)
+
+    return check_points
+
+
+def _resolve_blend(req: WaypointRequest, limits: GoalLimits, label: str, index: int) -> float:
+    radius = req.blend_radius
+    if not math.isfinite(radius) or not 0.0 <= radius <= limits.max_blend_radius:
+        raise GoalRejectedError(f'{label}: blend_radius {radius!r} must be in [0, '
+                                f'{limits.max_blend_radius}] m', index)
+    return float(radius)
+
+
 def validate_goal(start: Sequence[float], requests: Sequence[WaypointRequest],
                   limits: GoalLimits, params: DeltaParams,
-                  margins: Optional[kin.WorkspaceMargins] = None) -> ValidatedGoal:
+                  margins: Optional[kin.WorkspaceMargins] = None,
+                  period: float = CHECK_PERIOD_S) -> ValidatedGoal:
     """Validate every waypoint in order and plan the whole path from ``start``.
 
     Raises GoalRejectedError naming the first bad waypoint: a non-finite position, a limit
-    that is not finite, negative or above its maximum (0 means the default), inconsistent
-    gripper fields, bad gains, a point outside the workspace margins
-    (kinematics.check_reachable) or a segment that leaves them
-    (kinematics.check_segment_reachable), or a segment ruckig cannot plan.
+    that is not finite, negative or above its maximum (0 means the default), a blend
+    radius outside [0, max_blend_radius], inconsistent gripper fields, bad gains, a point
+    outside the workspace margins (kinematics.check_reachable) or a segment that leaves
+    them (kinematics.check_segment_reachable), a segment ruckig cannot plan, or a plan
+    that fails trajectory.check_path sampled every ``period`` s (the blends' samples
+    checked against the workspace margins too). A waypoint followed by one that sets gains
+    (use_gains) comes to rest whatever its blend radius, so that one set of gains is in
+    force through each run.
     """
     margins = kin.WorkspaceMargins() if margins is None else margins
     if len(requests) == 0:
@@ -286,6 +325,7 @@ def validate_goal(start: Sequence[float], requests: Sequence[WaypointRequest],
                            limits.max_acceleration, 'max_acceleration', label, index)
         j = _resolve_limit(req.max_jerk, limits.default_jerk, limits.max_jerk, 'max_jerk',
                            label, index)
+        radius = _resolve_blend(req, limits, label, index)
         action = _resolve_action(req, limits, label, index)
         gains = _resolve_gains(req.gains, label, index)
         position = np.array(pos)
@@ -298,23 +338,30 @@ def validate_goal(start: Sequence[float], requests: Sequence[WaypointRequest],
         except UnreachableError as exc:
             raise GoalRejectedError(f'segment to {label} leaves the workspace: {exc.condition}',
                                     index) from exc
+        if index + 1 < len(requests) and requests[index + 1].gains is not None:
+            radius = 0.0   # new gains start with the next segment: a run keeps one set
         waypoints.append(Waypoint((pos[0], pos[1], pos[2]), SegmentLimits(v, a, j), action,
-                                  gains))
+                                  gains, radius))
         previous = position
     try:
-        plan = plan_path(start_vec, waypoints, limits.default)
+        plan = plan_path(start_vec, waypoints, limits.default,
+                         check_points=reach_check(params, margins), period=period)
     except PathError as exc:
         raise GoalRejectedError(str(exc), exc.index) from exc
     return ValidatedGoal(tuple(waypoints), tuple(requests), plan)
 
 
-def plan_segment(start: Sequence[float], waypoint: Waypoint, expected_start: Sequence[float],
-                 default_limits: SegmentLimits, params: DeltaParams) -> PlannedPath:
-    """Plan the straight segment to ``waypoint`` from the controller's reference ``start``.
+def plan_run(start: Sequence[float], waypoints: Sequence[Waypoint],
+             expected_start: Sequence[float], default_limits: SegmentLimits,
+             params: DeltaParams, period: float = CHECK_PERIOD_S) -> PlannedPath:
+    """Plan one run of a validated path (``waypoints``) from the controller's reference.
 
-    ``expected_start`` is where the validated plan starts the segment; when the reference
-    is elsewhere (someone moved it), the segment is checked from where it really is
-    (kinematics.check_segment_reachable). Raises PathError.
+    A run goes from one stop to the next (PlannedPath.runs: the last waypoint stops, the
+    others are blended), so the plan is the validated plan's run when ``start`` is
+    ``expected_start``; when the reference is elsewhere (someone moved it), every segment
+    is checked again (kinematics.check_segment_reachable). The plan is checked
+    (trajectory.check_path every ``period`` s, the blends' samples inside the workspace)
+    before it is returned. Raises PathError.
     """
     start_vec = tuple(float(x) for x in start)
     check: Optional[SegmentCheck] = None
@@ -323,7 +370,14 @@ def plan_segment(start: Sequence[float], waypoint: Waypoint, expected_start: Seq
             kin.check_segment_reachable(p0, p1, params)
 
         check = check_segment
-    return plan_path(start_vec, [waypoint], default_limits, None, check)
+    return plan_path(start_vec, list(waypoints), default_limits, None, check,
+                     check_points=reach_check(params), period=period)
+
+
+def plan_segment(start: Sequence[float], waypoint: Waypoint, expected_start: Sequence[float],
+                 default_limits: SegmentLimits, params: DeltaParams) -> PlannedPath:
+    """Plan the straight segment to ``waypoint`` from ``start`` (a run of one waypoint)."""
+    return plan_run(start, [waypoint], expected_start, default_limits, params)
 
 
 def open_complete(start: float, target: float, finger: float, tol: float) -> bool:
@@ -498,11 +552,12 @@ def stop_arrays(path: PlannedPath, t_now: float, lead: float, limits: SegmentLim
 
 
 def path_progress(plan: PlannedPath, segment: int, motion_time: Optional[float] = None,
-                  action_time: Optional[float] = None) -> float:
+                  action_time: Optional[float] = None, last: Optional[int] = None) -> float:
     """Return progress in [0, 1] of the planned duration (motions + nominal actions).
 
-    ``motion_time``: time into the motion of ``segment``; ``action_time``: time into its
-    gripper action (the motion is then complete). Both None: the segment's start.
+    ``motion_time``: time into the motion of the run from ``segment`` to ``last``
+    (default: ``segment`` alone); ``action_time``: time into the gripper action of
+    ``segment`` (its motion is then complete). Both None: the segment's start.
     """
     if plan.duration <= 0.0:
         return 1.0
@@ -511,7 +566,8 @@ def path_progress(plan: PlannedPath, segment: int, motion_time: Optional[float] 
     if action_time is not None:
         t = seg.motion_end_s + min(max(action_time, 0.0), seg.end_s - seg.motion_end_s)
     elif motion_time is not None:
-        t = seg.start_s + min(max(motion_time, 0.0), seg.motion_end_s - seg.start_s)
+        end = plan.segments[segment if last is None else last].motion_end_s
+        t = seg.start_s + min(max(motion_time, 0.0), end - seg.start_s)
     return min(1.0, max(0.0, t / plan.duration))
 
 

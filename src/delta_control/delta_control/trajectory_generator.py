@@ -1,13 +1,17 @@
 """trajectory_generator: the execute_path action and the home service (straight ruckig moves).
 
-One motion at a time. For every waypoint of an accepted ExecutePath goal the node plans
-the straight, jerk-limited segment from the controller's current reference r (read from
-controller/state; plan_path with Phase synchronisation), publishes it on ``trajectory``
-as a TaskTrajectory with id ``<goal uuid hex>/<waypoint index>``, waits until the
-controller reports ``trajectory_done`` for that id, then does the waypoint's gripper
-action (open to a width, close until both tactile forces pass ``contact_threshold``, or
-wait). Every motion and gripper time is hardware time (ControllerState stamps and
-trajectory_time); the wall clock is used only by watchdogs that abort a goal.
+One motion at a time. An accepted ExecutePath goal is executed run by run: a run goes
+from one stop to the next, through the waypoints between that are blended (a waypoint
+with a blend_radius, no gripper action, not the last: trajectory.plan_path). For each run
+the node plans it from the controller's current reference r (read from controller/state;
+generator_core.plan_run: straight jerk-limited segments, blended, checked at the loop's
+period by trajectory.check_path), publishes it on ``trajectory`` as one TaskTrajectory
+with id ``<goal uuid hex>/<index of the run's last waypoint>`` (without blends: one per
+waypoint, as before), waits until the controller reports ``trajectory_done`` for that id,
+then does the last waypoint's gripper action (open to a width, close until both tactile
+forces pass ``contact_threshold``, or wait). Every motion and gripper time is hardware
+time (ControllerState stamps and trajectory_time); the wall clock is used only by
+watchdogs that abort a goal.
 
 Trajectory points are spaced ``point_period`` = 1/1100 s, the hardware sample period,
 on a grid from the trajectory start. The controller starts a trajectory (start = 0) at
@@ -22,7 +26,8 @@ Rejected goals: rclpy's goal callback can only accept or reject, so a rejected g
 never gets a result. Every goal is validated in the goal callback (controller ARMED and
 at rest, controller/state fresh, a subscriber on ``trajectory``, every waypoint finite,
 reachable with margins, every segment inside the workspace, limits 0 (default) or in
-(0, maximum], gripper fields consistent, gains finite and >= 0) and an invalid one is
+(0, maximum], blend radius in [0, max_blend_radius], gripper fields consistent, gains
+finite and >= 0, the whole plan passing check_path) and an invalid one is
 REJECTED; the reason, naming the first bad waypoint, goes to the log (warning) and to
 ``execute_path/status`` (diagnostic_msgs/DiagnosticStatus, reliable, volatile: subscribe
 before sending). The status message is published before the goal response; its values
@@ -78,7 +83,7 @@ from delta_control.generator_core import (
     GoalRejectedError,
     open_complete,
     path_progress,
-    plan_segment,
+    plan_run,
     requests_from_msgs,
     schedule_from,
     segment_arrays,
@@ -146,6 +151,8 @@ PARAMS = [
               'm, delta_base (z down)', -1.0, 1.0, read_only=True, size=3),
     ParamSpec('max_finger_opening', 0.08, 'largest finger separation an open target may ask '
               'for, m', 1e-3, 0.5, read_only=True),
+    ParamSpec('max_blend_radius', 0.1, 'largest blend radius a waypoint may ask for '
+              '(larger: goal rejected), m', 0.0, 1.0, read_only=True),
     ParamSpec('gripper_speed', 0.04, 'finger separation speed of open and close commands, m/s',
               1e-4, 1.0),
     ParamSpec('finger_tolerance', 2e-4, 'open is complete once the finger separation is '
@@ -250,7 +257,7 @@ class TrajectoryGenerator(Node):
         self.limits = GoalLimits(p['default_max_velocity'], p['default_max_acceleration'],
                                  p['default_max_jerk'], p['max_velocity'],
                                  p['max_acceleration'], p['max_jerk'],
-                                 p['max_finger_opening'])
+                                 p['max_finger_opening'], p['max_blend_radius'])
         self.point_period = float(p['point_period'])
         self.max_points = int(p['max_points'])
         self.home_position = tuple(float(x) for x in p['home_position'])
@@ -541,6 +548,17 @@ class TrajectoryGenerator(Node):
                                                  speed=float(speed)))
 
 
+def _limits_at(plan: PlannedPath, t: float) -> SegmentLimits:
+    """Return the limits in force at time ``t`` of a plan (in a blend: the larger, per axis)."""
+    i = plan.segment_index_at(t)
+    seg = plan.segments[i]
+    if i > 0 and t < plan.segments[i - 1].motion_end_s:
+        (va, aa, ja), (vb, ab, jb) = plan.segments[i - 1].limits.per_axis(), seg.limits.per_axis()
+        return SegmentLimits(tuple(np.maximum(va, vb)), tuple(np.maximum(aa, ab)),
+                             tuple(np.maximum(ja, jb)))
+    return seg.limits
+
+
 class _Execution:
     """One executing goal (or home move): segments, gripper actions, waits, cancel."""
 
@@ -559,14 +577,14 @@ class _Execution:
 
     # --- the run ------------------------------------------------------------------------
     def run(self) -> tuple[ExecutePath.Result, str]:
-        """Execute every segment; return the result and 'succeeded'/'aborted'/'canceled'."""
+        """Execute every run; return the result and 'succeeded'/'aborted'/'canceled'."""
         self._stats = self.node.start_stats()
         state, _ = self.node.latest()
         self._t_start_ns = stamp_ns(state.stamp) if state is not None else None
         try:
-            for index in range(len(self.goal.waypoints)):
-                self.waypoint = index
-                self._segment(index)
+            for first, last in self.goal.plan.runs():
+                self.waypoint = first
+                self._run(first, last)
             end = self.goal.waypoints[-1].position
             return self._result(True, f'reached waypoint {len(self.goal.waypoints) - 1} '
                                 f'{list(end)}'), 'succeeded'
@@ -591,29 +609,36 @@ class _Execution:
                                f'states)')
         return result
 
-    def _segment(self, index: int) -> None:
+    def _run(self, first: int, last: int) -> None:
+        """Move from waypoint ``first`` through the blended ones to ``last``, then act there."""
         node = self.node
-        wp = self.goal.waypoints[index]
+        wp = self.goal.waypoints[last]
         state = self._wait(lambda st: True, what='controller state', expected_hw=0.0)
         start = tuple(float(x) for x in state.r)
-        expected = self.goal.plan.segments[index].start_position
+        expected = self.goal.plan.segments[first].start_position
         try:
-            seg_plan = plan_segment(start, wp, expected, node.limits.default, node.params)
+            run_plan = plan_run(start, self.goal.waypoints[first:last + 1], expected,
+                                node.limits.default, node.params, node.point_period)
         except PathError as exc:
             raise _AbortError(f'cannot plan from the current reference {list(start)}: {exc}') \
                 from exc
-        arrays = segment_arrays(seg_plan, node.point_period, node.max_points, self.gains,
-                                index)
-        traj_id = f'{self.prefix}/{index}'
+        # A run has one set of gains in force (validate_goal stops before a waypoint that
+        # sets gains), so its points carry those of its first segment (or the schedule's).
+        arrays = segment_arrays(run_plan, node.point_period, node.max_points, self.gains,
+                                first)
+        traj_id = f'{self.prefix}/{last}'
         node.publish_trajectory(_to_msg(arrays, traj_id))
         published = time.monotonic()
         receipt_timeout = float(node._param('state_timeout'))
-        motion = seg_plan.duration
+        motion = run_plan.segments[-1].motion_end_s
         seen = [False]
 
         def done(st: ControllerState) -> bool:
             if st.trajectory_id == traj_id:
                 seen[0] = True
+                if not st.trajectory_done:
+                    self.waypoint = first + run_plan.segment_index_at(
+                        float(st.trajectory_time))
                 return bool(st.trajectory_done)
             if seen[0]:
                 raise _AbortError(f'trajectory {traj_id} was replaced by {st.trajectory_id!r} '
@@ -626,14 +651,16 @@ class _Execution:
 
         def progress(st: ControllerState) -> float:
             t = float(st.trajectory_time) if st.trajectory_id == traj_id else 0.0
-            return path_progress(self.goal.plan, index, motion_time=t)
+            return path_progress(self.goal.plan, first, motion_time=t, last=last)
 
+        what = (f'motion to {list(wp.position)}' if last == first else
+                f'motion through waypoints {first}-{last} to {list(wp.position)}')
         try:
-            self._wait(done, what=f'motion to {list(wp.position)}', expected_hw=motion,
-                       progress=progress)
+            self._wait(done, what=what, expected_hw=motion, progress=progress)
         except _CancelError:
-            self._stop(seg_plan, traj_id, wp.limits, index)  # raises _CancelError
-        self._gripper(index, wp)
+            self._stop(run_plan, traj_id, first)  # raises _CancelError
+        self.waypoint = last
+        self._gripper(last, wp)
 
     # --- gripper ------------------------------------------------------------------------
     def _gripper(self, index: int, wp: Waypoint) -> None:
@@ -701,11 +728,13 @@ class _Execution:
             raise _CancelError(f'during {what}; fingers stopped') from None
 
     # --- cancel -------------------------------------------------------------------------
-    def _stop(self, seg_plan: PlannedPath, traj_id: str, limits: Optional[SegmentLimits],
-              index: int) -> None:
-        """Bring the reference to rest after a cancel request (jerk-limited, seamless)."""
+    def _stop(self, seg_plan: PlannedPath, traj_id: str, index: int) -> None:
+        """Bring the reference to rest after a cancel request (jerk-limited, seamless).
+
+        The stop keeps the limits of the segment being followed (in a blend: the larger of
+        its two segments', per axis).
+        """
         node = self.node
-        assert limits is not None
         state, _ = node.latest()
         stop_id = f'{self.prefix}/stop'
         lead = float(node._param('stop_lead_time'))
@@ -715,8 +744,10 @@ class _Execution:
             start_ns = stamp_ns(state.stamp) - int(round(float(state.trajectory_time) * 1e9))
             for _ in range(STOP_ATTEMPTS):
                 t_now = float(state.trajectory_time)
+                limits = _limits_at(seg_plan, t_now + lead)
                 arrays = stop_arrays(seg_plan, t_now, lead, limits, node.point_period,
-                                     node.max_points, self.gains, index)
+                                     node.max_points, self.gains,
+                                     index + seg_plan.segment_index_at(t_now + lead))
                 if arrays is None:
                     self._wait_stop(traj_id, seg_plan.duration)
                     raise _CancelError('the segment ended within the stop lead time')

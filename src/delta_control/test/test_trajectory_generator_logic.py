@@ -13,7 +13,7 @@ import pytest
 
 from delta_control import kinematics as kin
 from delta_control.control import GainSchedule
-from delta_control.errors import ParameterError
+from delta_control.errors import ParameterError, UnreachableError
 from delta_control.generator_core import (
     ErrorStats,
     GainPlan,
@@ -27,8 +27,10 @@ from delta_control.generator_core import (
     GRIPPER_WAIT,
     open_complete,
     path_progress,
+    plan_run,
     plan_segment,
     point_times,
+    reach_check,
     requests_from_msgs,
     schedule_from,
     segment_arrays,
@@ -99,6 +101,9 @@ def test_valid_goal_resolves_zero_limits_to_the_defaults_and_keeps_explicit_ones
     (wp(0.0, 0.0, 0.45, gains=GainsRequest((1.0, -1.0, 1.0), (1.0, 1.0, 1.0))), 'bad gains'),
     (wp(0.0, 0.0, 0.45, gains=GainsRequest((1.0, 1.0), (1.0, 1.0, 1.0))), '3 kp and 3 kv'),
     (wp(0.0, 0.0, 0.70), 'is unreachable'),
+    (wp(0.0, 0.0, 0.45, blend_radius=-0.001), 'blend_radius -0.001 must be in [0, 0.1] m'),
+    (wp(0.0, 0.0, 0.45, blend_radius=math.inf), 'blend_radius inf must be in'),
+    (wp(0.0, 0.0, 0.45, blend_radius=0.2), 'blend_radius 0.2 must be in [0, 0.1] m'),
 ])
 def test_first_bad_waypoint_is_named_with_the_reason(bad: WaypointRequest, words: str) -> None:
     # Waypoint 1 is bad, waypoint 2 is bad too (unreachable): the first one is reported.
@@ -159,21 +164,91 @@ def test_requests_from_messages_and_goal_key() -> None:
     msgs = [SimpleNamespace(position=point(0.1, 0.0, 0.45), max_velocity=0.5,
                             max_acceleration=0.0, max_jerk=0.0, gripper_action=1,
                             gripper_target=0.05, gripper_duration=0.0, use_gains=True,
-                            gains=gains),
+                            gains=gains, blend_radius=0.01),
             SimpleNamespace(position=point(0.0, 0.0, 0.45), max_velocity=0.0,
                             max_acceleration=0.0, max_jerk=0.0, gripper_action=0,
                             gripper_target=0.0, gripper_duration=0.0, use_gains=False,
                             gains=gains)]
     reqs = requests_from_msgs(msgs)
     assert reqs[0] == WaypointRequest((0.1, 0.0, 0.45), 0.5, 0.0, 0.0, 1, 0.05, 0.0,
-                                      GainsRequest((1.0, 2.0, 3.0), (4.0, 5.0, 6.0), 0.5, 0.1))
-    assert reqs[1].gains is None
+                                      GainsRequest((1.0, 2.0, 3.0), (4.0, 5.0, 6.0), 0.5, 0.1),
+                                      0.01)
+    assert reqs[1].gains is None and reqs[1].blend_radius == 0.0   # a message without it
     key = goal_key(reqs, False)
     assert key == goal_key_of(SimpleNamespace(waypoints=msgs, use_gain_schedule=False))
     assert len(key) == 16 and key != goal_key(reqs, True)
     assert key != goal_key([reqs[1], reqs[0]], False)
     nan_key = goal_key([wp(math.nan, 0.0, 0.45)], False)
     assert nan_key == goal_key([wp(math.nan, 0.0, 0.45)], False)
+
+
+def blended_goal() -> list[WaypointRequest]:
+    """Up, across (blended), down to a wait, up, across (blended), down."""
+    return [wp(0.0, 0.0, 0.42, blend_radius=0.01), wp(0.06, 0.02, 0.42, blend_radius=0.01),
+            wp(0.06, 0.02, 0.47, gripper_action=GRIPPER_WAIT, gripper_duration=0.1,
+               blend_radius=0.01),
+            wp(0.06, 0.02, 0.42, blend_radius=0.02), wp(-0.03, 0.05, 0.42, blend_radius=0.02),
+            wp(-0.03, 0.05, 0.46)]
+
+
+def test_blend_radii_pass_to_the_plan_and_runs_end_at_the_stops() -> None:
+    goal = validate_goal(START, blended_goal(), LIMITS, PARAMS, period=PERIOD)
+    assert [w.blend_radius for w in goal.waypoints] == [0.01, 0.01, 0.01, 0.02, 0.02, 0.0]
+    assert [s.stops for s in goal.plan.segments] == [False, False, True, False, False, True]
+    assert goal.plan.runs() == [(0, 2), (3, 5)]
+    # Each run planned again from its start is the validated plan's run.
+    for first, last in goal.plan.runs():
+        seg0 = goal.plan.segments[first]
+        run = plan_run(seg0.start_position, goal.waypoints[first:last + 1],
+                       seg0.start_position, LIMITS.default, PARAMS)
+        times = np.linspace(0.0, run.duration, 301)
+        mine, whole = run.sample_many(times), goal.plan.sample_many(seg0.start_s + times)
+        for a, b in zip(mine[:3], whole[:3]):
+            assert np.max(np.abs(a - b)) < 1e-12
+        assert run.segments[-1].motion_end_s == pytest.approx(
+            goal.plan.segments[last].motion_end_s - seg0.start_s, abs=1e-12)
+    # Progress over a run: from its start to the end of its last motion.
+    plan = goal.plan
+    end = plan.segments[2].motion_end_s
+    assert path_progress(plan, 0, motion_time=0.5 * end, last=2) == pytest.approx(
+        0.5 * end / plan.duration)
+    assert path_progress(plan, 0, motion_time=99.0, last=2) == pytest.approx(
+        end / plan.duration)
+
+
+def test_a_waypoint_before_new_gains_stops_so_a_run_keeps_one_set() -> None:
+    goal = blended_goal()
+    goal[2] = wp(0.06, 0.02, 0.47, blend_radius=0.01)   # no wait: waypoints 0-4 could blend
+    soft = GainsRequest((100.0, 100.0, 100.0), (20.0, 20.0, 20.0))
+    goal[2] = WaypointRequest(goal[2].position, gains=soft, blend_radius=0.01)
+    validated = validate_goal(START, goal, LIMITS, PARAMS)
+    assert [s.stops for s in validated.plan.segments] == [False, True, False, False, False,
+                                                          True]
+
+
+def test_a_blend_out_of_the_workspace_is_rejected_though_its_lines_are_inside() -> None:
+    # The margins of the check turned so that the corner region fails: a check that sees
+    # only the straight segments would pass them, the blends' samples do not.
+    goal = [wp(0.0, 0.0, 0.42, blend_radius=0.02), wp(0.06, 0.0, 0.42)]
+    plan = validate_goal(START, goal, LIMITS, PARAMS).plan
+    t0, t1 = plan.segments[1].start_s, plan.segments[0].motion_end_s
+    r, _, _, _ = plan.sample_many(np.linspace(t0, t1, 50))
+    assert np.all(kin.reachability(r, PARAMS).reachable)
+    calls: list[int] = []
+
+    def refusing(points: np.ndarray) -> None:
+        calls.append(len(points))
+        raise ValueError('no blends here')
+
+    with pytest.raises(PathError, match='a blend leaves the workspace: ValueError: no blends'):
+        plan_path(START, validate_goal(START, goal, LIMITS, PARAMS).waypoints, LIMITS.default,
+                  check_points=refusing)
+    assert calls and calls[0] > 10
+    # The generator's check of those samples is the kinematics' reachability, N at once.
+    check = reach_check(PARAMS)
+    check(r)
+    with pytest.raises(UnreachableError):
+        check(np.vstack([r, [0.0, 0.0, 0.70]]))
 
 
 # --- segment plans and the gain schedule ---------------------------------------------------

@@ -1,5 +1,8 @@
 # One waypoint of an ExecutePath goal, with the limits of the segment that ends here.
 # Positions in delta_base (z down), m. A limit of 0 means "use the generator's default".
+# blend_radius > 0: the path passes within that distance of the waypoint without stopping
+# (leaving the straight lines to and from it only there); 0: come to rest here. A waypoint
+# with a gripper action, the last one, and one before a waypoint with use_gains stop.
 
 uint8 GRIPPER_NONE = 0
 uint8 GRIPPER_OPEN = 1                 # open (or close) to the width gripper_target, m
@@ -15,3 +18,4 @@ float64 gripper_target    # finger separation for GRIPPER_OPEN, m
 float64 gripper_duration  # s, for GRIPPER_WAIT (and the time-out of the other actions)
 bool use_gains            # apply gains from this waypoint on
 ImpedanceGains gains
+float64 blend_radius      # m, 0: come to rest here
