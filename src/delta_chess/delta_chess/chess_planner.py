@@ -119,6 +119,9 @@ PARAMS = [
               0.01, 2.0, read_only=True),
     ParamSpec('approach_acceleration', 10.0, 'm/s^2', 0.1, 20.0, read_only=True),
     ParamSpec('approach_jerk', 300.0, 'm/s^3', 1.0, 500.0, read_only=True),
+    ParamSpec('blend_radius', 0.03, 'largest blend radius at a corner of a move where no '
+              'gripper action stops it (each corner gets less where the pieces need it), m; '
+              '0: stop at every waypoint', 0.0, 0.1, read_only=True),
     ParamSpec('close_timeout', 1.0, 'a grasp not felt by both pads within this fails, s of '
               'hardware time', 0.05, 60.0, read_only=True),
     ParamSpec('open_timeout', 1.0, 'an open not done within this fails, s', 0.05, 60.0,
@@ -177,7 +180,7 @@ def _generator_limits() -> GoalLimits:
     d = {s.name: s.default for s in GENERATOR_PARAMS}
     return GoalLimits(d['default_max_velocity'], d['default_max_acceleration'],
                       d['default_max_jerk'], d['max_velocity'], d['max_acceleration'],
-                      d['max_jerk'], d['max_finger_opening'])
+                      d['max_jerk'], d['max_finger_opening'], d['max_blend_radius'])
 
 
 def _stamp(t: float) -> Any:
@@ -195,7 +198,8 @@ def _waypoint_msg(wp: PlannedWaypoint) -> PathWaypoint:
     r = wp.request
     msg = PathWaypoint(max_velocity=r.max_velocity, max_acceleration=r.max_acceleration,
                        max_jerk=r.max_jerk, gripper_action=r.gripper_action,
-                       gripper_target=r.gripper_target, gripper_duration=r.gripper_duration)
+                       gripper_target=r.gripper_target, gripper_duration=r.gripper_duration,
+                       blend_radius=r.blend_radius)
     msg.position.x, msg.position.y, msg.position.z = (float(v) for v in r.position)
     return msg
 
@@ -225,7 +229,7 @@ class ChessPlanner(Node):
             SegmentLimits(p['travel_velocity'], p['travel_acceleration'], p['travel_jerk']),
             SegmentLimits(p['approach_velocity'], p['approach_acceleration'],
                           p['approach_jerk']),
-            p['close_timeout'], p['open_timeout'])
+            p['close_timeout'], p['open_timeout'], p['blend_radius'])
         color = parse_color(p['robot_color'], both=True)
         self.config = SessionConfig(
             geometry=geometry, robot_color=color, base_time=p['base_time'],

@@ -18,20 +18,37 @@ advanced by each executed motion, written out as text with the game.
 piece at the travel height (the pads open there), down slowly and close until both pads
 feel it, up slowly, across fast at the travel height, down slowly, open, up slowly; home
 at the end. The heights are the board's (travel_z, grasp_z); the gains come from the
-height schedule of the trajectory generator (softer near the board). `check_reach` checks
-every waypoint and every straight segment with delta_control's reachability check (a
-cache keeps repeated segments cheap); `validate_waypoints` runs the trajectory generator's
-own goal validation (reach, limits, ruckig) on the whole path before it is sent.
+height schedule of the trajectory generator (softer near the board). With blends
+(`MotionLimits.blend_radius` > 0) the path does not stop where no gripper action is: the
+corners above the pick and the place (lift to travel, travel to descent, retreat to the
+next travel) are blended, and the first motion's pads open at home before it sets out
+(role 'ready') so that it does not stop above the piece either. Each corner's radius is
+the largest that keeps the gripper and a carried piece clear of the pieces it can pass
+over (`blend_radius_at`); `check_clearance` checks the planned path against them.
+`check_reach` checks every waypoint and every straight segment with delta_control's
+reachability check (a cache keeps repeated segments cheap); `validate_waypoints` runs the
+trajectory generator's own goal validation (reach, limits, ruckig, the plan's check at the
+loop period) on the whole path before it is sent.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Iterator, Mapping, Optional, Sequence
 
 import chess
+import numpy as np
 
-from delta_chess.board import BoardGeometry, GeometryError, PIECE_NAMES
+from delta_chess.board import (
+    BoardGeometry,
+    FINGER_HALF_WIDTH,
+    FINGER_LENGTH,
+    FINGER_THICKNESS,
+    GeometryError,
+    MAX_OPENING,
+    PIECE_NAMES,
+)
 from delta_control import kinematics as kin
 from delta_control.errors import UnreachableError
 from delta_control.generator_core import (
@@ -45,10 +62,11 @@ from delta_control.generator_core import (
     WaypointRequest,
 )
 from delta_control.model import DeltaParams
-from delta_control.trajectory import SegmentLimits, TRAVEL_LIMITS
+from delta_control.trajectory import CHECK_PERIOD_S, PlannedPath, SegmentLimits, TRAVEL_LIMITS
 
 __all__ = [
-    'check_reach', 'CHESS_APPROACH_LIMITS', 'CHESS_TRAVEL_LIMITS', 'home_waypoint', 'Ledger',
+    'blend_radius_at', 'check_clearance', 'check_reach', 'CHESS_APPROACH_LIMITS',
+    'CHESS_BLEND_RADIUS', 'CHESS_TRAVEL_LIMITS', 'home_waypoint', 'Ledger',
     'motion_waypoints', 'MotionLimits', 'move_kind', 'MOVE_KINDS', 'move_waypoints',
     'MovePlan', 'piece_words', 'PieceMotion', 'plan_move', 'PlanError', 'PlannedWaypoint',
     'ReachCache', 'recovery_waypoints', 'retry_waypoints', 'validate_waypoints',
@@ -191,6 +209,11 @@ class PieceMotion:
     """Pad separation that lets go of it at the target (m)."""
     ledger_after: Ledger
     """The slots once this motion is done."""
+    standing: tuple[tuple[str, float, float, int], ...] = ()
+    """The other pieces standing while it is carried: (square or slot, x, y, python-chess
+    type), centres in delta_base (m); its own target is empty."""
+    source_xy: Optional[tuple[float, float]] = None
+    """Centre of its square or slot (m); None: the pick's x, y."""
 
     def describe(self) -> str:
         """Return 'the white knight from g1 to f3'."""
@@ -269,9 +292,12 @@ class _Table:
         if target.startswith('slot '):
             self.ledger = self.ledger.placed(target[5:], piece.symbol())
         z = self.g.grasp_z(piece.piece_type)
+        standing = tuple((name, float(pxy[0]), float(pxy[1]), p.piece_type)
+                         for name, (pxy, p) in self.where.items() if name != target)
         self.motions.append(PieceMotion(
             piece, role, source, target, (xy[0] + window.center_dx, xy[1], z),
-            (txy[0], txy[1], z), window.opening, release, self.ledger))
+            (txy[0], txy[1], z), window.opening, release, self.ledger, standing,
+            (float(xy[0]), float(xy[1]))))
 
     def to_graveyard(self, source: str, role: str) -> None:
         slot = self.ledger.next_free()
@@ -342,9 +368,21 @@ at rest where the piece meets the board, under the soft near-board gains; measur
 chess graph: every piece placed within the 3 mm it stood off (`delta bench --only chess`,
 README). 0.25 m/s made a quiet move 0.4 s slower."""
 
+CHESS_BLEND_RADIUS = 0.03
+"""Largest blend radius of a move's corners (m): about half the 57 mm lift, so a corner may
+take up to half of it; each corner gets less where the pieces it can pass over need it
+(`blend_radius_at`)."""
+
+MIN_BLEND_RADIUS = 0.001
+"""A corner whose pieces leave less room than this (m) stops instead."""
+
+BLEND_MARGIN = 0.001
+"""Clearance (m) a blend keeps above the pieces it may pass over, beyond the disc model's."""
+
+
 @dataclasses.dataclass(frozen=True)
 class MotionLimits:
-    """Segment limits and gripper time-outs of a move's path."""
+    """Segment limits, blend radius and gripper time-outs of a move's path."""
 
     travel: SegmentLimits = CHESS_TRAVEL_LIMITS
     """Across the board at the travel height (and home)."""
@@ -354,9 +392,12 @@ class MotionLimits:
     """A close until contact not felt within this (s of hardware time) fails the grasp."""
     open_timeout: float = 1.0
     """An open not done within this fails the move (s)."""
+    blend_radius: float = CHESS_BLEND_RADIUS
+    """Largest blend radius at a corner with no gripper action (m); 0: stop at every
+    waypoint, the pads opening above the piece (rest to rest)."""
 
     def __post_init__(self) -> None:
-        """Check the time-outs, and that the limits are scalars (one bound for every axis)."""
+        """Check the time-outs, the radius, and that the limits are scalars (one bound)."""
         for name in ('travel', 'approach'):
             lim = getattr(self, name)
             if not all(isinstance(x, (int, float)) for x in (lim.v_max, lim.a_max, lim.j_max)):
@@ -365,6 +406,9 @@ class MotionLimits:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 < v < 600.0):
                 raise ValueError(f'MotionLimits.{name} must be in (0, 600) s, got {v!r}')
+        r = self.blend_radius
+        if not (isinstance(r, (int, float)) and math.isfinite(r) and 0.0 <= r <= 0.1):
+            raise ValueError(f'MotionLimits.blend_radius must be in [0, 0.1] m, got {r!r}')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -376,8 +420,9 @@ class PlannedWaypoint:
     motion: int
     """Index of its PieceMotion in the plan; -1 for home."""
     role: str
-    """'above_pick' (open there), 'grasp' (down, close), 'lift', 'carry', 'release' (down,
-    open), 'retreat', 'home'."""
+    """'ready' (at home, the pads open for the first motion: with blends), 'above_pick'
+    (open there, unless 'ready' did), 'grasp' (down, close), 'lift', 'carry', 'release'
+    (down, open), 'retreat', 'home'."""
     what: str
     """In words, for messages: 'down to g1 and grasp the white knight'."""
 
@@ -388,35 +433,139 @@ def _limits(lim: SegmentLimits) -> tuple[float, float, float]:
 
 
 def _request(p: Sequence[float], lim: SegmentLimits, action: int = GRIPPER_NONE,
-             target: float = 0.0, duration: float = 0.0) -> WaypointRequest:
+             target: float = 0.0, duration: float = 0.0,
+             blend: float = 0.0) -> WaypointRequest:
     v, a, j = _limits(lim)
     return WaypointRequest((float(p[0]), float(p[1]), float(p[2])), v, a, j, action,
-                           float(target), float(duration))
+                           float(target), float(duration), None, float(blend))
+
+
+def _footprint(opening: Optional[float], carried: Optional[int],
+               geometry: BoardGeometry) -> tuple[float, float]:
+    """Return (radius of a disc around the fingers, depth of the lowest point below the centre).
+
+    Open to ``opening`` (m) and empty: the fingers' outer faces at opening/2 + their
+    thickness, their tips FINGER_LENGTH down. Carrying a piece of type ``carried``: the
+    pads on its sides, its bottom at its grasp height below the centre.
+    """
+    if carried is not None:
+        spec = geometry.piece(carried)
+        return (math.hypot(0.5 * spec.diameter + FINGER_THICKNESS, FINGER_HALF_WIDTH),
+                spec.grasp_height)
+    assert opening is not None
+    return math.hypot(0.5 * opening + FINGER_THICKNESS, FINGER_HALF_WIDTH), FINGER_LENGTH
+
+
+def blend_radius_at(column: Sequence[float], away: Optional[Sequence[float]],
+                    standing: Sequence[tuple[str, float, float, int]],
+                    footprint: tuple[float, float], geometry: BoardGeometry,
+                    cap: float) -> float:
+    """Return the largest blend radius (<= cap, m) of a corner above ``column`` (x, y).
+
+    The corner joins the vertical above ``column`` and the travel height; in the blend the
+    gripper is off the column by b <= r along ``away`` (a horizontal unit vector toward
+    where it comes from or goes to; None: any way) and at most r - b below the travel
+    height (the blend lies in the triangle of the corner and the two points where it
+    leaves the lines). At the travel height the lowest point (fingertips, or a carried
+    piece's bottom: ``footprint``) clears the tallest piece; a standing piece n (tolerance
+    disc: its radius plus offset_tolerance) that the footprint's disc meets once off the
+    column by b_n lets it sink by its clearance there less BLEND_MARGIN, so
+    r <= b_n + clearance_n - BLEND_MARGIN. Below MIN_BLEND_RADIUS: 0 (stop).
+    """
+    radius, depth = footprint
+    tallest = max(p.height for p in geometry.pieces.values())  # type: ignore[union-attr]
+    low_at_travel = geometry.travel_z + depth          # z of the lowest point in travel
+    top_tallest = geometry.surface_z - tallest
+    best = cap
+    cx, cy = float(column[0]), float(column[1])
+    base = (top_tallest - low_at_travel) - BLEND_MARGIN
+    for _, x, y, kind in standing:
+        spec = geometry.piece(kind)
+        clearance = base + (tallest - spec.height)
+        if clearance >= best:
+            continue                                  # cannot lower it
+        reach = radius + 0.5 * spec.diameter + geometry.offset_tolerance
+        wx, wy = cx - x, cy - y
+        excess = wx * wx + wy * wy - reach * reach
+        if excess < 0.0 or away is None:
+            b = 0.0
+        else:
+            we = wx * away[0] + wy * away[1]
+            disc = we * we - excess
+            if disc < 0.0 or -we - math.sqrt(disc) < 0.0:
+                continue                              # never reached on the way out
+            b = -we - math.sqrt(disc)
+        best = min(best, b + clearance)
+    return best if best >= MIN_BLEND_RADIUS else 0.0
+
+
+def _unit_xy(a: Sequence[float], b: Sequence[float]) -> Optional[tuple[float, float]]:
+    """Return the horizontal unit vector from a to b, None when they are one above the other."""
+    dx, dy = float(b[0]) - float(a[0]), float(b[1]) - float(a[1])
+    n = math.hypot(dx, dy)
+    return None if n < 1e-12 else (dx / n, dy / n)
+
+
+def _with_placed(m: PieceMotion) -> tuple[tuple[str, float, float, int], ...]:
+    """Return the pieces standing once motion m has set its piece down."""
+    return (*m.standing, (m.target, float(m.place[0]), float(m.place[1]),
+                          m.piece.piece_type))
+
+
+def _with_source(m: PieceMotion) -> tuple[tuple[str, float, float, int], ...]:
+    """Return the pieces standing before motion m takes its piece (at the square's centre)."""
+    x, y = m.source_xy if m.source_xy is not None else (m.pick[0], m.pick[1])
+    return (*m.standing, (m.source, float(x), float(y), m.piece.piece_type))
 
 
 def motion_waypoints(m: PieceMotion, index: int, geometry: BoardGeometry,
-                     limits: MotionLimits) -> list[PlannedWaypoint]:
-    """Return the six waypoints of one motion (above, grasp, lift, carry, release, retreat)."""
+                     limits: MotionLimits, came_from: Optional[Sequence[float]] = None,
+                     goes_to: Optional[Sequence[float]] = None,
+                     opened: bool = False) -> list[PlannedWaypoint]:
+    """Return the six waypoints of one motion (above, grasp, lift, carry, release, retreat).
+
+    With blends (limits.blend_radius > 0), the corners get `blend_radius_at`'s radii:
+    above the pick when ``opened`` (the pads opened before, at 'ready'; coming from
+    ``came_from``), the lift and the carry, and the retreat (going to ``goes_to``).
+    """
     tz = geometry.travel_z
     name = piece_words(m.piece)
     above_pick = (m.pick[0], m.pick[1], tz)
     above_place = (m.place[0], m.place[1], tz)
+    cap = limits.blend_radius
+    r_above = r_lift = r_carry = r_retreat = 0.0
+    if cap > 0.0:
+        carried = _footprint(None, m.piece.piece_type, geometry)
+        across = _unit_xy(m.pick, m.place)
+        back = None if across is None else (-across[0], -across[1])
+        r_lift = blend_radius_at(m.pick, across, m.standing, carried, geometry, cap)
+        r_carry = blend_radius_at(m.place, back, m.standing, carried, geometry, cap)
+        r_retreat = blend_radius_at(
+            m.place, None if goes_to is None else _unit_xy(m.place, goes_to),
+            _with_placed(m), _footprint(m.release, None, geometry), geometry, cap)
+        if opened:
+            r_above = blend_radius_at(
+                m.pick, None if came_from is None else _unit_xy(m.pick, came_from),
+                _with_source(m), _footprint(m.opening, None, geometry), geometry, cap)
+    above = (_request(above_pick, limits.travel, blend=r_above) if opened else
+             _request(above_pick, limits.travel, GRIPPER_OPEN, m.opening, limits.open_timeout))
     return [
-        PlannedWaypoint(_request(above_pick, limits.travel, GRIPPER_OPEN, m.opening,
-                                 limits.open_timeout), index, 'above_pick',
-                        f'above {m.source}, opening to {m.opening * 1e3:.1f} mm for the {name}'),
+        PlannedWaypoint(above, index, 'above_pick',
+                        f'above {m.source}' + ('' if opened else
+                                               f', opening to {m.opening * 1e3:.1f} mm for '
+                                               f'the {name}')),
         PlannedWaypoint(_request(m.pick, limits.approach, GRIPPER_CLOSE_UNTIL_CONTACT, 0.0,
                                  limits.close_timeout), index, 'grasp',
                         f'down to {m.source} and grasp the {name}'),
-        PlannedWaypoint(_request(above_pick, limits.approach), index, 'lift',
+        PlannedWaypoint(_request(above_pick, limits.approach, blend=r_lift), index, 'lift',
                         f'lift the {name} from {m.source}'),
-        PlannedWaypoint(_request(above_place, limits.travel), index, 'carry',
+        PlannedWaypoint(_request(above_place, limits.travel, blend=r_carry), index, 'carry',
                         f'carry the {name} above {m.target}'),
         PlannedWaypoint(_request(m.place, limits.approach, GRIPPER_OPEN, m.release,
                                  limits.open_timeout), index, 'release',
                         f'set the {name} down on {m.target} and let go'),
-        PlannedWaypoint(_request(above_place, limits.approach), index, 'retreat',
-                        f'up from {m.target}'),
+        PlannedWaypoint(_request(above_place, limits.approach, blend=r_retreat), index,
+                        'retreat', f'up from {m.target}'),
     ]
 
 
@@ -427,13 +576,36 @@ def home_waypoint(geometry: BoardGeometry, limits: MotionLimits) -> PlannedWaypo
 
 def move_waypoints(plan: MovePlan | Sequence[PieceMotion], geometry: BoardGeometry,
                    limits: MotionLimits = MotionLimits(), first: int = 0) -> list[PlannedWaypoint]:
-    """Return the path of a plan's motions from index `first` on, then home."""
+    """Return the path of a plan's motions from index `first` on, then home.
+
+    The path starts at home (where every move starts). With blends the first motion's
+    pads open there ('ready') and its corner above the piece is blended; later motions
+    open above their piece (a stop in any case: the previous one ends with a set-down).
+    """
     motions = plan.motions if isinstance(plan, MovePlan) else tuple(plan)
     out: list[PlannedWaypoint] = []
+    blends = limits.blend_radius > 0.0
+    if blends and first < len(motions):
+        m = motions[first]
+        out.append(PlannedWaypoint(
+            _request(geometry.home, limits.travel, GRIPPER_OPEN, m.opening,
+                     limits.open_timeout), first, 'ready',
+            f'home, opening to {m.opening * 1e3:.1f} mm for the {piece_words(m.piece)}'))
     for i in range(first, len(motions)):
-        out += motion_waypoints(motions[i], i, geometry, limits)
+        goes_to = motions[i + 1].pick if i + 1 < len(motions) else geometry.home
+        out += motion_waypoints(motions[i], i, geometry, limits, geometry.home, goes_to,
+                                opened=blends and i == first)
     out.append(home_waypoint(geometry, limits))
     return out
+
+
+def _opening_for(path: Sequence[PlannedWaypoint], motion: int) -> tuple[float, float]:
+    """Return (opening, time-out) of the open that prepares a motion's grasp."""
+    for wp in path:
+        if wp.motion == motion and wp.role in ('ready', 'above_pick') and \
+                wp.request.gripper_action == GRIPPER_OPEN:
+            return wp.request.gripper_target, wp.request.gripper_duration
+    raise ValueError(f'the path has no open before the grasp of motion {motion}')
 
 
 def retry_waypoints(path: Sequence[PlannedWaypoint], failed: int, geometry: BoardGeometry,
@@ -442,17 +614,21 @@ def retry_waypoints(path: Sequence[PlannedWaypoint], failed: int, geometry: Boar
 
     `failed` is the index in `path` of the grasp waypoint whose close felt nothing: the
     gripper stands there with the pads (partly) closed. Up slowly to the travel height,
-    open there again, and the rest of the path from that grasp on.
+    open there again (as wide as before the grasp), and the rest of the path from that
+    grasp on.
     """
     wp = path[failed]
     if wp.role != 'grasp':
         raise ValueError(f'waypoint {failed} is a {wp.role}, not a grasp')
     above = path[failed - 1]
-    r = above.request
+    opening, timeout = _opening_for(path, wp.motion)
+    approach = _limits(limits.approach)
     again = PlannedWaypoint(dataclasses.replace(
-        r, max_velocity=_limits(limits.approach)[0], max_acceleration=_limits(limits.approach)[1],
-        max_jerk=_limits(limits.approach)[2]), above.motion, 'above_pick',
-        above.what.replace('above', 'up again above', 1))
+        above.request, max_velocity=approach[0], max_acceleration=approach[1],
+        max_jerk=approach[2], gripper_action=GRIPPER_OPEN, gripper_target=opening,
+        gripper_duration=timeout, blend_radius=0.0), above.motion, 'above_pick',
+        above.what.replace('above', 'up again above', 1) +
+        ('' if 'opening' in above.what else f', opening to {opening * 1e3:.1f} mm'))
     return [again, *path[failed:]]
 
 
@@ -548,3 +724,101 @@ def validate_waypoints(start: Sequence[float], path: Sequence[PlannedWaypoint],
     except GoalRejectedError as exc:
         what = f' ({path[exc.index].what})' if exc.index is not None else ''
         raise PlanError(f'{exc}{what}', exc.index) from None
+
+
+def _carried_state(path: Sequence[PlannedWaypoint], i: int, motions: Sequence[PieceMotion],
+                   geometry: BoardGeometry
+                   ) -> Optional[tuple[PieceMotion, tuple[float, float], tuple, bool]]:
+    """Return what moves on the segment to path[i]: its motion, footprint, pieces, carrying.
+
+    The pads are as the last open left them: the grasp's opening after 'ready' or above
+    the piece, a release's after it (on the retreat and on to the next piece or home);
+    MAX_OPENING where the path does not say. None for a segment of no motion (a
+    recovery's, or home without a motion before it).
+    """
+    wp = path[i]
+    prev = path[i - 1] if i > 0 else None
+    after_release = prev is not None and prev.role == 'retreat'
+    if wp.role == 'home':
+        if not after_release:
+            return None
+        assert prev is not None
+        m = motions[prev.motion]
+        return m, _footprint(m.release, None, geometry), _with_placed(m), False
+    k = wp.motion
+    if k < 0 or k >= len(motions):
+        return None
+    m = motions[k]
+    if wp.role in ('lift', 'carry', 'release'):
+        return m, _footprint(None, m.piece.piece_type, geometry), m.standing, True
+    if wp.role == 'retreat':
+        return m, _footprint(m.release, None, geometry), _with_placed(m), False
+    opened = any(w.motion == k and w.role == 'ready' for w in path[:i])
+    if wp.role == 'grasp' or opened:
+        opening = m.opening
+    elif after_release:
+        assert prev is not None
+        opening = motions[prev.motion].release
+    else:
+        opening = MAX_OPENING
+    return m, _footprint(opening, None, geometry), _with_source(m), False
+
+
+def check_clearance(planned: PlannedPath, path: Sequence[PlannedWaypoint],
+                    motions: Sequence[PieceMotion], geometry: BoardGeometry,
+                    period: float = CHECK_PERIOD_S) -> float:
+    """Check that a planned move keeps the gripper and its piece above the pieces it passes.
+
+    ``planned`` is the plan of ``path`` (validate_waypoints' ValidatedGoal.plan: one
+    segment per waypoint), ``motions`` the move's. Sampled every ``period`` s; a sample
+    off the vertical lines above the motion's pick and place (those are the grasp and
+    release windows' business) must have its lowest point (fingertips, or a carried
+    piece's bottom) above the top of every standing piece whose tolerance disc the
+    footprint's disc meets (`_footprint`, `blend_radius_at`). Returns the smallest such
+    clearance (m; inf when the footprint met none off the columns); raises PlanError
+    naming the waypoint, the piece and the time.
+    """
+    end = planned.duration
+    times = np.arange(int(math.floor(end / period)) + 1) * period
+    r, _, _, idx = planned.sample_many(times)
+    if len(planned.segments) != len(path):
+        raise ValueError(f'the plan has {len(planned.segments)} segments for a path of '
+                         f'{len(path)} waypoints')
+    least = math.inf
+    for i in np.unique(idx):
+        state = _carried_state(path, int(i), motions, geometry)
+        if state is None:
+            continue
+        m, (radius, depth), pieces, carrying = state
+        rows = np.flatnonzero(idx == i)
+        pts = r[rows]
+        off = np.ones(rows.size, dtype=bool)
+        for x, y in ((m.pick[0], m.pick[1]), (m.place[0], m.place[1])):
+            off &= np.hypot(pts[:, 0] - x, pts[:, 1] - y) > 1e-9
+        if not off.any() or not pieces:
+            continue
+        pts, rows = pts[off], rows[off]
+        xy = np.array([(p[1], p[2]) for p in pieces])
+        reach = np.array([radius + 0.5 * geometry.piece(p[3]).diameter +
+                          geometry.offset_tolerance for p in pieces])
+        tops = np.array([geometry.surface_z - geometry.piece(p[3]).height for p in pieces])
+        dist = np.hypot(pts[:, None, 0] - xy[None, :, 0], pts[:, None, 1] - xy[None, :, 1])
+        met = dist < reach[None, :]
+        if not met.any():
+            continue
+        clearance = tops[None, :] - (pts[:, 2:3] + depth)      # z down: top above the low
+        worst = np.where(met, clearance, np.inf)
+        least = min(least, float(np.min(worst)))
+        if float(np.min(worst)) < 0.0:
+            s, n = np.unravel_index(int(np.argmin(worst)), worst.shape)
+            what = f'the {piece_words(m.piece)}' if carrying else 'the fingertips'
+            kind = PIECE_NAMES[pieces[n][3]]
+            t = float(times[rows[s]])
+            k = int(i)
+            where = f'waypoint {k} ({path[k].what})'
+            if k > 0 and t < planned.segments[k - 1].motion_end_s:   # in the blend before
+                k -= 1
+                where = f'the blend at waypoint {k} ({path[k].what})'
+            raise PlanError(f'{where}: at t = {t:.3f} s {what} pass {-worst[s, n] * 1e3:.1f} '
+                            f'mm below the top of the {kind} on {pieces[n][0]}', k)
+    return least

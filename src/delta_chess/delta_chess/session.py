@@ -15,7 +15,8 @@ taken in any mode (a person may correct the reader).
 The robot's turn: its move from the script when the game follows the script, else from
 the engine (only among the moves the robot can make: a promotion with no piece for it is
 excluded), with a time limit from its clock; the motions planned and the whole path
-validated as the trajectory generator will; executed; a grasp that feels nothing is tried
+validated as the trajectory generator will (and its blends checked clear of the pieces:
+motions.check_clearance); executed; a grasp that feels nothing is tried
 once more from above; any other failure, or a second failed grasp, takes the gripper
 straight up and home and pauses the game with the reason, the position unchanged (the
 slots record the motions that were done). `resume` goes on with the rest of the move.
@@ -46,6 +47,7 @@ from delta_chess.game import (
     ThinkSettings,
 )
 from delta_chess.motions import (
+    check_clearance,
     home_waypoint,
     Ledger,
     MotionLimits,
@@ -564,7 +566,8 @@ class Session:
             return False
         if cfg.check_paths:
             try:
-                validate_waypoints(start, path, cfg.goal_limits)
+                goal = validate_waypoints(start, path, cfg.goal_limits)
+                check_clearance(goal.plan, path, plan.motions, geometry)
             except PlanError as exc:
                 self._pause(gen, f'{plan.san} cannot be executed: {exc}', plan, first, think,
                             chosen_at)
@@ -611,7 +614,7 @@ class Session:
                           f'Put the piece back on its square and resume')
             else:
                 reason = f'{plan.san}: {what} failed: {result.message}'
-                if failed is not None and failed.motion >= 0:
+                if failed is not None and failed.motion >= 0 and failed.role != 'ready':
                     m = plan.motions[failed.motion]
                     reason += (f'. Put the {piece_words(m.piece)} back on {m.source} and '
                                f'resume')

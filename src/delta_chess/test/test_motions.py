@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import random
+import statistics
 from typing import Optional
 
 import chess
 import pytest
 
 from delta_chess import board as board_mod
+from delta_chess import motions as motions_mod
 from delta_chess.board import BoardGeometry
 from delta_chess.motions import (
+    check_clearance,
     check_reach,
+    CHESS_BLEND_RADIUS,
     Ledger,
     MotionLimits,
     move_waypoints,
@@ -77,12 +82,16 @@ def route(p: MovePlan) -> list[tuple[str, str, str]]:
 
 # --- the special moves -------------------------------------------------------------------------
 
+REST = MotionLimits(blend_radius=0.0)
+"""Rest to rest at every waypoint, the pads opening above the piece (before blends)."""
+
+
 def test_a_quiet_move_is_one_pick_and_place_then_home(cache: ReachCache) -> None:
     p = plan(chess.STARTING_FEN, 'g1f3')
     assert p.kind == 'quiet' and p.san == 'Nf3'
     assert route(p) == [('N', 'g1', 'f3')]
     replay(chess.STARTING_FEN, p)
-    path = move_waypoints(p, G)
+    path = move_waypoints(p, G, REST)
     assert [w.role for w in path] == ['above_pick', 'grasp', 'lift', 'carry', 'release',
                                       'retreat', 'home']
     m = p.motions[0]
@@ -97,6 +106,7 @@ def test_a_quiet_move_is_one_pick_and_place_then_home(cache: ReachCache) -> None
     assert acts[0] == (GRIPPER_OPEN, m.opening) and acts[1][0] == GRIPPER_CLOSE_UNTIL_CONTACT
     assert acts[4] == (GRIPPER_OPEN, m.release)
     assert {a for i, (a, _) in enumerate(acts) if i not in (0, 1, 4)} == {GRIPPER_NONE}
+    assert all(w.request.blend_radius == 0.0 for w in path)
     # Slow near the board, fast across it.
     for w in path:
         fast = w.role in ('above_pick', 'carry', 'home')
@@ -104,6 +114,98 @@ def test_a_quiet_move_is_one_pick_and_place_then_home(cache: ReachCache) -> None
         assert (w.request.max_velocity, w.request.max_acceleration, w.request.max_jerk) == (
             lim.v_max, lim.a_max, lim.j_max), w.role
     check_reach(G.home, path, cache, LIMITS)
+
+    # With blends (the default): the pads open at home, then no stop but the grasp and
+    # the set-down; the same points and limits otherwise.
+    blended = move_waypoints(p, G)
+    assert [w.role for w in blended] == ['ready', *[w.role for w in path]]
+    assert blended[0].request.position == G.home and blended[0].motion == 0
+    assert (blended[0].request.gripper_action, blended[0].request.gripper_target) == (
+        GRIPPER_OPEN, m.opening)
+    assert blended[1].request.gripper_action == GRIPPER_NONE
+    for a, b in zip(blended[1:], path):
+        assert a.request.position == b.request.position
+        assert a.request.max_velocity == b.request.max_velocity
+        if b.role != 'above_pick':
+            assert a.request.gripper_action == b.request.gripper_action
+    radii = {w.role: w.request.blend_radius for w in blended}
+    assert radii['ready'] == radii['grasp'] == radii['release'] == radii['home'] == 0.0
+    assert all(0.005 < radii[k] <= CHESS_BLEND_RADIUS for k in ('above_pick', 'lift', 'carry',
+                                                                 'retreat')), radii
+    check_reach(G.home, blended, cache, LIMITS)
+
+
+def test_blends_cut_a_quiet_move_by_a_fifth_and_stop_only_for_the_gripper() -> None:
+    p = plan(chess.STARTING_FEN, 'e2e4')
+    rest = validate_waypoints(G.home, move_waypoints(p, G, REST), LIMITS).plan
+    path = move_waypoints(p, G)
+    blended = validate_waypoints(G.home, path, LIMITS).plan
+    motion = [q.duration - sum(s.action.duration_s for s in q.segments) for q in (rest, blended)]
+    assert motion[1] < 0.8 * motion[0], motion
+    stops = [w.role for w, s in zip(path, blended.segments) if s.stops]
+    assert stops == ['ready', 'grasp', 'release', 'home']
+    # Every waypoint is still passed within its radius, the gripper at travel height or
+    # on the straight lines elsewhere (trajectory.check_path did it at the loop period).
+    assert check_clearance(blended, path, p.motions, G) >= board_mod.FINGER_LENGTH * 0.0
+
+
+def test_a_corner_beside_a_tall_piece_gets_a_small_radius_and_one_beside_pawns_a_large() -> None:
+    # The e2 pawn goes up and toward e4: the king behind it (e1) is never passed over, the
+    # pawns beside it (d2, f2) leave room; d1's queen and e1's king are met by the open
+    # pads above e2 from home (rank 8's side), so that corner keeps the tallest's room.
+    p = plan(chess.STARTING_FEN, 'e2e4')
+    radii = {w.role: w.request.blend_radius for w in move_waypoints(p, G)}
+    tallest = max(s.height for s in G.pieces.values())
+    room = G.travel_clearance + G.tip_clearance
+    assert radii['lift'] == CHESS_BLEND_RADIUS and radii['carry'] == CHESS_BLEND_RADIUS
+    assert radii['above_pick'] == pytest.approx(room - motions_mod.BLEND_MARGIN)
+    # A queen standing just beyond e3 on the way: the lift may sink only her room below.
+    board = chess.Board('rnbqkbnr/pppppppp/8/8/8/4Q3/PPPPPPPP/RNB1KBNR w KQkq - 0 1')
+    p = plan_move(board, chess.Move.from_uci('g1h3'), G, Ledger.initial(G))
+    m = p.motions[0]
+    q = dict((n, (x, y, k)) for n, x, y, k in m.standing)
+    assert q['e3'][2] == chess.QUEEN
+    carried = motions_mod._footprint(None, chess.KNIGHT, G)
+    alone = motions_mod.blend_radius_at(m.pick, (1.0, 0.0), [], carried, G, 1.0)
+    assert alone == 1.0
+    near = motions_mod.blend_radius_at(m.pick, None, [('x', m.pick[0] + 0.02, m.pick[1],
+                                                       chess.KING)], carried, G, 1.0)
+    assert near == pytest.approx(G.travel_clearance - motions_mod.BLEND_MARGIN)
+    short = motions_mod.blend_radius_at(m.pick, None, [('x', m.pick[0] + 0.02, m.pick[1],
+                                                        chess.PAWN)], carried, G, 1.0)
+    pawn = G.piece(chess.PAWN).height
+    assert short == pytest.approx(G.travel_clearance + tallest - pawn -
+                                  motions_mod.BLEND_MARGIN)
+    # One ahead on the way out is met only after b: the radius grows by b.
+    ahead = motions_mod.blend_radius_at(m.pick, (1.0, 0.0), [('x', m.pick[0] + 0.05,
+                                                              m.pick[1], chess.KING)],
+                                        carried, G, 1.0)
+    reach = carried[0] + 0.5 * G.piece(chess.KING).diameter + G.offset_tolerance
+    assert ahead == pytest.approx(0.05 - reach + G.travel_clearance - motions_mod.BLEND_MARGIN)
+    behind = motions_mod.blend_radius_at(m.pick, (-1.0, 0.0), [('x', m.pick[0] + 0.05,
+                                                                m.pick[1], chess.KING)],
+                                         carried, G, 1.0)
+    assert behind == 1.0
+
+
+def test_check_clearance_finds_a_blend_that_cuts_over_a_tall_piece() -> None:
+    # The rook's corner after castling, forced to a radius the king beside it does not
+    # allow: the planned path passes below the king's top and is refused, naming it.
+    fen = 'r3k2r/pppppppp/8/8/8/8/PPPPPPPP/R3K2R w KQkq - 0 1'
+    p = plan(fen, 'e1g1')
+    path = move_waypoints(p, G)
+    k = next(i for i, w in enumerate(path) if w.role == 'retreat' and w.motion == 1)
+    assert path[k].request.blend_radius < 0.012
+    forced = [*path[:k], dataclasses.replace(path[k], request=dataclasses.replace(
+        path[k].request, blend_radius=0.03)), *path[k + 1:]]
+    goal = validate_waypoints(G.home, forced, LIMITS)
+    with pytest.raises(PlanError, match=r'the blend at waypoint 12 \(up from f1\).*the '
+                                        r'fingertips pass .* mm below the top of the king on '
+                                        r'g1') as info:
+        check_clearance(goal.plan, forced, p.motions, G)
+    assert info.value.index == k == 12
+    assert check_clearance(validate_waypoints(G.home, path, LIMITS).plan, path, p.motions,
+                           G) > 0.0
 
 
 def test_a_capture_takes_the_captured_piece_to_the_first_graveyard_slot_first() -> None:
@@ -271,21 +373,29 @@ def test_an_unreachable_board_is_refused_naming_the_square() -> None:
 
 def test_the_whole_path_of_a_capturing_promotion_passes_the_generator_validation() -> None:
     p = plan('1r5k/P7/8/8/8/8/7K/8 w - - 0 1', 'a7b8q')
-    goal = validate_waypoints(G.home, move_waypoints(p, G), LIMITS)
-    assert len(goal.waypoints) == 3 * 6 + 1
+    path = move_waypoints(p, G)
+    goal = validate_waypoints(G.home, path, LIMITS)
+    assert len(goal.waypoints) == 1 + 3 * 6 + 1       # ready, three motions, home
     assert goal.plan.end == G.home
+    assert check_clearance(goal.plan, path, p.motions, G) > 0.0
 
 
-def test_a_failed_grasp_is_tried_again_from_above() -> None:
-    path = move_waypoints(plan(chess.STARTING_FEN, 'g1f3'), G)
-    again = retry_waypoints(path, 1, G, MotionLimits())
-    assert [w.role for w in again] == ['above_pick', *[w.role for w in path[1:]]]
-    assert again[0].request.position == path[0].request.position
-    assert again[0].request.gripper_action == GRIPPER_OPEN
+@pytest.mark.parametrize('limits', [REST, MotionLimits()], ids=['rest', 'blended'])
+def test_a_failed_grasp_is_tried_again_from_above(limits: MotionLimits) -> None:
+    p = plan(chess.STARTING_FEN, 'g1f3')
+    path = move_waypoints(p, G, limits)
+    grasp = next(i for i, w in enumerate(path) if w.role == 'grasp')
+    again = retry_waypoints(path, grasp, G, limits)
+    assert [w.role for w in again] == ['above_pick', *[w.role for w in path[grasp:]]]
+    assert again[0].request.position == path[grasp - 1].request.position
+    # It opens again as wide as the grasp wanted (at home when blended, above else) ...
+    assert (again[0].request.gripper_action, again[0].request.gripper_target) == (
+        GRIPPER_OPEN, p.motions[0].opening)
     assert again[0].request.max_velocity == APPROACH_LIMITS.v_max      # straight up, slowly
-    assert again[1:] == path[1:]
+    assert again[0].what.startswith('up again above g1') and 'opening to' in again[0].what
+    assert again[1:] == path[grasp:]
     with pytest.raises(ValueError, match='not a grasp'):
-        retry_waypoints(path, 2, G, MotionLimits())
+        retry_waypoints(path, grasp + 1, G, limits)
 
 
 def test_the_ledger_round_trips_as_text() -> None:
@@ -337,6 +447,34 @@ def play_random_games(games: int, plies: int, seed: int) -> dict[str, int]:
             # Nothing is lost or made: 32 pieces and the reserve's 4, on squares or slots.
             assert len(board.piece_map()) + len(list(ledger.occupied())) == 36
     return kinds
+
+
+def test_every_blended_move_of_random_games_clears_the_pieces_and_is_faster() -> None:
+    # The radii chosen from the pieces standing at each corner always pass the sampled
+    # clearance check; and the blended path is shorter than rest to rest, every move.
+    rng = random.Random(21)
+    worst, ratios = math.inf, []
+    for _ in range(2):
+        board = chess.Board()
+        ledger = Ledger.initial(G)
+        for _ in range(60):
+            moves = sorted(board.legal_moves, key=lambda m: m.uci())
+            if not moves:
+                break
+            move = rng.choice(moves)
+            try:
+                p = plan_move(board, move, G, ledger)
+            except PlanError:
+                continue
+            path = move_waypoints(p, G)
+            blended = validate_waypoints(G.home, path, LIMITS).plan
+            worst = min(worst, check_clearance(blended, path, p.motions, G))
+            rest = validate_waypoints(G.home, move_waypoints(p, G, REST), LIMITS).plan
+            ratios.append(blended.duration / rest.duration)
+            ledger = p.ledger_after
+            board.push(move)
+    assert 0.0 <= worst < 0.01 and len(ratios) > 100
+    assert max(ratios) < 1.0 and statistics.median(ratios) < 0.9, statistics.median(ratios)
 
 
 def test_twelve_random_games_of_eighty_plies_plan_and_reach() -> None:

@@ -284,15 +284,27 @@ def test_new_game_refuses_a_bad_request() -> None:
 
 def test_a_path_the_generator_refuses_pauses_without_moving() -> None:
     s = session('e2e4')
-    refusal = ExecutionResult(False, 'execute_path refused the path: waypoint 1 [0.014, -0.07, '
-                              '0.467] is unreachable: servo 3 angle 1.21 rad', 1, refused=True)
+    # (waypoint 0 is 'ready': the pads open at home; 1 above e2, 2 the grasp)
+    refusal = ExecutionResult(False, 'execute_path refused the path: waypoint 2 [0.014, -0.07, '
+                              '0.467] is unreachable: servo 3 angle 1.21 rad', 2, refused=True)
     robot = FakeRobot([refusal])
     s.step(robot)
     st = s.status(robot.t)
     assert st.state == 'paused' and st.ply == 0 and st.fen == chess.STARTING_FEN
     assert st.reason.startswith('e4 cannot be executed (down to e2 and grasp the white pawn): '
-                                'execute_path refused the path: waypoint 1')
+                                'execute_path refused the path: waypoint 2')
     assert len(robot.paths) == 1                  # nothing moved: no way home sent
+
+
+def test_a_failed_open_at_home_pauses_without_asking_for_a_piece_back() -> None:
+    s = session('e2e4')
+    fail = ExecutionResult(False, 'waypoint 0: open to 0.021 m did not complete within 1.0 s',
+                           0)
+    robot = FakeRobot([fail])
+    s.step(robot)
+    st = s.status(robot.t)
+    assert robot.paths[0][0].role == 'ready' and st.state == 'paused'
+    assert st.reason.startswith('e4: home, opening to') and 'back on' not in st.reason
 
 
 def test_the_robot_gets_ready_before_the_clock_starts() -> None:
