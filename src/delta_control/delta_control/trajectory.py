@@ -1274,33 +1274,41 @@ def pick_and_place_path(pick: npt.ArrayLike, place: npt.ArrayLike, safe_height: 
                         close: GripperAction | None = None,
                         release: GripperAction | None = None,
                         travel_gains: GainProfile | None = None,
-                        approach_gains: GainProfile | None = None) -> list[Waypoint]:
+                        approach_gains: GainProfile | None = None,
+                        blend_radius: float | None = None) -> list[Waypoint]:
     """Return the waypoints of one pick-and-place move, in frame ``delta_base`` (z down).
 
     ``pick`` and ``place`` are grasp positions of the gripper centre (m); ``safe_height``
     (m, > 0) is the clearance above them for travel (so "above" means z - safe_height).
-    Order: above pick, down, close until contact, up, above place, down, open, up.
+    Order: above pick, down, close until contact, up, above place, down, open, up. The
+    corners above the pick and the place (and the last "up", toward whatever follows) are
+    blended with ``blend_radius`` (m; None: a quarter of ``safe_height``, so a blend
+    stays at least three quarters of it above the pick and place heights; 0: stop at
+    every waypoint); the grasp and the release stop.
     """
     pick_vec = np.array(_vector3(pick, 'pick'))
     place_vec = np.array(_vector3(place, 'place'))
     height = float(safe_height)
     if not (math.isfinite(height) and height > 0.0):
         raise ValueError(f'safe_height must be finite and > 0, got {safe_height!r}')
+    radius = 0.25 * height if blend_radius is None else float(blend_radius)
+    if not (math.isfinite(radius) and radius >= 0.0):
+        raise ValueError(f'blend_radius must be finite and >= 0, got {blend_radius!r}')
     up = np.array([0.0, 0.0, -height])  # z points down: "up" is negative z
     close = GripperAction.close_until_contact() if close is None else close
     release = GripperAction.open() if release is None else release
 
     def wp(p: np.ndarray, limits: SegmentLimits, gains: GainProfile | None,
-           action: GripperAction = _NO_ACTION) -> Waypoint:
-        return Waypoint(tuple(p.tolist()), limits, action, gains)
+           action: GripperAction = _NO_ACTION, blend: float = 0.0) -> Waypoint:
+        return Waypoint(tuple(p.tolist()), limits, action, gains, blend)
 
     return [
-        wp(pick_vec + up, travel_limits, travel_gains),
+        wp(pick_vec + up, travel_limits, travel_gains, blend=radius),
         wp(pick_vec, approach_limits, approach_gains),
         wp(pick_vec, approach_limits, approach_gains, close),
-        wp(pick_vec + up, approach_limits, approach_gains),
-        wp(place_vec + up, travel_limits, travel_gains),
+        wp(pick_vec + up, approach_limits, approach_gains, blend=radius),
+        wp(place_vec + up, travel_limits, travel_gains, blend=radius),
         wp(place_vec, approach_limits, approach_gains),
         wp(place_vec, approach_limits, approach_gains, release),
-        wp(place_vec + up, approach_limits, approach_gains),
+        wp(place_vec + up, approach_limits, approach_gains, blend=radius),
     ]

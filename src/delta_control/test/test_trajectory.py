@@ -496,16 +496,32 @@ def test_pick_and_place_path_shape_and_plan() -> None:
     assert commands[6] is GripperCommand.OPEN
     assert commands.count(GripperCommand.NONE) == 6
     assert waypoints[4].limits == TRAVEL_LIMITS and waypoints[5].limits == APPROACH_LIMITS
-    path = plan_path((0.0, 0.0, 0.38), waypoints, TRAVEL_LIMITS)
-    assert 1.0 < path.duration < 4.0
-    # The vertical approach and lift keep x, y fixed; travel reaches full speed.
+    assert [wp.blend_radius for wp in waypoints] == [0.01, 0, 0, 0.01, 0.01, 0, 0, 0.01]
+    rest = plan_path((0.0, 0.0, 0.38), pick_and_place_path(pick, place, 0.04, blend_radius=0.0),
+                     TRAVEL_LIMITS)
+    assert 1.0 < rest.duration < 4.0
+    # Rest to rest: the vertical approach and lift keep x, y fixed.
     for k in (1, 3, 5, 7):
-        seg = path.segments[k]
-        r, _, _, _ = path.sample_many(np.linspace(seg.start_s, seg.end_s, 50))
+        seg = rest.segments[k]
+        r, _, _, _ = rest.sample_many(np.linspace(seg.start_s, seg.end_s, 50))
         assert np.max(np.abs(r[:, :2] - r[0, :2])) < 1e-12
+    assert_within_limits(rest, TRAVEL_LIMITS)
+    # Blended: no stop but at the grasp and the release (and the end), shorter, and off
+    # the vertical lines only above three quarters of the safe height.
+    path = plan_path((0.0, 0.0, 0.38), waypoints, TRAVEL_LIMITS)
+    assert [s.stops for s in path.segments] == [False, True, True, False, False, True,
+                                                True, True]
+    assert path.duration < rest.duration - 0.1
     assert_within_limits(path, TRAVEL_LIMITS)
+    times, r, _, _, _ = fine_samples(path)
+    for p in (pick, place):
+        off = np.hypot(r[:, 0] - p[0], r[:, 1] - p[1]) > 1e-12
+        near = np.hypot(r[:, 0] - p[0], r[:, 1] - p[1]) < 0.01
+        assert np.all(r[off & near, 2] <= p[2] - 0.75 * 0.04 + 1e-12)
     with pytest.raises(ValueError, match='safe_height'):
         pick_and_place_path(pick, place, safe_height=0.0)
+    with pytest.raises(ValueError, match='blend_radius'):
+        pick_and_place_path(pick, place, 0.04, blend_radius=-1.0)
 
 
 def test_sample_is_cheap() -> None:
