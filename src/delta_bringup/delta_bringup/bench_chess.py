@@ -1,12 +1,21 @@
 """Chess benchmark: the robot's time per move by kind, from the opponent's press to home.
 
-Two games on the simulated chess graph in lockstep (delta_bringup.graph.chess_graph):
+Three games on the simulated chess graph in lockstep (delta_bringup.graph.chess_graph):
 
 * the scripted game delta_chess.script.SPECIAL_MOVES_GAME (the robot, White, makes quiet
-  moves, an en passant, castles, captures and promotes with a capture; no engine);
+  moves, an en passant, castles, captures and promotes with a capture; no engine), with
+  the planner's blends (its default);
+* the same game rest to rest (chess_planner blend_radius 0, the same limits), to compare
+  the robot time per move and the z tracking error near the board (where the height
+  schedule softens the gains) of the same moves;
 * a game against sim_opponent's Stockfish at skill 1, the robot's moves from Stockfish at
   the planner's defaults (3+2), for `engine_plies` plies: more moves of each kind and the
   engine's think time.
+
+And, without ROS, the planning time of one chess move (`planning`): the planner's side
+(plan the motions, the waypoints, the generator's validation with the plan's check, the
+clearance check) and the generator's (its validation again, then each run's plan from
+the reference), over the robot's moves of the scripted game and of random games.
 
 Per robot move: robot time (its clock's time for the move, hardware time: from the
 opponent's press until the robot is home and presses) less the engine's search, its
@@ -69,7 +78,13 @@ def play(out: Path, name: str, planner: dict[str, object], opponent: dict[str, o
     node.create_subscription(ChessStatus, '/chess/status', on_status, topics.LATCHED_QOS)
     node.create_subscription(ChessMove, '/chess/move',
                              lambda m: moves.append((time.monotonic(), m)), topics.STATUS_QOS)
-    node.create_subscription(ControllerState, '/delta/controller/state', states.append,
+    def on_state(m: Any) -> None:
+        states.append(m)
+        if m.state == 1:                # armed: the tracking error and the gains in force
+            track.append((m.z[0] - m.r[0], m.z[1] - m.r[1], m.z[2] - m.r[2], m.gains.kp[2]))
+
+    track: list[tuple[float, float, float, float]] = []
+    node.create_subscription(ControllerState, '/delta/controller/state', on_state,
                              topics.DIAGNOSTIC_QOS)
     result: dict[str, Any] = {'plies_wanted': plies}
     try:
@@ -116,12 +131,139 @@ def play(out: Path, name: str, planner: dict[str, object], opponent: dict[str, o
                          'execution_s': m.execution_time,
                          'wall_s': wall - start if start is not None else None})
         result['moves'] = rows
+        result['tracking'] = tracking(track)
     finally:
         node.destroy_node()
         if own:
             rclpy.try_shutdown()
         result['stopped'] = {k: list(v) for k, v in graph.stop().items()}
     return result
+
+
+def tracking(samples: list[tuple[float, float, float, float]]) -> dict[str, Any]:
+    """Return the tracking error z - r (mm) near the board and overall, per axis.
+
+    Near the board: where the height schedule has softened the gains (kp_z below its
+    largest value), as in the game's figure (chess_demo.game_figure).
+    """
+    import numpy as np
+
+    if not samples:
+        return {'samples': 0}
+    a = np.array(samples)
+    e, kp = 1e3 * a[:, :3], a[:, 3]
+    near = kp < 0.99 * kp.max()
+
+    def stats(mask: Any) -> dict[str, Any]:
+        sel = e[mask]
+        if not sel.size:
+            return {'samples': 0}
+        return {'samples': int(mask.sum()), 'rms_mm': np.sqrt(np.mean(sel ** 2, axis=0)).tolist(),
+                'max_mm': np.max(np.abs(sel), axis=0).tolist()}
+
+    return {'samples': int(len(a)), 'near_board': stats(near), 'all': stats(np.ones(len(a),
+                                                                                   bool))}
+
+
+def planning(repeats: int = 3, random_games: int = 2, plies: int = 60,
+             seed: int = 5) -> dict[str, Any]:
+    """Time the planning of one robot move (ms; median, p99), blended and rest to rest.
+
+    Moves: the robot's of SPECIAL_MOVES_GAME and every move of `random_games` random
+    games of `plies` plies, each planned `repeats` times from home. planner: plan_move,
+    move_waypoints, validate_waypoints (the generator's validation: reach, ruckig, blends,
+    the plan's check at the loop period) and check_clearance; generator: validate_goal
+    again (it validates every goal it accepts) and run_of for each run (the validated
+    plan's run: the reference is where it starts).
+    """
+    import random
+    import time as clock
+
+    import chess
+    import numpy as np
+
+    from delta_chess.board import BoardGeometry
+    from delta_chess.motions import (
+        check_clearance,
+        Ledger,
+        MotionLimits,
+        move_waypoints,
+        plan_move,
+        PlanError,
+        validate_waypoints,
+    )
+    from delta_chess.script import SPECIAL_MOVES_GAME
+    from delta_control.generator_core import GoalLimits, run_of, validate_goal
+    from delta_control.model import DeltaParams
+
+    geometry, params = BoardGeometry(), DeltaParams()
+    limits = GoalLimits(1.0, 10.0, 200.0, 2.0, 20.0, 500.0)
+    positions: list[tuple[chess.Board, chess.Move, Ledger]] = []
+    board, ledger = chess.Board(), Ledger.initial(geometry)
+    for k, uci in enumerate(SPECIAL_MOVES_GAME.split()):
+        move = chess.Move.from_uci(uci)
+        if k % 2 == 0:
+            positions.append((board.copy(), move, ledger))
+        ledger = plan_move(board, move, geometry, ledger).ledger_after
+        board.push(move)
+    rng = random.Random(seed)
+    for _ in range(random_games):
+        board, ledger = chess.Board(), Ledger.initial(geometry)
+        for _ in range(plies):
+            moves = sorted(board.legal_moves, key=lambda m: m.uci())
+            if not moves:
+                break
+            move = rng.choice(moves)
+            try:
+                plan = plan_move(board, move, geometry, ledger)
+            except PlanError:
+                continue
+            positions.append((board.copy(), move, ledger))
+            ledger = plan.ledger_after
+            board.push(move)
+    out: dict[str, Any] = {'moves': len(positions), 'repeats': repeats}
+    for name, motion_limits in (('blended', MotionLimits()),
+                                ('rest_to_rest', MotionLimits(blend_radius=0.0))):
+        side: dict[str, list[float]] = {'planner_ms': [], 'generator_ms': [], 'total_ms': []}
+        durations = []
+        for _ in range(repeats):
+            for board, move, ledger in positions:
+                t0 = clock.perf_counter()
+                plan = plan_move(board, move, geometry, ledger)
+                path = move_waypoints(plan, geometry, motion_limits)
+                goal = validate_waypoints(geometry.home, path, limits)
+                check_clearance(goal.plan, path, plan.motions, geometry)
+                t1 = clock.perf_counter()
+                again = validate_goal(geometry.home, [w.request for w in path], limits, params)
+                for first, last in again.plan.runs():
+                    run_of(again, first, last, again.plan.segments[first].start_position,
+                           limits.default, params)
+                t2 = clock.perf_counter()
+                side['planner_ms'].append(1e3 * (t1 - t0))
+                side['generator_ms'].append(1e3 * (t2 - t1))
+                side['total_ms'].append(1e3 * (t2 - t0))
+                durations.append(goal.plan.duration)
+        out[name] = {key: {'median': float(np.median(v)), 'p99': float(np.percentile(v, 99)),
+                           'max': float(np.max(v))} for key, v in side.items()}
+        out[name]['planned_s_median'] = float(np.median(durations))
+    return out
+
+
+def compare(blended: list[dict[str, Any]], rest: list[dict[str, Any]]) -> dict[str, Any]:
+    """Return per kind the medians of the robot time (search apart), blended vs rest to rest.
+
+    The two lists are the same moves (the scripted game twice); reduction: 1 - blended /
+    rest of the medians.
+    """
+    out: dict[str, Any] = {}
+    for kind in sorted({r['kind'] for r in blended} | {r['kind'] for r in rest}):
+        a = [r['robot_s'] - r['think_s'] for r in blended if r['kind'] == kind]
+        b = [r['robot_s'] - r['think_s'] for r in rest if r['kind'] == kind]
+        if a and b:
+            ma, mb = statistics.median(a), statistics.median(b)
+            out[kind] = {'n': len(a), 'blended_s': ma, 'rest_to_rest_s': mb,
+                         'reduction': 1.0 - ma / mb}
+    return out
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -170,6 +312,13 @@ def run(out: Path, engine_plies: int = 40) -> dict[str, Any]:
                     {'script': SPECIAL_MOVES_GAME, 'engine_path': '',
                      'large_offset_probability': 0.0, 'move_delay': 0.2, 'seed': 3},
                     plies, 900.0)
+    rest = play(out, 'scripted_rest',
+                {'move_source': 'world', 'robot_script': SPECIAL_MOVES_GAME,
+                 'autostart': False, 'base_time': 3600.0, 'blend_radius': 0.0,
+                 'pgn_file': str(out / 'bench_scripted_rest.pgn')},
+                {'script': SPECIAL_MOVES_GAME, 'engine_path': '',
+                 'large_offset_probability': 0.0, 'move_delay': 0.2, 'seed': 3},
+                plies, 900.0)
     engine = play(out, 'engine',
                   {'move_source': 'world', 'autostart': False,
                    'pgn_file': str(out / 'bench_engine.pgn')},
@@ -177,8 +326,10 @@ def run(out: Path, engine_plies: int = 40) -> dict[str, Any]:
                    'move_delay': 0.2, 'seed': 4},
                   engine_plies, 900.0)
     rows = scripted.get('moves', []) + engine.get('moves', [])
-    results.update({'scripted': scripted, 'engine': engine, 'summary': summarize(rows),
-                    'machine_after': machine_load()})
+    results.update({'scripted': scripted, 'scripted_rest': rest, 'engine': engine,
+                    'summary': summarize(rows),
+                    'blends': compare(scripted.get('moves', []), rest.get('moves', [])),
+                    'planning': planning(), 'machine_after': machine_load()})
     print_table(results)
     (out / 'chess.json').write_text(json.dumps(results, indent=2))
     return results
@@ -206,3 +357,22 @@ def print_table(results: dict[str, Any]) -> None:
     if think:
         print(f'  engine think (apart): {think["n"]} searches, median {think["median"]:.2f} s, '
               f'max {think["max"]:.2f} s of robot time')
+    print('  the scripted game blended vs rest to rest (same moves, same limits), robot s '
+          'less think, medians:')
+    for kind, c in results.get('blends', {}).items():
+        target = ' (target >= 25 %)' if kind == 'quiet' else ''
+        print(f'    {kind:10s} {c["n"]:2d}  {c["blended_s"]:5.2f} vs {c["rest_to_rest_s"]:5.2f} s:'
+              f' {100.0 * c["reduction"]:4.1f} % shorter{target}')
+    for name in ('scripted', 'scripted_rest'):
+        near = results.get(name, {}).get('tracking', {}).get('near_board', {})
+        if near.get('samples'):
+            print(f'    z tracking error near the board, {name}: RMS {near["rms_mm"][2]:.3f} mm,'
+                  f' max {near["max_mm"][2]:.3f} mm ({near["samples"]} samples)')
+    plan = results.get('planning', {})
+    for name in ('blended', 'rest_to_rest'):
+        if name in plan:
+            t = plan[name]['total_ms']
+            print(f'  planning one move ({plan["moves"]} moves x {plan["repeats"]}), {name}: '
+                  f'median {t["median"]:.1f} ms, p99 {t["p99"]:.1f} ms (planner '
+                  f'{plan[name]["planner_ms"]["median"]:.1f}, generator '
+                  f'{plan[name]["generator_ms"]["median"]:.1f} ms median)')

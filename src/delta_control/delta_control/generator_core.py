@@ -11,9 +11,9 @@ test/test_trajectory_generator_logic.py); the node converts messages and does th
   planned with nominal gripper durations and checked at the loop's period, the blends'
   samples inside the workspace) raising :class:`GoalRejectedError` naming the first bad
   waypoint;
-* plans: :func:`plan_run`, one run of the path (from a stop to the next: straight ruckig
-  segments, blended where the waypoints ask) from the controller's actual reference, and
-  :func:`schedule_from`, the gain schedule of the node's parameters;
+* plans: :func:`run_of` and :func:`plan_run`, one run of the path (from a stop to the
+  next: straight ruckig segments, blended where the waypoints ask) from the controller's
+  actual reference, and :func:`schedule_from`, the gain schedule of the node's parameters;
 * points: :class:`GainPlan` (which gains each segment's points carry),
   :func:`point_times` (the hardware sample grid anchored at the trajectory start),
   :func:`segment_arrays` and :func:`stop_arrays` (a jerk-limited stop that continues the
@@ -372,6 +372,22 @@ def plan_run(start: Sequence[float], waypoints: Sequence[Waypoint],
         check = check_segment
     return plan_path(start_vec, list(waypoints), default_limits, None, check,
                      check_points=reach_check(params), period=period)
+
+
+def run_of(goal: ValidatedGoal, first: int, last: int, start: Sequence[float],
+           default_limits: SegmentLimits, params: DeltaParams,
+           period: float = CHECK_PERIOD_S) -> PlannedPath:
+    """Return the plan of a validated goal's run from the controller's reference ``start``.
+
+    Where the run was planned to start (the reference left at rest by the previous run):
+    the validated plan's run (PlannedPath.run: planned and checked with the goal);
+    elsewhere it is planned again from there (plan_run). Raises PathError.
+    """
+    expected = goal.plan.segments[first].start_position
+    if max(abs(float(a) - b) for a, b in zip(start, expected)) <= 1e-12:
+        return goal.plan.run(first, last)
+    return plan_run(start, goal.waypoints[first:last + 1], expected, default_limits, params,
+                    period)
 
 
 def plan_segment(start: Sequence[float], waypoint: Waypoint, expected_start: Sequence[float],

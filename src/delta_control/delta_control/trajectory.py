@@ -12,6 +12,7 @@ continuity.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 from dataclasses import dataclass
 import enum
 import math
@@ -592,6 +593,23 @@ class PlannedPath:
                 first = seg.index + 1
         return out
 
+    def run(self, first: int, last: int) -> PlannedPath:
+        """Return segments ``first``..``last`` (a run: see runs) as a plan of their own.
+
+        Its time starts at segment ``first``'s start, its segments are numbered from 0, and
+        it samples as this plan does from there (the same motions).
+        """
+        if not (0 <= first <= last < len(self._segments)) or not self._segments[last].stops:
+            raise TrajectoryError(f'segments {first}-{last} are not a run of this plan')
+        if first > 0 and not self._segments[first - 1].stops:
+            raise TrajectoryError(f'segment {first} starts inside a blend')
+        t0 = self._segments[first].start_s
+        segs = [dataclasses.replace(seg, index=seg.index - first, start_s=seg.start_s - t0,
+                                    motion_end_s=seg.motion_end_s - t0, end_s=seg.end_s - t0)
+                for seg in self._segments[first:last + 1]]
+        return PlannedPath(self._segments[first].start_position, segs,
+                           self._motions[first:last + 1])
+
     def segment_index_at(self, t: float) -> int:
         """Return the index of the segment containing time ``t`` (s), clamped to the path.
 
@@ -639,8 +657,13 @@ class PlannedPath:
                                                      np.ndarray, np.ndarray]:
         """Return r, ṙ, r̈, r⃛ (n, 3) and segment indices at times ``t`` (vectorised).
 
-        r⃛ is exact for line motions and 0 for a 3-DoF stop (not needed there).
+        r⃛ is exact for line motions and 0 for a 3-DoF stop (not needed there). Sorted
+        times are cut into each motion's stretch with searchsorted; others are sorted first.
         """
+        order = None
+        if t.size > 1 and np.any(np.diff(t) < 0.0):
+            order = np.argsort(t, kind='stable')
+            t = t[order]
         tc = np.maximum(t, 0.0)
         starts = np.asarray(self._starts)
         idx = np.maximum(np.searchsorted(starts, tc, side='right') - 1, 0)
@@ -649,29 +672,40 @@ class PlannedPath:
         rd = np.zeros((t.size, 3))
         rdd = np.zeros((t.size, 3))
         rddd = np.zeros((t.size, 3))
+        n = len(self._motions)
         for k, motion in enumerate(self._motions):
             if motion is None:
                 continue
-            own = moving & (idx == k)
-            nxt = (moving & (idx == k + 1) & (tc < self._motion_ends[k])
-                   if self._segments[k].blend_s > 0.0 else None)
-            for mask, base in ((own, None), (nxt, self._ends_arr[k])):
-                if mask is None or not mask.any():
+            # Its own stretch: from its start to its end or the next start; then, in a
+            # blend, the next segment's first part that it overlaps.
+            own_end = self._motion_ends[k] if k + 1 == n else min(self._motion_ends[k],
+                                                                  self._starts[k + 1])
+            spans = [(self._starts[k], own_end, None)]
+            if self._segments[k].blend_s > 0.0:
+                spans.append((self._starts[k + 1], self._motion_ends[k], self._ends_arr[k]))
+            for t0, t1, base in spans:
+                lo, hi = np.searchsorted(tc, [t0, t1], side='left')
+                if hi <= lo:
                     continue
-                tau = tc[mask] - self._starts[k]
+                sl = slice(int(lo), int(hi))
+                tau = tc[sl] - self._starts[k]
                 if isinstance(motion, _LineMotion):
                     # r starts as the segment's start (= the motion's origin): add s u.
                     s, v, a, j = motion.many(tau)
                     step = np.outer(s, motion.u)
-                    r[mask] += step if base is None else step + (motion.origin - base)
-                    rd[mask] += np.outer(v, motion.u)
-                    rdd[mask] += np.outer(a, motion.u)
-                    rddd[mask] += np.outer(j, motion.u)
+                    r[sl] += step if base is None else step + (motion.origin - base)
+                    rd[sl] += np.outer(v, motion.u)
+                    rdd[sl] += np.outer(a, motion.u)
+                    rddd[sl] += np.outer(j, motion.u)
                 else:
                     states = [motion.state(float(x)) for x in tau]
-                    r[mask] = np.array([x[0] for x in states])
-                    rd[mask] = np.array([x[1] for x in states])
-                    rdd[mask] = np.array([x[2] for x in states])
+                    r[sl] = np.array([x[0] for x in states])
+                    rd[sl] = np.array([x[1] for x in states])
+                    rdd[sl] = np.array([x[2] for x in states])
+        if order is not None:
+            back = np.empty_like(order)
+            back[order] = np.arange(order.size)
+            r, rd, rdd, rddd, idx = r[back], rd[back], rdd[back], rddd[back], idx[back]
         return r, rd, rdd, rddd, idx
 
 

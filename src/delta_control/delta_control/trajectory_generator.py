@@ -3,9 +3,10 @@
 One motion at a time. An accepted ExecutePath goal is executed run by run: a run goes
 from one stop to the next, through the waypoints between that are blended (a waypoint
 with a blend_radius, no gripper action, not the last: trajectory.plan_path). For each run
-the node plans it from the controller's current reference r (read from controller/state;
-generator_core.plan_run: straight jerk-limited segments, blended, checked at the loop's
-period by trajectory.check_path), publishes it on ``trajectory`` as one TaskTrajectory
+the node takes it from the goal's plan (validated and checked at the loop's period by
+trajectory.check_path when the goal was accepted) if the controller's reference r (read
+from controller/state) is where the run starts, or plans it again from r (someone moved
+it: generator_core.run_of, plan_run), publishes it on ``trajectory`` as one TaskTrajectory
 with id ``<goal uuid hex>/<index of the run's last waypoint>`` (without blends: one per
 waypoint, as before), waits until the controller reports ``trajectory_done`` for that id,
 then does the last waypoint's gripper action (open to a width, close until both tactile
@@ -83,8 +84,8 @@ from delta_control.generator_core import (
     GoalRejectedError,
     open_complete,
     path_progress,
-    plan_run,
     requests_from_msgs,
+    run_of,
     schedule_from,
     segment_arrays,
     stop_arrays,
@@ -615,10 +616,9 @@ class _Execution:
         wp = self.goal.waypoints[last]
         state = self._wait(lambda st: True, what='controller state', expected_hw=0.0)
         start = tuple(float(x) for x in state.r)
-        expected = self.goal.plan.segments[first].start_position
         try:
-            run_plan = plan_run(start, self.goal.waypoints[first:last + 1], expected,
-                                node.limits.default, node.params, node.point_period)
+            run_plan = run_of(self.goal, first, last, start, node.limits.default, node.params,
+                              node.point_period)
         except PathError as exc:
             raise _AbortError(f'cannot plan from the current reference {list(start)}: {exc}') \
                 from exc

@@ -32,6 +32,7 @@ from delta_control.generator_core import (
     point_times,
     reach_check,
     requests_from_msgs,
+    run_of,
     schedule_from,
     segment_arrays,
     stop_arrays,
@@ -207,6 +208,24 @@ def test_blend_radii_pass_to_the_plan_and_runs_end_at_the_stops() -> None:
             assert np.max(np.abs(a - b)) < 1e-12
         assert run.segments[-1].motion_end_s == pytest.approx(
             goal.plan.segments[last].motion_end_s - seg0.start_s, abs=1e-12)
+    # The generator takes a run from the validated plan when the reference is at its start
+    # (the same samples), and plans it again (and checks its segments) when it is not.
+    for first, last in goal.plan.runs():
+        seg0 = goal.plan.segments[first]
+        run = run_of(goal, first, last, seg0.start_position, LIMITS.default, PARAMS)
+        assert [s.index for s in run.segments] == list(range(last - first + 1))
+        times = np.linspace(0.0, run.duration, 211)
+        for a, b in zip(run.sample_many(times)[:3],
+                        goal.plan.sample_many(seg0.start_s + times)[:3]):
+            assert np.max(np.abs(a - b)) < 1e-10     # (the time shift rounds)
+        assert run.sample(-1.0).r.tolist() == list(seg0.start_position)
+        moved = run_of(goal, first, last, np.add(seg0.start_position, 0.001), LIMITS.default,
+                       PARAMS)
+        assert moved.start == tuple(np.add(seg0.start_position, 0.001))
+    with pytest.raises(ValueError, match='not a run'):
+        goal.plan.run(0, 1)
+    with pytest.raises(ValueError, match='inside a blend'):
+        goal.plan.run(1, 2)
     # Progress over a run: from its start to the end of its last motion.
     plan = goal.plan
     end = plan.segments[2].motion_end_s
