@@ -557,23 +557,25 @@ def test_gripper_open_close_until_contact_and_wait(graph: Graph) -> None:
     assert result.result.success, result.result.message
     gid = bytes(handle.goal_id.uuid).hex()
     seq = {m.id: s for s, m in fake.trajectories}
-    assert list(seq) == [f'{gid}/{i}' for i in range(5)]
+    # Waypoints 0, 2 and 3 act where the reference rests: no trajectory for them.
+    assert list(seq) == [f'{gid}/1', f'{gid}/4']
     (s_open, open_cmd), (s_close, close_cmd) = fake.gripper_commands
     assert open_cmd.mode == GripperCommand.OPEN and open_cmd.target == 0.06
     assert close_cmd.mode == GripperCommand.CLOSE and close_cmd.speed > 0.0
     by_seq = {s[0]: s for s in fake.samples}
     # Open: the descent starts only once the fingers reached the target.
-    assert seq[f'{gid}/0'] < s_open < seq[f'{gid}/1']
+    assert s_open < seq[f'{gid}/1']
     assert by_seq[seq[f'{gid}/1'] - 1][4] >= 0.06 - 2e-4
-    # Close: the wait begins only after BOTH forces exceeded the threshold (0.5 N) ...
-    after_close = [s for s in fake.samples if s_close <= s[0] < seq[f'{gid}/3']]
+    # Close: after the descent, and the wait begins only after BOTH forces exceeded the
+    # threshold (0.5 N) ...
+    done1 = min(s[0] for s in fake.samples if s[7] == f'{gid}/1' and s[9])
+    assert s_close >= done1
+    after_close = [s for s in fake.samples if s_close <= s[0] < seq[f'{gid}/4']]
     both = [s[0] for s in after_close if s[5] > 0.5 and s[6] > 0.5]
     only_one = [s[0] for s in after_close if s[5] > 0.5 and not s[6] > 0.5]
     assert both and only_one and max(only_one) < min(both), 'did not wait for finger 2'
-    assert seq[f'{gid}/3'] > min(both)
     # ... and the wait lasts 0.2 s of hardware time before the lift.
-    done3 = min(s[0] for s in fake.samples if s[7] == f'{gid}/3' and s[9])
-    assert (seq[f'{gid}/4'] - done3) * PERIOD >= 0.2 - 1e-9
+    assert (seq[f'{gid}/4'] - min(both)) * PERIOD >= 0.2 - 1e-9
 
     # Without an object the close times out and the goal aborts, fingers stopped.
     fake.object_width = None

@@ -927,7 +927,9 @@ def _corner_jerk_scale(first: _LineMotion, second: _LineMotion, j_lim: np.ndarra
     total = np.abs(j1 * first.u + j2 * second.u)
     with np.errstate(divide='ignore'):
         scale = float(np.min(np.where(total > 0.0, j_lim / total, np.inf)))
-    return min(1.0, scale * (1.0 - 1e-9))
+    if scale >= 1.0 - _LIMIT_SLACK:        # within the limit, up to rounding
+        return 1.0
+    return scale * (1.0 - _LIMIT_SLACK)
 
 
 def _jerk_scales(motions: list[_LineMotion | None], waypoints: Sequence[Waypoint],

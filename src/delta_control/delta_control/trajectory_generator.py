@@ -8,9 +8,10 @@ trajectory.check_path when the goal was accepted) if the controller's reference 
 from controller/state) is where the run starts, or plans it again from r (someone moved
 it: generator_core.run_of, plan_run), publishes it on ``trajectory`` as one TaskTrajectory
 with id ``<goal uuid hex>/<index of the run's last waypoint>`` (without blends: one per
-waypoint, as before), waits until the controller reports ``trajectory_done`` for that id,
-then does the last waypoint's gripper action (open to a width, close until both tactile
-forces pass ``contact_threshold``, or wait). Every motion and gripper time is hardware
+waypoint that moves), waits until the controller reports ``trajectory_done`` for that id
+(a run with nothing to move, an action where the reference already rests, publishes
+nothing), then does the last waypoint's gripper action (open to a width, close until both
+tactile forces pass ``contact_threshold``, or wait). Every motion and gripper time is hardware
 time (ControllerState stamps and trajectory_time); the wall clock is used only by
 watchdogs that abort a goal.
 
@@ -622,6 +623,11 @@ class _Execution:
         except PathError as exc:
             raise _AbortError(f'cannot plan from the current reference {list(start)}: {exc}') \
                 from exc
+        if run_plan.segments[-1].motion_end_s == 0.0 and start == wp.position:
+            # Nothing to move (an action where the reference already rests): no trajectory.
+            self.waypoint = last
+            self._gripper(last, wp)
+            return
         # A run has one set of gains in force (validate_goal stops before a waypoint that
         # sets gains), so its points carry those of its first segment (or the schedule's).
         arrays = segment_arrays(run_plan, node.point_period, node.max_points, self.gains,
