@@ -10,6 +10,11 @@ duration) end the recording: the file is finished, per-topic counts go to stdout
 the 'delta_bag_record' metadata record. Gaps in hardware/state sequence numbers are
 warned about while recording.
 
+A full disk or a file-size limit (or any error writing the file) stops the recording:
+one error is logged naming the file and the cause, the file is ended with everything
+written up to the stop (summary, footer and the counts; see bagfile.BagWriter for the
+room kept for that), and the process exits with EXIT_WRITE_FAILED.
+
 The hot path does not go through an rclpy executor, whose per-callback overhead took
 0.5 CPU s/s for 1,800 messages/s here. The run loop instead takes every queued message of
 every subscription directly (`take_message`, ~1 us when empty), writes what arrived more
@@ -41,7 +46,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.utilities import remove_ros_args
 
 from delta_bringup import bagfile
-from delta_bringup.bagfile import BagError, QosOffer, SeqTracker
+from delta_bringup.bagfile import BagError, BagWriteError, QosOffer, SeqTracker
 from delta_control import topics as graph
 from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
@@ -76,6 +81,10 @@ TOPICS_DESCRIPTION = ('topics to record (absolute, or relative to /delta); empty
                       'under prefix, re-discovered every discovery_period')
 #: Exit code when explicitly requested topics could not be recorded.
 EXIT_TOPICS_MISSING = 3
+#: Exit code when writing the file failed (disk full, file-size limit): it ends at the stop.
+EXIT_WRITE_FAILED = 4
+#: `stopped_by` of a recording a write error ended.
+STOPPED_BY_WRITE_ERROR = 'write error'
 #: Report hardware/state sequence gaps at most this often, s.
 GAP_WARNING_PERIOD = 1.0
 #: Discovery, chunk ageing and services are looked after this often, s.
@@ -164,6 +173,8 @@ class BagRecorder(Node):
         self.started_ns = time.time_ns()
         self.started = time.monotonic()
         self.stopped_by = ''
+        #: The error that stopped the writing (None while the file takes messages).
+        self.write_error: Optional[BagWriteError] = None
         self._finished = False
         self._last_gap_warning = 0.0
         self._next_discovery = 0.0
@@ -201,6 +212,8 @@ class BagRecorder(Node):
         self.get_logger().error(f'cannot record {name}: {why}')
 
     def _subscribe(self, name: str, type_name: str, publishers: list) -> None:
+        if self.write_error is not None:
+            return
         try:
             msg_type = bagfile.import_message_type(type_name)
             definition = bagfile.message_definition(type_name)
@@ -211,10 +224,14 @@ class BagRecorder(Node):
         hashes = {str(i.topic_type_hash) for i in publishers
                   if getattr(i, 'topic_type_hash', None) is not None
                   and i.topic_type_hash.version > 0}
-        channel_id = self.writer.add_topic(
-            name, type_name, definition=definition,
-            qos_profiles=bagfile.qos_profiles_yaml(offers),
-            type_hash=hashes.pop() if len(hashes) == 1 else '')
+        try:
+            channel_id = self.writer.add_topic(
+                name, type_name, definition=definition,
+                qos_profiles=bagfile.qos_profiles_yaml(offers),
+                type_hash=hashes.pop() if len(hashes) == 1 else '')
+        except BagWriteError as exc:
+            self._stop_writing(exc)
+            return
         seq = None
         if bagfile.normalize_type_name(type_name) == bagfile.HARDWARE_STATE_TYPE:
             seq = bagfile.seq_reader(bagfile.HARDWARE_STATE_TYPE, definition)
@@ -268,15 +285,30 @@ class BagRecorder(Node):
         return taken
 
     def _write(self, batch: list[tuple[int, _Recorded, bytes, dict]]) -> None:
+        if self.write_error is not None:
+            return
         write = self.writer.write
         for log_ns, rec, data, info in batch:
-            write(rec.channel_id, data, log_ns, info.get('source_timestamp') or log_ns,
-                  info.get('publication_sequence_number') or 0)
+            try:
+                write(rec.channel_id, data, log_ns, info.get('source_timestamp') or log_ns,
+                      info.get('publication_sequence_number') or 0)
+            except BagWriteError as exc:
+                self._stop_writing(exc)
+                return
             if not rec.flowing:
                 rec.flowing = True
                 self.get_logger().info(f'first message on {rec.topic}')
             if rec.seq is not None and rec.seq_of is not None and rec.seq.add(rec.seq_of(data)):
                 self._warn_gaps(rec)
+
+    def _stop_writing(self, exc: BagWriteError) -> None:
+        """Take no more messages after a write error; log it once."""
+        if self.write_error is not None:
+            return
+        self.write_error = exc
+        self._pending = []
+        self.get_logger().error(f'recording stopped, ending the file with the '
+                                f'{self.writer.message_count} messages it holds: {exc}')
 
     def _callback(self, rec: _Recorded) -> Callable[[bytes, dict], None]:
         """Return the subscription callback: a message an executor delivers joins the round."""
@@ -301,7 +333,10 @@ class BagRecorder(Node):
         if now >= self._next_discovery:
             self._next_discovery = now + self.discovery_period
             self.discover()
-        self.writer.flush_if_older(self.max_chunk_age)
+        try:
+            self.writer.flush_if_older(self.max_chunk_age)
+        except BagWriteError as exc:
+            self._stop_writing(exc)
 
     # --- the end --------------------------------------------------------------------------
     def finish(self, stopped_by: str) -> None:
@@ -309,12 +344,15 @@ class BagRecorder(Node):
         if self._finished:
             return
         self._finished = True
+        if self.write_error is not None:
+            stopped_by = STOPPED_BY_WRITE_ERROR
         self.stopped_by = stopped_by
-        try:
-            self.drain(window_ns=None)           # what the queues hold at the stop
-        except Exception as exc:  # noqa: BLE001 - still write what was taken
-            self.get_logger().error(f'last round failed: {exc}')
-        self._write(self._pending)
+        if self.write_error is None:
+            try:
+                self.drain(window_ns=None)       # what the queues hold at the stop
+            except Exception as exc:  # noqa: BLE001 - still write what was taken
+                self.get_logger().error(f'last round failed: {exc}')
+            self._write(self._pending)
         self._pending = []
         for rec in self.recorded.values():
             if rec.subscription is not None:
@@ -332,6 +370,8 @@ class BagRecorder(Node):
                 meta[f'seq_missing:{rec.topic}'] = str(rec.seq.missing)
         for name, why in self.failed.items():
             meta[f'failed:{name}'] = why
+        if self.write_error is not None:
+            meta['write_error'] = str(self.write_error)
         w.add_metadata(bagfile.RECORDER_METADATA, meta)
         w.add_metadata(bagfile.ROSBAG2_METADATA, {'ROS_DISTRO': os.environ.get('ROS_DISTRO',
                                                                                'jazzy')})
@@ -387,6 +427,9 @@ def _record(node: BagRecorder, executor: Executor, signals: StopSignals) -> None
             next_housekeeping = now + HOUSEKEEPING_PERIOD
             node.housekeeping(now)
             executor.spin_once(timeout_sec=0.0)      # parameter services
+        if node.write_error is not None:
+            signals.request(STOPPED_BY_WRITE_ERROR)
+            break
         if node.duration and now - node.started >= node.duration:
             signals.request('duration')
             break
@@ -395,12 +438,18 @@ def _record(node: BagRecorder, executor: Executor, signals: StopSignals) -> None
 
 
 def _finish(node: BagRecorder, signals: StopSignals, prog: str) -> int:
-    """Finish the file (whatever ended the recording); exit code 3 if a topic is missing."""
+    """Finish the file (whatever ended the recording); exit code 3 if a topic is missing.
+
+    Exit code EXIT_WRITE_FAILED after a write error (the file ends at the stop), 1 if the
+    file could not be finished at all.
+    """
     try:
         node.finish(signals.reason or 'error')
     except Exception as exc:  # noqa: BLE001 - report, still shut down
         print(f'{prog}: could not finish the file: {exc}', file=sys.stderr)
         return 1
+    if node.write_error is not None:
+        return EXIT_WRITE_FAILED
     missing = node.missing_topics()
     if missing:
         print(f'{prog}: not recorded: {", ".join(missing)}', file=sys.stderr)
@@ -419,7 +468,8 @@ def record_main(argv: Sequence[str], ros_args: Optional[list[str]] = None,
         'schemas, CDR) until SIGINT/SIGTERM or --duration. Without TOPICS: every topic '
         'under --prefix, discovered at start and again every --discovery-period. Exit code '
         '0 when done, 1 for bad options or an existing file, 3 if a TOPIC asked for could '
-        'not be recorded.'))
+        'not be recorded, 4 if writing failed (disk full, file-size limit): the file then '
+        'ends, complete, at the stop.'))
     parser.add_argument('topics', nargs='*', metavar='TOPIC',
                         help='topics to record (absolute, or relative to /delta)')
     parser.add_argument('-o', '--output', type=Path,
