@@ -7,6 +7,15 @@ and durability of the recorded publishers), or reliable on every topic (--reliab
 topic whose type is not installed here is skipped with a warning naming topic and type,
 or is an error if it was asked for by --topics. A file cut short (a killed recorder)
 plays what can be recovered and exits 3.
+
+A bag never drives a live robot by accident: while a hardware node (sim_hardware,
+hardware_bridge, or any other node publishing HardwareState) is on the domain, the
+player refuses to publish hardware/command, hardware/state, trajectory or gains of
+/delta or of that node's namespace (delta_bringup.live_guard), before it creates a
+single publisher, and exits EXIT_LIVE_GRAPH naming the node and the topics. It looks for
+DISCOVERY_WAIT_S before it starts (discovery takes a moment) and every
+GRAPH_CHECK_PERIOD_S while it plays, and stops if one appears. Remapped elsewhere
+(--remap-prefix, --ros-args -r), on another ROS_DOMAIN_ID, or with --allow-live, it plays.
 """
 
 import argparse
@@ -19,7 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from delta_bringup import bagfile
+from delta_bringup import bagfile, live_guard
 from delta_bringup.bagfile import BagError, BagReader, TypeNotInstalledError, UnknownTopicError
 from delta_control import topics as graph
 from delta_control.node_main import run_node
@@ -27,6 +36,13 @@ from delta_control.shutdown import StopFlag, StopSignals
 
 #: Longest single sleep while waiting for a message's time, s (keeps SIGINT responsive).
 MAX_SLEEP_S = 0.05
+#: Default time to look for hardware nodes before playing, s (DDS discovery on one host
+#: takes some 0.1-0.5 s; a node found earlier ends the wait at once).
+DISCOVERY_WAIT_S = 1.5
+#: While playing, the graph is looked at again this often, s.
+GRAPH_CHECK_PERIOD_S = 0.25
+#: Exit code when the player refused to publish onto a live robot's topics.
+EXIT_LIVE_GRAPH = 4
 
 
 def publisher_qos(qos_yaml: str, depth: int, reliable: bool = False) -> QoSProfile:
@@ -54,7 +70,7 @@ class BagPlayer(Node):
     """Publishers for a bag's topics; `play` sends the messages with their timing."""
 
     def __init__(self, path: Path, topics: Sequence[str] = (), queue_depth: int = 1000,
-                 reliable: bool = False) -> None:
+                 reliable: bool = False, remap_prefix: str = '') -> None:
         super().__init__('bag_player', namespace=graph.NAMESPACE)
         self.path = Path(path)
         reader = BagReader(self.path)
@@ -69,6 +85,11 @@ class BagPlayer(Node):
         self.publishers_by_channel: dict[int, Any] = {}
         self.published: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
+        #: channel id -> (message type, topic published (prefix and remaps applied), QoS).
+        self.plan: dict[int, tuple[Any, str, QoSProfile]] = {}
+        self._topic_of: dict[int, str] = {}        # channel id -> the bag's topic
+        #: Why the play stopped early (a hardware node appeared), '' otherwise.
+        self.stopped = ''
         for topic in (requested or sorted(by_topic)):
             channel = by_topic[topic]
             if not self.report.channel_counts.get(channel.id):
@@ -92,10 +113,53 @@ class BagPlayer(Node):
                 continue
             qos = publisher_qos(channel.metadata.get('offered_qos_profiles', ''), queue_depth,
                                 reliable)
-            self.publishers_by_channel[channel.id] = self.create_publisher(msg_type, topic, qos)
-            self.published[topic] = 0
-        if not self.publishers_by_channel:
+            target = (live_guard.remap_prefix(topic, '/' + graph.NAMESPACE, remap_prefix)
+                      if remap_prefix else topic)
+            self.plan[channel.id] = (msg_type, self.resolve_topic_name(target), qos)
+            self._topic_of[channel.id] = topic
+        if not self.plan:
             raise BagError(f'{self.path}: nothing to play (no topic with an installed type)')
+
+    @property
+    def publish_topics(self) -> list[str]:
+        """The topics the player publishes, as the graph sees them (prefix, remaps)."""
+        return sorted(t for _, t, _ in self.plan.values())
+
+    def live_conflicts(self) -> tuple[list[live_guard.LiveNode], list[str]]:
+        """Look at the graph once: the live hardware nodes and the topics they would take."""
+        nodes = self.get_node_names_and_namespaces()
+        publishers = []
+        for name, types in self.get_topic_names_and_types():
+            if live_guard.HARDWARE_STATE_TYPE in types:
+                publishers.extend((name, i.node_name, i.node_namespace)
+                                  for i in self.get_publishers_info_by_topic(name))
+        live = live_guard.hardware_nodes(nodes, publishers, self.get_fully_qualified_name())
+        return live, live_guard.refused_topics(self.publish_topics, live)
+
+    def wait_for_conflicts(self, timeout: float, stop: StopFlag
+                           ) -> tuple[list[live_guard.LiveNode], list[str]]:
+        """Look for live hardware for up to timeout s (discovery); return at the first seen.
+
+        A publisher seen before its node's name (discovery brings endpoints first) is
+        waited on, within the timeout, until the name is known.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            live, refused = self.live_conflicts()
+            named = all(n.name.startswith('/') for n in live)
+            if (refused and named) or time.monotonic() >= deadline or stop.is_set():
+                return live, refused
+            time.sleep(0.05)
+
+    def refusal(self, live: Sequence[live_guard.LiveNode], refused: Sequence[str]) -> str:
+        """Return the refusal, in words."""
+        return live_guard.refusal_text(live, refused, self.context.get_domain_id())
+
+    def open_publishers(self) -> None:
+        """Create the publishers (only after the live-graph check)."""
+        for channel_id, (msg_type, topic, qos) in self.plan.items():
+            self.publishers_by_channel[channel_id] = self.create_publisher(msg_type, topic, qos)
+            self.published[topic] = 0
 
     def wait_for_subscribers(self, timeout: float, stop: StopFlag) -> bool:
         """Wait until every publisher has a subscriber (or timeout); return if they all do."""
@@ -106,11 +170,18 @@ class BagPlayer(Node):
             time.sleep(0.02)
         return all(p.get_subscription_count() > 0 for p in self.publishers_by_channel.values())
 
-    def play(self, rate: Optional[float], loop: bool, stop: StopFlag) -> int:
-        """Publish the messages; rate None: as fast as possible. Return how many were sent."""
+    def play(self, rate: Optional[float], loop: bool, stop: StopFlag,
+             guard: bool = True) -> int:
+        """Publish the messages; rate None: as fast as possible. Return how many were sent.
+
+        guard: look at the graph every GRAPH_CHECK_PERIOD_S and stop, with `self.stopped`
+        set to the refusal, when a hardware node that would take these topics appears.
+        """
         sent = 0
         channels = self.publishers_by_channel
-        while not stop.is_set():
+        topic_of = {cid: p.topic_name for cid, p in channels.items()}
+        next_check = time.monotonic() + GRAPH_CHECK_PERIOD_S
+        while not stop.is_set() and not self.stopped:
             t0_wall: Optional[float] = None
             t0_bag = 0
             for msg in BagReader(self.path).messages():
@@ -130,8 +201,17 @@ class BagPlayer(Node):
                         time.sleep(min(wait, MAX_SLEEP_S))
                     if stop.is_set():
                         break
+                if guard and time.monotonic() >= next_check:
+                    next_check = time.monotonic() + GRAPH_CHECK_PERIOD_S
+                    live, refused = self.live_conflicts()
+                    if refused:
+                        self.stopped = self.refusal(live, refused).replace(
+                            'refusing to play', 'stopped playing', 1).replace(
+                            'Nothing was published', f'{sent} messages were published before '
+                            'it appeared', 1)
+                        break
                 pub.publish(msg.data)
-                self.published[msg.topic] += 1
+                self.published[topic_of[msg.channel_id]] += 1
                 sent += 1
             if not loop:
                 break
@@ -152,8 +232,11 @@ class BagPlayer(Node):
 def _parser(prog: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=(
         'Republish the messages of an MCAP bag (raw CDR) with their recorded timing, scaled '
-        'by --rate, or as fast as possible (--fast). Exit code 0 when done, 1 for bad input, '
-        '3 if the file was incomplete (what could be recovered was played).'))
+        'by --rate, or as fast as possible (--fast). It refuses to publish hardware/command, '
+        'hardware/state, trajectory or gains while a hardware node (sim_hardware, '
+        'hardware_bridge, any HardwareState publisher) is on the domain, unless '
+        '--allow-live. Exit code 0 when done, 1 for bad input, 3 if the file was incomplete '
+        '(what could be recovered was played), 4 if refused or stopped for a live robot.'))
     parser.add_argument('file', type=Path)
     speed = parser.add_mutually_exclusive_group()
     speed.add_argument('--rate', type=float, default=1.0,
@@ -171,27 +254,59 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument('--reliable', action='store_true',
                         help='offer reliable QoS on every topic, whatever was recorded '
                              '(lossless into reliable subscribers, such as a recorder)')
+    parser.add_argument('--remap-prefix', default='', metavar='NS',
+                        help='publish every /delta/... topic as NS/... (e.g. /replay): away '
+                             "from a live robot's topics")
+    parser.add_argument('--allow-live', action='store_true',
+                        help='publish even onto the topics of a live hardware node (the '
+                             'robot may move)')
+    parser.add_argument('--discovery-wait', type=float, default=DISCOVERY_WAIT_S, metavar='S',
+                        help='look for hardware nodes this long before playing (default: '
+                             '%(default)s)')
     return parser
 
 
 def play_main(argv: Sequence[str], ros_args: Optional[list[str]] = None,
               prog: str = 'delta bag play') -> int:
     """`delta bag play FILE [--rate R | --fast] [--loop] [--topics ...]`."""
-    a = _parser(prog).parse_args(list(argv))
+    argv = list(argv)
+    if ros_args is None and '--ros-args' in argv:     # `delta bag play FILE --ros-args -r ...`
+        ros_args = [prog] + argv
+        argv = remove_ros_args(ros_args)[1:]
+    a = _parser(prog).parse_args(argv)
     if a.rate is not None and not a.rate > 0:
         print(f'{prog}: --rate must be > 0, got {a.rate}', file=sys.stderr)
+        return 2
+    if a.discovery_wait < 0:
+        print(f'{prog}: --discovery-wait must be >= 0, got {a.discovery_wait}', file=sys.stderr)
+        return 2
+    if a.remap_prefix and not a.remap_prefix.startswith('/'):
+        print(f"{prog}: --remap-prefix must be an absolute namespace such as /replay, got "
+              f"'{a.remap_prefix}'", file=sys.stderr)
         return 2
     try:
         BagReader(a.file)                      # missing / not MCAP: say so before ROS starts
     except BagError as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         return 1
-    return run_node(lambda: BagPlayer(a.file, a.topics, a.queue_depth, a.reliable), ros_args,
+    return run_node(lambda: BagPlayer(a.file, a.topics, a.queue_depth, a.reliable,
+                                      a.remap_prefix), ros_args,
                     spin=lambda node, executor, signals: _play(node, a, signals, prog),
                     errors={BagError: 1, ValueError: 2}, prog=prog, rclpy_signals=False)
 
 
 def _play(node: BagPlayer, a: argparse.Namespace, stop: StopSignals, prog: str) -> int:
+    live, refused = node.wait_for_conflicts(a.discovery_wait, stop)
+    if refused and not a.allow_live:
+        print(f'{prog}: {node.refusal(live, refused)}', file=sys.stderr, flush=True)
+        return EXIT_LIVE_GRAPH
+    if refused:
+        node.get_logger().warning(
+            f'--allow-live: publishing {", ".join(refused)} while '
+            f'{", ".join(n.name for n in live)} is live: the robot may move')
+    if stop.is_set():
+        return 0
+    node.open_publishers()
     node.get_logger().info(
         f'playing {a.file}: {len(node.published)} topics'
         + (', in a loop' if a.loop else '') + (', as fast as possible' if a.fast else
@@ -208,8 +323,11 @@ def _play(node: BagPlayer, a: argparse.Namespace, stop: StopSignals, prog: str) 
     if a.delay > 0:
         stop.wait(a.delay)
     t0 = time.monotonic()
-    node.play(None if a.fast else a.rate, a.loop, stop)
+    node.play(None if a.fast else a.rate, a.loop, stop, guard=not a.allow_live)
     print(node.summary(time.monotonic() - t0), flush=True)
+    if node.stopped:
+        print(f'{prog}: {node.stopped}', file=sys.stderr, flush=True)
+        return EXIT_LIVE_GRAPH
     return bagfile.EXIT_INCOMPLETE if node.report.truncated else 0
 
 
