@@ -271,3 +271,18 @@ def check_recorder_under_a_limit(launcher: Launcher, tmp_path: Path) -> None:
     assert result.returncode == 0, result.stdout + result.stderr
     assert '(' in result.stdout and 'complete)' in result.stdout
     assert 'the recording ended early, the file is complete up to the stop' in result.stdout
+
+
+def test_play_stops_when_a_hardware_node_appears(fake_domain: Launcher, bag: Path) -> None:
+    player = fake_domain.spawn([delta(), 'bag', 'play', str(bag), '--loop', '--discovery-wait',
+                                '0.5'], 'bag_play_loop')
+    fake_domain.wait_for(lambda: 'playing ' in player.output(), 60.0, 'the player to play',
+                         [player])
+    fake_domain.script(NODES_DIR / 'publish_hardware_state.py')
+    fake_domain.wait_for(lambda: not player.alive(), 60.0, 'the player to stop')
+    text = player.output()
+    assert player.popen.returncode == EXIT_LIVE, text
+    assert 'stopped playing: a hardware node is live on ROS domain' in text
+    assert '/delta/hardware_state_publisher (it publishes /delta/hardware/state)' in text
+    sent = re.search(r'(\d+) messages were published before it was seen', text)
+    assert sent and int(sent.group(1)) > 0, text

@@ -208,7 +208,7 @@ class BagPlayer(Node):
                         self.stopped = self.refusal(live, refused).replace(
                             'refusing to play', 'stopped playing', 1).replace(
                             'Nothing was published', f'{sent} messages were published before '
-                            'it appeared', 1)
+                            'it was seen', 1)
                         break
                 pub.publish(msg.data)
                 self.published[topic_of[msg.channel_id]] += 1
