@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 import re
 import shutil
+import signal
 import subprocess
 import sys
 from typing import Iterator
@@ -245,14 +246,24 @@ def check_recorder_under_a_limit(launcher: Launcher, tmp_path: Path) -> None:
     launcher.wait_for(lambda: not rec.alive(), 120.0, 'the recorder to stop at the limit')
     text = rec.output()
     assert rec.popen.returncode == 4, text
-    assert 'Traceback' not in text
+    error = the_one_error(text)
+    assert 'RLIMIT_FSIZE' in error and f'{limit} B' in error, error
+    assert out.stat().st_size <= limit
+    assert_recorded_up_to_the_stop(out, text, 'RLIMIT_FSIZE')
+
+
+def the_one_error(text: str) -> str:
+    """Return the recorder's one error line (no traceback, no other error)."""
+    assert 'Traceback' not in text, text
     errors = [line for line in text.splitlines()
               if '[ERROR]' in line and 'bag_recorder' in line]
     assert len(errors) == 1 and 'recording stopped' in errors[0], errors
-    assert 'RLIMIT_FSIZE' in errors[0] and f'{limit} B' in errors[0]
     assert 'stopped by write error' in text
-    assert out.stat().st_size <= limit
+    return errors[0]
 
+
+def assert_recorded_up_to_the_stop(out: Path, text: str, cause: str) -> None:
+    """Check the file is complete and holds every sample the recorder took, without a gap."""
     info = bagfile.bag_info(out)
     assert info.report.complete and info.problems() == [], info.problems()
     state = info.topics['/delta/hardware/state']
@@ -263,7 +274,7 @@ def check_recorder_under_a_limit(launcher: Launcher, tmp_path: Path) -> None:
     assert printed and int(printed.group(1)) == state.count
     assert info.recorder_counts() == {'/delta/hardware/state': state.count}
     meta = info.report.metadata[bagfile.RECORDER_METADATA]
-    assert meta['stopped_by'] == 'write error' and 'RLIMIT_FSIZE' in meta['write_error']
+    assert meta['stopped_by'] == 'write error' and cause in meta['write_error']
     seqs = [int.from_bytes(m.data[4:12], 'little') for m in BagReader(out).messages()]
     assert seqs == list(range(seqs[0], seqs[0] + state.count))
     result = subprocess.run([delta(), 'bag', 'info', str(out)], capture_output=True, text=True,
@@ -271,6 +282,51 @@ def check_recorder_under_a_limit(launcher: Launcher, tmp_path: Path) -> None:
     assert result.returncode == 0, result.stdout + result.stderr
     assert '(' in result.stdout and 'complete)' in result.stdout
     assert 'the recording ended early, the file is complete up to the stop' in result.stdout
+
+
+def stop_group(proc: NodeProcess) -> None:
+    """SIGINT the process group a process leads, then SIGKILL it after 5 s."""
+    proc.signal_group(signal.SIGINT)
+    try:
+        proc.popen.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        proc.signal_group(signal.SIGKILL)
+        proc.popen.wait(timeout=5.0)
+
+
+def test_recorder_on_a_full_filesystem_ends_a_complete_bag(tmp_path: Path) -> None:
+    if shutil.which('unshare') is None or os.geteuid() != 0:
+        pytest.skip('needs root and unshare to mount a private tmpfs')
+    mnt = tmp_path / 'small'
+    mnt.mkdir()
+    out = tmp_path / 'full.mcap'
+    # A 192 KiB tmpfs in the recorder's own mount namespace (gone with it); the file is
+    # copied out once the recorder has ended, and the shell exits with its code.
+    script = (f'mount -t tmpfs -o size=192k none {mnt} || exit 99; "$0" "$@"; rc=$?; '
+              f'cp {mnt}/full.mcap {out}; exit $rc')
+    launcher = Launcher(tmp_path, node_environment(RECORD_DOMAIN))
+    rec = None
+    try:
+        launcher.script(NODES_DIR / 'publish_hardware_state.py')
+        # A process group of its own: the shell and the recorder under it stop together.
+        rec = launcher.spawn([str(shutil.which('unshare')), '--mount', '--propagation',
+                              'private', 'sh', '-c', script, delta(), 'bag', 'record', '-o',
+                              str(mnt / 'full.mcap'), '--compression', 'none',
+                              '--chunk-size', '4096', '/delta/hardware/state'],
+                             'bag_record_tmpfs', own_group=True)
+        launcher.wait_for(lambda: not rec.alive(), 120.0, 'the recorder to stop, disk full')
+    finally:
+        if rec is not None and rec.alive():
+            stop_group(rec)
+        launcher.stop_all()
+    text = rec.output()
+    if rec.popen.returncode == 99:
+        pytest.skip(f'could not mount a tmpfs: {text[-500:]}')
+    assert rec.popen.returncode == 4, text
+    error = the_one_error(text)
+    assert 'the filesystem has' in error and 'free' in error, error
+    assert not any(mnt.iterdir())
+    assert_recorded_up_to_the_stop(out, text, 'the filesystem has')
 
 
 def test_play_stops_when_a_hardware_node_appears(fake_domain: Launcher, bag: Path) -> None:
