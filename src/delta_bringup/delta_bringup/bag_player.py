@@ -87,9 +87,8 @@ class BagPlayer(Node):
         self.skipped: dict[str, str] = {}
         #: channel id -> (message type, topic published (prefix and remaps applied), QoS).
         self.plan: dict[int, tuple[Any, str, QoSProfile]] = {}
-        self._topic_of: dict[int, str] = {}        # channel id -> the bag's topic
-        #: Why the play stopped early (a hardware node appeared), '' otherwise.
-        self.stopped = ''
+        #: Messages sent when a hardware node appeared and stopped the play (None: it did not).
+        self.stopped_after: Optional[int] = None
         for topic in (requested or sorted(by_topic)):
             channel = by_topic[topic]
             if not self.report.channel_counts.get(channel.id):
@@ -116,7 +115,6 @@ class BagPlayer(Node):
             target = (live_guard.remap_prefix(topic, '/' + graph.NAMESPACE, remap_prefix)
                       if remap_prefix else topic)
             self.plan[channel.id] = (msg_type, self.resolve_topic_name(target), qos)
-            self._topic_of[channel.id] = topic
         if not self.plan:
             raise BagError(f'{self.path}: nothing to play (no topic with an installed type)')
 
@@ -174,14 +172,14 @@ class BagPlayer(Node):
              guard: bool = True) -> int:
         """Publish the messages; rate None: as fast as possible. Return how many were sent.
 
-        guard: look at the graph every GRAPH_CHECK_PERIOD_S and stop, with `self.stopped`
-        set to the refusal, when a hardware node that would take these topics appears.
+        guard: look at the graph every GRAPH_CHECK_PERIOD_S and stop, with `stopped_after`
+        set to the messages sent, when a hardware node that would take these topics appears.
         """
         sent = 0
         channels = self.publishers_by_channel
         topic_of = {cid: p.topic_name for cid, p in channels.items()}
         next_check = time.monotonic() + GRAPH_CHECK_PERIOD_S
-        while not stop.is_set() and not self.stopped:
+        while not stop.is_set() and self.stopped_after is None:
             t0_wall: Optional[float] = None
             t0_bag = 0
             for msg in BagReader(self.path).messages():
@@ -203,12 +201,8 @@ class BagPlayer(Node):
                         break
                 if guard and time.monotonic() >= next_check:
                     next_check = time.monotonic() + GRAPH_CHECK_PERIOD_S
-                    live, refused = self.live_conflicts()
-                    if refused:
-                        self.stopped = self.refusal(live, refused).replace(
-                            'refusing to play', 'stopped playing', 1).replace(
-                            'Nothing was published', f'{sent} messages were published before '
-                            'it was seen', 1)
+                    if self.live_conflicts()[1]:
+                        self.stopped_after = sent
                         break
                 pub.publish(msg.data)
                 self.published[topic_of[msg.channel_id]] += 1
@@ -268,7 +262,11 @@ def _parser(prog: str) -> argparse.ArgumentParser:
 
 def play_main(argv: Sequence[str], ros_args: Optional[list[str]] = None,
               prog: str = 'delta bag play') -> int:
-    """`delta bag play FILE [--rate R | --fast] [--loop] [--topics ...]`."""
+    """`delta bag play FILE [--rate R | --fast] [--loop] [--topics ...] [--allow-live] ...`.
+
+    ROS arguments (`--ros-args -r OLD:=NEW ...`) may follow; remaps apply to the topics
+    played, and the live-graph check sees the remapped names.
+    """
     argv = list(argv)
     if ros_args is None and '--ros-args' in argv:     # `delta bag play FILE --ros-args -r ...`
         ros_args = [prog] + argv
@@ -325,8 +323,17 @@ def _play(node: BagPlayer, a: argparse.Namespace, stop: StopSignals, prog: str) 
     t0 = time.monotonic()
     node.play(None if a.fast else a.rate, a.loop, stop, guard=not a.allow_live)
     print(node.summary(time.monotonic() - t0), flush=True)
-    if node.stopped:
-        print(f'{prog}: {node.stopped}', file=sys.stderr, flush=True)
+    if node.stopped_after is not None:
+        # Nothing is sent any more: wait, within the discovery wait, for the node's name.
+        live, refused = node.wait_for_conflicts(a.discovery_wait, stop)
+        sent = f'{node.stopped_after} messages were published before it was seen'
+        if refused:
+            text = node.refusal(live, refused).replace('refusing to play', 'stopped playing', 1)
+            text = text.replace('Nothing was published', sent, 1)
+        else:
+            text = ('stopped playing: a hardware node appeared on ROS domain '
+                    f'{node.context.get_domain_id()} and is gone again; {sent}')
+        print(f'{prog}: {text}', file=sys.stderr, flush=True)
         return EXIT_LIVE_GRAPH
     return bagfile.EXIT_INCOMPLETE if node.report.truncated else 0
 
