@@ -143,3 +143,57 @@ def test_a_silent_controller_gives_the_stale_safe_state(launcher, ros_node) -> N
     assert stale, 'no sample reported the stale command'
     # Fresh until the command answering silent_from - 1 is older than 5 samples.
     assert stale[0] == silent_from - 1 + 5 + 2, stale[:5]
+
+
+def test_a_forged_command_with_the_largest_seq_is_ignored_and_the_arm_keeps_holding(
+        launcher, ros_node) -> None:
+    """HardwareCommand seq 2**64 - 1 echoes no sample: counted, and the path stays open."""
+    from delta_control import topics
+    from delta_msgs.msg import HardwareCommand
+
+    holder = launcher.script(NODES_DIR / 'gravity_holder.py')
+    launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
+    sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=1.0)
+    samples = Samples(ros_node)
+    launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim, holder])
+    assert spin_until(ros_node, lambda: samples.last > 300, 60.0), sim.output()
+    set_mode(ros_node, SetMode.Request.ARM)
+    assert spin_until(ros_node, lambda: samples.by_seq[samples.last].status
+                      & HardwareState.STATUS_ARMED, 10.0)
+    forger = ros_node.create_publisher(HardwareCommand, '/delta/hardware/command',
+                                       topics.LOOP_QOS)
+    assert spin_until(ros_node, lambda: forger.get_subscription_count() > 0, 10.0)
+    k_forged = samples.last
+    z0 = gripper_z(samples.by_seq[k_forged])
+    forged = HardwareCommand(seq=2**64 - 1, servo_torque=[7.2, 7.2, 7.2])
+    for _ in range(5):
+        forger.publish(forged)
+        spin_until(ros_node, lambda: False, 0.02)
+    assert spin_until(ros_node, lambda: samples.last > k_forged + 1100, 120.0), sim.output()
+    after = [samples.by_seq[k] for k in range(k_forged + 5, k_forged + 1100)
+             if k in samples.by_seq]
+    assert len(after) > 1000
+    bad = [int(m.seq) for m in after if m.status & (HardwareState.STATUS_STALE
+                                                    | HardwareState.STATUS_SAFE_STATE)]
+    assert not bad, f'the commands stopped driving at {bad[:5]}'
+    assert max(float(np.max(np.abs(m.servo_torque))) for m in after) < 1.2  # gravity only
+    drift = max(float(np.linalg.norm(gripper_z(m) - z0)) for m in after)
+    assert drift < 1e-4, f'moved {drift * 1e3:.3f} mm after the forged command'
+    # A reset and a new arm: the holder's commands drive again (nothing was left blocked).
+    set_mode(ros_node, SetMode.Request.RESET)
+    set_mode(ros_node, SetMode.Request.ARM)
+    k_rearm = samples.last
+    assert spin_until(ros_node, lambda: samples.last > k_rearm + 200, 60.0)
+    last = samples.by_seq[samples.last]
+    assert last.status & HardwareState.STATUS_ARMED
+    assert not last.status & (HardwareState.STATUS_STALE | HardwareState.STATUS_SAFE_STATE)
+    sim.stop()
+    # A lockstep tick goes out only on the exact echo of the last sample: the forged seq
+    # did not tick the clock ahead of the holder (which would count misses), and a forged
+    # command overtaken by the real answer before the tick never reached the board (the
+    # board's own rule is tested in test_safety), so at most 5 were counted.
+    import re
+    found = re.search(r'missed commands (\d+), commands ignored \(echoing no recent sample\) '
+                      r'(\d+)', sim.output())
+    assert found, sim.output()[-800:]
+    assert int(found.group(1)) == 0 and int(found.group(2)) <= 5, sim.output()[-800:]

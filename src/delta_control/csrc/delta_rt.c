@@ -552,14 +552,16 @@ uint64_t rt_channel_log_dropped(rt_channel * ch)
   return d;
 }
 
-/* Wait until the newest message has seq >= want (1), or timeout / thread end (0). */
+/* Wait until the newest message has seq == want (1), or timeout / thread end (0). A later
+ * seq echoes no sample published yet (a forged or broken command): it never counts, so
+ * that no seq, 2^64 - 1 included, can make a lockstep clock run ahead. */
 int rt_channel_wait_seq(rt_channel * ch, uint64_t want, int64_t timeout_ns)
 {
   int64_t deadline_ns = rt_now_ns() + timeout_ns;
   pthread_mutex_lock(&ch->mutex);
   int ok = 0;
   for (;;) {
-    if (ch->count > 0 && ch->latest_seq >= want) {
+    if (ch->count > 0 && ch->latest_seq == want) {
       ok = 1;
       break;
     }
@@ -963,7 +965,8 @@ static void clock_sleep_until(int64_t deadline_ns)
 }
 
 /* Lockstep (mutex held): sample ready, and the first or answered (the command echoing the
- * last tick has arrived)? */
+ * last tick has arrived)? Only an exact echo answers: a seq beyond the last tick (2^64 - 1
+ * from a forger) would otherwise tick the clock ahead of its controller. */
 static int lockstep_due(rt_clock * c)
 {
   if (!c->ready || c->stop) {
@@ -974,7 +977,7 @@ static int lockstep_due(rt_clock * c)
   }
   rt_channel * ch = c->channel;
   pthread_mutex_lock(&ch->mutex);
-  int answered = ch->count > 0 && ch->latest_seq >= c->tick_seq;
+  int answered = ch->count > 0 && ch->latest_seq == c->tick_seq;
   pthread_mutex_unlock(&ch->mutex);
   return answered;
 }

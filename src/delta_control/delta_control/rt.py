@@ -308,7 +308,10 @@ class Channel:
         return int(self._lib.rt_channel_log_dropped(self._h()))
 
     def wait_seq(self, want: int, timeout_s: float) -> bool:
-        """Wait (GIL released) until a message with seq >= want has arrived (C thread mode)."""
+        """Wait (GIL released) until the newest message has seq == want (C thread mode).
+
+        A later seq echoes no sample published yet and does not count.
+        """
         return bool(self._lib.rt_channel_wait_seq(self._h(), int(want), int(timeout_s * 1e9)))
 
     def close(self) -> None:

@@ -593,7 +593,10 @@ def tactile_forces(state: StatePacket,
 
 @dataclasses.dataclass(slots=True)
 class LinkStats:
-    """Counters of one receiving side; received == accepted + duplicate + out_of_order + ..."""
+    """Counters of one receiving side.
+
+    received == accepted + duplicate + out_of_order + wrong_session + not_recent.
+    """
 
     received: int = 0
     """Well-formed data packets (state or command) offered to the sequence filter."""
@@ -611,6 +614,9 @@ class LinkStats:
     """Total number of seqs skipped (missing) at acceptance."""
     foreign: int = 0
     """Datagrams from an address other than the peer (server side)."""
+    not_recent: int = 0
+    """Dropped (server side): a command of this session echoing no recent state, i.e. a seq
+    above the newest state sent or more than the watchdog limit below it."""
     malformed: dict[str, int] = dataclasses.field(default_factory=dict)
     """Datagrams rejected by the decoder, keyed by `ProtocolError.reason`."""
 
@@ -1023,6 +1029,8 @@ class ServerEndpoint(_Endpoint):
         start = time.monotonic_ns()
         self.clock = clock if clock is not None else (lambda: time.monotonic_ns() - start)
         self.peer: tuple[str, int] | None = None
+        self.sent_seq: int | None = None
+        """Seq of the newest state sent (commands must echo one of the recent ones)."""
         self.status_flags = 0
         """`StateFlag` bits reported in hello-acks; the server loop keeps it current."""
         self.hellos = 0
@@ -1055,6 +1063,7 @@ class ServerEndpoint(_Endpoint):
             return False
         encode_state(packet, self._tx)
         self._sock.sendto(self._tx_view[:STATE_SIZE], self.peer)
+        self.sent_seq = packet.seq
         return True
 
     def _handle(self, view: memoryview, addr: tuple[str, int]) -> CommandPacket | None:
@@ -1070,7 +1079,16 @@ class ServerEndpoint(_Endpoint):
         except ProtocolError as exc:
             self.filter.count_malformed(exc)
             return None
-        return cmd if self.filter.accept(cmd.seq, cmd.session) else None
+        filt = self.filter
+        if cmd.session == filt.session:
+            # Only an echo of a recent state can be used: a seq from the future (2**64 - 1)
+            # would otherwise stay the newest and block every later command.
+            sent = self.sent_seq
+            if sent is None or not sent - self.info.max_command_age <= cmd.seq <= sent:
+                filt.stats.received += 1
+                filt.stats.not_recent += 1
+                return None
+        return cmd if filt.accept(cmd.seq, cmd.session) else None
 
     def _answer_hello(self, view: memoryview, addr: tuple[str, int], version: int) -> None:
         # A hello of another version is answered too (in this version), so that the

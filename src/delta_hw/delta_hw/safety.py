@@ -26,7 +26,12 @@ The semantic (the project's requirement):
   latched, the mode stays ARMED, and the next fresh, finite command without the request
   drives again;
 * **missed commands**: once a command has been held, every decision at which the newest
-  command does not answer k - 1 (its seq < k - 1) counts one miss.
+  command does not answer k - 1 (its seq < k - 1) counts one miss;
+* **only echoes of recent samples are taken**: a command is held only if it echoes a sample
+  the board has decided (published) and would not be stale at the next decision, i.e. its
+  seq lies in [k - max_age, k] for the next decision k. Anything else (a seq from the
+  future such as 2**64 - 1, or an old one) is counted in ``ignored`` and changes nothing,
+  so no value of seq can block the command path.
 
 The status bits of a decision are those of ``delta_msgs/HardwareState`` (the values are
 checked by a test); the protocol maps them onto its own ``StateFlag`` bits.
@@ -144,8 +149,8 @@ class ServoSafety:
     """
 
     __slots__ = ('tau_peak', 'max_age', 'finger_speed_limit', 'mode', 'fault_message',
-                 'missed_commands', 'holds', 'newest_seq', '_torque', '_finger',
-                 '_request_safe')
+                 'missed_commands', 'holds', 'newest_seq', 'next_sample', 'ignored', '_torque',
+                 '_finger', '_request_safe')
 
     def __init__(self, tau_peak: float, max_age: int, finger_speed_limit: float) -> None:
         """Create a disarmed board: torque limit (N m), command age limit (samples), m/s."""
@@ -162,6 +167,10 @@ class ServoSafety:
         """Times the drives went to the holding brakes (a plant re-takes its hold pose)."""
         self.newest_seq: Optional[int] = None
         """Seq of the newest command held, None before the first (of the stream)."""
+        self.next_sample = 0
+        """The sample k of the next decision (the last decided one + 1)."""
+        self.ignored = 0
+        """Commands not taken because they echo no recent sample (see :meth:`submit`)."""
         self._torque: Vector3 = _ZERO
         self._finger = 0.0
         self._request_safe = False
@@ -205,7 +214,15 @@ class ServoSafety:
     # --- commands -----------------------------------------------------------------------
     def submit(self, seq: int, torque: Vector3, finger_velocity: float,
                request_safe: bool = False) -> bool:
-        """Hold a command if it is newer than the one held; return whether it was taken."""
+        """Hold a command if it is newer than the one held; return whether it was taken.
+
+        It must echo a recent sample: seq in [k - max_age, k] for the next decision k (it
+        would be fresh then). Otherwise it is counted in ``ignored`` and nothing changes.
+        """
+        k = self.next_sample
+        if not k - self.max_age <= seq <= k:
+            self.ignored += 1
+            return False
         if self.newest_seq is not None and seq <= self.newest_seq:
             return False
         t0, t1, t2 = torque
@@ -223,6 +240,7 @@ class ServoSafety:
     # --- one interrupt ----------------------------------------------------------------
     def decide(self, k: int) -> Decision:
         """Count a miss if any, and decide the drive output for [t_k, t_k+1]."""
+        self.next_sample = k + 1
         seq = self.newest_seq
         missed = seq is not None and seq < k - 1
         if missed:

@@ -253,8 +253,8 @@ class ServoBoardEmulator:
                 f'commands missed {self.supervisor.commands_missed}, overruns {self.overruns}, '
                 f'lockstep timeouts {self.lockstep_timeouts}; commands received {s.received}, '
                 f'accepted {s.accepted}, duplicate {s.duplicate}, out of order '
-                f'{s.out_of_order}, wrong session {s.wrong_session}, foreign {s.foreign}, '
-                f'malformed {malformed}')
+                f'{s.out_of_order}, wrong session {s.wrong_session}, not recent '
+                f'{s.not_recent}, foreign {s.foreign}, malformed {malformed}')
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -303,7 +303,9 @@ class CommandInput:
         return command
 
     def wait(self, want: int, timeout_s: float, stop: threading.Event) -> bool:
-        """Wait until a command with seq >= want has arrived; False on timeout or stop.
+        """Wait until the newest command echoes sample `want`; False on timeout or stop.
+
+        A command claiming a later sample (2**64 - 1 from a forger) does not end the wait.
 
         After a failure of the C thread every wait lasts its timeout (as for a silent
         controller), never returning at once.
@@ -707,6 +709,7 @@ class SimHardware(Node):
         summary['command_reader'] = self.command_reader
         summary['command_take_errors'] = self.commands.take_errors
         summary['commands_received'] = self.commands.received
+        summary['commands_ignored'] = self.board.safety.ignored
         summary['command_path_failed'] = self.commands.failed
         with open(self.stats_file, 'w') as fh:
             json.dump(summary, fh, indent=2)
@@ -778,7 +781,8 @@ def _stop(node: SimHardware, signals: StopSignals) -> int:
     node.write_stats()
     # After a signal the context is gone (no /rosout): print, do not log.
     print(f'sim_hardware: stopped at seq {node.board.seq}, t = {node.board.t:.3f} s, missed '
-          f'commands {node.board.missed_commands}, overruns {node.overruns}', file=sys.stderr,
+          f'commands {node.board.missed_commands}, commands ignored (echoing no recent '
+          f'sample) {node.board.safety.ignored}, overruns {node.overruns}', file=sys.stderr,
           flush=True)
     return 1 if node.clock_error is not None else 0
 

@@ -800,6 +800,7 @@ def test_loopback_server_counts_malformed_foreign_and_old_session() -> None:
         assert server.receive_command(timeout=0.5) is None
         ack = p.decode_hello_ack(peer.recv(p.MAX_DATAGRAM))
         assert ack.seq == 9 and ack.session == SESSION
+        assert server.send_state(make_state(seq=3))         # the state the command echoes
         good = p.encode_command(make_command(seq=3))
         bad_crc = bytearray(good)
         bad_crc[30] ^= 1
@@ -822,9 +823,35 @@ def test_loopback_server_passes_non_finite_commands_to_safety() -> None:
         with ClientEndpoint(*server.address) as client:
             client.handshake(timeout=2.0)
             thread.join(3.0)
+            assert server.send_state(make_state(seq=0))
             client.send_command(CommandPacket(0, SESSION, 0, (math.nan, 0.0, 0.0), 0.0))
             got = server.receive_command(timeout=1.0)
             assert got is not None and math.isnan(got.servo_torques[0])
+
+
+@pytest.mark.parametrize('forged', [2**64 - 1, 8, 1])
+def test_loopback_server_drops_a_command_echoing_no_recent_state(forged: int) -> None:
+    """A seq above the newest state sent (2**64 - 1) or too old is counted; none blocks."""
+    info = ServerInfo(max_command_age=3)
+    with ServerEndpoint(HOST, 0, info=info, session=SESSION) as server:
+        thread = serve_until_peer(server)
+        with ClientEndpoint(*server.address) as client:
+            client.handshake(timeout=2.0)
+            thread.join(3.0)
+            for k in range(8):
+                assert server.send_state(make_state(seq=k))
+            client.send_command(CommandPacket(forged, SESSION, 0, (7.2, 7.2, 7.2), 0.0))
+            assert server.receive_command(timeout=0.2) is None
+            assert server.stats.not_recent == 1 and server.stats.accepted == 0
+            for k in range(7, 12):                  # the path stays open
+                if k > 7:
+                    assert server.send_state(make_state(seq=k))
+                client.send_command(CommandPacket(k, SESSION, 0, (0.1 * k, 0.0, 0.0), 0.0))
+                got = server.receive_command(timeout=1.0)
+                assert got is not None and got.seq == k
+            s = server.stats
+            assert (s.accepted, s.not_recent, s.out_of_order) == (5, 1, 0)
+            assert s.received == s.accepted + s.duplicate + s.out_of_order + s.not_recent
 
 
 def test_client_startup_fails_naming_host_and_port() -> None:

@@ -17,6 +17,7 @@ import math
 import threading
 from typing import Iterator, Optional
 
+import numpy as np
 import pytest
 
 from delta_hw import plant, safety
@@ -265,16 +266,72 @@ def test_modes_latch_only_the_estop_and_faults() -> None:
 
 def test_submit_keeps_the_newest_and_forget_starts_a_new_stream() -> None:
     s = ServoSafety(7.2, 3, 0.05)
+    for k in range(5):
+        s.decide(k)                 # samples 0..4 decided (published); the next is 5
     assert s.submit(4, (1.0, 2.0, 3.0), 0.0) and not s.submit(4, (0.0, 0.0, 0.0), 0.0)
     assert not s.submit(2, (0.0, 0.0, 0.0), 0.0) and s.newest_seq == 4
+    assert s.ignored == 0           # older than the newest: not taken, but not ignored
     s.arm()
+    s.decide(5)
+    s.decide(6)
     d = s.decide(7)  # age 3: applied, and a miss
-    assert d.torque == (1.0, 2.0, 3.0) and d.applied_seq == 4 and d.missed_commands == 1
+    assert d.torque == (1.0, 2.0, 3.0) and d.applied_seq == 4 and d.missed_commands == 2
     s.forget()
     assert s.newest_seq is None and s.missed_commands == 0
     d = s.decide(8)
     assert d.status == safety.STATUS_SAFE_STATE | safety.STATUS_STALE and not d.missed
-    assert s.submit(0, (0.0, 0.0, 0.0), 0.0)  # a new stream may count from 0 again
+    assert s.submit(6, (0.0, 0.0, 0.0), 0.0)  # a new stream may go back (within the window)
+
+
+@pytest.mark.parametrize('forged', [2**64 - 1, 2**63, 10, 9, 5, 0])
+def test_a_command_echoing_no_recent_sample_is_ignored_and_blocks_nothing(forged: int) -> None:
+    """2**64 - 1 (or any seq from the future, or too old) is counted and changes nothing."""
+    s = ServoSafety(7.2, 3, 0.05)
+    s.arm()
+    for k in range(9):
+        s.decide(k)                                  # samples 0..8 published; next is 9
+    assert s.submit(8, (0.5, 0.5, 0.5), 0.0)         # a real echo of sample 8
+    taken = s.submit(forged, (7.0, -7.0, 7.0), 0.0, request_safe=True)
+    # Only 9 (no sample after 8 exists yet, but it would be 0 old at decision 9: fresh by
+    # the stale rule) would be taken; everything else is counted and dropped.
+    assert taken == (forged == 9) and s.ignored == (0 if forged == 9 else 1)
+    if forged == 9:
+        return
+    assert s.newest_seq == 8
+    d = s.decide(9)
+    assert d.torque == (0.5, 0.5, 0.5) and not d.safe    # the real command drives
+    # The path stays open: every following echo is taken, after a reset and arm too.
+    for k in range(10, 20):
+        assert s.submit(k - 1, (0.1 * k, 0.0, 0.0), 0.0)
+        assert s.decide(k).torque == (0.1 * k, 0.0, 0.0)
+    s.estop()
+    s.reset()
+    s.arm()
+    assert s.submit(19, (1.25, 0.0, 0.0), 0.0)
+    assert s.decide(20).torque == (1.25, 0.0, 0.0)
+
+
+def test_the_board_ignores_a_forged_command_and_keeps_holding() -> None:
+    """The simulated board (sim_hardware's) behind the rule: the 2**64 - 1 command."""
+    from delta_control import kinematics as kin
+    from delta_control.control import gravity_compensation
+    board = sim_board()
+    z0 = board.gripper_position().copy()
+    for k in range(700):
+        if k == 300:
+            board.arm()             # the brakes have settled; the commands drive from here
+            z0 = board.gripper_position().copy()
+        sample = board.measure()    # published, then the interval after it is decided
+        board.step()
+        q, _ = kin.forward_kinematics(sample.y, board.params)
+        tau = tuple(float(x) for x in gravity_compensation(q, board.params))
+        if k == 400:
+            assert not board.submit(plant.Command(2**64 - 1, (7.2, 7.2, 7.2), 0.0))
+        assert board.submit(plant.Command(sample.seq, tau, 0.0))
+    assert board.safety.ignored == 1
+    assert board.decision is not None and not board.decision.safe
+    assert board.decision.applied_seq == board.seq - 2
+    assert float(np.linalg.norm(board.gripper_position() - z0)) < 1e-4
 
 
 def test_a_step_takes_only_a_decision_of_its_own_sample() -> None:
