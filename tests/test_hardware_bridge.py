@@ -68,7 +68,10 @@ class LoopController:
     """Answers every hardware sample up to `n` with torque(seq); records the samples.
 
     Sample 0 may go out before discovery has matched this subscription, so the answer to 0
-    is repeated until sample 1 arrives (a lockstep hardware waits for it).
+    is repeated until sample 1 arrives (a lockstep hardware waits for it). Sample 1 is
+    answered only after `release` (the test arms the hardware in between), so both kinds
+    of hardware are armed at the same sample: sim_hardware directly, the bridge by an ARM
+    bit that must follow a command without it (the server arms on a rising edge).
     """
 
     def __init__(self, node: Any, n: int = N_SAMPLES) -> None:
@@ -83,6 +86,14 @@ class LoopController:
         self.sub = node.create_subscription(HardwareState, STATE_TOPIC, self._on_state,
                                             topics.LOOP_QOS)
         self.timer = node.create_timer(0.05, self._kick)
+        self.released = False
+        self._held: Optional[int] = None
+
+    def release(self) -> None:
+        """Answer the held sample 1 and every later one."""
+        self.released = True
+        if self._held is not None:
+            self._answer(self._held)
 
     def _answer(self, seq: int) -> None:
         cmd = self._cmd_type()
@@ -92,8 +103,19 @@ class LoopController:
 
     def _on_state(self, msg: Any) -> None:
         self.samples[msg.seq] = msg
+        if msg.seq >= 1 and not self.released:
+            self._held = msg.seq
+            return
         if msg.seq < self.n:
             self._answer(msg.seq)
+
+    def arm_at_sample_1(self, arm: Callable[[], Any], watch: list[NodeProcess]) -> None:
+        """Wait for sample 1 (held), call `arm`, then release the answers."""
+        ok = spin_until(self.node, lambda: 1 in self.samples, 40.0)
+        assert ok, '\n'.join(f'--- {p.name}:\n{p.output()[-2500:]}' for p in watch)
+        answer = arm()
+        assert answer.success, answer.message
+        self.release()
 
     def _kick(self) -> None:
         if any(seq >= 1 for seq in self.samples):
@@ -160,10 +182,9 @@ def reference_run(launcher: Launcher, node: Any) -> dict[int, Any]:
     """Return sim_hardware's samples for the controller (run once per session)."""
     if 'sim' not in _reference:
         sim = start_sim_hardware(launcher)
-        answer = call_set_mode(node, 1, [sim])  # after its first tick, as the bridge's
-        assert answer.success, answer.message
         controller = LoopController(node)
         try:
+            controller.arm_at_sample_1(lambda: call_set_mode(node, 1, [sim]), [sim])
             _reference['sim'] = controller.run('sim_hardware', [sim])
         finally:
             controller.close()
@@ -186,13 +207,13 @@ def _diff(a: Any, b: Any) -> float:
 def compare_streams(ref: dict[int, Any], got: dict[int, Any], n: int = N_SAMPLES) -> float:
     """Assert the two sample streams agree seq by seq; return the largest difference.
 
-    Both hardware nodes are armed through set_mode after their first sample, so the
-    interval before the first command is disarmed (holding brakes) in both. The robot
-    state (angles, velocities, fingers, tactile, stamps) must agree in every sample both
-    runs delivered (sample 0 may go out before discovery matched the controller); status
-    and applied torque from sample 2 on (sample 1 closes the disarmed interval: the
+    Both hardware nodes are armed through set_mode after their second sample, so the
+    intervals before the answer to sample 1 are disarmed (holding brakes) in both. The
+    robot state (angles, velocities, fingers, tactile, stamps) must agree in every sample
+    both runs delivered (sample 0 may go out before discovery matched the controller);
+    status and applied torque from sample 3 on (sample 2 closes the disarmed interval: the
     server reports zero drive torque for it and the bridge already shows the ARMED it
-    decided at 1, while sim_hardware computed sample 1 before it was armed).
+    decided at 2, while sim_hardware computed sample 2 before it was armed).
     """
     common = sorted(set(ref) & set(got) & set(range(n + 1)))
     assert len(common) >= n, f'only {len(common)} common samples of {n + 1}'
@@ -206,7 +227,7 @@ def compare_streams(ref: dict[int, Any], got: dict[int, Any], n: int = N_SAMPLES
             worst = max(worst, d)
             assert d <= TOLERANCE, f'sample {seq}: {name} differs by {d:.3e}'
         assert g.missed_commands == r.missed_commands == 0, seq
-        if seq >= 2:
+        if seq >= 3:
             assert g.status == r.status, f'sample {seq}: status {g.status} != {r.status}'
             assert g.status & r.STATUS_ARMED, f'sample {seq} not armed'
             d = _diff(r.servo_torque, g.servo_torque)
@@ -410,10 +431,9 @@ def test_bridge_and_emulator_publish_what_sim_hardware_publishes(
     emu, port = start_emulator(launcher)
     bridge = start_bridge(launcher, port, f'command_reader:={reader}')
     launcher.wait_for_topics(ros_node, [STATE_TOPIC], watch=[emu, bridge])
-    answer = call_set_mode(ros_node, 1, [bridge])
-    assert answer.success, answer.message
     controller = LoopController(ros_node)
     try:
+        controller.arm_at_sample_1(lambda: call_set_mode(ros_node, 1, [bridge]), [emu, bridge])
         got = controller.run('hardware_bridge + servo_board_emulator', [emu, bridge])
     finally:
         controller.close()
@@ -436,8 +456,6 @@ def test_malformed_and_replayed_packets_are_counted_and_change_nothing(
     try:
         bridge = start_bridge(launcher, proxy.port, 'diagnostics_period:=0.2')
         launcher.wait_for_topics(ros_node, [STATE_TOPIC], watch=[emu, bridge])
-        answer = call_set_mode(ros_node, 1, [bridge])
-        assert answer.success, answer.message
         counters: dict[str, int] = {}
 
         def on_diagnostics(msg: Any) -> None:
@@ -450,6 +468,8 @@ def test_malformed_and_replayed_packets_are_counted_and_change_nothing(
                                      topics.STATUS_QOS)
         controller = LoopController(ros_node)
         try:
+            controller.arm_at_sample_1(lambda: call_set_mode(ros_node, 1, [bridge]),
+                                       [emu, bridge])
             got = controller.run('bridge behind the injecting relay', [emu, bridge])
         finally:
             controller.close()
@@ -476,3 +496,76 @@ def test_bridge_without_a_server_exits_naming_host_and_port(launcher: Launcher) 
     out = bridge.output()
     assert code == 1, out
     assert f'no servo-board server answered at 127.0.0.1:{port} within 0.3 s' in out, out
+
+
+class GravityAnswers:
+    """Answers every sample with gravity compensation; keeps (seq, status) in arrival order."""
+
+    def __init__(self, node: Any) -> None:
+        from delta_control import topics
+        from delta_msgs.msg import HardwareCommand, HardwareState
+
+        self.node = node
+        self.seen: list[tuple[int, int]] = []
+        self._cmd = HardwareCommand()
+        self.pub = node.create_publisher(HardwareCommand, COMMAND_TOPIC, topics.LOOP_QOS)
+        self.sub = node.create_subscription(HardwareState, STATE_TOPIC, self._on_state,
+                                            topics.LOOP_QOS)
+
+    def _on_state(self, msg: Any) -> None:
+        self.seen.append((int(msg.seq), int(msg.status)))
+        self._cmd.seq = msg.seq
+        self._cmd.servo_torque = TAU_G
+        self.pub.publish(self._cmd)
+
+    def close(self) -> None:
+        self.node.destroy_subscription(self.sub)
+        self.node.destroy_publisher(self.pub)
+
+
+def test_a_restarted_server_ends_disarmed_and_only_a_new_arm_drives(
+        launcher: Launcher, ros_node: Any) -> None:
+    """No unexpected start: the bridge reconnects with ARM cleared; the operator re-arms."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+
+    def emulator() -> NodeProcess:
+        emu = launcher.run('delta_hw', 'servo_board_emulator', '--port', str(port), '--mode',
+                           'lockstep', '--lockstep-timeout', '0.2')
+        launcher.wait_for(lambda: 'listening on' in emu.output(), 20.0,
+                          'servo_board_emulator to listen', [emu])
+        return emu
+
+    armed = 1  # HardwareState.STATUS_ARMED
+    emu = emulator()
+    bridge = start_bridge(launcher, port, 'state_timeout:=0.3', 'connect_timeout:=0.5')
+    launcher.wait_for_topics(ros_node, [STATE_TOPIC], watch=[emu, bridge])
+    answers = GravityAnswers(ros_node)
+    try:
+        assert spin_until(ros_node, lambda: len(answers.seen) > 20, 30.0), bridge.output()
+        assert call_set_mode(ros_node, 1, [bridge]).success
+        assert spin_until(ros_node, lambda: any(st & armed for _, st in answers.seen[-5:]),
+                          20.0), bridge.output()[-2000:]
+        assert emu.stop() == 0
+        restart_at = len(answers.seen)
+        emu = emulator()
+        # The new server counts from 0 again: wait for 500 of its samples.
+        def restarted() -> list[tuple[int, int]]:
+            after = answers.seen[restart_at - 1:]
+            first = next((i for i in range(1, len(after)) if after[i][0] < after[i - 1][0]),
+                         None)
+            return [] if first is None else after[first:]
+
+        assert spin_until(ros_node, lambda: len(restarted()) > 500, 60.0), (
+            bridge.output()[-2000:] + emu.output()[-1000:])
+        assert not any(st & armed for _, st in restarted()), 'the drives re-armed by themselves'
+        assert 'answered again' in bridge.output()
+        # Only the operator's arm request drives again.
+        assert call_set_mode(ros_node, 1, [bridge]).success
+        n = len(answers.seen)
+        assert spin_until(ros_node, lambda: any(st & armed for _, st in answers.seen[n:]),
+                          20.0), bridge.output()[-2000:]
+    finally:
+        answers.close()
+    assert bridge.stop() == 0, bridge.output()

@@ -264,3 +264,56 @@ def test_gain_parameters_take_effect_through_the_gains_checks_and_ramp(launcher,
     assert sim.alive() and ctl.alive()
     assert ctl.stop() == 0, ctl.output()[-2000:]
     assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]
+
+
+def test_a_restarted_hardware_latches_the_controller_and_nothing_drives_again(
+        launcher, delta_node) -> None:
+    """No unexpected start: the hardware's seq going back latches the armed controller."""
+    from delta_bringup.ops import OperatorNode
+    from delta_control import topics
+    from delta_msgs.msg import ControllerState, HardwareState
+
+    def sim() -> Any:
+        return launcher.run('delta_hw', 'sim_hardware', ros_args=[
+            '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'lockstep_timeout:=0.5'])
+
+    hw = sim()
+    ctl = launcher.run('delta_control', 'impedance_controller', ros_args=[
+        '-p', 'state_decimation:=11'])
+    states: list[Any] = []
+    samples: list[Any] = []
+    delta_node.create_subscription(ControllerState, topics.CONTROLLER_STATE, states.append,
+                                   topics.DIAGNOSTIC_QOS)
+    delta_node.create_subscription(HardwareState, topics.HARDWARE_STATE, samples.append,
+                                   topics.LOOP_QOS)
+    launcher.wait_for(lambda: spin_until(delta_node, lambda: bool(states), 0.2), 90.0,
+                      'controller/state', [hw, ctl])
+    ops = OperatorNode(node=delta_node)
+    for target in ('controller', 'hardware'):               # `delta arm`'s order
+        ok, message = ops.set_mode(target, 1, 10.0)
+        assert ok, message
+    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ARMED
+                      and samples and samples[-1].status & HardwareState.STATUS_ARMED, 20.0)
+    assert hw.stop() == 0
+    hw = sim()                                              # counts from 0 again
+    n = len(samples)
+    assert spin_until(delta_node, lambda: len(samples) > n + 400, 60.0), hw.output()
+    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ERROR,
+                      10.0), ctl.output()[-2000:]
+    assert 'hardware sequence went back' in states[-1].message, states[-1].message
+    after = samples[n - 1:]                                 # the old one's last may follow
+    first = next((i for i in range(1, len(after)) if after[i].seq < after[i - 1].seq), None)
+    assert first is not None, [m.seq for m in samples[max(0, n - 5):n + 5]]
+    assert len(after) - first > 300
+    assert not any(m.status & HardwareState.STATUS_ARMED for m in after[first:])
+    ok, message = ops.set_mode('controller', 1, 10.0)
+    assert not ok and 'error is latched' in message, message
+    # reset, then arm: both drive again only on the operator's request.
+    for target in ('hardware', 'controller'):
+        assert ops.set_mode(target, 4, 10.0)[0]
+    for target in ('controller', 'hardware'):
+        ok, message = ops.set_mode(target, 1, 10.0)
+        assert ok, message
+    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ARMED
+                      and samples[-1].status & HardwareState.STATUS_ARMED, 20.0)
+    assert not samples[-1].status & HardwareState.STATUS_SAFE_STATE

@@ -129,6 +129,7 @@ def armed(z0: Any = (0.0, 0.0, 0.45), **kw: Any) -> tuple[Twin, plant.SimulatedS
     twin.sample(s.seq, s.t, s.y, s.y_dot)
     assert twin.command('arm')[1][0]
     board.submit(plant.Command(-1, tuple(gravity_compensation(board.q, P))))
+    board.step()        # the loops saw sample 0: closed_run goes on from sample 1
     return twin, board
 
 
@@ -256,6 +257,67 @@ def test_faults_latch_the_same_errors_with_the_same_messages() -> None:
     twin.command('disarm')
     out = run(5)
     assert out.safe and out.state == LoopState.DISARMED
+
+
+def test_a_restarted_or_replayed_hardware_and_a_stamp_jump_latch_in_both_loops() -> None:
+    """No unexpected start: seq back, a repeated seq, a stamp jump latch an error, armed or not.
+
+    And a trajectory whose start lies ahead holds the pose (no first point, no
+    feed-forward, trajectory_time negative) until its start.
+    """
+    twin = Twin()
+    home = y_at((0.0, 0.0, 0.45))
+    zero = np.zeros(3)
+    seq = 100
+
+    def run(n: int, step: int = 1, t_extra: float = 0.0) -> Any:
+        nonlocal seq
+        out = None
+        for _ in range(n):
+            seq += step
+            out = twin.sample(seq, seq * DT + t_extra, home, zero)
+        return out
+
+    run(5)
+    twin.command('arm')
+    t_now = seq * DT
+    track = ReferenceTrack(np.array([0.0, 0.05]), np.array([[0.0, 0.0, 0.45], [0.0, 0.0, 0.46]]),
+                           np.array([[0.0, 0.0, 0.2], [0.0, 0.0, 0.2]]), np.zeros((2, 3)),
+                           track_id='later', start=t_now + 0.02)
+    for loop in (twin.ref, twin.nat):
+        loop.set_trajectory(ReferenceTrack(track.t, track.r, track.rd, track.rdd,
+                                           track_id=track.track_id, start=track.start))
+    before = [run(1) for _ in range(15)]          # 13.6 ms of the 20 ms before the start
+    assert all(o.trajectory_time < 0.0 and not o.trajectory_done for o in before)
+    assert all(np.array_equal(o.rd, zero) for o in before)          # no feed-forward
+    assert all(np.allclose(o.r, [0.0, 0.0, 0.45], atol=1e-9) for o in before)
+    after = [run(1) for _ in range(30)]
+    assert any(o.rd[2] > 0.1 for o in after)      # it started on time
+    # The hardware restarted (its counter back at 0): latched, the command is safe.
+    back = seq
+    seq = -1
+    out = run(1)
+    assert out.state == LoopState.ERROR and out.safe
+    assert out.message == (f'hardware sequence went back from {back} to 0 (restarted, or '
+                           'samples replayed)')
+    assert twin.command('arm')[1][0] is False
+    twin.command('reset')
+    run(3)
+    seq -= 1                                      # the same sample again, while disarmed
+    out = run(1)
+    assert out.state == LoopState.ERROR and 'went back from' in out.message
+    twin.command('reset')
+    run(3)
+    twin.command('arm')
+    out = run(1, t_extra=0.5)                     # 500 ms later than one sample's worth
+    assert out.state == LoopState.ERROR and out.safe
+    assert out.message.startswith(f'hardware stamp jumped by {(DT + 0.5) * 1e3:.3f} ms over 1 '
+                                  f'samples at seq {seq}')
+    twin.command('reset')
+    run(20, t_extra=0.5)                          # steady again (the offset stays)
+    assert twin.command('arm')[1][0]
+    out = run(5, step=3, t_extra=0.5)             # small gaps with consistent stamps: fine
+    assert out.state == LoopState.ARMED and not out.safe
 
 
 @pytest.mark.parametrize('mode', [dict(), dict(inertia_mode='paper'), dict(law='exact')],

@@ -101,8 +101,12 @@ PARAMS = [
               read_only=True),
     ParamSpec('board_z', 0.55, 'board surface height in delta_base (z down), m, for the gain '
               'schedule (a set applies the schedule in force again with it)', 0.2, 1.0),
-    ParamSpec('max_gap_samples', 10, 'a sequence gap larger than this latches an error', 1,
-              100000, read_only=True),
+    ParamSpec('max_gap_samples', 10, 'a sequence gap larger than this latches an error '
+              '(armed); a stamp off by more than this many periods from its samples latches '
+              'one in any state', 1, 100000, read_only=True),
+    ParamSpec('sample_period', 1.0 / 1100.0, "the hardware's sample period, s (1/1100 for "
+              'sim_hardware and the emulator; 0.00088 for the MR-MC210 board): the stamps '
+              'must advance by it', 1e-4, 0.1, read_only=True),
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
     ParamSpec('joint_state_rate', 100.0, 'sensor_msgs/JointState rate, Hz of hardware time',
               1.0, 1100.0, read_only=True),
@@ -324,6 +328,7 @@ class ImpedanceController(Node):
             k_star=p['k_star'], ks=p['ks'], tau_limit=p['torque_limit'])
         warm_up(core)
         self.loop = ImpedanceLoop(core, LoopConfig(max_gap_samples=p['max_gap_samples'],
+                                                   sample_period=p['sample_period'],
                                                    bounds=bounds))
         self.board_z = float(p['board_z'])
         self.state_decimation = int(p['state_decimation'])

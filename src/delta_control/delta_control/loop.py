@@ -13,7 +13,13 @@ experiments run the very same code in-process:
   pressing: the final contact force is then kv4 * speed, paper section 3.1);
 * safety: nothing drives until armed; a forward-kinematics failure, a non-finite input or
   output, or a gap of more than ``max_gap_samples`` in the sequence numbers gives the safe
-  command and a latched error that needs a reset; an e-stop is latched likewise.
+  command and a latched error that needs a reset; an e-stop is latched likewise;
+* no unexpected start: the hardware's sequence number going back (or repeating) and a
+  stamp that does not advance by the samples' worth of periods (within
+  ``max_gap_samples`` periods) latch an error in every state, armed or not: the hardware
+  restarted, its session changed or its samples are replayed, and only a reset and a new
+  arm drive again. A trajectory whose start lies ahead holds the pose it was given in
+  (no first point, no feed-forward) until its start.
 """
 
 from __future__ import annotations
@@ -157,11 +163,15 @@ class ReferenceTrack:
     def sample(self, t_rel: float) -> tuple[FloatArray, FloatArray, FloatArray, bool, int, float]:
         """Return (r, rd, rdd, done, index, weight) at t_rel s from the start.
 
-        Between two points the reference is the quintic Hermite interpolant of (r, rd, rdd)
-        at both ends: C2, exact for polynomials up to degree 5, so the points may be spaced
-        wider than the sample period.
+        ValueError for a negative (or NaN) t_rel: before its start a trajectory has no
+        reference to give (the loop holds its pose instead). Between two points the
+        reference is the quintic Hermite interpolant of (r, rd, rdd) at both ends: C2, exact
+        for polynomials up to degree 5, so the points may be spaced wider than the sample
+        period.
         """
         ts = self._t
+        if not t_rel >= 0.0:
+            raise ValueError(f'trajectory sampled at {t_rel} s, before its start (or NaN)')
         if t_rel <= ts[0]:
             return self.r[0], self.rd[0], self.rdd[0], len(ts) == 1, 0, 0.0
         if t_rel >= ts[-1]:
@@ -278,7 +288,8 @@ class LoopConfig:
     """Settings of the loop (the node exposes them as parameters)."""
 
     max_gap_samples: int = 10
-    """A jump of the sequence number by more than this latches an error."""
+    """A jump of the sequence number by more than this latches an error (armed); a stamp
+    off by more than this many periods from the samples' worth latches one in any state."""
     sample_period: float = 1.0 / 1100.0
     """Nominal hardware sample period, s."""
     bounds: GainBounds = field(default_factory=GainBounds)
@@ -420,11 +431,23 @@ class ImpedanceLoop:
                   f2: float, finger_position: float,
                   hardware_estop: bool = False) -> LoopOutput:
         """Compute the command answering sample seq taken at hardware time t (s)."""
-        if self.last_seq is not None and seq > self.last_seq + 1:
-            gap = seq - self.last_seq - 1
-            self.gap_samples += gap
-            if gap > self.config.max_gap_samples and self.state == LoopState.ARMED:
-                self._latch(f'{gap} samples lost before seq {seq}')
+        last = self.last_seq
+        if last is not None:
+            if seq <= last:
+                self._latch(f'hardware sequence went back from {last} to {seq} (restarted, '
+                            'or samples replayed)')
+            else:
+                if seq > last + 1:
+                    gap = seq - last - 1
+                    self.gap_samples += gap
+                    if gap > self.config.max_gap_samples and self.state == LoopState.ARMED:
+                        self._latch(f'{gap} samples lost before seq {seq}')
+                n = seq - last
+                dt = t - self.last_t
+                period = self.config.sample_period
+                if not abs(dt - n * period) <= self.config.max_gap_samples * period:
+                    self._latch(f'hardware stamp jumped by {dt * 1e3:.3f} ms over {n} '
+                                f'samples at seq {seq} (expected {n * period * 1e3:.3f} ms)')
         self.last_seq = seq
         self.last_t = t
         if hardware_estop and self.state != LoopState.ESTOP:
@@ -445,13 +468,17 @@ class ImpedanceLoop:
             if track.start is None:
                 track.start = t
             t_rel = t - track.start
-            r, rd, rdd, done, i, w = track.sample(t_rel)
-            if not self._override_profile and track.kp is not None and track.kv is not None:
-                self.core.hold_gains(_lerp_row(track.kp, i, w), _lerp_row(track.kv, i, w))
-                if track.k_star is not None:
-                    self.core.set_k_star(float(track.k_star[i]))
-            if done:
-                self.hold = np.array(track.r[-1])
+            if t_rel < 0.0:
+                done = False        # it starts later: hold the pose, no feed-forward
+            else:
+                r, rd, rdd, done, i, w = track.sample(t_rel)
+                if not self._override_profile and track.kp is not None and \
+                        track.kv is not None:
+                    self.core.hold_gains(_lerp_row(track.kp, i, w), _lerp_row(track.kv, i, w))
+                    if track.k_star is not None:
+                        self.core.set_k_star(float(track.k_star[i]))
+                if done:
+                    self.hold = np.array(track.r[-1])
         try:
             res = self.core.step(t, ya, yd, r, rd, rdd, f1, f2)
         except (DeltaControlError, np.linalg.LinAlgError, ValueError) as exc:

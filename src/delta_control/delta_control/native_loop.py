@@ -73,6 +73,7 @@ S_LAST_SEQ = _S.add()
 S_GAP_SAMPLES = _S.add()
 S_LAST_T = _S.add()
 S_MAX_GAP = _S.add()        # LoopConfig.max_gap_samples
+S_PERIOD = _S.add()         # LoopConfig.sample_period
 S_HOLD = _S.add(3)
 S_FILT = _S.add(2)          # ImpedanceLoop._filtered
 S_OVERRIDE = _S.add()       # ImpedanceLoop._override_profile
@@ -115,6 +116,7 @@ S_JOINT_PERIOD = _S.add()
 S_SIZE = _S.size
 
 MSG_GAP, MSG_HW_ESTOP, MSG_NONFINITE, MSG_FK, MSG_TORQUE = 1, 2, 3, 4, 5
+MSG_SEQ_BACK, MSG_STAMP_JUMP = 6, 7
 
 # --- a record: what one sample produced (the node's controller/state, joint_states) ----
 _R = _Layout()
@@ -235,11 +237,23 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             estop: bool) -> None:
     """ImpedanceLoop.on_sample (with ControllerCore.step): the command for one sample."""
     prev_state = int(s[S_STATE])
-    if s[S_HAVE_SEQ] != 0.0 and seq > s[S_LAST_SEQ] + 1.0:
-        gap = seq - s[S_LAST_SEQ] - 1.0
-        s[S_GAP_SAMPLES] += gap
-        if gap > s[S_MAX_GAP] and int(s[S_STATE]) == _ARMED:
-            _latch(s, MSG_GAP, seq, gap)
+    if s[S_HAVE_SEQ] != 0.0:
+        last = s[S_LAST_SEQ]
+        if seq <= last:
+            _latch(s, MSG_SEQ_BACK, seq, last)
+        else:
+            if seq > last + 1.0:
+                gap = seq - last - 1.0
+                s[S_GAP_SAMPLES] += gap
+                if gap > s[S_MAX_GAP] and int(s[S_STATE]) == _ARMED:
+                    _latch(s, MSG_GAP, seq, gap)
+            n = seq - last
+            dt = t - s[S_LAST_T]
+            period = s[S_PERIOD]
+            if not abs(dt - n * period) <= s[S_MAX_GAP] * period:
+                _latch(s, MSG_STAMP_JUMP, seq, n)
+                s[S_MSG + M_DIAG] = dt
+                s[S_MSG + M_DIAG + 1] = period
     s[S_HAVE_SEQ] = 1.0
     s[S_LAST_SEQ] = seq
     s[S_LAST_T] = t
@@ -272,7 +286,9 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         n = tt.shape[0]
         i = 0
         w = 0.0
-        if t_rel <= tt[0]:                          # ReferenceTrack.sample
+        if t_rel < 0.0:                             # it starts later: hold the pose
+            done = False
+        elif t_rel <= tt[0]:                        # ReferenceTrack.sample
             for k in range(3):
                 r[k] = tr[0, k]
                 rd[k] = trd[0, k]
@@ -305,7 +321,7 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
                     c += rows[2, m] * v
                 r[k], rd[k], rdd[k] = a, b, c
             done = False
-        if s[S_OVERRIDE] == 0.0 and s[S_TRACK_PROFILE] != 0.0:   # ControllerCore.hold_gains
+        if s[S_OVERRIDE] == 0.0 and s[S_TRACK_PROFILE] != 0.0 and t_rel >= 0.0:  # hold_gains
             s[S_SCHED] = 0.0
             for k in range(3):
                 if i + 1 >= n or w == 0.0:
@@ -320,7 +336,7 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             s[S_RAMP_DUR] = 0.0
             if s[S_TRACK_KSTAR] != 0.0:
                 s[S_KSTAR] = tks[i]
-        if done:
+        if done and t_rel >= 0.0:
             for k in range(3):
                 s[S_HOLD + k] = tr[n - 1, k]
 
@@ -547,6 +563,14 @@ def message_text(msg: FloatArray, max_iter: int, rcond_min: float) -> str:
         return f'forward kinematics failed at seq {seq}: {exc}'
     if code == MSG_TORQUE:
         return f'non-finite torque at seq {seq}'
+    if code == MSG_SEQ_BACK:
+        return (f'hardware sequence went back from {int(msg[M_GAP])} to {seq} (restarted, '
+                'or samples replayed)')
+    if code == MSG_STAMP_JUMP:
+        n = int(msg[M_GAP])
+        dt, period = float(msg[M_DIAG]), float(msg[M_DIAG + 1])
+        return (f'hardware stamp jumped by {dt * 1e3:.3f} ms over {n} samples at seq {seq} '
+                f'(expected {n * period * 1e3:.3f} ms)')
     return ''
 
 
@@ -600,6 +624,7 @@ class NativeLoop:
         s[S_DECIMATION] = max(1, int(state_decimation))
         s[S_JOINT_PERIOD] = float(joint_period)
         s[S_MAX_GAP] = loop.config.max_gap_samples
+        s[S_PERIOD] = loop.config.sample_period
         s[S_TANGENT] = 1.0 if core.tangent_predictor else 0.0
         s[S_DT_NOMINAL] = core.dt_nominal
         s[S_KS] = core.tactile.ks

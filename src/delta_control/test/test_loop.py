@@ -59,8 +59,11 @@ def straight_track(p0, p1, duration: float, n: int, track_id: str = 'a') -> Refe
 
 def test_reference_track_holds_before_and_after_and_interpolates_between() -> None:
     track = straight_track([0, 0, 0.45], [0.05, 0, 0.45], 0.5, 6)
-    r, rd, _, done, _, _ = track.sample(-1.0)
+    r, rd, _, done, _, _ = track.sample(0.0)
     assert np.allclose(r, [0, 0, 0.45]) and not done
+    for before in (-1.0, -1e-9, float('nan')):   # no first point given silently
+        with pytest.raises(ValueError, match='before its start'):
+            track.sample(before)
     r, rd, rdd, done, _, _ = track.sample(2.0)
     assert np.allclose(r, [0.05, 0, 0.45]) and np.all(rd == 0) and np.all(rdd == 0) and done
     # The smoothstep is a quintic: the interpolant between coarse points is exact.

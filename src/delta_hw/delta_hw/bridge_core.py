@@ -20,6 +20,9 @@ Two pieces, both used from the bridge's hot paths and tested without ROS:
   command only, as sim_hardware's for a non-finite one). It also holds the operator's mode
   requests (the ARM level, a latched ESTOP, a RESET for a few commands) and builds the
   zero-torque command that carries an e-stop or reset when no controller is answering.
+  No unexpected start: every new session (a reconnect, a server restart) clears the ARM
+  level, and ARM goes out only after a command without it in the same session, so the
+  server always sees a rising edge that an operator's arm request made.
 """
 
 from __future__ import annotations
@@ -138,6 +141,9 @@ class CommandGate:
         """Commands that still carry RESET."""
         self.inject_pending = False
         """An ESTOP/RESET waits for a zero-torque command of its own (see `injection`)."""
+        self.sessions = 0
+        """Sessions bound so far (`bind`)."""
+        self._unarmed_sent = False
         self._newest: tuple[int, int, int] | None = None
         self._last_sent: int | None = None
         self._ring_seq = [-1] * self.RING
@@ -145,7 +151,16 @@ class CommandGate:
 
     # --- session and states (receive thread) -------------------------------------------
     def bind(self, ack: HelloAckPacket) -> None:
-        """Start a new session with the limits of the server's hello-ack."""
+        """Start a new session with the limits of the server's hello-ack.
+
+        From the second session on (a reconnect or a server restart) the ARM level is
+        cleared: only a new arm request drives again (the first keeps `arm`, which a node
+        may set from its arm_on_start parameter before connecting).
+        """
+        if self.sessions > 0:
+            self.arm = False
+        self.sessions += 1
+        self._unarmed_sent = False
         self.tau_peak = min(self.tau_peak_param, ack.tau_peak)
         self.finger_speed_limit = ack.finger_speed_limit
         self.max_command_age = ack.max_command_age
@@ -178,7 +193,7 @@ class CommandGate:
     def request_flags(self) -> int:
         """CommandFlag bits of the operator's requests, for the next command sent."""
         flags = 0
-        if self.arm:
+        if self.arm and self._unarmed_sent:     # the server arms on a rising edge only
             flags |= _ARM
         if self.estop:
             flags |= _REQ_ESTOP
@@ -189,6 +204,8 @@ class CommandGate:
     def _sent(self, seq: int, flags: int) -> int:
         if flags & _RESET:
             self.reset_left -= 1
+        if not flags & _ARM:
+            self._unarmed_sent = True
         self._last_sent = seq
         self.stats.forwarded += 1
         return flags

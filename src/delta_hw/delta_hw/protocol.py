@@ -845,7 +845,7 @@ class DriveSupervisor:
         self.newest: CommandPacket | None = None
         """The newest command submitted in this session."""
         self._acted: int | None = None
-        self._arm_prev = False
+        self._arm_prev = True       # as after new_session: ARM must be seen cleared first
 
     @property
     def tau_peak(self) -> float:
@@ -879,10 +879,15 @@ class DriveSupervisor:
             self.newest = command
 
     def new_session(self) -> None:
-        """Disarm and forget the command stream (a new client said hello)."""
+        """Disarm and forget the command stream (a new client said hello).
+
+        The ARM level counts as set: a client whose first commands carry ARM (one that
+        kept its level across a reconnect or a server restart) does not arm; it must clear
+        ARM and set it again, as after a RESET.
+        """
         self.newest = None
         self._acted = None
-        self._arm_prev = False
+        self._arm_prev = True
         self.safety.forget()
         self.safety.disarm()
 

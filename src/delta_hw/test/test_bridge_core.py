@@ -126,10 +126,9 @@ def test_missed_commands_saturate_at_uint32() -> None:
 
 def test_gate_forwards_a_command_answering_the_newest_state() -> None:
     gate = bound_gate(10)
-    gate.arm = True
     cmd = gate.prepare(10, (1.0, -2.0, 3.0), 0.01)
     assert cmd is not None
-    assert (cmd.seq, cmd.session, cmd.flags) == (10, SESSION, CommandFlag.ARM)
+    assert (cmd.seq, cmd.session, cmd.flags) == (10, SESSION, 0)
     assert cmd.servo_torques == (1.0, -2.0, 3.0) and cmd.finger_velocity == 0.01
     assert gate.stats.forwarded == 1
 
@@ -199,12 +198,42 @@ def test_arm_is_a_level_carried_by_the_controllers_commands() -> None:
     gate = bound_gate(1)
     ok, text = gate.request_mode(bridge_core.MODE_ARM)
     assert ok and 'arm requested' in text and gate.injection() is None
+    # The session's first command goes without ARM (the server arms on a rising edge).
     cmd = gate.prepare(1, (0.0, 0.0, 0.0), 0.0)
-    assert cmd is not None and cmd.flags == CommandFlag.ARM
-    ok, _ = gate.request_mode(bridge_core.MODE_DISARM)
+    assert cmd is not None and cmd.flags == 0
     gate.observe(state(2))
     cmd = gate.prepare(2, (0.0, 0.0, 0.0), 0.0)
+    assert cmd is not None and cmd.flags == CommandFlag.ARM
+    ok, _ = gate.request_mode(bridge_core.MODE_DISARM)
+    gate.observe(state(3))
+    cmd = gate.prepare(3, (0.0, 0.0, 0.0), 0.0)
     assert ok and cmd is not None and cmd.flags == 0
+
+
+def test_a_new_session_clears_the_arm_level() -> None:
+    """A reconnect or a server restart ends disarmed: ARM goes out again only on request."""
+    gate = bound_gate(1)
+    gate.arm = True                     # arm_on_start: the first session only
+    flags = []
+    for k in (1, 2, 3):
+        gate.observe(state(k))
+        cmd = gate.prepare(k, (0.0, 0.0, 0.0), 0.0)
+        assert cmd is not None
+        flags.append(cmd.flags)
+    assert flags == [0, CommandFlag.ARM, CommandFlag.ARM]
+    gate.bind(ack())                    # the second session
+    assert not gate.arm and gate.sessions == 2
+    sent = []
+    for k in range(0, 5):
+        gate.observe(state(k, flags=0))
+        cmd = gate.prepare(k, (0.0, 0.0, 0.0), 0.0)
+        assert cmd is not None
+        sent.append(cmd.flags)
+    assert sent == [0] * 5
+    gate.request_mode(bridge_core.MODE_ARM)
+    gate.observe(state(5, flags=0))
+    cmd = gate.prepare(5, (0.0, 0.0, 0.0), 0.0)
+    assert cmd is not None and cmd.flags == CommandFlag.ARM
 
 
 def test_arm_is_refused_with_a_latched_estop_or_fault_but_not_before_the_first_state() -> None:

@@ -62,7 +62,7 @@ class Answer:
 def _script() -> list[Optional[Answer]]:
     """Return the answer to each sample s (None: sample s is not answered)."""
     ok = Answer()
-    s: list[Optional[Answer]] = [Answer(events=('arm',)), ok, ok, ok, ok]  # 0..4
+    s: list[Optional[Answer]] = [ok, Answer(events=('arm',)), ok, ok, ok]  # 0..4
     s += [Answer((10.0, -10.0, 0.5)), Answer(finger=0.2), ok]           # 5..7: over the limits
     s += [None] * 6                                                     # 8..13: a stale gap
     s += [ok, Answer((0.0, NAN, 0.0)), ok, Answer(finger=math.inf)]     # 14..17: NaN, inf
@@ -83,6 +83,7 @@ class Operator:
 
     def __init__(self) -> None:
         self.arm = False
+        self.unarmed_sent = False
 
     def flags(self, answer: Answer) -> int:
         flags = 0
@@ -95,8 +96,10 @@ class Operator:
                 self.arm, flags = False, flags | CommandFlag.ESTOP
             elif event == 'reset':
                 self.arm, flags = False, flags | CommandFlag.RESET
-        if self.arm:
+        if self.arm and self.unarmed_sent:   # the gate's rule: the server needs an edge
             flags |= CommandFlag.ARM
+        else:
+            self.unarmed_sent = True
         if answer.safe:
             flags |= CommandFlag.REQUEST_SAFE_STATE
         return int(flags)
@@ -164,7 +167,7 @@ def test_the_board_and_the_protocol_server_decide_the_same_bit_for_bit() -> None
     status = [d.status for d in ours]
     S, STALE, BAD, CLAMPED = (safety.STATUS_SAFE_STATE, safety.STATUS_STALE,
                               safety.STATUS_BAD_COMMAND, safety.STATUS_CLAMPED)
-    assert [d.mode for d in ours[:2]] == [Mode.DISARMED, Mode.ARMED]
+    assert [d.mode for d in ours[:3]] == [Mode.DISARMED, Mode.DISARMED, Mode.ARMED]
     assert status[2:6] == [0, 0, 0, 0] and ours[5].torque == TAU_G
     assert status[6] == CLAMPED and ours[6].torque == (7.2, -7.2, 0.5)
     assert ours[7].finger_clamped and ours[7].finger_velocity == 0.05

@@ -89,14 +89,16 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
         for _ in range(n + 2):
             state = next_state(client)
             states.append(state)
-            client.send_command(command_for(state, torque(state.seq), 0.0, CommandFlag.ARM))
-    # sim_hardware armed through set_mode after its first tick: the interval before the
-    # first command is disarmed (holding brakes), as the emulator's before its first ARM.
+            # A session's first command carries ARM cleared: the server arms on an edge.
+            flags = CommandFlag.ARM if state.seq > 0 else 0
+            client.send_command(command_for(state, torque(state.seq), 0.0, flags))
+    # sim_hardware armed through set_mode after its second tick: the intervals before the
+    # first ARM are disarmed (holding brakes), as the emulator's before its ARM edge.
     ref_board = plant.SimulatedServoBoard(config=sim_config(), backend='reference')
     ref = [ref_board.measure()]
     for k in range(n + 2):
         ref.append(ref_board.step())
-        if k == 0:
+        if k == 1:
             ref_board.arm()
         ref_board.submit(plant.Command(k, torque(k)))
     assert [s.seq for s in states] == list(range(n + 2))
@@ -105,11 +107,13 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
         assert s.servo_angles == tuple(r.y) and s.servo_velocities == tuple(r.y_dot), s.seq
         assert s.server_time_ns == round(r.t * 1e9)
     # STATE k reports the torque written for [t_k, t_k+1]; the plant's sample k+1 the same.
-    for s in states[1:n + 1]:
+    for s in states[2:n + 1]:
         assert s.applied_torques == tuple(ref[s.seq + 1].torque), s.seq
         assert s.applied_seq == s.seq - 1
         assert s.flags & StateFlag.ARMED
-    assert states[0].flags & StateFlag.SAFE_STATE and states[0].applied_seq == NO_COMMAND
+    for s in states[:2]:
+        assert s.flags & StateFlag.SAFE_STATE and s.applied_seq == NO_COMMAND
+        assert not s.flags & StateFlag.ARMED
     assert states[21].applied_torques[0] == 7.2 and states[21].flags & StateFlag.TORQUE_CLAMPED
     assert emu.supervisor.commands_missed == 0 and emu.lockstep_timeouts == 0
 
@@ -162,8 +166,8 @@ def test_lockstep_timeout_counts_a_miss_and_three_give_the_safe_state() -> None:
             ClientEndpoint(*addr) as client:
         client.handshake(timeout=2.0)
         state = next_state(client)
-        for _ in range(3):
-            client.send_command(command_for(state, TAU_G, 0.0, CommandFlag.ARM))
+        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
+            client.send_command(command_for(state, TAU_G, 0.0, flags))
             state = next_state(client)
         assert state.seq == 3 and state.flags & StateFlag.ARMED
         # No answer to 3: interrupt 4 comes after the timeout, with a miss, still armed.
@@ -195,13 +199,16 @@ def test_realtime_emulator_interrupts_on_the_wall_clock() -> None:
         assert all(s.flags == StateFlag.SAFE_STATE | StateFlag.SIMULATED for s in first)
         armed = None
         deadline = time.monotonic() + 10.0
+        answered = 0
         while armed is None and time.monotonic() < deadline:
             state = next_state(client)
             state = client.receive_latest_state() or state  # answer the newest
             if state.flags & StateFlag.ARMED:
                 armed = state
             else:
-                client.send_command(command_for(state, TAU_G, 0.0, CommandFlag.ARM))
+                flags = CommandFlag.ARM if answered else 0   # an edge: cleared, then set
+                client.send_command(command_for(state, TAU_G, 0.0, flags))
+                answered += 1
         assert armed is not None, 'the realtime emulator never armed'
         assert emu.interrupts >= armed.seq
         assert armed.server_time_ns == round(armed.seq * 0.005 * 1e9)
@@ -224,6 +231,38 @@ def test_a_new_hello_starts_a_new_session_but_a_repeated_one_does_not() -> None:
             client.handshake(timeout=2.0)
             next_state(client)
             assert emu.sessions == 2
+
+
+def test_a_new_session_ends_disarmed_and_a_kept_arm_level_does_not_rearm() -> None:
+    """No unexpected start: a client reconnecting with ARM still set stays disarmed."""
+    with emulator(mode='lockstep', lockstep_timeout=0.05) as (emu, addr), \
+            ClientEndpoint(*addr) as client:
+        client.handshake(timeout=2.0)
+        state = next_state(client)
+        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
+            client.send_command(command_for(state, TAU_G, 0.0, flags))
+            state = next_state(client)
+        assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
+        # A new handshake (a reconnect, or this client after a server restart) keeping ARM.
+        client.handshake(timeout=2.0)
+        deadline = time.monotonic() + 2.0
+        while emu.sessions < 2 and time.monotonic() < deadline:
+            time.sleep(0.005)           # the ack goes out just before the session starts
+        assert emu.sessions == 2
+        kept = []
+        for _ in range(20):
+            state = next_state(client)
+            kept.append(state)
+            client.send_command(command_for(state, TAU_G, 0.0, CommandFlag.ARM))
+        assert not any(s.flags & StateFlag.ARMED for s in kept)
+        assert all(s.applied_torques == (0.0, 0.0, 0.0) for s in kept)
+        assert emu.board.mode is plant.Mode.DISARMED
+        # Only an arm request (ARM cleared, then set) drives again.
+        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
+            state = next_state(client)
+            client.send_command(command_for(state, TAU_G, 0.0, flags))
+        state = next_state(client)
+        assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
 
 
 def _src_env() -> dict[str, str]:
