@@ -129,7 +129,6 @@ def armed(z0: Any = (0.0, 0.0, 0.45), **kw: Any) -> tuple[Twin, plant.SimulatedS
     twin.sample(s.seq, s.t, s.y, s.y_dot)
     assert twin.command('arm')[1][0]
     board.submit(plant.Command(-1, tuple(gravity_compensation(board.q, P))))
-    board.step()        # the loops saw sample 0: closed_run goes on from sample 1
     return twin, board
 
 
@@ -260,7 +259,7 @@ def test_faults_latch_the_same_errors_with_the_same_messages() -> None:
 
 
 def test_a_restarted_or_replayed_hardware_and_a_stamp_jump_latch_in_both_loops() -> None:
-    """No unexpected start: seq back, a repeated seq, a stamp jump latch an error, armed or not.
+    """No unexpected start: seq back or a stamp jump latch an error, armed or not.
 
     And a trajectory whose start lies ahead holds the pose (no first point, no
     feed-forward, trajectory_time negative) until its start.
@@ -303,9 +302,12 @@ def test_a_restarted_or_replayed_hardware_and_a_stamp_jump_latch_in_both_loops()
     assert twin.command('arm')[1][0] is False
     twin.command('reset')
     run(3)
-    seq -= 1                                      # the same sample again, while disarmed
+    seq -= 2                                      # one sample back, while disarmed
     out = run(1)
     assert out.state == LoopState.ERROR and 'went back from' in out.message
+    twin.command('reset')
+    run(1, step=0)                                # the same sample offered again: no latch
+    assert twin.ref.state == LoopState.DISARMED
     twin.command('reset')
     run(3)
     twin.command('arm')

@@ -82,17 +82,24 @@ def test_gravity_compensation_alone_holds_within_0_1_mm_for_10_s_in_lockstep(
     assert not last.status & HardwareState.STATUS_SAFE_STATE
 
 
-def test_armed_without_commands_goes_safe_and_settles_without_nan(launcher, ros_node) -> None:
+def test_armed_without_commands_stays_on_its_brakes(launcher, ros_node) -> None:
     sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=0.001,
                     arm_on_start=True)
     samples = Samples(ros_node)
     launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim])
     assert spin_until(ros_node, lambda: samples.last > 3000, 120.0), sim.output()
-    last = samples.by_seq[samples.last]
+    first, last = samples.by_seq[min(samples.by_seq)], samples.by_seq[samples.last]
+    # No command ever came (no stream to lose): armed and stale, and the brakes held all
+    # along (only a command that drives releases them).
     assert last.status & HardwareState.STATUS_SAFE_STATE
-    assert last.status & HardwareState.STATUS_STALE
+    assert last.status & HardwareState.STATUS_BRAKED
+    assert last.status & HardwareState.STATUS_ARMED and last.status & HardwareState.STATUS_STALE
     assert np.all(np.isfinite(last.servo_angle)) and np.all(np.isfinite(last.servo_velocity))
     assert np.max(np.abs(last.servo_velocity)) < 1e-3, 'not settled'
+    moved = float(np.linalg.norm(gripper_z(last) - gripper_z(first)))
+    assert moved < 1e-3, f'sank {moved * 1e3:.3f} mm'
+    sim.stop()
+    assert 'command streams lost 0, brake engagements 0' in sim.output(), sim.output()[-600:]
 
 
 def first_after(samples: Samples, phase: int, margin: int = 20) -> int:
@@ -132,11 +139,16 @@ def test_a_silent_controller_gives_the_stale_safe_state(launcher, ros_node) -> N
     holder = launcher.script(NODES_DIR / 'gravity_holder.py', '-1', '-1', str(silent_phase))
     launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
     sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=0.02,
-                    arm_on_start=True, stale_samples=5)
+                    stale_samples=5)
     samples = Samples(ros_node)
     launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim, holder])
     assert spin_until(ros_node, lambda: len(samples.by_seq) > 10, 60.0), sim.output()
-    silent_from = first_after(samples, silent_phase)
+    # Armed once the holder answers (armed before, the silence until it is discovered
+    # would be a lost command stream: the drives would disarm).
+    set_mode(ros_node, SetMode.Request.ARM)
+    assert spin_until(ros_node, lambda: samples.by_seq[samples.last].status
+                      & HardwareState.STATUS_ARMED, 20.0)
+    silent_from = first_after(samples, silent_phase, margin=samples.last - min(samples.by_seq))
     assert spin_until(ros_node, lambda: samples.last > silent_from + 50, 120.0), sim.output()
     stale = [k for k in range(silent_from, silent_from + 50)
              if k in samples.by_seq and samples.by_seq[k].status & HardwareState.STATUS_STALE]

@@ -28,7 +28,8 @@ from delta_msgs.msg import HardwareCommand, HardwareState
 
 P = DeltaParams()
 PEAK = P.tau_peak
-BRAKE = plant.SimConfig().brake_damping
+LOCK_K = plant.SimConfig().lock_stiffness
+LOCK_D = plant.SimConfig().lock_damping
 PERIOD = 1.0 / 1100.0
 NAN_PHASE, OVER_PHASE, CYCLE = 150, 350, 500
 """The responder answers seq % CYCLE == NAN_PHASE with NaN, == OVER_PHASE over the peak."""
@@ -365,12 +366,16 @@ def check_nan_and_clamp(r: Responder, exact: bool) -> int:
             judged += 1
             assert status & plant.STATUS_SAFE_STATE and status & plant.STATUS_BAD_COMMAND, (
                 f'NaN command answering {k}: sample {k + 2} status {status}')
-            if exact:
-                # No drive torque: only the dynamic brake acts (-brake_damping * servo
-                # velocity; the velocity changes within the interval, hence rtol). In
-                # realtime the interval's motion depends on earlier misses: status only.
-                np.testing.assert_allclose(torque, -BRAKE * np.asarray(r.velocity[k + 1]),
-                                           rtol=0.2, atol=1e-3)
+            if exact and k - 1 in r.sent:
+                # The command is not applied: the servo lock of a stop holds the pose of
+                # sample k + 1 with the torque applied last (the clamped answer to k - 1) as
+                # feed-forward, minus lock_damping * velocity (the pose moves within the
+                # interval: the spring's share is bounded by lock_stiffness * |v| * period).
+                # In realtime the interval's motion depends on earlier misses: status only.
+                v = np.asarray(r.velocity[k + 1])
+                np.testing.assert_allclose(torque, np.asarray(clamp(r.sent[k - 1])) - LOCK_D * v,
+                                           rtol=0, atol=LOCK_K * float(np.max(np.abs(v))) * PERIOD
+                                           + 1e-3)
                 assert not r.samples[k + 3][0] & plant.STATUS_SAFE_STATE
         elif k % CYCLE == OVER_PHASE:
             assert status & plant.STATUS_CLAMPED, f'sample {k + 2} status {status}'

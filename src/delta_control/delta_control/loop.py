@@ -14,7 +14,7 @@ experiments run the very same code in-process:
 * safety: nothing drives until armed; a forward-kinematics failure, a non-finite input or
   output, or a gap of more than ``max_gap_samples`` in the sequence numbers gives the safe
   command and a latched error that needs a reset; an e-stop is latched likewise;
-* no unexpected start: the hardware's sequence number going back (or repeating) and a
+* no unexpected start: the hardware's sequence number going back and a
   stamp that does not advance by the samples' worth of periods (within
   ``max_gap_samples`` periods) latch an error in every state, armed or not: the hardware
   restarted, its session changed or its samples are replayed, and only a reset and a new
@@ -433,10 +433,10 @@ class ImpedanceLoop:
         """Compute the command answering sample seq taken at hardware time t (s)."""
         last = self.last_seq
         if last is not None:
-            if seq <= last:
+            if seq < last:
                 self._latch(f'hardware sequence went back from {last} to {seq} (restarted, '
                             'or samples replayed)')
-            else:
+            elif seq > last:    # (the same sample offered again checks nothing)
                 if seq > last + 1:
                     gap = seq - last - 1
                     self.gap_samples += gap

@@ -239,9 +239,9 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
     prev_state = int(s[S_STATE])
     if s[S_HAVE_SEQ] != 0.0:
         last = s[S_LAST_SEQ]
-        if seq <= last:
+        if seq < last:
             _latch(s, MSG_SEQ_BACK, seq, last)
-        else:
+        elif seq > last:
             if seq > last + 1.0:
                 gap = seq - last - 1.0
                 s[S_GAP_SAMPLES] += gap

@@ -66,6 +66,7 @@ _ARMED = int(StateFlag.ARMED)
 _ESTOP = int(StateFlag.ESTOP)
 _FAULT = int(StateFlag.FAULT)
 _SIMULATED = int(StateFlag.SIMULATED)
+_BRAKES = int(StateFlag.BRAKES_ENGAGED)
 _SAFE_STATE = int(StateFlag.SAFE_STATE)
 _TORQUE_CLAMPED = int(StateFlag.TORQUE_CLAMPED)
 _COMMAND_STALE = int(StateFlag.COMMAND_STALE)
@@ -80,7 +81,8 @@ _REQUEST_SAFE_STATE = int(CommandFlag.REQUEST_SAFE_STATE)
 def status_bits(now_flags: int, interval_flags: int) -> int:
     """Return HardwareState.STATUS_* bits from the StateFlag bits of two STATE packets.
 
-    `now_flags` are those of STATE k (the drive mode from k on), `interval_flags` those of
+    `now_flags` are those of STATE k (the drive mode from k on, the brakes at t_k),
+    `interval_flags` those of
     the STATE whose decision governed the interval ending at t_k (normally k - 1).
     FINGER_CLAMPED and COMMAND_MISSED have no STATUS bit (missed_commands carries the
     misses).
@@ -96,6 +98,8 @@ def status_bits(now_flags: int, interval_flags: int) -> int:
         bits |= plant.STATUS_FAULT
     if now_flags & _SIMULATED:
         bits |= plant.STATUS_SIMULATED
+    if now_flags & _BRAKES:
+        bits |= plant.STATUS_BRAKED
     if interval_flags & _SAFE_STATE:
         bits |= plant.STATUS_SAFE_STATE
     if interval_flags & _TORQUE_CLAMPED:
@@ -278,6 +282,10 @@ class CommandGate:
             if flags is not None and flags & _LATCHED:
                 return False, (f'refused: the server has a latched '
                                f'{describe_flags(flags & _LATCHED).lower()}; reset first')
+            if self.arm and flags is not None and not flags & _ARMED:
+                # The server is not armed (it may have disarmed itself after a lost command
+                # stream while ARM stayed set here): send ARM cleared first, so it sees an edge.
+                self._unarmed_sent = False
             self.arm = True
             return True, ('arm requested: ARM goes out with the next controller command; '
                           'hardware/state shows armed once the server armed'

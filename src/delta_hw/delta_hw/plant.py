@@ -10,13 +10,22 @@ advances one sample period, exactly as one interrupt of the real motion-control 
   holds (ideally the one that answered sample k-1: one sample of delay, as in the paper,
   section 4): a command that is stale (older than ``stale_samples``), non-finite or asks
   for it, and any command while disarmed, e-stopped or faulted, gives the *safe state*
-  (zero drive torque, dynamic-brake damping ``-brake_damping * y_dot``) for as long as
-  the newest command is like that (only the e-stop and faults latch); otherwise each
+  (the command is not applied: the stop below) for as long as the newest command is like
+  that (only the e-stop, faults and a lost command stream latch); otherwise each
   torque is clamped to the servo peak (``STATUS_CLAMPED``) and the finger velocity to
   ``finger_speed_limit``;
-* while disarmed the servos' electromagnetic holding brakes (the paper's HG-KR73B has
-  one) hold each shaft where it was when the drives were last disarmed, modelled as a
-  stiff spring-damper (``hold_stiffness``, ``hold_damping``);
+* stops hold (a category 1 stop, IEC 60204-1): in every safe state the amplifiers stop
+  the servos under power and hold them where the stop began (a servo lock: a stiff
+  spring-damper about that pose, ``lock_stiffness``, ``lock_damping``, with the torque
+  the drives applied last as feed-forward, so a resting arm does not move), instead of
+  letting them sink; once the drives are disarmed or e-stopped (a lost command stream
+  disarms them, delta_hw.safety) and at rest (every servo slower than ``zero_speed``, or
+  after ``max_stop_time``), the servos' electromagnetic holding brakes (the paper's
+  HG-KR73B has one) are commanded, hold after ``brake_engage_delay`` (the brake's
+  datasheet figure) and the drive power goes off. A holding brake is a stiff
+  spring-damper about the pose it engaged at (``hold_stiffness``, ``hold_damping``) that
+  slips beyond its static friction torque (``brake_torque``). Only an arm releases them
+  (at once: the 40 ms release delay of the datasheet is not modelled);
 * the full constrained dynamics of delta_control (paper eq. 2, not the controller's model
   inverted) are integrated with RK4 in ``substeps`` steps; servo hard stops act as stiff
   spring-dampers; the world's contact force f on the gripper enters as tau_v = Jv^T f
@@ -45,6 +54,7 @@ from delta_hw.safety import (
     ServoSafety,
     STATUS_ARMED,
     STATUS_BAD_COMMAND,
+    STATUS_BRAKED,
     STATUS_CLAMPED,
     STATUS_ESTOP,
     STATUS_FAULT,
@@ -58,7 +68,8 @@ FloatArray = NDArray[np.float64]
 # The status bits, the command flag and Mode belong to the safety decision (delta_hw.safety);
 # they are re-exported here, where the rest of the project looks for them.
 __all__ = ['Command', 'Decision', 'FLAG_REQUEST_SAFE_STATE', 'Mode', 'Sample', 'SimConfig',
-           'SimulatedServoBoard', 'STATUS_ARMED', 'STATUS_BAD_COMMAND', 'STATUS_CLAMPED',
+           'SimulatedServoBoard', 'STATUS_ARMED', 'STATUS_BAD_COMMAND', 'STATUS_BRAKED',
+           'STATUS_CLAMPED',
            'STATUS_ESTOP', 'STATUS_FAULT', 'STATUS_SAFE_STATE', 'STATUS_SIMULATED',
            'STATUS_STALE', 'WorldModel', 'WorldOutput']
 
@@ -76,12 +87,27 @@ class SimConfig:
     finger_speed_limit: float = 0.05
     """Finger velocity commands are clamped to +-this, m/s (the gripper's limit, which the
     finger controller never exceeds and the world applies too; the protocol's default)."""
-    brake_damping: float = 0.3
-    """Dynamic-brake damping of each servo in the safe state, N m s/rad."""
-    hold_stiffness: float = 300.0
-    """Holding-brake stiffness while disarmed, N m/rad (sag under gravity about 4 mrad)."""
-    hold_damping: float = 3.0
-    """Holding-brake damping while disarmed, N m s/rad."""
+    hold_stiffness: float = 3000.0
+    """Holding-brake stiffness, N m/rad (an assumption: a friction brake is rigid below its
+    slip torque; sag under gravity about 0.4 mrad)."""
+    hold_damping: float = 10.0
+    """Holding-brake damping, N m s/rad (an assumption)."""
+    brake_torque: float = 2.4
+    """Static friction torque of the holding brake, N m (HG-KR73B: 2.4 N m); beyond it the
+    brake slips."""
+    brake_engage_delay: float = 0.02
+    """Time from the brake command to the brake holding, s (HG-KR73B braking delay, DC off:
+    0.02 s)."""
+    lock_stiffness: float = 300.0
+    """Servo-lock stiffness of a stop, N m/rad (an assumption)."""
+    lock_damping: float = 3.0
+    """Servo-lock damping of a stop, N m s/rad (an assumption)."""
+    zero_speed: float = 0.05
+    """A stop is at rest when every servo is slower than this, rad/s (an assumption)."""
+    max_stop_time: float = 0.5
+    """The brakes are commanded at the latest this long after a stop began, s."""
+    lost_samples: int = 110
+    """Armed stale decisions in a row after which the command stream is lost (disarm)."""
     servo_min: float = -0.35
     """Lower hard stop of each servo angle, rad (arm raised)."""
     servo_max: float = 1.25
@@ -102,7 +128,16 @@ class SimConfig:
             'sample_period': 1e-5 <= self.sample_period <= 0.1,
             'substeps': isinstance(self.substeps, int) and 2 <= self.substeps <= 100,
             'stale_samples': isinstance(self.stale_samples, int) and self.stale_samples >= 1,
-            'brake_damping': self.brake_damping >= 0.0 and math.isfinite(self.brake_damping),
+            'hold_stiffness': self.hold_stiffness > 0.0 and math.isfinite(self.hold_stiffness),
+            'hold_damping': self.hold_damping >= 0.0 and math.isfinite(self.hold_damping),
+            'brake_torque': self.brake_torque > 0.0 and math.isfinite(self.brake_torque),
+            'brake_engage_delay': 0.0 <= self.brake_engage_delay <= 1.0,
+            'lock_stiffness': self.lock_stiffness > 0.0 and math.isfinite(self.lock_stiffness),
+            'lock_damping': self.lock_damping >= 0.0 and math.isfinite(self.lock_damping),
+            'zero_speed': self.zero_speed > 0.0 and math.isfinite(self.zero_speed),
+            'max_stop_time': 0.0 <= self.max_stop_time <= 10.0,
+            'lost_samples': isinstance(self.lost_samples, int)
+            and self.lost_samples > self.stale_samples,
             'finger_speed_limit': self.finger_speed_limit > 0.0
             and math.isfinite(self.finger_speed_limit),
             'servo_max': self.servo_min < self.servo_max,
@@ -197,7 +232,7 @@ class SimulatedServoBoard:
         self._gripper_terms = functions.gripper_terms
         self._plant_check = functions.plant_check
         self.safety = ServoSafety(self.params.tau_peak, self.config.stale_samples,
-                                  self.config.finger_speed_limit)
+                                  self.config.finger_speed_limit, self.config.lost_samples)
         self.q = kinematics.inverse_kinematics(np.asarray(self.config.start_position),
                                                self.params)
         self.v = np.zeros(9)
@@ -210,7 +245,14 @@ class SimulatedServoBoard:
         self._gripper = _GripperIdle()
         self._tactile = np.zeros(2)
         self._hold_y = self.y.copy()
-        self._holds = self.safety.holds
+        self.braked = True
+        """The holding brakes hold the servos (at start: disarmed, braked)."""
+        self.brake_engagements = 0
+        """Times the brakes engaged after a stop."""
+        self._lock: Optional[tuple[FloatArray, FloatArray]] = None
+        self._stop_t = 0.0
+        self._brake_at: Optional[float] = None
+        self._last_drive = np.zeros(3)
         self.world_output: Optional[WorldOutput] = None
         """The world's output of the latest substep (contact forces, fingers, tactile)."""
         self._no_stop = np.zeros(3)
@@ -268,6 +310,8 @@ class SimulatedServoBoard:
     def status(self) -> int:
         """STATUS_* bits of the board now."""
         bits = STATUS_SIMULATED | self._flags
+        if self.braked:
+            bits |= STATUS_BRAKED
         mode = self.safety.mode
         if mode is Mode.ARMED:
             bits |= STATUS_ARMED
@@ -320,39 +364,73 @@ class SimulatedServoBoard:
         self.decision = decision
         if self.safety.mode is Mode.FAULT:
             return self._stopped()
-        if self.safety.holds != self._holds:  # the drives went to the holding brakes
-            self._holds = self.safety.holds
-            self._hold_y = self.y.copy()
-        safe = decision.safe
+        cfg = self.config
+        driving = decision.mode is Mode.ARMED and not decision.safe
+        self._stop_sequence(driving, decision.mode is not Mode.ARMED)
         tau = np.array(decision.torque, dtype=np.float64)
         finger_cmd = float(decision.finger_velocity)
         self._flags = decision.status
-        dt = self.config.sample_period / self.config.substeps
+        dt = cfg.sample_period / cfg.substeps
         q, v = self.q, self.v
         applied = np.zeros(3)
+        peak = self.params.tau_peak
         try:
-            cfg = self.config
-            holding = decision.mode is Mode.DISARMED
+            lock = self._lock
             for _ in range(cfg.substeps):
-                if holding:
-                    drive = (-cfg.hold_stiffness * (q[[0, 3, 6]] - self._hold_y)
-                             - cfg.hold_damping * v[[0, 3, 6]])
-                elif safe:
-                    drive = tau - cfg.brake_damping * v[[0, 3, 6]]
+                if self.braked:
+                    drive = np.clip(-cfg.hold_stiffness * (q[[0, 3, 6]] - self._hold_y)
+                                    - cfg.hold_damping * v[[0, 3, 6]],
+                                    -cfg.brake_torque, cfg.brake_torque)
+                elif lock is not None:
+                    want = (lock[1] - cfg.lock_stiffness * (q[[0, 3, 6]] - lock[0])
+                            - cfg.lock_damping * v[[0, 3, 6]])
+                    drive = np.clip(want, -peak, peak)
                 else:
                     drive = tau
                 tau_v = self._world_torque(dt, q, v, finger_cmd)
                 q, v = self._rk4(q, v, dt, drive, tau_v, self.params, self._stop_torque(q, v))
-                applied += drive / self.config.substeps
+                applied += drive / cfg.substeps
             self._check(q, v)
         except (DeltaControlError, FloatingPointError, ValueError, np.linalg.LinAlgError) as exc:
             self._fault(f'simulation stopped at t={self.t:.4f} s, seq {self.seq}: {exc}')
             return self._stopped()
         self.q, self.v = q, v
         self._applied = applied
+        if driving:
+            self._last_drive = applied
         self.seq += 1
         self.t = self.seq * self.config.sample_period
         return self.measure()
+
+    def _stop_sequence(self, driving: bool, disarmed: bool) -> None:
+        """Advance the stop: servo lock, brake command when at rest, brakes after the delay.
+
+        `driving`: the interval applies a command (brakes released, no stop); `disarmed`:
+        the drives are disarmed or e-stopped (the stop ends on the brakes).
+        """
+        cfg = self.config
+        if driving:
+            if self.braked:
+                self.braked = False         # an arm releases the brakes
+            self._lock = None
+            self._brake_at = None
+            return
+        if self.braked:
+            return
+        if self._lock is None:              # a stop begins: hold where the servos are
+            self._lock = (self.y.copy(), self._last_drive.copy())
+            self._stop_t = self.t
+        if disarmed and self._brake_at is None:
+            at_rest = float(np.max(np.abs(self.y_dot))) < cfg.zero_speed
+            if at_rest or self.t - self._stop_t >= cfg.max_stop_time:
+                self._brake_at = self.t + cfg.brake_engage_delay
+        if self._brake_at is not None and self.t >= self._brake_at - 1e-12:
+            self.braked = True
+            self.brake_engagements += 1
+            self._hold_y = self.y.copy()
+            self._lock = None
+            self._brake_at = None
+            self._last_drive = np.zeros(3)
 
     def _stopped(self) -> Sample:
         """One sample of the stopped simulation (latched fault): nothing moves."""

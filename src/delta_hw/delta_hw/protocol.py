@@ -21,6 +21,7 @@ from delta_hw.safety import (
     Decision,
     is_stale,
     limit_command,
+    LOST_SAMPLES,
     Mode,
     ServoSafety,
     STATUS_BAD_COMMAND,
@@ -34,8 +35,12 @@ from delta_hw.safety import (
 MAGIC: Final = b'DLTA'
 """First four bytes of every packet (ASCII 'DLTA', 0x44 0x4C 0x54 0x41)."""
 
-PROTOCOL_VERSION: Final = 2
+PROTOCOL_VERSION: Final = 3
 """The only version this module speaks; receivers require an exact match.
+
+3: stops that hold (the safe state is the board's category 1 stop, then the holding
+brakes, status bit 11 BRAKES_ENGAGED; a command stream lost for lost_samples disarms);
+only echoes of recent states are taken; a new session counts the ARM level as set.
 
 2: the safety semantic of delta_hw.safety (a stale, non-finite or REQUEST_SAFE_STATE
 command gives the safe state only while it is the newest; no latched trip, so TRIPPED is
@@ -88,7 +93,7 @@ class StateFlag(enum.IntFlag):
     ESTOP = 1 << 1
     """The e-stop is latched (hardware input or software request) until a RESET."""
     SAFE_STATE = 1 << 2
-    """Zero drive torque, dynamic-brake damping at this sample (always when not ARMED)."""
+    """The command is not applied: the drives stop and hold (always when not ARMED)."""
     FAULT = 1 << 3
     """Amplifier or board fault, latched; details in `fault_code`."""
     TORQUE_CLAMPED = 1 << 5
@@ -103,6 +108,8 @@ class StateFlag(enum.IntFlag):
     """Armed, in the safe state: the newest command holds a non-finite value."""
     SIMULATED = 1 << 10
     """The server is an emulator or simulator, not the servo board."""
+    BRAKES_ENGAGED = 1 << 11
+    """The servos' holding brakes hold (after a stop ended, or while disarmed from start)."""
 
 
 class CommandFlag(enum.IntFlag):
@@ -766,7 +773,7 @@ class DriveDecision:
 
     @property
     def safe_state(self) -> bool:
-        """True when the drives get zero torque and dynamic-brake damping."""
+        """True when the command is not applied (the drives stop and hold)."""
         return bool(self.flags & StateFlag.SAFE_STATE)
 
 
@@ -828,9 +835,10 @@ class DriveSupervisor:
 
     def __init__(self, tau_peak: float = DEFAULT_TAU_PEAK,
                  finger_speed_limit: float = DEFAULT_FINGER_SPEED_LIMIT,
-                 max_command_age: int = DEFAULT_MAX_COMMAND_AGE) -> None:
+                 max_command_age: int = DEFAULT_MAX_COMMAND_AGE,
+                 lost_samples: int = LOST_SAMPLES) -> None:
         """Create a disarmed supervisor with the server's limits."""
-        self._bind(ServoSafety(tau_peak, max_command_age, finger_speed_limit))
+        self._bind(ServoSafety(tau_peak, max_command_age, finger_speed_limit, lost_samples))
 
     @classmethod
     def over(cls, shared: ServoSafety) -> 'DriveSupervisor':

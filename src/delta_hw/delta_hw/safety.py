@@ -13,7 +13,7 @@ The semantic (the project's requirement):
 * the output for [t_k, t_k+1] comes from the **newest command held** (normally the one
   answering sample k - 1: one sample of delay);
 * **DISARMED** (the initial mode): the safe state, with the servos' holding brakes;
-  **ESTOP** and **FAULT**: the safe state (zero drive torque, dynamic-brake damping). The
+  **ESTOP** and **FAULT**: the safe state (no command applied: the drives stop). The
   e-stop is latched until :meth:`ServoSafety.reset`; a fault is latched for good (the
   robot, or the simulation, cannot recover); arming is refused while either is latched;
 * **ARMED**: the newest command is checked, in this order, and the first match gives the
@@ -24,7 +24,15 @@ The semantic (the project's requirement):
   (``STATUS_CLAMPED`` when one was) and the finger velocity to +-``finger_speed_limit``;
 * such a safe state lasts exactly as long as the newest command is like that: nothing is
   latched, the mode stays ARMED, and the next fresh, finite command without the request
-  drives again;
+  drives again; but after ``lost_samples`` consecutive stale decisions (100 ms by
+  default) once commands have come, the command stream is lost: the drives disarm
+  (``lost_streams`` counts it),
+  their stop ends on the holding brakes and only a new arm drives again (a controller
+  that answers with safe-state requests is no lost stream: the drives hold);
+* what the drives do in a safe state (the simulated board, ``delta_hw.plant``): a
+  category 1 stop, the amplifiers holding the servos where the stop began, then, once
+  disarmed or e-stopped and at rest, the holding brakes (engage delay from the servo's
+  data); ``STATUS_BRAKED`` while they hold;
 * **missed commands**: once a command has been held, every decision at which the newest
   command does not answer k - 1 (its seq < k - 1) counts one miss;
 * **only echoes of recent samples are taken**: a command is held only if it echoes a sample
@@ -53,6 +61,10 @@ STATUS_CLAMPED = 16
 STATUS_STALE = 32
 STATUS_BAD_COMMAND = 64
 STATUS_SIMULATED = 128
+STATUS_BRAKED = 256
+
+LOST_SAMPLES = 110
+"""Armed and stale for this many decisions in a row: the stream is lost (100 ms)."""
 
 #: delta_msgs/HardwareCommand.FLAG_REQUEST_SAFE_STATE (checked by a test).
 FLAG_REQUEST_SAFE_STATE = 1
@@ -135,7 +147,7 @@ class Decision:
 
     @property
     def safe(self) -> bool:
-        """True in the safe state (zero drive torque; dynamic brake, or holding brakes)."""
+        """True in the safe state (no command applied: the stop, or the holding brakes)."""
         return bool(self.status & STATUS_SAFE_STATE)
 
 
@@ -148,15 +160,26 @@ class ServoSafety:
     the emulator in its single loop).
     """
 
-    __slots__ = ('tau_peak', 'max_age', 'finger_speed_limit', 'mode', 'fault_message',
-                 'missed_commands', 'holds', 'newest_seq', 'next_sample', 'ignored', '_torque',
-                 '_finger', '_request_safe')
+    __slots__ = ('tau_peak', 'max_age', 'finger_speed_limit', 'lost_samples', 'mode',
+                 'fault_message', 'missed_commands', 'holds', 'newest_seq', 'next_sample',
+                 'ignored', 'lost_streams', '_safe_run', '_torque', '_finger', '_request_safe')
 
-    def __init__(self, tau_peak: float, max_age: int, finger_speed_limit: float) -> None:
-        """Create a disarmed board: torque limit (N m), command age limit (samples), m/s."""
+    def __init__(self, tau_peak: float, max_age: int, finger_speed_limit: float,
+                 lost_samples: int = LOST_SAMPLES) -> None:
+        """Create a disarmed board: torque limit (N m), command age limit (samples), m/s.
+
+        `lost_samples`: armed stale decisions in a row that make the stream lost (disarm).
+        """
         check_limits(tau_peak, finger_speed_limit)
         if not (isinstance(max_age, int) and max_age >= 1):
             raise ValueError(f'the command age limit must be an int >= 1, got {max_age!r}')
+        if not (isinstance(lost_samples, int) and lost_samples > max_age):
+            raise ValueError(f'lost_samples must be an int above the command age limit '
+                             f'{max_age}, got {lost_samples!r}')
+        self.lost_samples = lost_samples
+        self.lost_streams = 0
+        """Times the drives disarmed because the command stream was lost."""
+        self._safe_run = 0
         self.tau_peak = tau_peak
         self.max_age = max_age
         self.finger_speed_limit = finger_speed_limit
@@ -180,6 +203,8 @@ class ServoSafety:
         """Enable drive torque; refused while an e-stop or a fault is latched."""
         if self.mode in (Mode.ESTOP, Mode.FAULT):
             return False, f'refused: {self.mode.value} is latched; reset first'
+        if self.mode is not Mode.ARMED:
+            self._safe_run = 0
         self.mode = Mode.ARMED
         return True, 'armed'
 
@@ -250,8 +275,8 @@ class ServoSafety:
             return Decision(k, _ZERO, 0.0, STATUS_SAFE_STATE, mode, None, missed,
                             self.missed_commands, False)
         if seq is None or is_stale(k, seq, self.max_age):
-            return Decision(k, _ZERO, 0.0, STATUS_SAFE_STATE | STATUS_STALE, mode, None,
-                            missed, self.missed_commands, False)
+            return self._stale(k, missed)
+        self._safe_run = 0
         limited = limit_command(self._torque, self._finger, self.tau_peak,
                                 self.finger_speed_limit)
         if limited is None:
@@ -263,3 +288,20 @@ class ServoSafety:
         torque, finger, torque_clamped, finger_clamped = limited
         return Decision(k, torque, finger, STATUS_CLAMPED if torque_clamped else 0, mode, seq,
                         missed, self.missed_commands, finger_clamped)
+
+    def _stale(self, k: int, missed: bool) -> Decision:
+        """Decide an armed stale sample; the lost_samples-th in a row disarms (stream lost).
+
+        Before the first command of a stream there is no stream to lose: the drives hold.
+        """
+        if self.newest_seq is not None:
+            self._safe_run += 1
+        if self._safe_run >= self.lost_samples:
+            self._safe_run = 0
+            self.lost_streams += 1
+            self.mode = Mode.DISARMED
+            self.holds += 1
+            return Decision(k, _ZERO, 0.0, STATUS_SAFE_STATE, Mode.DISARMED, None, missed,
+                            self.missed_commands, False)
+        return Decision(k, _ZERO, 0.0, STATUS_SAFE_STATE | STATUS_STALE, Mode.ARMED, None,
+                        missed, self.missed_commands, False)

@@ -10,8 +10,9 @@ the supervisor turns the request bits of the commands into the board's mode chan
 rising edge of ARM arms, ARM cleared disarms, ESTOP latches the e-stop, RESET clears it)
 and the board integrates each interval with the very decision the supervisor reported in
 the state (armed: the clamped torques; stale, non-finite or safe-request command, e-stop,
-fault: the safe state, zero drive torque and dynamic-brake damping, while the cause lasts;
-disarmed: the holding brakes).
+fault: the safe state, the board's category 1 stop (a servo lock) while the cause lasts;
+disarmed or e-stopped and at rest: the holding brakes; a command stream lost for
+``--lost-samples`` disarms).
 
 Interrupt k (PROTOCOL.md, "Timing"): take the newest accepted command, decide the drive
 outputs (normally from the command echoing k - 1), send STATE k (the measurement at t_k
@@ -62,6 +63,7 @@ MAX_WAIT_S = 0.1
 """Longest blocking wait, so a stop request is seen within this time."""
 
 _SIMULATED = int(StateFlag.SIMULATED)  # a plain int: an IntFlag operation costs ~1 µs
+_BRAKES = int(StateFlag.BRAKES_ENGAGED)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,7 +134,8 @@ class ServoBoardEmulator:
         self._fault_logged = False
         self._next_stats = 0.0
         # Before the first interrupt: disarmed (the safe state, no reason bits).
-        endpoint.status_flags = int(StateFlag.SAFE_STATE | StateFlag.SIMULATED)
+        endpoint.status_flags = int(StateFlag.SAFE_STATE | StateFlag.SIMULATED
+                                    | StateFlag.BRAKES_ENGAGED)
         endpoint.on_hello(self._on_hello)
 
     # --- protocol events ----------------------------------------------------------------
@@ -162,6 +165,8 @@ class ServoBoardEmulator:
         decision = self.supervisor.step(k)  # the board's own safety decides
         fault = board.mode is plant.Mode.FAULT
         flags = decision.flags | _SIMULATED
+        if board.braked:                    # the brakes as measured at t_k
+            flags |= _BRAKES
         self.endpoint.status_flags = flags
         y, yd, tf = sample.y, sample.y_dot, sample.tactile_force
         cal = self.calibration
@@ -250,7 +255,9 @@ class ServoBoardEmulator:
         s = self.endpoint.stats
         malformed = ', '.join(f'{k} {v}' for k, v in sorted(s.malformed.items())) or 'none'
         return (f'servo_board_emulator: {self.interrupts} interrupts (seq {self._pending.seq}), '
-                f'commands missed {self.supervisor.commands_missed}, overruns {self.overruns}, '
+                f'commands missed {self.supervisor.commands_missed}, command streams lost '
+                f'{self.board.safety.lost_streams}, brake engagements '
+                f'{self.board.brake_engagements}, overruns {self.overruns}, '
                 f'lockstep timeouts {self.lockstep_timeouts}; commands received {s.received}, '
                 f'accepted {s.accepted}, duplicate {s.duplicate}, out of order '
                 f'{s.out_of_order}, wrong session {s.wrong_session}, not recent '
@@ -275,8 +282,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--lockstep-timeout', type=float, default=emu.lockstep_timeout,
                     help='lockstep: s to wait for the answer before the next interrupt')
     ap.add_argument('--substeps', type=int, default=sim.substeps, help='RK4 steps per sample')
-    ap.add_argument('--brake-damping', type=float, default=sim.brake_damping,
-                    help='dynamic-brake damping in the safe state, N m s/rad')
+    ap.add_argument('--lost-samples', type=int, default=sim.lost_samples,
+                    help='armed and stale for this many samples in a row: the '
+                         'command stream is lost, the drives stop, disarm and brake (default '
+                         '%(default)s, 100 ms)')
     ap.add_argument('--start-position', type=float, nargs=3, default=list(sim.start_position),
                     metavar=('X', 'Y', 'Z'), help='gripper position at start, m, delta_base')
     ap.add_argument('--world', choices=world_mod.WORLD_KINDS, default='table',
@@ -328,7 +337,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
                                 stats_period=args.stats_period)
         sim = sim_config(args.max_command_age, args.finger_speed_limit,
                          sample_period=args.sample_period, substeps=args.substeps,
-                         brake_damping=args.brake_damping,
+                         lost_samples=args.lost_samples,
                          start_position=tuple(args.start_position))
         world = world_mod.make_world(args.world, args.surface_z, args.block_position)
         board = plant.SimulatedServoBoard(DeltaParams(), sim, world=world, backend=args.backend)

@@ -76,8 +76,9 @@ PARAMS = [
     ParamSpec('substeps', 2, 'RK4 steps per sample', 2, 50, read_only=True),
     ParamSpec('stale_samples', 5, 'a command older than this many samples gives the safe '
               'state', 1, 1000, read_only=True),
-    ParamSpec('brake_damping', 0.3, 'dynamic-brake damping in the safe state, N m s/rad',
-              0.0, 10.0, read_only=True),
+    ParamSpec('lost_samples', 110, 'armed and stale for this many samples in a '
+              'row: the command stream is lost, the drives stop, disarm and brake', 2, 100000,
+              read_only=True),
     ParamSpec('lockstep_timeout', 0.05, 'lockstep: wall time to wait for a command before '
               'the tick goes on without it (a miss), s', 1e-3, 10.0, read_only=True),
     ParamSpec('start_position', [0.0, 0.0, 0.45], 'gripper position at start, m, delta_base '
@@ -359,7 +360,7 @@ class SimHardware(Node):
         p = declare(self, PARAMS)
         config = plant.SimConfig(
             sample_period=p['sample_period'], substeps=p['substeps'],
-            stale_samples=p['stale_samples'], brake_damping=p['brake_damping'],
+            stale_samples=p['stale_samples'], lost_samples=p['lost_samples'],
             start_position=tuple(p['start_position']))
         surface_z = float(p['surface_z'])
         if 0.0 < surface_z < SURFACE_Z_MIN:
@@ -710,6 +711,8 @@ class SimHardware(Node):
         summary['command_take_errors'] = self.commands.take_errors
         summary['commands_received'] = self.commands.received
         summary['commands_ignored'] = self.board.safety.ignored
+        summary['command_streams_lost'] = self.board.safety.lost_streams
+        summary['brake_engagements'] = self.board.brake_engagements
         summary['command_path_failed'] = self.commands.failed
         with open(self.stats_file, 'w') as fh:
             json.dump(summary, fh, indent=2)
@@ -782,8 +785,9 @@ def _stop(node: SimHardware, signals: StopSignals) -> int:
     # After a signal the context is gone (no /rosout): print, do not log.
     print(f'sim_hardware: stopped at seq {node.board.seq}, t = {node.board.t:.3f} s, missed '
           f'commands {node.board.missed_commands}, commands ignored (echoing no recent '
-          f'sample) {node.board.safety.ignored}, overruns {node.overruns}', file=sys.stderr,
-          flush=True)
+          f'sample) {node.board.safety.ignored}, command streams lost '
+          f'{node.board.safety.lost_streams}, brake engagements {node.board.brake_engagements}, '
+          f'overruns {node.overruns}', file=sys.stderr, flush=True)
     return 1 if node.clock_error is not None else 0
 
 

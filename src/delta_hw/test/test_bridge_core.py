@@ -236,6 +236,28 @@ def test_a_new_session_clears_the_arm_level() -> None:
     assert cmd is not None and cmd.flags == CommandFlag.ARM
 
 
+def test_an_arm_request_while_the_server_disarmed_itself_sends_an_edge() -> None:
+    """ARM still set here, the server disarmed (a lost stream): ARM cleared once, then set."""
+    gate = bound_gate(1)
+    gate.request_mode(bridge_core.MODE_ARM)
+    sent = []
+    for k in range(1, 4):
+        gate.observe(state(k))
+        cmd = gate.prepare(k, (0.0, 0.0, 0.0), 0.0)
+        assert cmd is not None
+        sent.append(cmd.flags)
+    assert sent == [0, CommandFlag.ARM, CommandFlag.ARM]
+    gate.observe(state(4, flags=int(StateFlag.SAFE_STATE)))   # the server disarmed itself
+    assert gate.request_mode(bridge_core.MODE_ARM)[0]
+    sent = []
+    for k in range(5, 8):
+        gate.observe(state(k, flags=int(StateFlag.SAFE_STATE)))
+        cmd = gate.prepare(k, (0.0, 0.0, 0.0), 0.0)
+        assert cmd is not None
+        sent.append(cmd.flags)
+    assert sent == [0, CommandFlag.ARM, CommandFlag.ARM]
+
+
 def test_arm_is_refused_with_a_latched_estop_or_fault_but_not_before_the_first_state() -> None:
     gate = bound_gate(None)
     ok, text = gate.request_mode(bridge_core.MODE_ARM)

@@ -159,7 +159,9 @@ def test_the_board_and_the_protocol_server_decide_the_same_bit_for_bit() -> None
         assert b.commands_missed == a.missed_commands, k
         # What the bridge makes of the state's bits is what sim_hardware reports for the
         # interval decided at k (its sample k + 1): mode bits and decision bits.
-        assert status_bits(b.flags | StateFlag.SIMULATED, b.flags) == samples[k + 1].status, k
+        # (The brakes are the board's: the supervisor alone does not know them.)
+        assert status_bits(b.flags | StateFlag.SIMULATED, b.flags) == (
+            samples[k + 1].status & ~safety.STATUS_BRAKED), k
         assert bool(b.flags & StateFlag.COMMAND_MISSED) == a.missed, k
         assert bool(b.flags & StateFlag.FINGER_CLAMPED) == a.finger_clamped, k
 
@@ -235,7 +237,11 @@ def test_the_emulator_over_udp_is_the_simulated_board_for_the_script() -> None:
         d = decisions[s.seq]
         assert s.applied_torques == d.torque and s.commands_missed == d.missed_commands, s.seq
         assert s.applied_seq == (NO_COMMAND if d.applied_seq is None else d.applied_seq)
-        assert status_bits(s.flags, s.flags) == samples[s.seq + 1].status, s.seq
+        # STATE k reports the brakes at t_k (sample k); the rest is the decision at k.
+        assert status_bits(s.flags & ~StateFlag.BRAKES_ENGAGED, s.flags) == (
+            samples[s.seq + 1].status & ~safety.STATUS_BRAKED), s.seq
+        assert bool(s.flags & StateFlag.BRAKES_ENGAGED) == bool(
+            samples[s.seq].status & safety.STATUS_BRAKED), s.seq
 
 
 # --------------------------------------------------------------------------- the class
@@ -348,10 +354,10 @@ def test_status_bits_and_flag_match_the_message_definitions() -> None:
     state = msg.HardwareState
     assert [safety.STATUS_ARMED, safety.STATUS_ESTOP, safety.STATUS_SAFE_STATE,
             safety.STATUS_FAULT, safety.STATUS_CLAMPED, safety.STATUS_STALE,
-            safety.STATUS_BAD_COMMAND, safety.STATUS_SIMULATED] == [
+            safety.STATUS_BAD_COMMAND, safety.STATUS_SIMULATED, safety.STATUS_BRAKED] == [
         state.STATUS_ARMED, state.STATUS_ESTOP, state.STATUS_SAFE_STATE, state.STATUS_FAULT,
         state.STATUS_CLAMPED, state.STATUS_STALE, state.STATUS_BAD_COMMAND,
-        state.STATUS_SIMULATED]
+        state.STATUS_SIMULATED, state.STATUS_BRAKED]
     assert safety.FLAG_REQUEST_SAFE_STATE == msg.HardwareCommand.FLAG_REQUEST_SAFE_STATE
     assert plant.STATUS_STALE is safety.STATUS_STALE and plant.Mode is safety.Mode
 
@@ -366,3 +372,27 @@ def test_safety_module_is_standard_library_only() -> None:
     names |= {(n.module or '').split('.')[0] for n in ast.walk(tree)
               if isinstance(n, ast.ImportFrom)}
     assert names <= {'__future__', 'dataclasses', 'enum', 'math', 'typing'}
+
+
+def test_a_lost_command_stream_disarms_but_safe_state_requests_do_not() -> None:
+    """Stale lost_samples times in a row disarms; safe-state requests keep the drives armed.
+
+    A controller asking for the safe state still answers: the drives hold. Only a new arm
+    drives again after the stream was lost.
+    """
+    s = ServoSafety(7.2, 3, 0.05, lost_samples=20)
+    s.arm()
+    for k in range(200):                            # answered, asking for the safe state
+        assert s.submit(k - 1, (1.0, 1.0, 1.0), 0.0, request_safe=True) or k == 0
+        d = s.decide(k)
+        assert d.safe and d.mode is Mode.ARMED
+    modes = [s.decide(k).mode for k in range(200, 240)]      # silent from here
+    # The last command (echoing 198) is fresh up to 201; stale from 202 on: the 20th stale
+    # decision, at 221, disarms.
+    assert modes[:21] == [Mode.ARMED] * 21 and modes[21:] == [Mode.DISARMED] * 19
+    assert s.lost_streams == 1 and s.holds == 1
+    assert not s.submit(239, (1.0, 1.0, 1.0), 0.0) or s.decide(240).mode is Mode.DISARMED
+    assert s.arm()[0] and s.submit(240, (1.0, 1.0, 1.0), 0.0)
+    assert s.decide(241).torque == (1.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match='lost_samples'):
+        ServoSafety(7.2, 3, 0.05, lost_samples=3)

@@ -196,7 +196,8 @@ def test_realtime_emulator_interrupts_on_the_wall_clock() -> None:
         client.handshake(timeout=2.0)
         first = [next_state(client) for _ in range(5)]
         assert [s.seq for s in first] == list(range(5))
-        assert all(s.flags == StateFlag.SAFE_STATE | StateFlag.SIMULATED for s in first)
+        assert all(s.flags == StateFlag.SAFE_STATE | StateFlag.SIMULATED
+                   | StateFlag.BRAKES_ENGAGED for s in first)     # disarmed from the start
         armed = None
         deadline = time.monotonic() + 10.0
         answered = 0

@@ -5,13 +5,14 @@
 # status bit flags
 uint32 STATUS_ARMED = 1        # drive torque enabled
 uint32 STATUS_ESTOP = 2        # e-stop latched (needs reset)
-uint32 STATUS_SAFE_STATE = 4   # no drive torque: holding brakes while disarmed, dynamic-brake
-                               # damping after a stale/bad command or an e-stop
+uint32 STATUS_SAFE_STATE = 4   # no command applied: the drives stop and hold (servo lock),
+                               # then the holding brakes once disarmed or e-stopped
 uint32 STATUS_FAULT = 8        # plant fault (e.g. workspace/singularity stop); see the log
 uint32 STATUS_CLAMPED = 16     # the applied command was clamped to the servo peak torque
 uint32 STATUS_STALE = 32       # no fresh command: the watchdog fired
 uint32 STATUS_BAD_COMMAND = 64 # the newest command had a non-finite value
 uint32 STATUS_SIMULATED = 128  # produced by the simulator, not by the robot
+uint32 STATUS_BRAKED = 256     # the servos' holding brakes hold (after a stop, or disarmed)
 
 uint64 seq                        # sample number k, +1 per interrupt
 builtin_interfaces/Time stamp     # hardware time of the sample (simulated time in simulation)
