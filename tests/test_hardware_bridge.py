@@ -283,7 +283,7 @@ class UdpProxy:
                 if self.bridge is None:
                     continue
                 self.front.sendto(data, self.bridge)
-                if len(data) == 148 and data[6] == 3:  # a STATE
+                if len(data) == 180 and data[6] == 3:  # a STATE (148 bytes and its tag)
                     seq = int.from_bytes(data[16:24], 'little')
                     self.states[seq] = data
                     hook = self.after_state.pop(seq, None)
@@ -298,28 +298,34 @@ class UdpProxy:
 
 
 def _reseal(data: bytearray) -> bytes:
-    struct.pack_into('<I', data, len(data) - 4, zlib.crc32(bytes(data[:-4])))
+    """Recompute the CRC-32 of a STATE (bytes 144..147) after an edit; the tag stays."""
+    struct.pack_into('<I', data, 144, zlib.crc32(bytes(data[:144])))
     return bytes(data)
 
 
 def inject_garbage(proxy: UdpProxy, seq: int) -> None:
-    """Send malformed copies of STATE seq and replays of old and current states."""
+    """Send malformed and forged copies of STATE seq and replays of old and current states.
+
+    A man in the middle without the key: a changed servo angle with its CRC made right
+    again is forged (the tag does not verify), a state without its tag unauthenticated.
+    """
     good = proxy.states[seq]
     from delta_hw.protocol import PROTOCOL_VERSION
 
     wrong_version = bytearray(good)
     wrong_version[4:6] = (PROTOCOL_VERSION + 1).to_bytes(2, 'little')
-    bad_crc = bytearray(good)
-    bad_crc[40] ^= 0xFF
+    forged = bytearray(good)
+    forged[40] ^= 0xFF
     bad_magic = bytearray(good)
     bad_magic[0:4] = b'ATLD'
-    for data in (good[:-5], good + b'\x00', _reseal(wrong_version), bytes(bad_crc),
-                 _reseal(bad_magic), proxy.states[seq - 50], good):
+    for data in (good[:-5], good + b'\x00', _reseal(wrong_version), _reseal(forged),
+                 _reseal(bad_magic), good[:148], proxy.states[seq - 50], good):
         proxy.send_to_bridge(data)
 
 
-EXPECTED_DROPS = {'malformed_size': 2, 'malformed_version': 1, 'malformed_checksum': 1,
-                  'malformed_magic': 1, 'states_out_of_order': 1, 'states_duplicate': 1}
+EXPECTED_DROPS = {'malformed_size': 2, 'malformed_version': 1, 'malformed_forged': 1,
+                  'malformed_unauthenticated': 1, 'malformed_magic': 1,
+                  'states_out_of_order': 1, 'states_duplicate': 1}
 
 
 # --------------------------------------------------------------------------- tests
@@ -473,7 +479,7 @@ def test_malformed_and_replayed_packets_are_counted_and_change_nothing(
             got = controller.run('bridge behind the injecting relay', [emu, bridge])
         finally:
             controller.close()
-        assert proxy.injected == 14
+        assert proxy.injected == 16
         expected = {k: 2 * v for k, v in EXPECTED_DROPS.items()}
         expected.update(states_wrong_session=0, commands_forwarded=N_SAMPLES)
         assert spin_until(ros_node, lambda: all(counters.get(k) == v

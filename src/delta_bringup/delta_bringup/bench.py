@@ -40,6 +40,12 @@ def _protocol(out: Path) -> dict[str, Any]:
     return dict(result)
 
 
+def _link_flood(out: Path) -> dict[str, Any]:
+    from delta_hw import flood_bench
+
+    return flood_bench.run(3.0)
+
+
 def _loop_timing(out: Path) -> dict[str, Any]:
     from delta_bringup import bench_loop
 
@@ -80,6 +86,7 @@ BENCHMARKS: list[tuple[str, Callable[[Path], dict]]] = [
     ('control_step', _control_step),
     ('reach', _reach),
     ('protocol', _protocol),
+    ('link_flood', _link_flood),
     ('loop_timing', _loop_timing),
     ('render', _render),
     ('chess', _chess),

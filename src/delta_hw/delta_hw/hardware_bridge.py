@@ -42,6 +42,7 @@ from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
 from delta_control.shutdown import StopSignals
 from delta_hw import bridge_core, interface
+from delta_hw.link_security import load_or_create_key, resolve_key_path
 from delta_hw.protocol import (
     ClientEndpoint,
     CommandPacket,
@@ -71,6 +72,10 @@ PARAMS = [
               'count (non-zero)', -1.0, 1.0, read_only=True, size=2),
     ParamSpec('tactile_offset', [0.0, 0.0], 'tactile A/D reading at zero force of finger 1 '
               'and 2, counts', -32768.0, 32767.0, read_only=True, size=2),
+    ParamSpec('key_file', '', "shared key of the link (hex, mode 0600, the server's); "
+              'created with a new random key if it does not exist, refused if its group or '
+              'others may read it (empty: $ROS_HOME/delta_hw/servo_board.key, ROS_HOME '
+              "defaulting to ~/.ros: the emulator's default too)", read_only=True),
     ParamSpec('client_name', 'hardware_bridge', 'name sent in the hello (at most 16 ASCII '
               'characters)', read_only=True),
     ParamSpec('arm_on_start', False, 'send ARM from the first command on (otherwise call '
@@ -102,8 +107,14 @@ class HardwareBridge(Node):
         self.gate = bridge_core.CommandGate(float(p['tau_peak']))
         self.gate.arm = bool(p['arm_on_start'])
         self.mapper = bridge_core.StateMapper(self.gate, calibration)
+        key_path = resolve_key_path(p['key_file'])
+        key, created = load_or_create_key(key_path)     # KeyFileError: a clear exit
+        if created:
+            self.get_logger().warn(f'created a new key in {key_path} (mode 0600): the '
+                                   'servo-board server must use the same one')
         try:
-            self.endpoint = ClientEndpoint(self.host, self.port, client_name=p['client_name'])
+            self.endpoint = ClientEndpoint(self.host, self.port, key=key,
+                                           client_name=p['client_name'])
         except OSError as exc:
             raise ConnectionError(
                 f'cannot open a socket to the servo-board server at {self.where}: {exc}'
@@ -292,7 +303,8 @@ class HardwareBridge(Node):
             'state_gaps': s.gaps, 'state_gap_samples': s.gap_samples,
             'malformed_total': s.malformed_total,
         }
-        for reason in ('size', 'magic', 'version', 'type', 'checksum', 'non_finite'):
+        for reason in ('size', 'magic', 'version', 'type', 'checksum', 'non_finite', 'forged',
+                       'unauthenticated'):
             out[f'malformed_{reason}'] = s.malformed.get(reason, 0)
         out.update({
             'commands_forwarded': g.forwarded, 'commands_injected': g.injected,

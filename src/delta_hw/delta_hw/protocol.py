@@ -4,8 +4,10 @@
 # PROTOCOL.md next to this package; the tests in test/test_protocol.py pin this module to
 # that document (sizes, offsets, CRC) so the two cannot drift apart silently.
 
+import collections
 import dataclasses
 import enum
+import hmac
 import math
 import random
 import socket
@@ -16,6 +18,7 @@ import time
 from typing import Callable, cast, Final, Self
 import zlib
 
+from delta_hw.link_security import AllowList, DEFAULT_ALLOW, session_key, TAG_SIZE
 from delta_hw.safety import (
     check_limits,
     Decision,
@@ -35,8 +38,13 @@ from delta_hw.safety import (
 MAGIC: Final = b'DLTA'
 """First four bytes of every packet (ASCII 'DLTA', 0x44 0x4C 0x54 0x41)."""
 
-PROTOCOL_VERSION: Final = 3
+PROTOCOL_VERSION: Final = 4
 """The only version this module speaks; receivers require an exact match.
+
+4: authenticated links: every packet is followed by an HMAC-SHA256 tag (shared key for
+HELLO and HELLO_ACK, a per-handshake session key for STATE and COMMAND); a live session is
+not taken over (a HELLO from another address is refused while the peer is live); an
+allow-list of client addresses; a bounded receive budget per interrupt.
 
 3: stops that hold (the safe state is the board's category 1 stop, then the holding
 brakes, status bit 11 BRAKES_ENGAGED; a command stream lost for lost_samples disarms);
@@ -70,6 +78,15 @@ SEQ_MAX: Final = 2**64 - 1
 NAME_SIZE: Final = 16
 MAX_DATAGRAM: Final = 2048
 """Receive buffer size; longer datagrams are cut here and still rejected as oversized."""
+
+DEFAULT_PEER_TIMEOUT: Final = 0.5
+"""A peer is live while its last authenticated packet is younger than this, s."""
+
+DEFAULT_RECEIVE_BUDGET: Final = 32
+"""Datagrams a server reads at most per receive call (one interrupt's share)."""
+
+_SO_RXQ_OVFL: Final = 40
+"""Linux SO_RXQ_OVFL: the kernel reports the datagrams it dropped on a full buffer."""
 
 
 class PacketType(enum.IntEnum):
@@ -177,6 +194,18 @@ class ChecksumError(ProtocolError):
     """The CRC-32 trailer does not match the packet bytes."""
 
     reason = 'checksum'
+
+
+class UnauthenticatedError(ProtocolError):
+    """The datagram has the packet's size without the authentication tag (or no key yet)."""
+
+    reason = 'unauthenticated'
+
+
+class AuthenticationError(ProtocolError):
+    """The HMAC-SHA256 tag does not verify: forged, altered, or of another key or session."""
+
+    reason = 'forged'
 
 
 class NonFiniteValueError(ProtocolError):
@@ -547,6 +576,39 @@ def decode_packet(buf: Buffer) -> Packet:
     return decoder(buf)
 
 
+def seal_frame(out: bytearray, size: int, key: bytes) -> int:
+    """Write the HMAC-SHA256 tag of out[:size] after it; return the datagram's length."""
+    out[size:size + TAG_SIZE] = hmac.digest(key, memoryview(out)[:size], 'sha256')
+    return size + TAG_SIZE
+
+
+def open_frame(view: memoryview, size: int, key: bytes | None, ptype: int) -> memoryview:
+    """Check a datagram's length and tag; return the packet (the bytes before the tag).
+
+    Raise UnauthenticatedError for a packet sent without a tag (or when there is no key
+    to check it with yet), a PacketSizeError for any other wrong length, and
+    AuthenticationError when the tag does not verify.
+    """
+    n = len(view)
+    name = PacketType(ptype).name
+    if n != size + TAG_SIZE:
+        if n == size:
+            raise UnauthenticatedError(f'{name} packet without its authentication tag '
+                                       f'({n} bytes, expected {size + TAG_SIZE})')
+        if n < size + TAG_SIZE:
+            raise TruncatedPacketError(f'{name} datagram truncated: {n} bytes, expected '
+                                       f'{size + TAG_SIZE}')
+        raise OversizedPacketError(f'{name} datagram too long: {n} bytes, expected '
+                                   f'{size + TAG_SIZE}')
+    if key is None:
+        raise UnauthenticatedError(f'{name} packet before a handshake: no session key')
+    body = view[:size]
+    if not hmac.compare_digest(hmac.digest(key, body, 'sha256'), view[size:]):
+        raise AuthenticationError(f'{name} packet with a tag that does not verify (forged, '
+                                  'altered, or of another key or session)')
+    return body
+
+
 def command_for(state: StatePacket, servo_torques: Vector3, finger_velocity: float,
                 flags: int = 0) -> CommandPacket:
     """Build the command answering `state` (echoing its seq and session)."""
@@ -624,8 +686,21 @@ class LinkStats:
     not_recent: int = 0
     """Dropped (server side): a command of this session echoing no recent state, i.e. a seq
     above the newest state sent or more than the watchdog limit below it."""
+    not_allowed: int = 0
+    """Datagrams from a host outside the server's allow-list (dropped unread)."""
+    refused_hellos: int = 0
+    """HELLOs from another address while the peer is live (server side; not answered)."""
+    replayed_hellos: int = 0
+    """Authenticated HELLOs whose nonce was seen before in another handshake (server)."""
+    superseded: int = 0
+    """Accepted commands overtaken by a newer one within the same receive (never used)."""
+    budget_exhausted: int = 0
+    """Receives that read their whole budget (what is left waits for the next one)."""
+    overflow: int = 0
+    """Datagrams the kernel dropped because the socket's buffer was full (Linux)."""
     malformed: dict[str, int] = dataclasses.field(default_factory=dict)
-    """Datagrams rejected by the decoder, keyed by `ProtocolError.reason`."""
+    """Datagrams rejected by the decoder, keyed by `ProtocolError.reason` ('forged': the
+    tag does not verify; 'unauthenticated': no tag, or none expected yet)."""
 
     @property
     def malformed_total(self) -> int:
@@ -963,13 +1038,18 @@ def _recv_into(sock: socket.socket, buf: bytearray,
 
 
 class _Endpoint:
-    """Socket, buffers and sequence filter shared by both endpoints."""
+    """Socket, buffers, key and sequence filter shared by both endpoints."""
 
-    def __init__(self) -> None:
+    def __init__(self, key: bytes) -> None:
+        if not isinstance(key, bytes) or len(key) < 16:
+            raise ValueError('the link needs a key of at least 16 bytes (see '
+                             'delta_hw.link_security.load_or_create_key)')
+        self.key = key
+        """The shared key (HELLO and HELLO_ACK tags, session key derivation)."""
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._rx = bytearray(MAX_DATAGRAM)
         self._rx_view = memoryview(self._rx)
-        self._tx = bytearray(max(PACKET_SIZES.values()))
+        self._tx = bytearray(max(PACKET_SIZES.values()) + TAG_SIZE)
         self._tx_view = memoryview(self._tx)
         self.filter = SequenceFilter()
 
@@ -1018,26 +1098,47 @@ class _Endpoint:
 class ServerEndpoint(_Endpoint):
     """Servo-board server side: answers hellos, receives commands, sends states.
 
-    The peer is the address of the newest valid hello; states go there and commands from
-    any other address are dropped (counted in `stats.foreign`).
+    The peer is the address of the newest authenticated hello; states go there and
+    commands from any other address are dropped (`stats.foreign`). While the peer is live
+    (an authenticated packet from it within `peer_timeout` s) a HELLO from any other
+    address is refused (`stats.refused_hellos`); datagrams from hosts outside `allow`
+    are dropped unread (`stats.not_allowed`).
     """
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, key: bytes,
                  info: ServerInfo = ServerInfo(), session: int | None = None,
-                 clock: Callable[[], int] | None = None) -> None:
+                 clock: Callable[[], int] | None = None,
+                 allow: AllowList | None = None,
+                 peer_timeout: float = DEFAULT_PEER_TIMEOUT,
+                 receive_budget: int = DEFAULT_RECEIVE_BUDGET) -> None:
         """Bind to host:port (port 0 picks a free one, see `address`).
 
-        `session` defaults to a random non-zero uint32; `clock` returns the server time in
-        ns (default: monotonic time since construction).
+        `key`: the shared key; `session` defaults to a random non-zero uint32; `clock`
+        returns the server time in ns (default: monotonic time since construction);
+        `allow`: client hosts (default: this host); `receive_budget`: datagrams read at
+        most per `receive_latest_command`.
         """
-        super().__init__()
+        super().__init__(key)
+        if not (isinstance(receive_budget, int) and receive_budget >= 1):
+            raise ValueError(f'receive_budget must be an int >= 1, got {receive_budget!r}')
+        if not (math.isfinite(peer_timeout) and peer_timeout > 0.0):
+            raise ValueError(f'peer_timeout must be a positive time, got {peer_timeout!r}')
         try:
             self._sock.bind((host, port))
         except OSError as exc:
             self._sock.close()
             raise OSError(exc.errno, f'cannot bind servo-board server to {host}:{port}: '
                           f'{exc.strerror}') from exc
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+            self._ovfl = True
+        except OSError:
+            self._ovfl = False
+        self._anc = socket.CMSG_SPACE(4)
         self.info = info
+        self.allow = allow if allow is not None else AllowList(DEFAULT_ALLOW)
+        self.peer_timeout = float(peer_timeout)
+        self.receive_budget = receive_budget
         self.session = session if session is not None else random.randrange(1, 2**32)
         start = time.monotonic_ns()
         self.clock = clock if clock is not None else (lambda: time.monotonic_ns() - start)
@@ -1047,13 +1148,24 @@ class ServerEndpoint(_Endpoint):
         self.status_flags = 0
         """`StateFlag` bits reported in hello-acks; the server loop keeps it current."""
         self.hellos = 0
-        """Valid hellos answered."""
+        """Authenticated hellos that started a session."""
+        self.session_key: bytes | None = None
+        """Key of the current handshake (STATE and COMMAND tags), None before the first."""
+        self._peer_seen = -math.inf
+        self._handshake: tuple[tuple[str, int], int, bytes] | None = None
+        self._nonces: collections.OrderedDict[int, None] = collections.OrderedDict()
+        self._kernel_drops = 0
         self.filter.reset(self.session)
         self._on_hello: Callable[[HelloPacket, tuple[str, int]], None] | None = None
 
     def on_hello(self, callback: Callable[[HelloPacket, tuple[str, int]], None]) -> None:
         """Call `callback(hello, address)` after each new session (e.g. to disarm)."""
         self._on_hello = callback
+
+    def peer_live(self) -> bool:
+        """Return whether the peer's last authenticated packet is younger than peer_timeout."""
+        return (self.peer is not None
+                and time.monotonic() - self._peer_seen < self.peer_timeout)
 
     def receive_command(self, timeout: float = 0.0) -> CommandPacket | None:
         """Return the next accepted command within `timeout` s, answering hellos meanwhile.
@@ -1063,35 +1175,74 @@ class ServerEndpoint(_Endpoint):
         """
         return cast(CommandPacket | None, self._receive(timeout, self._handle))
 
-    def receive_latest_command(self) -> CommandPacket | None:
-        """Drain every pending datagram; return the newest accepted command, if any."""
+    def receive_latest_command(self, budget: int | None = None) -> CommandPacket | None:
+        """Read at most `budget` pending datagrams; return the newest accepted command.
+
+        `budget` defaults to `receive_budget`: a flood costs one call a bounded time. The
+        accepted commands it overtakes count as superseded; a call that ends at the budget
+        counts in budget_exhausted (what is left waits for the next call, or the kernel
+        drops it when the buffer is full: overflow).
+        """
+        limit = self.receive_budget if budget is None else budget
+        sock = self._sock
+        sock.settimeout(0.0)
         newest = None
-        while (cmd := self.receive_command(0.0)) is not None:
-            newest = cmd
+        stats = self.filter.stats
+        for _ in range(limit):
+            try:
+                n, anc, _, addr = sock.recvmsg_into((self._rx,), self._anc)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return newest
+            if anc:
+                self._count_overflow(anc)
+            cmd = self._handle(self._rx_view[:n], addr)
+            if cmd is not None:
+                if newest is not None:
+                    stats.superseded += 1
+                newest = cmd
+        stats.budget_exhausted += 1
         return newest
+
+    def _count_overflow(self, anc: list[tuple[int, int, bytes]]) -> None:
+        for level, kind, data in anc:
+            if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(data) >= 4:
+                total = struct.unpack_from('<I', data)[0]
+                self.filter.stats.overflow += (total - self._kernel_drops) % 2**32
+                self._kernel_drops = total
 
     def send_state(self, packet: StatePacket) -> bool:
         """Send a state to the peer; False when no client has said hello yet."""
-        if self.peer is None:
+        if self.peer is None or self.session_key is None:
             return False
         encode_state(packet, self._tx)
-        self._sock.sendto(self._tx_view[:STATE_SIZE], self.peer)
+        n = seal_frame(self._tx, STATE_SIZE, self.session_key)
+        self._sock.sendto(self._tx_view[:n], self.peer)
         self.sent_seq = packet.seq
         return True
 
     def _handle(self, view: memoryview, addr: tuple[str, int]) -> CommandPacket | None:
+        if not self.allow.allows(addr[0]):
+            self.filter.stats.not_allowed += 1
+            return None
         try:
             version, ptype = peek_header(view)
-            if ptype == PacketType.HELLO:
+            if ptype == _HELLO_T:
                 self._answer_hello(view, addr, version)
                 return None
             if addr != self.peer:
                 self.stats.foreign += 1
                 return None
-            cmd = decode_command(view, allow_non_finite=True)
+            if version != PROTOCOL_VERSION:
+                raise UnsupportedVersionError(version)
+            if ptype != _COMMAND_T:
+                raise WrongPacketTypeError(f'wrong packet type {_type_name(ptype)}, '
+                                           'expected COMMAND')
+            body = open_frame(view, COMMAND_SIZE, self.session_key, _COMMAND_T)
+            cmd = decode_command(body, allow_non_finite=True)
         except ProtocolError as exc:
             self.filter.count_malformed(exc)
             return None
+        self._peer_seen = time.monotonic()
         filt = self.filter
         if cmd.session == filt.session:
             # Only an echo of a recent state can be used: a seq from the future (2**64 - 1)
@@ -1104,37 +1255,65 @@ class ServerEndpoint(_Endpoint):
         return cmd if filt.accept(cmd.seq, cmd.session) else None
 
     def _answer_hello(self, view: memoryview, addr: tuple[str, int], version: int) -> None:
-        # A hello of another version is answered too (in this version), so that the
-        # client can report the mismatch instead of a timeout; it does not become the peer.
-        hello = None
-        if version == PROTOCOL_VERSION:
-            hello = decode_hello(view)
-            nonce = hello.seq
-        else:
+        if addr != self.peer and self.peer_live():
+            # A live session is not taken over: refused before any other check (no answer).
+            self.filter.stats.refused_hellos += 1
+            return
+        if version != PROTOCOL_VERSION:
+            # Answered (in this version) so that the client can report the mismatch
+            # instead of a timeout; it does not become the peer.
             self.filter.count_malformed(UnsupportedVersionError(version))
-            nonce = 0
+            self._send_ack(HelloPacket(0), addr, None)
+            return
+        hello = decode_hello(open_frame(view, HELLO_SIZE, self.key, _HELLO_T))
+        shake = self._handshake
+        if shake is not None and shake[0] == addr and shake[1] == hello.seq:
+            # The client repeats its hello until answered: the same answer again.
+            self._sock.sendto(shake[2], addr)
+            self._peer_seen = time.monotonic()
+            return
+        if hello.seq in self._nonces:
+            self.filter.stats.replayed_hellos += 1
+            return
+        self._nonces[hello.seq] = None
+        if len(self._nonces) > 4096:
+            self._nonces.popitem(last=False)
+        self._send_ack(hello, addr, hello)
+
+    def _send_ack(self, hello: HelloPacket, addr: tuple[str, int],
+                  new: HelloPacket | None) -> None:
         info = self.info
-        ack = HelloAckPacket(nonce, self.session, self.status_flags, info.sample_period_ns,
-                             self.clock(), info.tau_peak, info.finger_speed_limit,
-                             info.max_command_age, info.name)
+        ack = HelloAckPacket(hello.seq, self.session, self.status_flags,
+                             info.sample_period_ns, self.clock(), info.tau_peak,
+                             info.finger_speed_limit, info.max_command_age, info.name)
         encode_hello_ack(ack, self._tx)
-        self._sock.sendto(self._tx_view[:HELLO_ACK_SIZE], addr)
-        if hello is not None:
-            self.hellos += 1
-            self.peer = addr
-            self.filter.reset(self.session)
-            if self._on_hello is not None:
-                self._on_hello(hello, addr)
+        n = seal_frame(self._tx, HELLO_ACK_SIZE, self.key)
+        datagram = bytes(self._tx_view[:n])
+        self._sock.sendto(datagram, addr)
+        if new is None:
+            return
+        self.hellos += 1
+        self.peer = addr
+        self._peer_seen = time.monotonic()
+        self._handshake = (addr, new.seq, datagram)
+        self.session_key = session_key(self.key, new.seq, self.session, ack.server_time_ns)
+        self.sent_seq = None
+        self.filter.reset(self.session)
+        if self._on_hello is not None:
+            self._on_hello(new, addr)
 
 
 class ClientEndpoint(_Endpoint):
     """Hardware-bridge side: handshake, receive states, send commands."""
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, key: bytes,
                  client_name: str = 'hardware_bridge',
                  bind: tuple[str, int] | None = None) -> None:
-        """Create a socket connected to the server at host:port (no packet is sent yet)."""
-        super().__init__()
+        """Create a socket connected to the server at host:port (no packet is sent yet).
+
+        `key` is the shared key of the link (the server's).
+        """
+        super().__init__(key)
         self.host = host
         self.port = port
         self.client_name = client_name
@@ -1144,23 +1323,34 @@ class ClientEndpoint(_Endpoint):
         self._sock.connect((host, port))
         self.server: HelloAckPacket | None = None
         """The hello-ack of the current session, None before `handshake`."""
+        self.session_key: bytes | None = None
+        """Key of the current handshake, None before `handshake`."""
 
     def handshake(self, timeout: float = 1.0, retry_interval: float = 0.1) -> HelloAckPacket:
         """Say hello until a server answers; raise ConnectionError naming host:port if not.
 
-        The hello is repeated every `retry_interval` s (the server may still be starting).
-        On success the sequence filter is bound to the server's session.
+        The hello is repeated every `retry_interval` s (the server may still be starting,
+        or still serving a live peer). On success the sequence filter is bound to the
+        server's session and the session key is derived. Answers whose tag does not verify
+        (another key) are counted as forged; the error then names the likely cause.
         """
         where = f'{self.host}:{self.port}'
         nonce = random.getrandbits(64)
-        hello = encode_hello(HelloPacket(nonce, self.client_name))
+        hello = bytearray(HELLO_SIZE + TAG_SIZE)
+        encode_hello(HelloPacket(nonce, self.client_name), hello)
+        seal_frame(hello, HELLO_SIZE, self.key)
+        forged_before = self.stats.malformed.get(AuthenticationError.reason, 0)
         deadline = time.monotonic() + timeout
         next_send = time.monotonic()
         while True:
             now = time.monotonic()
             if now >= deadline:
-                raise ConnectionError(
-                    f'no servo-board server answered at {where} within {float(timeout)} s')
+                forged = self.stats.malformed.get(AuthenticationError.reason, 0)
+                hint = (' (its answers did not verify: the server has another key)'
+                        if forged > forged_before else
+                        ' (or it serves another client, or refuses this address)')
+                raise ConnectionError(f'no servo-board server answered at {where} within '
+                                      f'{float(timeout)} s{hint}')
             if now >= next_send:
                 try:
                     self._sock.send(hello)
@@ -1173,19 +1363,21 @@ class ClientEndpoint(_Endpoint):
             view = self._rx_view[:got[0]]
             try:
                 version, ptype = peek_header(view)
-                if ptype != PacketType.HELLO_ACK:
+                if ptype != _HELLO_ACK_T:
                     continue
                 if version != PROTOCOL_VERSION:
                     raise ConnectionError(
                         f'servo-board server at {where} speaks protocol version {version}, '
                         f'this client speaks {PROTOCOL_VERSION}')
-                ack = decode_hello_ack(view)
+                ack = decode_hello_ack(open_frame(view, HELLO_ACK_SIZE, self.key,
+                                                  _HELLO_ACK_T))
             except ProtocolError as exc:
                 self.filter.count_malformed(exc)
                 continue
             if ack.seq != nonce:
                 continue
             self.filter.reset(ack.session)
+            self.session_key = session_key(self.key, nonce, ack.session, ack.server_time_ns)
             self.server = ack
             return ack
 
@@ -1201,19 +1393,28 @@ class ClientEndpoint(_Endpoint):
         return newest
 
     def send_command(self, packet: CommandPacket) -> None:
-        """Encode into the preallocated buffer and send (lost silently if nobody listens)."""
+        """Encode, tag and send (lost silently if nobody listens; dropped before a handshake)."""
+        key = self.session_key
+        if key is None:
+            return
         encode_command(packet, self._tx)
+        n = seal_frame(self._tx, COMMAND_SIZE, key)
         try:
-            self._sock.send(self._tx_view[:COMMAND_SIZE])
+            self._sock.send(self._tx_view[:n])
         except ConnectionRefusedError:
             pass
 
     def _handle(self, view: memoryview, addr: tuple[str, int]) -> StatePacket | None:
         try:
-            _, ptype = peek_header(view)
-            if ptype == PacketType.HELLO_ACK:
+            version, ptype = peek_header(view)
+            if ptype == _HELLO_ACK_T:
                 return None  # a late answer to a repeated hello
-            state = decode_state(view)
+            if version != PROTOCOL_VERSION:
+                raise UnsupportedVersionError(version)
+            if ptype != _STATE_T:
+                raise WrongPacketTypeError(f'wrong packet type {_type_name(ptype)}, '
+                                           'expected STATE')
+            state = decode_state(open_frame(view, STATE_SIZE, self.session_key, _STATE_T))
         except ProtocolError as exc:
             self.filter.count_malformed(exc)
             return None
@@ -1276,8 +1477,9 @@ def _serve_until_peer(server: ServerEndpoint, limit_s: float) -> None:
 
 def _loopback_round_trips(state: StatePacket, count: int) -> list[float]:
     """Return sorted µs of `count` state -> command round trips over loopback UDP."""
-    with ServerEndpoint(DEFAULT_HOST, 0, session=state.session) as server, \
-            ClientEndpoint(*server.address, client_name='bench') as client:
+    key = bytes(range(32))
+    with ServerEndpoint(DEFAULT_HOST, 0, key=key, session=state.session) as server, \
+            ClientEndpoint(*server.address, key=key, client_name='bench') as client:
         answer = threading.Thread(target=_serve_until_peer, args=(server, 2.0), daemon=True)
         answer.start()
         client.handshake(timeout=2.0)

@@ -26,6 +26,11 @@ and the torque written for [t_k, t_k+1]), then integrate that interval. Two cloc
 The interrupt clock starts at the first valid HELLO (so every session of a test starts
 from the same robot state) and the time stamps are simulated time, k * sample_period,
 the same as sim_hardware's. SIGINT or SIGTERM stops it within one wait (<= 0.1 s).
+
+The link is authenticated (PROTOCOL.md, "Authentication"): ``--key-file`` (created with a
+new random key, mode 0600, when it does not exist; refused when its group or others may
+read it), ``--allow`` (the client hosts), ``--peer-timeout`` (no takeover of a live
+session) and ``--receive-budget`` (datagrams read at most per receive).
 """
 
 from __future__ import annotations
@@ -41,12 +46,20 @@ from delta_control.model import DeltaParams
 from delta_control.shutdown import StopFlag, StopSignals
 from delta_hw import plant
 from delta_hw import world as world_mod
+from delta_hw.link_security import (
+    AllowList,
+    DEFAULT_ALLOW,
+    load_or_create_key,
+    resolve_key_path,
+)
 from delta_hw.protocol import (
     CommandPacket,
     DEFAULT_FINGER_SPEED_LIMIT,
     DEFAULT_HOST,
     DEFAULT_MAX_COMMAND_AGE,
+    DEFAULT_PEER_TIMEOUT,
     DEFAULT_PORT,
+    DEFAULT_RECEIVE_BUDGET,
     DriveSupervisor,
     HelloPacket,
     ServerEndpoint,
@@ -261,7 +274,10 @@ class ServoBoardEmulator:
                 f'lockstep timeouts {self.lockstep_timeouts}; commands received {s.received}, '
                 f'accepted {s.accepted}, duplicate {s.duplicate}, out of order '
                 f'{s.out_of_order}, wrong session {s.wrong_session}, not recent '
-                f'{s.not_recent}, foreign {s.foreign}, malformed {malformed}')
+                f'{s.not_recent}, foreign {s.foreign}, not allowed {s.not_allowed}, refused '
+                f'hellos {s.refused_hellos}, replayed hellos {s.replayed_hellos}, superseded '
+                f'{s.superseded}, budget exhausted {s.budget_exhausted}, overflow '
+                f'{s.overflow}, malformed {malformed}')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -305,6 +321,21 @@ def build_parser() -> argparse.ArgumentParser:
                          "%(default)s, the protocol's)")
     ap.add_argument('--finger-speed-limit', type=float, default=DEFAULT_FINGER_SPEED_LIMIT,
                     help='finger velocity limit, m/s (default %(default)s)')
+    ap.add_argument('--key-file', default='',
+                    help='shared key of the link (hex, mode 0600); created with a new random '
+                         'key if it does not exist (default: $ROS_HOME/delta_hw/'
+                         "servo_board.key, ROS_HOME defaulting to ~/.ros: the bridge's "
+                         'default too)')
+    ap.add_argument('--allow', nargs='+', default=list(DEFAULT_ALLOW), metavar='NET',
+                    help='client addresses or networks allowed to connect (default '
+                         '%(default)s: this host only)')
+    ap.add_argument('--peer-timeout', type=float, default=DEFAULT_PEER_TIMEOUT,
+                    help='the peer is live while its last authenticated packet is younger '
+                         'than this, s; meanwhile a hello from another address is refused '
+                         '(default %(default)s)')
+    ap.add_argument('--receive-budget', type=int, default=DEFAULT_RECEIVE_BUDGET,
+                    help='datagrams read at most per receive, so a flood costs an '
+                         'interrupt a bounded time (default %(default)s)')
     ap.add_argument('--session', type=lambda s: int(s, 0), default=None,
                     help='session id (default: random non-zero uint32)')
     ap.add_argument('--max-samples', type=int, default=0,
@@ -349,7 +380,15 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         print(f'servo_board_emulator: {exc}', file=sys.stderr)
         return 2
     try:
-        endpoint = ServerEndpoint(args.host, args.port, info=info, session=args.session)
+        key_path = resolve_key_path(args.key_file)
+        key, created = load_or_create_key(key_path)
+        if created:
+            print(f'servo_board_emulator: created a new key in {key_path} (mode 0600); '
+                  'the bridge must use the same file', flush=True)
+        endpoint = ServerEndpoint(args.host, args.port, key=key, info=info,
+                                  session=args.session, allow=AllowList(args.allow),
+                                  peer_timeout=args.peer_timeout,
+                                  receive_budget=args.receive_budget)
     except (OSError, ValueError) as exc:
         print(f'servo_board_emulator: {exc}', file=sys.stderr)
         return 1
@@ -360,7 +399,8 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         stop.running()
         print(f'servo_board_emulator: listening on {host}:{port} ({config.mode}, '
               f'{1.0 / sim.sample_period:.1f} Hz, session 0x{endpoint.session:08x}, '
-              f'backend {args.backend}, world {args.world})', flush=True)
+              f'backend {args.backend}, world {args.world}; clients {endpoint.allow}, '
+              f'key {key_path})', flush=True)
         emulator.run(stop)
         print(emulator.summary(), flush=True)
     return 0

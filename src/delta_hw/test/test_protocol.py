@@ -12,6 +12,7 @@ import zlib
 
 import pytest
 
+from delta_hw import link_security
 from delta_hw import protocol as p
 from delta_hw.protocol import (
     ClientEndpoint,
@@ -31,6 +32,8 @@ from delta_hw.protocol import (
 from delta_hw.safety import Mode
 
 HOST = '127.0.0.1'
+KEY = bytes(range(100, 132))
+"""The link's shared key in these tests."""
 SESSION = 0x0BADCAFE
 V = p.PROTOCOL_VERSION
 OTHER = V + 1
@@ -66,6 +69,11 @@ def reseal(buf: bytearray) -> bytearray:
     """Recompute the CRC-32 trailer after a test edited the packet."""
     struct.pack_into('<I', buf, len(buf) - 4, zlib.crc32(bytes(buf[:-4])))
     return buf
+
+
+def sealed(buf: bytes | bytearray, key: bytes = KEY) -> bytes:
+    """Return a packet followed by its HMAC-SHA256 tag (a datagram of version 4)."""
+    return bytes(buf) + link_security.tag(key, bytes(buf))
 
 
 def free_udp_port() -> int:
@@ -734,13 +742,13 @@ def serve_until_peer(server: ServerEndpoint, limit_s: float = 3.0) -> threading.
 def test_loopback_hello_states_and_commands() -> None:
     """Hello, then five state/command round trips between two sockets of this process."""
     info = ServerInfo(name='test-server', max_command_age=4)
-    with ServerEndpoint(HOST, 0, info=info, session=SESSION, clock=lambda: 42) as server:
+    with ServerEndpoint(HOST, 0, key=KEY, info=info, session=SESSION, clock=lambda: 42) as server:
         host, port = server.address
         hellos: list[tuple[str, tuple[str, int]]] = []
         server.on_hello(lambda hello, addr: hellos.append((hello.client_name, addr)))
         assert not server.send_state(make_state())  # nobody said hello yet
         thread = serve_until_peer(server)
-        with ClientEndpoint(host, port, client_name='test-bridge') as client:
+        with ClientEndpoint(host, port, key=KEY, client_name='test-bridge') as client:
             ack = client.handshake(timeout=2.0)
             thread.join(3.0)
             assert not thread.is_alive()
@@ -767,9 +775,9 @@ def test_loopback_hello_states_and_commands() -> None:
 
 def test_loopback_duplicates_reordering_and_latest() -> None:
     """Over the wire: duplicates and late states are dropped; latest drains the queue."""
-    with ServerEndpoint(HOST, 0, session=SESSION) as server:
+    with ServerEndpoint(HOST, 0, key=KEY, session=SESSION) as server:
         thread = serve_until_peer(server)
-        with ClientEndpoint(*server.address) as client:
+        with ClientEndpoint(*server.address, key=KEY) as client:
             client.handshake(timeout=2.0)
             thread.join(3.0)
             for seq in (0, 1, 1, 4, 2, 5):
@@ -792,35 +800,41 @@ def test_loopback_duplicates_reordering_and_latest() -> None:
 
 def test_loopback_server_counts_malformed_foreign_and_old_session() -> None:
     """Malformed datagrams are counted by reason; strangers and old sessions are dropped."""
-    with ServerEndpoint(HOST, 0, session=SESSION) as server, \
+    with ServerEndpoint(HOST, 0, key=KEY, session=SESSION) as server, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
         peer.settimeout(1.0)
-        peer.sendto(p.encode_hello(HelloPacket(9, 'raw')), server.address)
+        peer.sendto(sealed(p.encode_hello(HelloPacket(9, 'raw'))), server.address)
         assert server.receive_command(timeout=0.5) is None
-        ack = p.decode_hello_ack(peer.recv(p.MAX_DATAGRAM))
+        raw = peer.recv(p.MAX_DATAGRAM)
+        ack = p.decode_hello_ack(raw[:p.HELLO_ACK_SIZE])
+        assert raw[p.HELLO_ACK_SIZE:] == link_security.tag(KEY, raw[:p.HELLO_ACK_SIZE])
         assert ack.seq == 9 and ack.session == SESSION
+        skey = link_security.session_key(KEY, 9, SESSION, ack.server_time_ns)
         assert server.send_state(make_state(seq=3))         # the state the command echoes
         good = p.encode_command(make_command(seq=3))
         bad_crc = bytearray(good)
         bad_crc[30] ^= 1
         old_session = p.encode_command(CommandPacket(4, SESSION + 1, 0, (0.0, 0.0, 0.0), 0.0))
-        for datagram in (b'not a delta packet', bytes(good)[:-2], bytes(bad_crc),
-                         bytes(old_session)):
+        other_key = sealed(good, bytes(32))
+        for datagram in (b'not a delta packet', sealed(good, skey)[:-2], sealed(bad_crc, skey),
+                         sealed(old_session, skey), bytes(good), other_key,
+                         sealed(good, KEY)):    # the shared key is not the session key
             peer.sendto(datagram, server.address)
-        stranger.sendto(bytes(good), server.address)
-        peer.sendto(bytes(good), server.address)
+        stranger.sendto(sealed(good, skey), server.address)
+        peer.sendto(sealed(good, skey), server.address)
         assert server.receive_command(timeout=1.0) == make_command(seq=3)
         s = server.stats
-        assert s.malformed == {'size': 1, 'magic': 1, 'checksum': 1}
+        assert s.malformed == {'size': 1, 'magic': 1, 'checksum': 1, 'unauthenticated': 1,
+                               'forged': 2}
         assert (s.foreign, s.wrong_session, s.accepted) == (1, 1, 1)
 
 
 def test_loopback_server_passes_non_finite_commands_to_safety() -> None:
     """A NaN command is delivered by the server endpoint, for the supervisor's safe state."""
-    with ServerEndpoint(HOST, 0, session=SESSION) as server:
+    with ServerEndpoint(HOST, 0, key=KEY, session=SESSION) as server:
         thread = serve_until_peer(server)
-        with ClientEndpoint(*server.address) as client:
+        with ClientEndpoint(*server.address, key=KEY) as client:
             client.handshake(timeout=2.0)
             thread.join(3.0)
             assert server.send_state(make_state(seq=0))
@@ -833,9 +847,9 @@ def test_loopback_server_passes_non_finite_commands_to_safety() -> None:
 def test_loopback_server_drops_a_command_echoing_no_recent_state(forged: int) -> None:
     """A seq above the newest state sent (2**64 - 1) or too old is counted; none blocks."""
     info = ServerInfo(max_command_age=3)
-    with ServerEndpoint(HOST, 0, info=info, session=SESSION) as server:
+    with ServerEndpoint(HOST, 0, key=KEY, info=info, session=SESSION) as server:
         thread = serve_until_peer(server)
-        with ClientEndpoint(*server.address) as client:
+        with ClientEndpoint(*server.address, key=KEY) as client:
             client.handshake(timeout=2.0)
             thread.join(3.0)
             for k in range(8):
@@ -857,12 +871,13 @@ def test_loopback_server_drops_a_command_echoing_no_recent_state(forged: int) ->
 def test_client_startup_fails_naming_host_and_port() -> None:
     """With nothing listening, handshake fails within its timeout, naming host:port."""
     port = free_udp_port()
-    with ClientEndpoint(HOST, port) as client:
+    with ClientEndpoint(HOST, port, key=KEY) as client:
         t0 = time.monotonic()
         with pytest.raises(ConnectionError) as info:
             client.handshake(timeout=0.3, retry_interval=0.05)
         elapsed = time.monotonic() - t0
-    assert str(info.value) == f'no servo-board server answered at 127.0.0.1:{port} within 0.3 s'
+    assert str(info.value).startswith(
+        f'no servo-board server answered at 127.0.0.1:{port} within 0.3 s')
     assert 0.25 < elapsed < 2.0
 
 
@@ -874,13 +889,13 @@ def test_client_reports_server_version_mismatch() -> None:
 
         def answer() -> None:
             data, addr = fake.recvfrom(p.MAX_DATAGRAM)
-            ack = p.encode_hello_ack(make_ack(seq=p.decode_hello(data).seq))
+            ack = p.encode_hello_ack(make_ack(seq=p.decode_hello(data[:p.HELLO_SIZE]).seq))
             struct.pack_into('<H', ack, 4, OTHER)
             fake.sendto(bytes(reseal(ack)), addr)
 
         thread = threading.Thread(target=answer, daemon=True)
         thread.start()
-        with ClientEndpoint(*fake.getsockname()) as client:
+        with ClientEndpoint(*fake.getsockname(), key=KEY) as client:
             with pytest.raises(ConnectionError, match=f'speaks protocol version {OTHER}, '
                                                       f'this client speaks {V}'):
                 client.handshake(timeout=2.0)
@@ -889,7 +904,7 @@ def test_client_reports_server_version_mismatch() -> None:
 
 def test_server_answers_other_version_hello_without_adopting_peer() -> None:
     """A hello of another version gets a hello-ack of ours (so the client can say why)."""
-    with ServerEndpoint(HOST, 0, session=SESSION) as server, \
+    with ServerEndpoint(HOST, 0, key=KEY, session=SESSION) as server, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as old:
         old.settimeout(1.0)
         hello = p.encode_hello(HelloPacket(1, 'other-client')) + b'\0' * 8
@@ -902,7 +917,7 @@ def test_server_answers_other_version_hello_without_adopting_peer() -> None:
 
 def test_server_bind_error_names_address() -> None:
     """Binding a port already in use fails with a message naming host and port."""
-    with ServerEndpoint(HOST, 0) as first:
+    with ServerEndpoint(HOST, 0, key=KEY) as first:
         host, port = first.address
         with pytest.raises(OSError, match=f'cannot bind servo-board server to {host}:{port}'):
-            ServerEndpoint(host, port)
+            ServerEndpoint(host, port, key=KEY)

@@ -42,6 +42,8 @@ from delta_hw.servo_board_emulator import (
 )
 
 HOST = '127.0.0.1'
+KEY = bytes(range(100, 132))
+"""The link's shared key in these tests."""
 AGE = 3
 TAU_G = (-1.1001022, -1.1001022, -1.1001022)  # about gravity compensation at the start pose
 NAN = math.nan
@@ -193,7 +195,7 @@ def test_the_board_and_the_protocol_server_decide_the_same_bit_for_bit() -> None
 def lockstep_emulator(timeout: float) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int]]]:
     board = sim_board()
     cfg = EmulatorConfig(mode='lockstep', lockstep_timeout=timeout)
-    endpoint = ServerEndpoint(HOST, 0, info=server_info(board, cfg), session=0x5AFE)
+    endpoint = ServerEndpoint(HOST, 0, key=KEY, info=server_info(board, cfg), session=0x5AFE)
     emu = ServoBoardEmulator(endpoint, board, cfg, log=lambda line: None)
     stop = threading.Event()
     thread = threading.Thread(target=emu.run, args=(stop,), daemon=True)
@@ -210,7 +212,7 @@ def lockstep_emulator(timeout: float) -> Iterator[tuple[ServoBoardEmulator, tupl
 def test_the_emulator_over_udp_is_the_simulated_board_for_the_script() -> None:
     """Same robot state and bits, sample by sample, including the safe and held phases."""
     with lockstep_emulator(timeout=0.25) as (emu, addr), \
-            ClientEndpoint(*addr, client_name='script') as client:
+            ClientEndpoint(*addr, key=KEY, client_name='script') as client:
         ack = client.handshake(timeout=2.0)
         assert ack.max_command_age == AGE and ack.finger_speed_limit == 0.05
         operator = Operator()

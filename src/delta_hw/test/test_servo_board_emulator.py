@@ -15,7 +15,7 @@ from typing import Any, Iterator
 
 import pytest
 
-from delta_hw import plant
+from delta_hw import link_security, plant
 from delta_hw.protocol import (
     ClientEndpoint,
     command_for,
@@ -35,6 +35,8 @@ from delta_hw.servo_board_emulator import (
 )
 
 HOST = '127.0.0.1'
+KEY = bytes(range(100, 132))
+"""The link's shared key in these tests."""
 TAU_G = (-1.1001022, -1.1001022, -1.1001022)  # about gravity compensation at the start pose
 
 
@@ -57,7 +59,7 @@ def emulator(**config: Any) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int
     sim = config.pop('sim', sim_config())
     board = plant.SimulatedServoBoard(config=sim, backend='reference')
     cfg = EmulatorConfig(**config)
-    endpoint = ServerEndpoint(HOST, 0, info=server_info(board, cfg), session=0x5EED)
+    endpoint = ServerEndpoint(HOST, 0, key=KEY, info=server_info(board, cfg), session=0x5EED)
     emu = ServoBoardEmulator(endpoint, board, cfg, log=lambda line: None)
     stop = threading.Event()
     thread = threading.Thread(target=emu.run, args=(stop,), daemon=True)
@@ -81,7 +83,7 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
     """Answering each state gives exactly the numbers of the plant driven as sim_hardware."""
     n = 40
     with emulator(mode='lockstep', lockstep_timeout=2.0) as (emu, addr), \
-            ClientEndpoint(*addr, client_name='test') as client:
+            ClientEndpoint(*addr, key=KEY, client_name='test') as client:
         ack = client.handshake(timeout=2.0)
         assert ack.tau_peak == 7.2 and ack.sample_period_ns == round(1e9 / 1100)
         assert ack.flags & StateFlag.SIMULATED
@@ -120,7 +122,7 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
 
 def test_arm_estop_reset_travel_in_the_command_flags() -> None:
     with emulator(mode='lockstep', lockstep_timeout=2.0) as (emu, addr), \
-            ClientEndpoint(*addr) as client:
+            ClientEndpoint(*addr, key=KEY) as client:
         client.handshake(timeout=2.0)
 
         def answer(flags: int) -> StatePacket:
@@ -163,7 +165,7 @@ def test_arm_estop_reset_travel_in_the_command_flags() -> None:
 def test_lockstep_timeout_counts_a_miss_and_three_give_the_safe_state() -> None:
     # Answers must come within the timeout, unanswered states cost one timeout each.
     with emulator(mode='lockstep', lockstep_timeout=0.25) as (emu, addr), \
-            ClientEndpoint(*addr) as client:
+            ClientEndpoint(*addr, key=KEY) as client:
         client.handshake(timeout=2.0)
         state = next_state(client)
         for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
@@ -192,7 +194,8 @@ def test_lockstep_timeout_counts_a_miss_and_three_give_the_safe_state() -> None:
 def test_realtime_emulator_interrupts_on_the_wall_clock() -> None:
     """Without answers the states keep coming, disarmed; answering arms (period 5 ms)."""
     sim = sim_config(sample_period=0.005)
-    with emulator(mode='realtime', sim=sim) as (emu, addr), ClientEndpoint(*addr) as client:
+    with emulator(mode='realtime', sim=sim) as (emu, addr), \
+            ClientEndpoint(*addr, key=KEY) as client:
         client.handshake(timeout=2.0)
         first = [next_state(client) for _ in range(5)]
         assert [s.seq for s in first] == list(range(5))
@@ -220,6 +223,7 @@ def test_a_new_hello_starts_a_new_session_but_a_repeated_one_does_not() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
             raw.settimeout(2.0)
             hello = bytes(encode_hello(HelloPacket(1234, 'raw')))
+            hello += link_security.tag(KEY, hello)
             raw.sendto(hello, addr)
             raw.recvfrom(2048)
             deadline = time.monotonic() + 2.0
@@ -228,7 +232,7 @@ def test_a_new_hello_starts_a_new_session_but_a_repeated_one_does_not() -> None:
             raw.sendto(hello, addr)  # a retry of the same handshake
             time.sleep(0.1)
             assert emu.sessions == 1
-        with ClientEndpoint(*addr) as client:
+        with ClientEndpoint(*addr, key=KEY) as client:
             client.handshake(timeout=2.0)
             next_state(client)
             assert emu.sessions == 2
@@ -237,7 +241,7 @@ def test_a_new_hello_starts_a_new_session_but_a_repeated_one_does_not() -> None:
 def test_a_new_session_ends_disarmed_and_a_kept_arm_level_does_not_rearm() -> None:
     """No unexpected start: a client reconnecting with ARM still set stays disarmed."""
     with emulator(mode='lockstep', lockstep_timeout=0.05) as (emu, addr), \
-            ClientEndpoint(*addr) as client:
+            ClientEndpoint(*addr, key=KEY) as client:
         client.handshake(timeout=2.0)
         state = next_state(client)
         for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
@@ -278,10 +282,13 @@ def _src_env() -> dict[str, str]:
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
-def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int) -> None:
+def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int, tmp_path) -> None:
+    key_file = tmp_path / 'link.key'
+    key = link_security.create_key(key_file)
     proc = subprocess.Popen(
         [sys.executable, '-m', 'delta_hw.servo_board_emulator', '--port', '0', '--mode',
-         'lockstep', '--backend', 'reference', '--max-command-age', '4'],
+         'lockstep', '--backend', 'reference', '--max-command-age', '4', '--key-file',
+         str(key_file)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, env=_src_env())
     try:
@@ -289,7 +296,7 @@ def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int) -> None:
         line = proc.stdout.readline()
         match = re.search(r'listening on ([\d.]+):(\d+)', line)
         assert match, line
-        with ClientEndpoint(match.group(1), int(match.group(2))) as client:
+        with ClientEndpoint(match.group(1), int(match.group(2)), key=key) as client:
             ack = client.handshake(timeout=5.0)
             assert ack.max_command_age == 4 and ack.finger_speed_limit == 0.05
             assert next_state(client, 5.0).seq == 0
