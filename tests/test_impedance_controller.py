@@ -43,6 +43,19 @@ def _trajectory(points: int, kp_row3: float) -> Any:
     return msg
 
 
+def _raw(points: list[Any], times: list[float], name: str) -> Any:
+    """Return a TaskTrajectory through `points` (at rest) at `times` s, starting now."""
+    from delta_msgs.msg import TaskTrajectory, TrajectoryPoint
+
+    msg = TaskTrajectory(id=name)
+    for p, t in zip(points, times):
+        pt = TrajectoryPoint()
+        pt.time_from_start.sec, pt.time_from_start.nanosec = int(t), round((t % 1.0) * 1e9)
+        pt.position.x, pt.position.y, pt.position.z = (float(v) for v in p)
+        msg.points.append(pt)
+    return msg
+
+
 @pytest.mark.parametrize('hot_path', ['native', 'listener', 'rt', 'rclpy'])
 def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
         launcher, delta_node, hot_path: str) -> None:
@@ -97,13 +110,29 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
     st = answer_to(lambda: traj_pub.publish(_trajectory(6, 3e4)), 'the trajectory')
     assert st.level == DiagnosticStatus.ERROR, st.message
     assert 'trajectory kp profile at point 3' in st.message, st.message
+    # Raw trajectories held to the goals' rules (delta_control.track_check).
+    r0 = list(states[-1].r)
+    z0 = list(states[-1].z)
+    up = [r0[0], r0[1], r0[2] + 0.45]
+    aside = [r0[0] + 0.005, r0[1], r0[2]]
+    fast = [r0[0], r0[1] + 0.05, r0[2]]
+    for msg, reason in ((_raw([r0, up], [0.0, 10.0], 'out'), 'outside the workspace'),
+                        (_raw([aside, aside], [0.0, 1.0], 'aside'),
+                         '5.00 mm from the current reference'),
+                        (_raw([r0, fast, fast], [0.0, 0.005, 1.0], 'fast'),
+                         'imply a velocity')):
+        st = answer_to(lambda m=msg: traj_pub.publish(m), reason)
+        assert st.level == DiagnosticStatus.ERROR and reason in st.message, st.message
+        assert 'reference unchanged' in st.message, st.message
 
-    # Nothing changed: still armed, still the default gains, still answering.
+    # Nothing changed: still armed, still the default gains, still answering, holding.
     seq = states[-1].seq
     assert spin_until(delta_node, lambda: states[-1].seq > seq + 200, 30.0)
     last = states[-1]
     assert last.state == ControllerState.STATE_ARMED, last.message
     assert list(last.gains.kp) == [DEFAULT_KP] * 3
+    assert last.trajectory_id == '' and list(last.r) == r0
+    assert max(abs(a - b) for a, b in zip(last.z, z0)) < 1e-4, (list(last.z), z0)
 
     # A good command ramps to its gains.
     st = answer_to(lambda: gains_pub.publish(ImpedanceGains(kp=[300.0] * 3, kv=[30.0] * 3,

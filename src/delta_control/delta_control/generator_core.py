@@ -67,6 +67,11 @@ GRIPPER_NAMES = {GRIPPER_NONE: 'none', GRIPPER_OPEN: 'open',
                  GRIPPER_CLOSE_UNTIL_CONTACT: 'close_until_contact', GRIPPER_WAIT: 'wait'}
 """Names of the gripper actions, for messages."""
 
+MAX_VELOCITY = 2.0
+"""Default of the largest per-axis velocity bound a trajectory may ask for, m/s."""
+MAX_ACCELERATION = 20.0
+"""Default of the largest per-axis acceleration bound a trajectory may ask for, m/s^2."""
+
 TIME_EPS_S = 1e-6
 """Points closer than this in time (s) are merged when building point times."""
 

@@ -38,6 +38,7 @@ from sensor_msgs.msg import JointState
 
 from delta_control import rt, topics
 from delta_control.control import ControllerCore
+from delta_control.generator_core import MAX_ACCELERATION, MAX_VELOCITY
 from delta_control.hot_path import HotSubscription, OutsideExecutor
 from delta_control.kinematics import end_effector_position
 from delta_control.loop import (
@@ -52,6 +53,7 @@ from delta_control.loop import (
 from delta_control.model import DeltaParams
 from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
+from delta_control.track_check import check_against, TrackLimits, TrackRejectedError
 from delta_msgs.msg import (
     ControllerState,
     GainSchedule,
@@ -107,6 +109,12 @@ PARAMS = [
     ParamSpec('sample_period', 1.0 / 1100.0, "the hardware's sample period, s (1/1100 for "
               'sim_hardware and the emulator; 0.00088 for the MR-MC210 board): the stamps '
               'must advance by it', 1e-4, 0.1, read_only=True),
+    ParamSpec('trajectory_max_velocity', MAX_VELOCITY, 'a trajectory whose per-axis velocity '
+              "(at a point, or between two) exceeds this is refused, m/s (the generator's "
+              'max_velocity)', 1e-4, 10.0, read_only=True),
+    ParamSpec('trajectory_max_acceleration', MAX_ACCELERATION, 'a trajectory whose per-axis '
+              'acceleration (at a point, or between two) exceeds this is refused, m/s^2 (the '
+              "generator's max_acceleration)", 1e-3, 1000.0, read_only=True),
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
     ParamSpec('joint_state_rate', 100.0, 'sensor_msgs/JointState rate, Hz of hardware time',
               1.0, 1100.0, read_only=True),
@@ -331,6 +339,8 @@ class ImpedanceController(Node):
                                                    sample_period=p['sample_period'],
                                                    bounds=bounds))
         self.board_z = float(p['board_z'])
+        self.track_limits = TrackLimits(float(p['trajectory_max_velocity']),
+                                        float(p['trajectory_max_acceleration']))
         self.state_decimation = int(p['state_decimation'])
         self.joint_period = 1.0 / float(p['joint_state_rate'])
         self._schedule_msg: Optional[GainSchedule] = None
@@ -600,7 +610,14 @@ class ImpedanceController(Node):
             return
         try:
             with self._lock:
+                # The rules of execute_path goals (track_check), against the reference the
+                # loop gives when this track takes over; nothing changes if one fails.
+                loop = self.loop if self.ctl is self.loop else self.native.snapshot()
+                check_against(loop, track, self.loop.core.params, self.track_limits)
                 self.ctl.set_trajectory(track)
+        except TrackRejectedError as exc:
+            self._report(False, 'trajectory', f'rejected, reference unchanged: {exc}')
+            return
         except GainError as exc:
             self._report(False, 'trajectory', f'rejected: {exc}')
             return

@@ -635,9 +635,13 @@ def is_reachable(p: ArrayLike, params: DeltaParams,
     return True
 
 
+SEGMENT_STEP_M = 0.002
+"""Largest spacing of the samples check_segment_reachable checks along a segment, m."""
+
+
 def check_segment_reachable(p0: ArrayLike, p1: ArrayLike, params: DeltaParams,
                             margins: WorkspaceMargins = WorkspaceMargins(),
-                            max_step: float = 0.002) -> None:
+                            max_step: float = SEGMENT_STEP_M) -> None:
     """Raise UnreachableError unless every sample of the straight segment p0-p1 is reachable.
 
     Samples are at most max_step (m) apart, end points included, and are checked in one

@@ -83,6 +83,8 @@ from delta_control.generator_core import (
     goal_key_of,
     GoalLimits,
     GoalRejectedError,
+    MAX_ACCELERATION,
+    MAX_VELOCITY,
     open_complete,
     path_progress,
     requests_from_msgs,
@@ -138,10 +140,10 @@ PARAMS = [
               'whose waypoint gives 0 (and of home), m/s^2', 1e-3, 1000.0, read_only=True),
     ParamSpec('default_max_jerk', 200.0, 'per-axis jerk bound of a segment whose waypoint '
               'gives 0 (and of home), m/s^3', 1e-2, 1e5, read_only=True),
-    ParamSpec('max_velocity', 2.0, 'largest per-axis velocity bound a waypoint may ask for '
-              '(larger: goal rejected), m/s', 1e-4, 10.0, read_only=True),
-    ParamSpec('max_acceleration', 20.0, 'largest per-axis acceleration bound a waypoint may '
-              'ask for, m/s^2', 1e-3, 1000.0, read_only=True),
+    ParamSpec('max_velocity', MAX_VELOCITY, 'largest per-axis velocity bound a waypoint may '
+              'ask for (larger: goal rejected), m/s', 1e-4, 10.0, read_only=True),
+    ParamSpec('max_acceleration', MAX_ACCELERATION, 'largest per-axis acceleration bound a '
+              'waypoint may ask for, m/s^2', 1e-3, 1000.0, read_only=True),
     ParamSpec('max_jerk', 500.0, 'largest per-axis jerk bound a waypoint may ask for, m/s^3',
               1e-2, 1e5, read_only=True),
     ParamSpec('point_period', 1.0 / 1100.0, 'spacing of trajectory points, s (the hardware '
