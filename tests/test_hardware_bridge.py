@@ -493,6 +493,44 @@ def test_malformed_and_replayed_packets_are_counted_and_change_nothing(
     assert bridge.stop() == 0, bridge.output()
 
 
+def test_a_key_file_others_may_read_is_refused_and_a_bridge_with_another_key_gets_nothing(
+        launcher: Launcher, tmp_path: Any) -> None:
+    """The bridge and the emulator refuse a key file of mode 0644; keys must match."""
+    import os
+
+    from delta_hw import link_security
+
+    loose = tmp_path / 'loose.key'
+    link_security.create_key(loose)
+    os.chmod(loose, 0o644)
+    bridge = start_bridge(launcher, 47999, f'key_file:={loose}', 'connect_timeout:=0.3')
+    assert bridge.popen.wait(timeout=30.0) == 2, bridge.output()
+    assert f'key file {loose} has mode 0644' in bridge.output(), bridge.output()
+    emu = launcher.run('delta_hw', 'servo_board_emulator', '--port', '0', '--key-file',
+                       str(loose))
+    assert emu.popen.wait(timeout=30.0) == 1, emu.output()
+    assert 'refused (chmod 600' in emu.output(), emu.output()
+    # A server with its own key: the bridge's hellos do not verify, it gets no session.
+    own = tmp_path / 'server.key'
+    emu = launcher.run('delta_hw', 'servo_board_emulator', '--port', '0', '--mode',
+                       'lockstep', '--backend', 'reference', '--key-file', str(own))
+    pattern = re.compile(r'listening on 127\.0\.0\.1:(\d+)')
+    launcher.wait_for(lambda: pattern.search(emu.output()) is not None, 20.0,
+                      'servo_board_emulator to listen', [emu])
+    assert 'created a new key in' in emu.output()
+    match = pattern.search(emu.output())
+    assert match is not None
+    other = tmp_path / 'bridge.key'
+    bridge = start_bridge(launcher, int(match.group(1)), f'key_file:={other}',
+                          'connect_timeout:=0.5')
+    assert bridge.popen.wait(timeout=30.0) == 1, bridge.output()
+    assert 'no servo-board server answered' in bridge.output(), bridge.output()
+    assert emu.stop() == 0
+    assert re.search(r"malformed .*forged [1-9]", emu.output()), emu.output()[-600:]
+    assert 'interrupts (seq 0)' in emu.output() or ' 0 interrupts' in emu.output(), \
+        emu.output()[-600:]
+
+
 def test_bridge_without_a_server_exits_naming_host_and_port(launcher: Launcher) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(('127.0.0.1', 0))
