@@ -526,7 +526,7 @@ def test_a_key_file_others_may_read_is_refused_and_a_bridge_with_another_key_get
     assert bridge.popen.wait(timeout=30.0) == 1, bridge.output()
     assert 'no servo-board server answered' in bridge.output(), bridge.output()
     assert emu.stop() == 0
-    assert re.search(r"malformed .*forged [1-9]", emu.output()), emu.output()[-600:]
+    assert re.search(r'malformed .*forged [1-9]', emu.output()), emu.output()[-600:]
     assert 'interrupts (seq 0)' in emu.output() or ' 0 interrupts' in emu.output(), \
         emu.output()[-600:]
 
