@@ -19,6 +19,11 @@ interface.create_hardware_endpoints), so a controller cannot tell the two apart:
   controller's commands; ESTOP and RESET also go out at once in a zero-torque command of
   their own, so they work with no controller running.
 
+The link is authenticated (PROTOCOL.md, "Authentication"): the shared key comes from
+``key_file`` (created mode 0600 when it does not exist, refused when its group or others
+may access it, exit status 2); HELLO_ACK and STATE frames whose tag does not verify are
+dropped and counted (``malformed_forged``, ``malformed_unauthenticated``).
+
 Drops are reported as a warning once per ``diagnostics_period`` at most (never per
 packet), every counter on /diagnostics (diagnostic_msgs/DiagnosticArray) at that period
 and in an info line every ``stats_period``. With no server answering at start-up the node
