@@ -53,7 +53,12 @@ from delta_control.loop import (
 from delta_control.model import DeltaParams
 from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
-from delta_control.track_check import check_against, TrackLimits, TrackRejectedError
+from delta_control.track_check import (
+    check_shape,
+    check_start_against,
+    TrackLimits,
+    TrackRejectedError,
+)
 from delta_msgs.msg import (
     ControllerState,
     GainSchedule,
@@ -609,11 +614,13 @@ class ImpedanceController(Node):
                          f'{self.ctl.state.name.lower()}')
             return
         try:
+            # The rules of execute_path goals (track_check); nothing changes if one fails.
+            # The costly part runs outside the loop's lock (the hot path goes on); the
+            # start is checked against the reference at the takeover, under the lock.
+            check_shape(track, self.loop.core.params, self.track_limits)
             with self._lock:
-                # The rules of execute_path goals (track_check), against the reference the
-                # loop gives when this track takes over; nothing changes if one fails.
                 loop = self.loop if self.ctl is self.loop else self.native.snapshot()
-                check_against(loop, track, self.loop.core.params, self.track_limits)
+                check_start_against(loop, track, self.track_limits)
                 self.ctl.set_trajectory(track)
         except TrackRejectedError as exc:
             self._report(False, 'trajectory', f'rejected, reference unchanged: {exc}')

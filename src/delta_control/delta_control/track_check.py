@@ -65,6 +65,20 @@ def _first_over(values: FloatArray, bound: float) -> Optional[int]:
     return int(over[0]) if over.size else None
 
 
+def spaced_points(r: FloatArray, step: float = kin.SEGMENT_STEP_M) -> FloatArray:
+    """Return the rows of r that lie at least `step` apart along the path, both ends kept.
+
+    The workspace check of the points then has the resolution of the segment check
+    (samples at most `step` apart) however densely a track is sampled.
+    """
+    if len(r) <= 2:
+        return r
+    arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))))
+    cell = np.floor(arc / step)
+    keep = np.flatnonzero(np.diff(cell) > 0) + 1
+    return r[np.unique(np.concatenate(([0], keep, [len(r) - 1])))]
+
+
 def check_track(track: ReferenceTrack, reference: FloatArray, reference_velocity: FloatArray,
                 t_rel: float, params: DeltaParams, limits: TrackLimits = TrackLimits(),
                 margins: Optional[kin.WorkspaceMargins] = None) -> None:
@@ -73,10 +87,21 @@ def check_track(track: ReferenceTrack, reference: FloatArray, reference_velocity
     `reference`, `reference_velocity`: the loop's reference at the time the new track
     takes over, `t_rel` s after the track's start (0 when it starts then).
     """
+    check_shape(track, params, limits, margins)
+    check_start(track, reference, reference_velocity, t_rel, limits)
+
+
+def check_shape(track: ReferenceTrack, params: DeltaParams,
+                limits: TrackLimits = TrackLimits(),
+                margins: Optional[kin.WorkspaceMargins] = None) -> None:
+    """Check the rules that need no reference: workspace, segments, limits (the costly part).
+
+    About 8 µs per point checked (points at least kinematics.SEGMENT_STEP_M apart).
+    """
     margins = kin.WorkspaceMargins() if margins is None else margins
     r, rd, rdd, t = track.r, track.rd, track.rdd, track.t
     try:
-        reach_check(params, margins)(r)
+        reach_check(params, margins)(spaced_points(r))
     except (UnreachableError, DeltaControlError) as exc:
         raise TrackRejectedError(f'a point is outside the workspace: {exc}') from exc
     steps = np.linalg.norm(np.diff(r, axis=0), axis=1)
@@ -101,6 +126,11 @@ def check_track(track: ReferenceTrack, reference: FloatArray, reference_velocity
                 raise TrackRejectedError(
                     f'points {k} to {k + 1} imply a {name} of '
                     f'{np.round(values[k], 4).tolist()}, over the per-axis limit {bound:g}')
+
+
+def check_start(track: ReferenceTrack, reference: FloatArray, reference_velocity: FloatArray,
+                t_rel: float, limits: TrackLimits = TrackLimits()) -> None:
+    """Check that `track` at `t_rel` continues the reference (position, velocity)."""
     r0, rd0, _, _, _, _ = track.sample(max(0.0, t_rel))
     jump = float(np.linalg.norm(r0 - reference))
     if jump > limits.start_position_tol:
@@ -137,9 +167,16 @@ def takeover(loop: ImpedanceLoop, track: ReferenceTrack) -> tuple[float, float]:
     return at, at - track.start
 
 
-def check_against(loop: ImpedanceLoop, track: ReferenceTrack, params: DeltaParams,
-                  limits: TrackLimits = TrackLimits()) -> None:
-    """check_track against the reference `loop` (an up-to-date one) gives at the takeover."""
+def check_start_against(loop: ImpedanceLoop, track: ReferenceTrack,
+                        limits: TrackLimits = TrackLimits()) -> None:
+    """check_start against the reference `loop` (an up-to-date one) gives at the takeover."""
     at, t_rel = takeover(loop, track)
     r, rd = reference_at(loop, at)
-    check_track(track, r, rd, t_rel, params, limits)
+    check_start(track, r, rd, t_rel, limits)
+
+
+def check_against(loop: ImpedanceLoop, track: ReferenceTrack, params: DeltaParams,
+                  limits: TrackLimits = TrackLimits()) -> None:
+    """Check every rule, the start against the reference `loop` gives at the takeover."""
+    check_shape(track, params, limits)
+    check_start_against(loop, track, limits)

@@ -13,7 +13,12 @@ from delta_control.control import ControllerCore, gravity_compensation
 from delta_control.errors import UnreachableError
 from delta_control.loop import ImpedanceLoop, LoopConfig, ReferenceTrack
 from delta_control.model import DeltaParams
-from delta_control.track_check import check_against, TrackLimits, TrackRejectedError
+from delta_control.track_check import (
+    check_against,
+    spaced_points,
+    TrackLimits,
+    TrackRejectedError,
+)
 from delta_hw import closed_loop, plant
 
 P = DeltaParams()
@@ -130,3 +135,11 @@ def test_a_track_replacing_a_moving_one_must_continue_it() -> None:
 def test_track_limits_refuse_bad_values() -> None:
     with pytest.raises(ValueError, match='max_velocity'):
         TrackLimits(max_velocity=0.0)
+
+
+def test_dense_points_are_checked_at_the_segment_step() -> None:
+    r = np.linspace((0.0, 0.0, 0.40), (0.0, 0.1, 0.40), 10001)       # 10 µm apart
+    kept = spaced_points(r)
+    gaps = np.linalg.norm(np.diff(kept, axis=0), axis=1)
+    assert np.array_equal(kept[0], r[0]) and np.array_equal(kept[-1], r[-1])
+    assert len(kept) == 51 and float(gaps.max()) <= kin.SEGMENT_STEP_M + 1e-5
