@@ -43,6 +43,19 @@ def _trajectory(points: int, kp_row3: float) -> Any:
     return msg
 
 
+def _raw(points: list[Any], times: list[float], name: str) -> Any:
+    """Return a TaskTrajectory through `points` (at rest) at `times` s, starting now."""
+    from delta_msgs.msg import TaskTrajectory, TrajectoryPoint
+
+    msg = TaskTrajectory(id=name)
+    for p, t in zip(points, times):
+        pt = TrajectoryPoint()
+        pt.time_from_start.sec, pt.time_from_start.nanosec = int(t), round((t % 1.0) * 1e9)
+        pt.position.x, pt.position.y, pt.position.z = (float(v) for v in p)
+        msg.points.append(pt)
+    return msg
+
+
 @pytest.mark.parametrize('hot_path', ['native', 'listener', 'rt', 'rclpy'])
 def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
         launcher, delta_node, hot_path: str) -> None:
@@ -97,13 +110,29 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
     st = answer_to(lambda: traj_pub.publish(_trajectory(6, 3e4)), 'the trajectory')
     assert st.level == DiagnosticStatus.ERROR, st.message
     assert 'trajectory kp profile at point 3' in st.message, st.message
+    # Raw trajectories held to the goals' rules (delta_control.track_check).
+    r0 = list(states[-1].r)
+    z0 = list(states[-1].z)
+    up = [r0[0], r0[1], r0[2] + 0.45]
+    aside = [r0[0] + 0.005, r0[1], r0[2]]
+    fast = [r0[0], r0[1] + 0.05, r0[2]]
+    for msg, reason in ((_raw([r0, up], [0.0, 10.0], 'out'), 'outside the workspace'),
+                        (_raw([aside, aside], [0.0, 1.0], 'aside'),
+                         '5.00 mm from the current reference'),
+                        (_raw([r0, fast, fast], [0.0, 0.005, 1.0], 'fast'),
+                         'imply a velocity')):
+        st = answer_to(lambda m=msg: traj_pub.publish(m), reason)
+        assert st.level == DiagnosticStatus.ERROR and reason in st.message, st.message
+        assert 'reference unchanged' in st.message, st.message
 
-    # Nothing changed: still armed, still the default gains, still answering.
+    # Nothing changed: still armed, still the default gains, still answering, holding.
     seq = states[-1].seq
     assert spin_until(delta_node, lambda: states[-1].seq > seq + 200, 30.0)
     last = states[-1]
     assert last.state == ControllerState.STATE_ARMED, last.message
     assert list(last.gains.kp) == [DEFAULT_KP] * 3
+    assert last.trajectory_id == '' and list(last.r) == r0
+    assert max(abs(a - b) for a, b in zip(last.z, z0)) < 1e-4, (list(last.z), z0)
 
     # A good command ramps to its gains.
     st = answer_to(lambda: gains_pub.publish(ImpedanceGains(kp=[300.0] * 3, kv=[30.0] * 3,
@@ -264,3 +293,56 @@ def test_gain_parameters_take_effect_through_the_gains_checks_and_ramp(launcher,
     assert sim.alive() and ctl.alive()
     assert ctl.stop() == 0, ctl.output()[-2000:]
     assert 'Traceback' not in ctl.output(), ctl.output()[-3000:]
+
+
+def test_a_restarted_hardware_latches_the_controller_and_nothing_drives_again(
+        launcher, delta_node) -> None:
+    """No unexpected start: the hardware's seq going back latches the armed controller."""
+    from delta_bringup.ops import OperatorNode
+    from delta_control import topics
+    from delta_msgs.msg import ControllerState, HardwareState
+
+    def sim() -> Any:
+        return launcher.run('delta_hw', 'sim_hardware', ros_args=[
+            '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'lockstep_timeout:=0.5'])
+
+    hw = sim()
+    ctl = launcher.run('delta_control', 'impedance_controller', ros_args=[
+        '-p', 'state_decimation:=11'])
+    states: list[Any] = []
+    samples: list[Any] = []
+    delta_node.create_subscription(ControllerState, topics.CONTROLLER_STATE, states.append,
+                                   topics.DIAGNOSTIC_QOS)
+    delta_node.create_subscription(HardwareState, topics.HARDWARE_STATE, samples.append,
+                                   topics.LOOP_QOS)
+    launcher.wait_for(lambda: spin_until(delta_node, lambda: bool(states), 0.2), 90.0,
+                      'controller/state', [hw, ctl])
+    ops = OperatorNode(node=delta_node)
+    for target in ('controller', 'hardware'):               # `delta arm`'s order
+        ok, message = ops.set_mode(target, 1, 10.0)
+        assert ok, message
+    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ARMED
+                      and samples and samples[-1].status & HardwareState.STATUS_ARMED, 20.0)
+    assert hw.stop() == 0
+    hw = sim()                                              # counts from 0 again
+    n = len(samples)
+    assert spin_until(delta_node, lambda: len(samples) > n + 400, 60.0), hw.output()
+    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ERROR,
+                      10.0), ctl.output()[-2000:]
+    assert 'hardware sequence went back' in states[-1].message, states[-1].message
+    after = samples[n - 1:]                                 # the old one's last may follow
+    first = next((i for i in range(1, len(after)) if after[i].seq < after[i - 1].seq), None)
+    assert first is not None, [m.seq for m in samples[max(0, n - 5):n + 5]]
+    assert len(after) - first > 300
+    assert not any(m.status & HardwareState.STATUS_ARMED for m in after[first:])
+    ok, message = ops.set_mode('controller', 1, 10.0)
+    assert not ok and 'error is latched' in message, message
+    # reset, then arm: both drive again only on the operator's request.
+    for target in ('hardware', 'controller'):
+        assert ops.set_mode(target, 4, 10.0)[0]
+    for target in ('controller', 'hardware'):
+        ok, message = ops.set_mode(target, 1, 10.0)
+        assert ok, message
+    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ARMED
+                      and samples[-1].status & HardwareState.STATUS_ARMED, 20.0)
+    assert not samples[-1].status & HardwareState.STATUS_SAFE_STATE

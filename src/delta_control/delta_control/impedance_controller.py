@@ -38,6 +38,7 @@ from sensor_msgs.msg import JointState
 
 from delta_control import rt, topics
 from delta_control.control import ControllerCore
+from delta_control.generator_core import MAX_ACCELERATION, MAX_VELOCITY
 from delta_control.hot_path import HotSubscription, OutsideExecutor
 from delta_control.kinematics import end_effector_position
 from delta_control.loop import (
@@ -52,6 +53,12 @@ from delta_control.loop import (
 from delta_control.model import DeltaParams
 from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
+from delta_control.track_check import (
+    check_shape,
+    check_start_against,
+    TrackLimits,
+    TrackRejectedError,
+)
 from delta_msgs.msg import (
     ControllerState,
     GainSchedule,
@@ -101,8 +108,18 @@ PARAMS = [
               read_only=True),
     ParamSpec('board_z', 0.55, 'board surface height in delta_base (z down), m, for the gain '
               'schedule (a set applies the schedule in force again with it)', 0.2, 1.0),
-    ParamSpec('max_gap_samples', 10, 'a sequence gap larger than this latches an error', 1,
-              100000, read_only=True),
+    ParamSpec('max_gap_samples', 10, 'a sequence gap larger than this latches an error '
+              '(armed); a stamp off by more than this many periods from its samples latches '
+              'one in any state', 1, 100000, read_only=True),
+    ParamSpec('sample_period', 1.0 / 1100.0, "the hardware's sample period, s (1/1100 for "
+              'sim_hardware and the emulator; 0.00088 for the MR-MC210 board): the stamps '
+              'must advance by it', 1e-4, 0.1, read_only=True),
+    ParamSpec('trajectory_max_velocity', MAX_VELOCITY, 'a trajectory whose per-axis velocity '
+              "(at a point, or between two) exceeds this is refused, m/s (the generator's "
+              'max_velocity)', 1e-4, 10.0, read_only=True),
+    ParamSpec('trajectory_max_acceleration', MAX_ACCELERATION, 'a trajectory whose per-axis '
+              'acceleration (at a point, or between two) exceeds this is refused, m/s^2 (the '
+              "generator's max_acceleration)", 1e-3, 1000.0, read_only=True),
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
     ParamSpec('joint_state_rate', 100.0, 'sensor_msgs/JointState rate, Hz of hardware time',
               1.0, 1100.0, read_only=True),
@@ -324,8 +341,11 @@ class ImpedanceController(Node):
             k_star=p['k_star'], ks=p['ks'], tau_limit=p['torque_limit'])
         warm_up(core)
         self.loop = ImpedanceLoop(core, LoopConfig(max_gap_samples=p['max_gap_samples'],
+                                                   sample_period=p['sample_period'],
                                                    bounds=bounds))
         self.board_z = float(p['board_z'])
+        self.track_limits = TrackLimits(float(p['trajectory_max_velocity']),
+                                        float(p['trajectory_max_acceleration']))
         self.state_decimation = int(p['state_decimation'])
         self.joint_period = 1.0 / float(p['joint_state_rate'])
         self._schedule_msg: Optional[GainSchedule] = None
@@ -594,8 +614,17 @@ class ImpedanceController(Node):
                          f'{self.ctl.state.name.lower()}')
             return
         try:
+            # The rules of execute_path goals (track_check); nothing changes if one fails.
+            # The costly part runs outside the loop's lock (the hot path goes on); the
+            # start is checked against the reference at the takeover, under the lock.
+            check_shape(track, self.loop.core.params, self.track_limits)
             with self._lock:
+                loop = self.loop if self.ctl is self.loop else self.native.snapshot()
+                check_start_against(loop, track, self.track_limits)
                 self.ctl.set_trajectory(track)
+        except TrackRejectedError as exc:
+            self._report(False, 'trajectory', f'rejected, reference unchanged: {exc}')
+            return
         except GainError as exc:
             self._report(False, 'trajectory', f'rejected: {exc}')
             return

@@ -10,8 +10,9 @@ the supervisor turns the request bits of the commands into the board's mode chan
 rising edge of ARM arms, ARM cleared disarms, ESTOP latches the e-stop, RESET clears it)
 and the board integrates each interval with the very decision the supervisor reported in
 the state (armed: the clamped torques; stale, non-finite or safe-request command, e-stop,
-fault: the safe state, zero drive torque and dynamic-brake damping, while the cause lasts;
-disarmed: the holding brakes).
+fault: the safe state, the board's category 1 stop (a servo lock) while the cause lasts;
+disarmed or e-stopped and at rest: the holding brakes; a command stream lost for
+``--lost-samples`` disarms).
 
 Interrupt k (PROTOCOL.md, "Timing"): take the newest accepted command, decide the drive
 outputs (normally from the command echoing k - 1), send STATE k (the measurement at t_k
@@ -25,6 +26,11 @@ and the torque written for [t_k, t_k+1]), then integrate that interval. Two cloc
 The interrupt clock starts at the first valid HELLO (so every session of a test starts
 from the same robot state) and the time stamps are simulated time, k * sample_period,
 the same as sim_hardware's. SIGINT or SIGTERM stops it within one wait (<= 0.1 s).
+
+The link is authenticated (PROTOCOL.md, "Authentication"): ``--key-file`` (created with a
+new random key, mode 0600, when it does not exist; refused when its group or others may
+read it), ``--allow`` (the client hosts), ``--peer-timeout`` (no takeover of a live
+session) and ``--receive-budget`` (datagrams read at most per receive).
 """
 
 from __future__ import annotations
@@ -40,12 +46,20 @@ from delta_control.model import DeltaParams
 from delta_control.shutdown import StopFlag, StopSignals
 from delta_hw import plant
 from delta_hw import world as world_mod
+from delta_hw.link_security import (
+    AllowList,
+    DEFAULT_ALLOW,
+    load_or_create_key,
+    resolve_key_path,
+)
 from delta_hw.protocol import (
     CommandPacket,
     DEFAULT_FINGER_SPEED_LIMIT,
     DEFAULT_HOST,
     DEFAULT_MAX_COMMAND_AGE,
+    DEFAULT_PEER_TIMEOUT,
     DEFAULT_PORT,
+    DEFAULT_RECEIVE_BUDGET,
     DriveSupervisor,
     HelloPacket,
     ServerEndpoint,
@@ -62,6 +76,7 @@ MAX_WAIT_S = 0.1
 """Longest blocking wait, so a stop request is seen within this time."""
 
 _SIMULATED = int(StateFlag.SIMULATED)  # a plain int: an IntFlag operation costs ~1 µs
+_BRAKES = int(StateFlag.BRAKES_ENGAGED)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,7 +147,8 @@ class ServoBoardEmulator:
         self._fault_logged = False
         self._next_stats = 0.0
         # Before the first interrupt: disarmed (the safe state, no reason bits).
-        endpoint.status_flags = int(StateFlag.SAFE_STATE | StateFlag.SIMULATED)
+        endpoint.status_flags = int(StateFlag.SAFE_STATE | StateFlag.SIMULATED
+                                    | StateFlag.BRAKES_ENGAGED)
         endpoint.on_hello(self._on_hello)
 
     # --- protocol events ----------------------------------------------------------------
@@ -162,6 +178,8 @@ class ServoBoardEmulator:
         decision = self.supervisor.step(k)  # the board's own safety decides
         fault = board.mode is plant.Mode.FAULT
         flags = decision.flags | _SIMULATED
+        if board.braked:                    # the brakes as measured at t_k
+            flags |= _BRAKES
         self.endpoint.status_flags = flags
         y, yd, tf = sample.y, sample.y_dot, sample.tactile_force
         cal = self.calibration
@@ -250,11 +268,16 @@ class ServoBoardEmulator:
         s = self.endpoint.stats
         malformed = ', '.join(f'{k} {v}' for k, v in sorted(s.malformed.items())) or 'none'
         return (f'servo_board_emulator: {self.interrupts} interrupts (seq {self._pending.seq}), '
-                f'commands missed {self.supervisor.commands_missed}, overruns {self.overruns}, '
+                f'commands missed {self.supervisor.commands_missed}, command streams lost '
+                f'{self.board.safety.lost_streams}, brake engagements '
+                f'{self.board.brake_engagements}, overruns {self.overruns}, '
                 f'lockstep timeouts {self.lockstep_timeouts}; commands received {s.received}, '
                 f'accepted {s.accepted}, duplicate {s.duplicate}, out of order '
-                f'{s.out_of_order}, wrong session {s.wrong_session}, foreign {s.foreign}, '
-                f'malformed {malformed}')
+                f'{s.out_of_order}, wrong session {s.wrong_session}, not recent '
+                f'{s.not_recent}, foreign {s.foreign}, not allowed {s.not_allowed}, refused '
+                f'hellos {s.refused_hellos}, replayed hellos {s.replayed_hellos}, superseded '
+                f'{s.superseded}, budget exhausted {s.budget_exhausted}, overflow '
+                f'{s.overflow}, malformed {malformed}')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -275,8 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--lockstep-timeout', type=float, default=emu.lockstep_timeout,
                     help='lockstep: s to wait for the answer before the next interrupt')
     ap.add_argument('--substeps', type=int, default=sim.substeps, help='RK4 steps per sample')
-    ap.add_argument('--brake-damping', type=float, default=sim.brake_damping,
-                    help='dynamic-brake damping in the safe state, N m s/rad')
+    ap.add_argument('--lost-samples', type=int, default=sim.lost_samples,
+                    help='armed and stale for this many samples in a row: the '
+                         'command stream is lost, the drives stop, disarm and brake (default '
+                         '%(default)s, 100 ms)')
     ap.add_argument('--start-position', type=float, nargs=3, default=list(sim.start_position),
                     metavar=('X', 'Y', 'Z'), help='gripper position at start, m, delta_base')
     ap.add_argument('--world', choices=world_mod.WORLD_KINDS, default='table',
@@ -296,6 +321,21 @@ def build_parser() -> argparse.ArgumentParser:
                          "%(default)s, the protocol's)")
     ap.add_argument('--finger-speed-limit', type=float, default=DEFAULT_FINGER_SPEED_LIMIT,
                     help='finger velocity limit, m/s (default %(default)s)')
+    ap.add_argument('--key-file', default='',
+                    help='shared key of the link (hex, mode 0600); created with a new random '
+                         'key if it does not exist (default: $ROS_HOME/delta_hw/'
+                         "servo_board.key, ROS_HOME defaulting to ~/.ros: the bridge's "
+                         'default too)')
+    ap.add_argument('--allow', nargs='+', default=list(DEFAULT_ALLOW), metavar='NET',
+                    help='client addresses or networks allowed to connect (default '
+                         '%(default)s: this host only)')
+    ap.add_argument('--peer-timeout', type=float, default=DEFAULT_PEER_TIMEOUT,
+                    help='the peer is live while its last authenticated packet is younger '
+                         'than this, s; meanwhile a hello from another address is refused '
+                         '(default %(default)s)')
+    ap.add_argument('--receive-budget', type=int, default=DEFAULT_RECEIVE_BUDGET,
+                    help='datagrams read at most per receive, so a flood costs an '
+                         'interrupt a bounded time (default %(default)s)')
     ap.add_argument('--session', type=lambda s: int(s, 0), default=None,
                     help='session id (default: random non-zero uint32)')
     ap.add_argument('--max-samples', type=int, default=0,
@@ -328,7 +368,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
                                 stats_period=args.stats_period)
         sim = sim_config(args.max_command_age, args.finger_speed_limit,
                          sample_period=args.sample_period, substeps=args.substeps,
-                         brake_damping=args.brake_damping,
+                         lost_samples=args.lost_samples,
                          start_position=tuple(args.start_position))
         world = world_mod.make_world(args.world, args.surface_z, args.block_position)
         board = plant.SimulatedServoBoard(DeltaParams(), sim, world=world, backend=args.backend)
@@ -340,7 +380,15 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         print(f'servo_board_emulator: {exc}', file=sys.stderr)
         return 2
     try:
-        endpoint = ServerEndpoint(args.host, args.port, info=info, session=args.session)
+        key_path = resolve_key_path(args.key_file)
+        key, created = load_or_create_key(key_path)
+        if created:
+            print(f'servo_board_emulator: created a new key in {key_path} (mode 0600); '
+                  'the bridge must use the same file', flush=True)
+        endpoint = ServerEndpoint(args.host, args.port, key=key, info=info,
+                                  session=args.session, allow=AllowList(args.allow),
+                                  peer_timeout=args.peer_timeout,
+                                  receive_budget=args.receive_budget)
     except (OSError, ValueError) as exc:
         print(f'servo_board_emulator: {exc}', file=sys.stderr)
         return 1
@@ -351,7 +399,8 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         stop.running()
         print(f'servo_board_emulator: listening on {host}:{port} ({config.mode}, '
               f'{1.0 / sim.sample_period:.1f} Hz, session 0x{endpoint.session:08x}, '
-              f'backend {args.backend}, world {args.world})', flush=True)
+              f'backend {args.backend}, world {args.world}; clients {endpoint.allow}, '
+              f'key {key_path})', flush=True)
         emulator.run(stop)
         print(emulator.summary(), flush=True)
     return 0

@@ -17,6 +17,7 @@ import math
 import threading
 from typing import Iterator, Optional
 
+import numpy as np
 import pytest
 
 from delta_hw import plant, safety
@@ -41,6 +42,8 @@ from delta_hw.servo_board_emulator import (
 )
 
 HOST = '127.0.0.1'
+KEY = bytes(range(100, 132))
+"""The link's shared key in these tests."""
 AGE = 3
 TAU_G = (-1.1001022, -1.1001022, -1.1001022)  # about gravity compensation at the start pose
 NAN = math.nan
@@ -61,7 +64,7 @@ class Answer:
 def _script() -> list[Optional[Answer]]:
     """Return the answer to each sample s (None: sample s is not answered)."""
     ok = Answer()
-    s: list[Optional[Answer]] = [Answer(events=('arm',)), ok, ok, ok, ok]  # 0..4
+    s: list[Optional[Answer]] = [ok, Answer(events=('arm',)), ok, ok, ok]  # 0..4
     s += [Answer((10.0, -10.0, 0.5)), Answer(finger=0.2), ok]           # 5..7: over the limits
     s += [None] * 6                                                     # 8..13: a stale gap
     s += [ok, Answer((0.0, NAN, 0.0)), ok, Answer(finger=math.inf)]     # 14..17: NaN, inf
@@ -82,6 +85,7 @@ class Operator:
 
     def __init__(self) -> None:
         self.arm = False
+        self.unarmed_sent = False
 
     def flags(self, answer: Answer) -> int:
         flags = 0
@@ -94,8 +98,10 @@ class Operator:
                 self.arm, flags = False, flags | CommandFlag.ESTOP
             elif event == 'reset':
                 self.arm, flags = False, flags | CommandFlag.RESET
-        if self.arm:
+        if self.arm and self.unarmed_sent:   # the gate's rule: the server needs an edge
             flags |= CommandFlag.ARM
+        else:
+            self.unarmed_sent = True
         if answer.safe:
             flags |= CommandFlag.REQUEST_SAFE_STATE
         return int(flags)
@@ -155,7 +161,9 @@ def test_the_board_and_the_protocol_server_decide_the_same_bit_for_bit() -> None
         assert b.commands_missed == a.missed_commands, k
         # What the bridge makes of the state's bits is what sim_hardware reports for the
         # interval decided at k (its sample k + 1): mode bits and decision bits.
-        assert status_bits(b.flags | StateFlag.SIMULATED, b.flags) == samples[k + 1].status, k
+        # (The brakes are the board's: the supervisor alone does not know them.)
+        assert status_bits(b.flags | StateFlag.SIMULATED, b.flags) == (
+            samples[k + 1].status & ~safety.STATUS_BRAKED), k
         assert bool(b.flags & StateFlag.COMMAND_MISSED) == a.missed, k
         assert bool(b.flags & StateFlag.FINGER_CLAMPED) == a.finger_clamped, k
 
@@ -163,7 +171,7 @@ def test_the_board_and_the_protocol_server_decide_the_same_bit_for_bit() -> None
     status = [d.status for d in ours]
     S, STALE, BAD, CLAMPED = (safety.STATUS_SAFE_STATE, safety.STATUS_STALE,
                               safety.STATUS_BAD_COMMAND, safety.STATUS_CLAMPED)
-    assert [d.mode for d in ours[:2]] == [Mode.DISARMED, Mode.ARMED]
+    assert [d.mode for d in ours[:3]] == [Mode.DISARMED, Mode.DISARMED, Mode.ARMED]
     assert status[2:6] == [0, 0, 0, 0] and ours[5].torque == TAU_G
     assert status[6] == CLAMPED and ours[6].torque == (7.2, -7.2, 0.5)
     assert ours[7].finger_clamped and ours[7].finger_velocity == 0.05
@@ -187,7 +195,7 @@ def test_the_board_and_the_protocol_server_decide_the_same_bit_for_bit() -> None
 def lockstep_emulator(timeout: float) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int]]]:
     board = sim_board()
     cfg = EmulatorConfig(mode='lockstep', lockstep_timeout=timeout)
-    endpoint = ServerEndpoint(HOST, 0, info=server_info(board, cfg), session=0x5AFE)
+    endpoint = ServerEndpoint(HOST, 0, key=KEY, info=server_info(board, cfg), session=0x5AFE)
     emu = ServoBoardEmulator(endpoint, board, cfg, log=lambda line: None)
     stop = threading.Event()
     thread = threading.Thread(target=emu.run, args=(stop,), daemon=True)
@@ -204,7 +212,7 @@ def lockstep_emulator(timeout: float) -> Iterator[tuple[ServoBoardEmulator, tupl
 def test_the_emulator_over_udp_is_the_simulated_board_for_the_script() -> None:
     """Same robot state and bits, sample by sample, including the safe and held phases."""
     with lockstep_emulator(timeout=0.25) as (emu, addr), \
-            ClientEndpoint(*addr, client_name='script') as client:
+            ClientEndpoint(*addr, key=KEY, client_name='script') as client:
         ack = client.handshake(timeout=2.0)
         assert ack.max_command_age == AGE and ack.finger_speed_limit == 0.05
         operator = Operator()
@@ -231,7 +239,11 @@ def test_the_emulator_over_udp_is_the_simulated_board_for_the_script() -> None:
         d = decisions[s.seq]
         assert s.applied_torques == d.torque and s.commands_missed == d.missed_commands, s.seq
         assert s.applied_seq == (NO_COMMAND if d.applied_seq is None else d.applied_seq)
-        assert status_bits(s.flags, s.flags) == samples[s.seq + 1].status, s.seq
+        # STATE k reports the brakes at t_k (sample k); the rest is the decision at k.
+        assert status_bits(s.flags & ~StateFlag.BRAKES_ENGAGED, s.flags) == (
+            samples[s.seq + 1].status & ~safety.STATUS_BRAKED), s.seq
+        assert bool(s.flags & StateFlag.BRAKES_ENGAGED) == bool(
+            samples[s.seq].status & safety.STATUS_BRAKED), s.seq
 
 
 # --------------------------------------------------------------------------- the class
@@ -265,16 +277,72 @@ def test_modes_latch_only_the_estop_and_faults() -> None:
 
 def test_submit_keeps_the_newest_and_forget_starts_a_new_stream() -> None:
     s = ServoSafety(7.2, 3, 0.05)
+    for k in range(5):
+        s.decide(k)                 # samples 0..4 decided (published); the next is 5
     assert s.submit(4, (1.0, 2.0, 3.0), 0.0) and not s.submit(4, (0.0, 0.0, 0.0), 0.0)
     assert not s.submit(2, (0.0, 0.0, 0.0), 0.0) and s.newest_seq == 4
+    assert s.ignored == 0           # older than the newest: not taken, but not ignored
     s.arm()
+    s.decide(5)
+    s.decide(6)
     d = s.decide(7)  # age 3: applied, and a miss
-    assert d.torque == (1.0, 2.0, 3.0) and d.applied_seq == 4 and d.missed_commands == 1
+    assert d.torque == (1.0, 2.0, 3.0) and d.applied_seq == 4 and d.missed_commands == 2
     s.forget()
     assert s.newest_seq is None and s.missed_commands == 0
     d = s.decide(8)
     assert d.status == safety.STATUS_SAFE_STATE | safety.STATUS_STALE and not d.missed
-    assert s.submit(0, (0.0, 0.0, 0.0), 0.0)  # a new stream may count from 0 again
+    assert s.submit(6, (0.0, 0.0, 0.0), 0.0)  # a new stream may go back (within the window)
+
+
+@pytest.mark.parametrize('forged', [2**64 - 1, 2**63, 10, 9, 5, 0])
+def test_a_command_echoing_no_recent_sample_is_ignored_and_blocks_nothing(forged: int) -> None:
+    """2**64 - 1 (or any seq from the future, or too old) is counted and changes nothing."""
+    s = ServoSafety(7.2, 3, 0.05)
+    s.arm()
+    for k in range(9):
+        s.decide(k)                                  # samples 0..8 published; next is 9
+    assert s.submit(8, (0.5, 0.5, 0.5), 0.0)         # a real echo of sample 8
+    taken = s.submit(forged, (7.0, -7.0, 7.0), 0.0, request_safe=True)
+    # Only 9 (no sample after 8 exists yet, but it would be 0 old at decision 9: fresh by
+    # the stale rule) would be taken; everything else is counted and dropped.
+    assert taken == (forged == 9) and s.ignored == (0 if forged == 9 else 1)
+    if forged == 9:
+        return
+    assert s.newest_seq == 8
+    d = s.decide(9)
+    assert d.torque == (0.5, 0.5, 0.5) and not d.safe    # the real command drives
+    # The path stays open: every following echo is taken, after a reset and arm too.
+    for k in range(10, 20):
+        assert s.submit(k - 1, (0.1 * k, 0.0, 0.0), 0.0)
+        assert s.decide(k).torque == (0.1 * k, 0.0, 0.0)
+    s.estop()
+    s.reset()
+    s.arm()
+    assert s.submit(19, (1.25, 0.0, 0.0), 0.0)
+    assert s.decide(20).torque == (1.25, 0.0, 0.0)
+
+
+def test_the_board_ignores_a_forged_command_and_keeps_holding() -> None:
+    """The simulated board (sim_hardware's) behind the rule: the 2**64 - 1 command."""
+    from delta_control import kinematics as kin
+    from delta_control.control import gravity_compensation
+    board = sim_board()
+    z0 = board.gripper_position().copy()
+    for k in range(700):
+        if k == 300:
+            board.arm()             # the brakes have settled; the commands drive from here
+            z0 = board.gripper_position().copy()
+        sample = board.measure()    # published, then the interval after it is decided
+        board.step()
+        q, _ = kin.forward_kinematics(sample.y, board.params)
+        tau = tuple(float(x) for x in gravity_compensation(q, board.params))
+        if k == 400:
+            assert not board.submit(plant.Command(2**64 - 1, (7.2, 7.2, 7.2), 0.0))
+        assert board.submit(plant.Command(sample.seq, tau, 0.0))
+    assert board.safety.ignored == 1
+    assert board.decision is not None and not board.decision.safe
+    assert board.decision.applied_seq == board.seq - 2
+    assert float(np.linalg.norm(board.gripper_position() - z0)) < 1e-4
 
 
 def test_a_step_takes_only_a_decision_of_its_own_sample() -> None:
@@ -288,10 +356,10 @@ def test_status_bits_and_flag_match_the_message_definitions() -> None:
     state = msg.HardwareState
     assert [safety.STATUS_ARMED, safety.STATUS_ESTOP, safety.STATUS_SAFE_STATE,
             safety.STATUS_FAULT, safety.STATUS_CLAMPED, safety.STATUS_STALE,
-            safety.STATUS_BAD_COMMAND, safety.STATUS_SIMULATED] == [
+            safety.STATUS_BAD_COMMAND, safety.STATUS_SIMULATED, safety.STATUS_BRAKED] == [
         state.STATUS_ARMED, state.STATUS_ESTOP, state.STATUS_SAFE_STATE, state.STATUS_FAULT,
         state.STATUS_CLAMPED, state.STATUS_STALE, state.STATUS_BAD_COMMAND,
-        state.STATUS_SIMULATED]
+        state.STATUS_SIMULATED, state.STATUS_BRAKED]
     assert safety.FLAG_REQUEST_SAFE_STATE == msg.HardwareCommand.FLAG_REQUEST_SAFE_STATE
     assert plant.STATUS_STALE is safety.STATUS_STALE and plant.Mode is safety.Mode
 
@@ -306,3 +374,27 @@ def test_safety_module_is_standard_library_only() -> None:
     names |= {(n.module or '').split('.')[0] for n in ast.walk(tree)
               if isinstance(n, ast.ImportFrom)}
     assert names <= {'__future__', 'dataclasses', 'enum', 'math', 'typing'}
+
+
+def test_a_lost_command_stream_disarms_but_safe_state_requests_do_not() -> None:
+    """Stale lost_samples times in a row disarms; safe-state requests keep the drives armed.
+
+    A controller asking for the safe state still answers: the drives hold. Only a new arm
+    drives again after the stream was lost.
+    """
+    s = ServoSafety(7.2, 3, 0.05, lost_samples=20)
+    s.arm()
+    for k in range(200):                            # answered, asking for the safe state
+        assert s.submit(k - 1, (1.0, 1.0, 1.0), 0.0, request_safe=True) or k == 0
+        d = s.decide(k)
+        assert d.safe and d.mode is Mode.ARMED
+    modes = [s.decide(k).mode for k in range(200, 240)]      # silent from here
+    # The last command (echoing 198) is fresh up to 201; stale from 202 on: the 20th stale
+    # decision, at 221, disarms.
+    assert modes[:21] == [Mode.ARMED] * 21 and modes[21:] == [Mode.DISARMED] * 19
+    assert s.lost_streams == 1 and s.holds == 1
+    assert not s.submit(239, (1.0, 1.0, 1.0), 0.0) or s.decide(240).mode is Mode.DISARMED
+    assert s.arm()[0] and s.submit(240, (1.0, 1.0, 1.0), 0.0)
+    assert s.decide(241).torque == (1.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match='lost_samples'):
+        ServoSafety(7.2, 3, 0.05, lost_samples=3)

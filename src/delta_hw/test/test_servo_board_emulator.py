@@ -15,7 +15,7 @@ from typing import Any, Iterator
 
 import pytest
 
-from delta_hw import plant
+from delta_hw import link_security, plant
 from delta_hw.protocol import (
     ClientEndpoint,
     command_for,
@@ -35,6 +35,8 @@ from delta_hw.servo_board_emulator import (
 )
 
 HOST = '127.0.0.1'
+KEY = bytes(range(100, 132))
+"""The link's shared key in these tests."""
 TAU_G = (-1.1001022, -1.1001022, -1.1001022)  # about gravity compensation at the start pose
 
 
@@ -57,7 +59,7 @@ def emulator(**config: Any) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int
     sim = config.pop('sim', sim_config())
     board = plant.SimulatedServoBoard(config=sim, backend='reference')
     cfg = EmulatorConfig(**config)
-    endpoint = ServerEndpoint(HOST, 0, info=server_info(board, cfg), session=0x5EED)
+    endpoint = ServerEndpoint(HOST, 0, key=KEY, info=server_info(board, cfg), session=0x5EED)
     emu = ServoBoardEmulator(endpoint, board, cfg, log=lambda line: None)
     stop = threading.Event()
     thread = threading.Thread(target=emu.run, args=(stop,), daemon=True)
@@ -81,7 +83,7 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
     """Answering each state gives exactly the numbers of the plant driven as sim_hardware."""
     n = 40
     with emulator(mode='lockstep', lockstep_timeout=2.0) as (emu, addr), \
-            ClientEndpoint(*addr, client_name='test') as client:
+            ClientEndpoint(*addr, key=KEY, client_name='test') as client:
         ack = client.handshake(timeout=2.0)
         assert ack.tau_peak == 7.2 and ack.sample_period_ns == round(1e9 / 1100)
         assert ack.flags & StateFlag.SIMULATED
@@ -89,14 +91,16 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
         for _ in range(n + 2):
             state = next_state(client)
             states.append(state)
-            client.send_command(command_for(state, torque(state.seq), 0.0, CommandFlag.ARM))
-    # sim_hardware armed through set_mode after its first tick: the interval before the
-    # first command is disarmed (holding brakes), as the emulator's before its first ARM.
+            # A session's first command carries ARM cleared: the server arms on an edge.
+            flags = CommandFlag.ARM if state.seq > 0 else 0
+            client.send_command(command_for(state, torque(state.seq), 0.0, flags))
+    # sim_hardware armed through set_mode after its second tick: the intervals before the
+    # first ARM are disarmed (holding brakes), as the emulator's before its ARM edge.
     ref_board = plant.SimulatedServoBoard(config=sim_config(), backend='reference')
     ref = [ref_board.measure()]
     for k in range(n + 2):
         ref.append(ref_board.step())
-        if k == 0:
+        if k == 1:
             ref_board.arm()
         ref_board.submit(plant.Command(k, torque(k)))
     assert [s.seq for s in states] == list(range(n + 2))
@@ -105,18 +109,20 @@ def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> 
         assert s.servo_angles == tuple(r.y) and s.servo_velocities == tuple(r.y_dot), s.seq
         assert s.server_time_ns == round(r.t * 1e9)
     # STATE k reports the torque written for [t_k, t_k+1]; the plant's sample k+1 the same.
-    for s in states[1:n + 1]:
+    for s in states[2:n + 1]:
         assert s.applied_torques == tuple(ref[s.seq + 1].torque), s.seq
         assert s.applied_seq == s.seq - 1
         assert s.flags & StateFlag.ARMED
-    assert states[0].flags & StateFlag.SAFE_STATE and states[0].applied_seq == NO_COMMAND
+    for s in states[:2]:
+        assert s.flags & StateFlag.SAFE_STATE and s.applied_seq == NO_COMMAND
+        assert not s.flags & StateFlag.ARMED
     assert states[21].applied_torques[0] == 7.2 and states[21].flags & StateFlag.TORQUE_CLAMPED
     assert emu.supervisor.commands_missed == 0 and emu.lockstep_timeouts == 0
 
 
 def test_arm_estop_reset_travel_in_the_command_flags() -> None:
     with emulator(mode='lockstep', lockstep_timeout=2.0) as (emu, addr), \
-            ClientEndpoint(*addr) as client:
+            ClientEndpoint(*addr, key=KEY) as client:
         client.handshake(timeout=2.0)
 
         def answer(flags: int) -> StatePacket:
@@ -159,11 +165,11 @@ def test_arm_estop_reset_travel_in_the_command_flags() -> None:
 def test_lockstep_timeout_counts_a_miss_and_three_give_the_safe_state() -> None:
     # Answers must come within the timeout, unanswered states cost one timeout each.
     with emulator(mode='lockstep', lockstep_timeout=0.25) as (emu, addr), \
-            ClientEndpoint(*addr) as client:
+            ClientEndpoint(*addr, key=KEY) as client:
         client.handshake(timeout=2.0)
         state = next_state(client)
-        for _ in range(3):
-            client.send_command(command_for(state, TAU_G, 0.0, CommandFlag.ARM))
+        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
+            client.send_command(command_for(state, TAU_G, 0.0, flags))
             state = next_state(client)
         assert state.seq == 3 and state.flags & StateFlag.ARMED
         # No answer to 3: interrupt 4 comes after the timeout, with a miss, still armed.
@@ -188,20 +194,25 @@ def test_lockstep_timeout_counts_a_miss_and_three_give_the_safe_state() -> None:
 def test_realtime_emulator_interrupts_on_the_wall_clock() -> None:
     """Without answers the states keep coming, disarmed; answering arms (period 5 ms)."""
     sim = sim_config(sample_period=0.005)
-    with emulator(mode='realtime', sim=sim) as (emu, addr), ClientEndpoint(*addr) as client:
+    with emulator(mode='realtime', sim=sim) as (emu, addr), \
+            ClientEndpoint(*addr, key=KEY) as client:
         client.handshake(timeout=2.0)
         first = [next_state(client) for _ in range(5)]
         assert [s.seq for s in first] == list(range(5))
-        assert all(s.flags == StateFlag.SAFE_STATE | StateFlag.SIMULATED for s in first)
+        assert all(s.flags == StateFlag.SAFE_STATE | StateFlag.SIMULATED
+                   | StateFlag.BRAKES_ENGAGED for s in first)     # disarmed from the start
         armed = None
         deadline = time.monotonic() + 10.0
+        answered = 0
         while armed is None and time.monotonic() < deadline:
             state = next_state(client)
             state = client.receive_latest_state() or state  # answer the newest
             if state.flags & StateFlag.ARMED:
                 armed = state
             else:
-                client.send_command(command_for(state, TAU_G, 0.0, CommandFlag.ARM))
+                flags = CommandFlag.ARM if answered else 0   # an edge: cleared, then set
+                client.send_command(command_for(state, TAU_G, 0.0, flags))
+                answered += 1
         assert armed is not None, 'the realtime emulator never armed'
         assert emu.interrupts >= armed.seq
         assert armed.server_time_ns == round(armed.seq * 0.005 * 1e9)
@@ -212,6 +223,7 @@ def test_a_new_hello_starts_a_new_session_but_a_repeated_one_does_not() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
             raw.settimeout(2.0)
             hello = bytes(encode_hello(HelloPacket(1234, 'raw')))
+            hello += link_security.tag(KEY, hello)
             raw.sendto(hello, addr)
             raw.recvfrom(2048)
             deadline = time.monotonic() + 2.0
@@ -220,10 +232,42 @@ def test_a_new_hello_starts_a_new_session_but_a_repeated_one_does_not() -> None:
             raw.sendto(hello, addr)  # a retry of the same handshake
             time.sleep(0.1)
             assert emu.sessions == 1
-        with ClientEndpoint(*addr) as client:
+        with ClientEndpoint(*addr, key=KEY) as client:
             client.handshake(timeout=2.0)
             next_state(client)
             assert emu.sessions == 2
+
+
+def test_a_new_session_ends_disarmed_and_a_kept_arm_level_does_not_rearm() -> None:
+    """No unexpected start: a client reconnecting with ARM still set stays disarmed."""
+    with emulator(mode='lockstep', lockstep_timeout=0.05) as (emu, addr), \
+            ClientEndpoint(*addr, key=KEY) as client:
+        client.handshake(timeout=2.0)
+        state = next_state(client)
+        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
+            client.send_command(command_for(state, TAU_G, 0.0, flags))
+            state = next_state(client)
+        assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
+        # A new handshake (a reconnect, or this client after a server restart) keeping ARM.
+        client.handshake(timeout=2.0)
+        deadline = time.monotonic() + 2.0
+        while emu.sessions < 2 and time.monotonic() < deadline:
+            time.sleep(0.005)           # the ack goes out just before the session starts
+        assert emu.sessions == 2
+        kept = []
+        for _ in range(20):
+            state = next_state(client)
+            kept.append(state)
+            client.send_command(command_for(state, TAU_G, 0.0, CommandFlag.ARM))
+        assert not any(s.flags & StateFlag.ARMED for s in kept)
+        assert all(s.applied_torques == (0.0, 0.0, 0.0) for s in kept)
+        assert emu.board.mode is plant.Mode.DISARMED
+        # Only an arm request (ARM cleared, then set) drives again.
+        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
+            state = next_state(client)
+            client.send_command(command_for(state, TAU_G, 0.0, flags))
+        state = next_state(client)
+        assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
 
 
 def _src_env() -> dict[str, str]:
@@ -238,10 +282,13 @@ def _src_env() -> dict[str, str]:
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
-def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int) -> None:
+def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int, tmp_path) -> None:
+    key_file = tmp_path / 'link.key'
+    key = link_security.create_key(key_file)
     proc = subprocess.Popen(
         [sys.executable, '-m', 'delta_hw.servo_board_emulator', '--port', '0', '--mode',
-         'lockstep', '--backend', 'reference', '--max-command-age', '4'],
+         'lockstep', '--backend', 'reference', '--max-command-age', '4', '--key-file',
+         str(key_file)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, env=_src_env())
     try:
@@ -249,7 +296,7 @@ def test_the_process_serves_and_stops_cleanly_on_a_signal(sig: int) -> None:
         line = proc.stdout.readline()
         match = re.search(r'listening on ([\d.]+):(\d+)', line)
         assert match, line
-        with ClientEndpoint(match.group(1), int(match.group(2))) as client:
+        with ClientEndpoint(match.group(1), int(match.group(2)), key=key) as client:
             ack = client.handshake(timeout=5.0)
             assert ack.max_command_age == 4 and ack.finger_speed_limit == 0.05
             assert next_state(client, 5.0).seq == 0
