@@ -14,8 +14,10 @@ paper textures, gloss) in one of four camera settings:
   into their neighbours;
 - ``webcam_hd`` and ``webcam_small``: the same at 1280x720 and 320x240.
 
-The reader is given the rendered image's true corners plus a click error of half a pixel
-and reads each position twice, with the image before the move and without it. Reported:
+The reader is given the rendered image's true corners plus a person's click error (2 px
+standard deviation per coordinate), refined on the board's grid (calibration.refine_corners,
+as the CLI does) and reads each position twice, with the image before the move and without
+it. Reported:
 right moves, wrong moves applied (status ok with another move: must be 0), abstentions by
 status, the same per kind of move and per setting, and the reader's latency per 640x480
 frame (median, p99). `delta bench --only board_reader` runs it.
@@ -39,7 +41,7 @@ import chess.pgn
 import numpy as np
 
 from delta_vision import render
-from delta_vision.calibration import BoardCalibration
+from delta_vision.calibration import BoardCalibration, refine_corners
 from delta_vision.reader import BoardReader, move_kind, ReaderConfig
 
 __all__ = ['Case', 'load_positions', 'choose_cases', 'render_case', 'run', 'main']
@@ -49,6 +51,8 @@ SETTING_WEIGHTS = (0.4, 0.4, 0.1, 0.1)
 LENS_DISTORTION = 1.0
 """Scale of the webcams' lens distortion (1: k1 in [-0.08, 0.02], mostly barrel), which the
 reader is not told about (a homography of four corners)."""
+CLICK_ERROR_PX = 2.0
+"""Standard deviation of each corner coordinate's error (px): a person clicking corners."""
 TAMPERS = ('removed', 'illegal', 'knocked')
 KINDS = ('quiet', 'capture', 'castling', 'en_passant', 'promotion')
 
@@ -263,7 +267,7 @@ def render_case(case: Case, variation: render.Variation | None = None
     fb = render.render(scene, cam, light, look, sensor, seed=int(rng.integers(2**31)))
     fa = render.render(after_scene, cam, light_after, look, sensor, seed=int(rng.integers(2**31)))
     corners = np.array([fa.corners_px[n] for n in ('a1', 'h1', 'h8', 'a8')])
-    corners = corners + rng.normal(0.0, 0.5, corners.shape)
+    corners = corners + rng.normal(0.0, CLICK_ERROR_PX, corners.shape)
     info = {'pieces': look.white_pieces, 'board': look.light_square, 'texture': look.texture,
             'jpeg': sensor.jpeg_quality, 'noise': round(sensor.noise_sigma, 2),
             'level': round(light.level, 2)}
@@ -288,6 +292,9 @@ def evaluate(cases: Sequence[Case], config: ReaderConfig | None = None,
         before, after, corners, info = rendered[:4]
         depth, K = rendered[4] if len(rendered) > 4 else (None, None)
         calib = BoardCalibration.from_corners(corners, (after.shape[1], after.shape[0]))
+        t0 = time.perf_counter()
+        calib, fit = refine_corners(after, calib)
+        refine_ms = 1e3 * (time.perf_counter() - t0)
         reader = BoardReader(calib, cfg)
         modes: list[tuple[str, np.ndarray | None, np.ndarray | None]] = [
             ('before', before, None), ('after_only', None, None)]
@@ -308,6 +315,7 @@ def evaluate(cases: Sequence[Case], config: ReaderConfig | None = None,
                 'fit_d2': None if r.fit_d2 is None else [round(float(v), 1)
                                                         for v in r.fit_d2],
                 'width': after.shape[1], 'height': after.shape[0], 'fen': case.fen,
+                'refine_ms': refine_ms, 'refined': bool(fit['accepted']),
                 **info})
         if progress and (k + 1) % 50 == 0:
             recs = records
@@ -361,6 +369,14 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
             m['latency_ms_640x480'] = {'median': round(float(np.median(vga)), 2),
                                        'p99': round(float(np.percentile(vga, 99)), 2),
                                        'n': len(vga)}
+            ref = [r['refine_ms'] for r in recs if (r['width'], r['height']) == (640, 480)
+                   and 'refine_ms' in r]
+            if ref:
+                m['corner_refinement_ms_640x480'] = {
+                    'median': round(float(np.median(ref)), 2),
+                    'p99': round(float(np.percentile(ref, 99)), 2)}
+        if recs and 'refined' in recs[0]:
+            m['corners_refined_pct'] = _pct(sum(1 for r in recs if r['refined']), len(recs))
         out[mode] = m
     return out
 

@@ -33,7 +33,7 @@ from delta_control.node_main import run_node
 from delta_control.ros_params import declare, ParamSpec
 from delta_msgs.msg import BoardObservation
 from delta_vision import image_codec
-from delta_vision.calibration import BoardCalibration, detect_markers, MarkerLayout
+from delta_vision.calibration import BoardCalibration, detect_markers, MarkerLayout, refine_corners
 from delta_vision.errors import BoardNotFoundError, VisionError
 from delta_vision.overlay import draw_reading
 from delta_vision.reader import BoardReader, MoveReading, ReaderConfig
@@ -53,6 +53,8 @@ PARAMS = [
     ParamSpec('corners', [0.0] * 8, 'outer corners of the playing area beside a1, h1, h8, a8 '
               'in the camera image, pixels: a1x a1y h1x h1y h8x h8y a8x a8y',
               -1e5, 1e5, read_only=True),
+    ParamSpec('refine_corners', True, 'with calibration:=corners, move the corners onto the '
+              "board's grid in the first image (a click a few pixels off)", read_only=True),
     ParamSpec('square_m', 0.028, 'side of a square (m), for the markers', 0.005, 0.2,
               read_only=True),
     ParamSpec('border_m', 0.012, 'playing area to marker gap (m)', 0.0, 0.2, read_only=True),
@@ -102,6 +104,7 @@ class BoardReaderNode(Node):
         self.tracker = MoveTracker(TrackerConfig(int(p['frames_to_accept']),
                                                  float(p['max_frame_change'])))
         self.debug = bool(p['debug_image'])
+        self.refine = bool(p['refine_corners'])
         self.fen = ''
         self.reader: Optional[BoardReader] = None
         self.calib_error = 'no image yet'
@@ -195,6 +198,12 @@ class BoardReaderNode(Node):
                     pts = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.cam_k, self.cam_d,
                                               P=self.cam_k).reshape(4, 2)
                 cal = BoardCalibration.from_corners(pts, (w, h), self.focal)
+                if self.refine:
+                    cal, fit = refine_corners(image, cal)
+                    self.get_logger().info(
+                        'corners refined on the grid' if fit['accepted'] else
+                        f'corners kept as given (the grid fit was not clear: '
+                        f"{fit['crossings']:.0f} of 49 crossings, moved {fit['moved']:.1f} px)")
         except BoardNotFoundError as exc:
             self.calib_error = str(exc)
             return None

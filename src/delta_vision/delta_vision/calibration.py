@@ -26,7 +26,7 @@ from delta_vision.errors import BoardNotFoundError
 
 __all__ = [
     'BOARD_CORNERS_UV', 'CORNER_NAMES', 'DEFAULT_FOCAL_RATIO', 'BoardCalibration',
-    'MarkerLayout', 'detect_markers',
+    'MarkerLayout', 'detect_markers', 'refine_corners',
 ]
 
 CORNER_NAMES = ('a1', 'h1', 'h8', 'a8')
@@ -308,3 +308,106 @@ class BoardCalibration:
         return dataclasses.replace(self, corners_px=self.corners_px * factor, image_size=size,
                                    homography=S @ self.homography,
                                    focal_px=self.focal_px * factor)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    """Return a float32 grey image 0..1 of a BGR (uint8 or float32 0..1) or grey image."""
+    g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    g = g.astype(np.float32)
+    return g * np.float32(1.0 / 255.0) if image.dtype == np.uint8 else g
+
+
+def _project(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Map board points uv (n, 2) to pixels through the homography of 8 corner coordinates."""
+    H = cv2.getPerspectiveTransform(BOARD_CORNERS_UV.astype(np.float32),
+                                    corners.reshape(4, 2).astype(np.float32))
+    return cv2.perspectiveTransform(uv.reshape(-1, 1, 2), H).reshape(-1, 2)
+
+
+def refine_corners(image: np.ndarray, calib: BoardCalibration,
+                   max_shift: float = 0.6) -> tuple[BoardCalibration, dict[str, float]]:
+    """Return the calibration moved onto the board's own grid, and what the fit found.
+
+    The 49 inner crossings of the grid lines each show a 2 x 2 checker (light squares at
+    the crossing's known parity); the four corners (eight numbers) are moved by Gauss-Newton
+    so that the image around every crossing fits a checker there (each crossing with its
+    own contrast and level, weighted by how clearly it shows one: a piece or a shadow over a
+    crossing counts little), first on a blurred image with wide windows (a click a few
+    pixels off, up to a third of a square), then finer. Corners a person clicks, or
+    markers, are a few pixels off; the reading samples each square's middle third, so a
+    tenth of a square matters on small images.
+
+    The refined calibration is returned only when the fit is clear (most crossings show a
+    checker of the expected parity) and moved every corner by less than `max_shift` squares;
+    otherwise the calibration given, unchanged. The dict says: 'moved' (largest corner
+    move, px), 'crossings' (clear crossings of 49), 'accepted' (1 or 0).
+    """
+    grey = _grey(image)
+    h_img, w_img = grey.shape
+    px = calib.px_per_square
+    ij = np.array([(i, j) for j in range(1, 8) for i in range(1, 8)], dtype=np.float64)
+    parity = np.where((ij[:, 0] + ij[:, 1]) % 2 == 1, 1.0, -1.0)   # light square up-right
+    theta0 = np.asarray(calib.corners_px, dtype=np.float64).reshape(8).copy()
+    theta = theta0.copy()
+    info = {'moved': 0.0, 'crossings': 0.0, 'accepted': 0.0}
+    clear = np.zeros(len(ij), dtype=bool)
+    for sigma_sq, win in ((0.22, 0.45), (0.12, 0.32), (0.05, 0.2)):
+        sig = max(0.7, sigma_sq * px)
+        g = cv2.GaussianBlur(grey, (0, 0), sig)
+        gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) * np.float32(0.125)
+        gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) * np.float32(0.125)
+        off = (np.arange(6) - 2.5) / 3.0 * win
+        du, dv = np.meshgrid(off, off)
+        du, dv = du.ravel(), dv.ravel()
+        uv = (ij[:, None, :] + np.stack([du, dv], axis=-1)[None]).reshape(-1, 2)
+        tmpl = (np.sign(du) * np.sign(dv))[None, :] * parity[:, None]     # (49, 36)
+        n_pts = len(ij)
+
+        for _ in range(8):
+            p = _project(theta, uv)
+            if not (np.all(np.isfinite(p)) and p[:, 0].min() > -1 and p[:, 1].min() > -1
+                    and p[:, 0].max() < w_img and p[:, 1].max() < h_img):
+                return calib, info
+            mx = p[:, 0].astype(np.float32).reshape(1, -1)
+            my = p[:, 1].astype(np.float32).reshape(1, -1)
+            val = cv2.remap(g, mx, my, cv2.INTER_LINEAR).reshape(n_pts, -1).astype(np.float64)
+            vx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR).reshape(-1).astype(np.float64)
+            vy = cv2.remap(gy, mx, my, cv2.INTER_LINEAR).reshape(-1).astype(np.float64)
+            a = (val * tmpl).mean(axis=1)
+            b = val.mean(axis=1)
+            res = val - a[:, None] * tmpl - b[:, None]
+            noise = np.sqrt((res ** 2).mean(axis=1)) + 1e-4
+            snr = a / noise
+            clear = snr > 1.0
+            w = np.clip(snr, 0.0, 4.0) / noise            # per crossing
+            if not np.any(w > 0):
+                return calib, info
+            eps = 0.05
+            dp = np.empty((len(p), 8))
+            for k in range(8):
+                t = theta.copy()
+                t[k] += eps
+                q = _project(t, uv)
+                dp[:, k] = ((q - p) / eps * np.column_stack([vx, vy])).sum(axis=1)
+            wk = np.repeat(w, tmpl.shape[1])
+            JtJ = (dp * wk[:, None]).T @ dp
+            Jtr = (dp * wk[:, None]).T @ res.reshape(-1)
+            JtJ += np.eye(8) * (1e-3 * np.trace(JtJ) / 8.0 + 1e-12)
+            step = -np.linalg.solve(JtJ, Jtr)
+            limit = 0.1 * px
+            if np.abs(step).max() > limit:
+                step *= limit / np.abs(step).max()
+            theta = theta + step
+            if np.abs(step).max() < 0.02:
+                break
+    moved = float(np.abs(theta - theta0).reshape(4, 2).max())
+    info = {'moved': moved, 'crossings': float(clear.sum()), 'accepted': 0.0}
+    if moved > max_shift * px or clear.sum() < 25:
+        return calib, info
+    try:
+        out = BoardCalibration.from_corners(theta.reshape(4, 2), calib.image_size,
+                                            calib.focal_px, calib.source)
+    except BoardNotFoundError:
+        return calib, info
+    info['accepted'] = 1.0
+    return out, info

@@ -22,7 +22,7 @@ from typing import NoReturn, Sequence
 import cv2
 import numpy as np
 
-from delta_vision.calibration import BoardCalibration, MarkerLayout
+from delta_vision.calibration import BoardCalibration, MarkerLayout, refine_corners
 from delta_vision.errors import BoardNotFoundError, VisionError
 from delta_vision.reader import BoardReader, MoveReading, ReaderConfig
 
@@ -54,7 +54,10 @@ def _calibration(args: argparse.Namespace, image: np.ndarray,
         layout = MarkerLayout(square=args.square_m, border=args.border_m,
                               marker_side=args.marker_m)
         return BoardCalibration.from_markers(image, layout, focal)
-    return BoardCalibration.from_corners(np.array(args.corners).reshape(4, 2), size, focal)
+    calib = BoardCalibration.from_corners(np.array(args.corners).reshape(4, 2), size, focal)
+    if not args.no_refine:
+        calib, _ = refine_corners(image, calib)
+    return calib
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -65,6 +68,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     cal.add_argument('--markers', action='store_true',
                      help='find the four ArUco markers (DICT_4X4_50 ids 0..3 at a1, h1, h8, '
                      'a8) instead of giving corners')
+    p.add_argument('--no-refine', action='store_true',
+                   help="use the corners exactly as given (by default they are moved onto the "
+                   "board's grid lines when the image shows them clearly)")
     p.add_argument('--square-m', type=float, default=0.028,
                    help='with --markers: square side (m, default %(default)s)')
     p.add_argument('--border-m', type=float, default=0.012,

@@ -632,8 +632,11 @@ def infer_move(after: np.ndarray, fen: str, corners: Sequence[float] | np.ndarra
                config: ReaderConfig | None = None) -> MoveReading:
     """Read the move from images and four corner pixels (a1, h1, h8, a8): one-shot helper.
 
-    A bad calibration gives status no_board (with the reason) rather than an error.
+    The corners are moved onto the board's grid when the image shows it clearly
+    (calibration.refine_corners). A bad calibration gives status no_board (with the reason)
+    rather than an error.
     """
+    from delta_vision.calibration import refine_corners
     from delta_vision.errors import BoardNotFoundError
 
     after = _check_image(after, 'after image')
@@ -642,4 +645,5 @@ def infer_move(after: np.ndarray, fen: str, corners: Sequence[float] | np.ndarra
                                               (after.shape[1], after.shape[0]))
     except BoardNotFoundError as exc:
         return MoveReading(None, 'no_board', 0.0, [], '?' * 64, str(exc))
+    calib, _ = refine_corners(after, calib)
     return BoardReader(calib, config).infer_move(after, fen, before)

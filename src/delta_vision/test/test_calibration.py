@@ -4,7 +4,12 @@ import cv2
 import numpy as np
 import pytest
 
-from delta_vision.calibration import BOARD_CORNERS_UV, BoardCalibration, MarkerLayout
+from delta_vision.calibration import (
+    BOARD_CORNERS_UV,
+    BoardCalibration,
+    MarkerLayout,
+    refine_corners,
+)
 from delta_vision.errors import BoardNotFoundError
 
 SQUARE_CORNERS = np.array([[120.0, 440.0], [520.0, 440.0], [520.0, 40.0], [120.0, 40.0]])
@@ -127,3 +132,58 @@ def test_a_hidden_marker_is_named() -> None:
     img, _ = marker_image(layout, hide=2)
     with pytest.raises(BoardNotFoundError, match=r'id 2 \(h8\)'):
         BoardCalibration.from_markers(img, layout)
+
+
+START = 'rnbqkbnr/pppppppp/8/8/8/8/PPPPPPPP/RNBQKBNR w KQkq - 0 1'
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_corners_a_few_pixels_off_are_moved_onto_the_grid(seed: int) -> None:
+    from synthetic import draw
+
+    truth = np.array([[150.0, 420.0], [490.0, 430.0], [480.0, 70.0], [160.0, 60.0]])
+    img, _ = draw(START, corners=truth, seed=seed)
+    rng = np.random.default_rng(seed)
+    clicked = truth + rng.uniform(-5.0, 5.0, truth.shape)
+    cal = BoardCalibration.from_corners(clicked, (640, 480))
+    refined, fit = refine_corners(img, cal)
+    assert fit['accepted'] == 1.0 and fit['crossings'] >= 40, fit
+    assert np.abs(clicked - truth).max() > 2.5
+    np.testing.assert_allclose(refined.corners_px, truth, atol=1.0)
+
+
+def test_a_rendered_board_with_pieces_and_a_tilted_webcam() -> None:
+    import chess
+
+    from delta_vision import render
+
+    scene = render.Scene.from_board(chess.Board())
+    g = scene.geometry
+    cam = render.CameraModel.looking_at((g.center[0] + 0.01, g.center[1], g.surface_z - 0.36),
+                                        (g.center[0] + 0.03, g.center[1], g.surface_z),
+                                        (0.6, 0.8, 0.0), fx=450.0, fy=450.0)
+    f = render.render(scene, cam, sensor=render.SensorModel(noise_sigma=4.0, jpeg_quality=70),
+                      seed=3)
+    truth = np.array([f.corners_px[n] for n in ('a1', 'h1', 'h8', 'a8')])
+    clicked = truth + np.array([[3.0, -3.0], [-4.0, 2.0], [2.0, 4.0], [-3.0, -4.0]])
+    refined, fit = refine_corners(f.bgr(), BoardCalibration.from_corners(clicked, (640, 480)))
+    assert fit['accepted'] == 1.0, fit
+    # every square's centre where the renderer put it, within a twentieth of a square
+    names = [f'{c}{r}' for r in range(1, 9) for c in 'abcdefgh']
+    centres = np.array([f.squares_px[n] for n in names])
+    uv = np.array([[(k % 8) + 0.5, (k // 8) + 0.5] for k in range(64)])
+    before = np.linalg.norm(BoardCalibration.from_corners(clicked, (640, 480)).to_image(uv)
+                            - centres, axis=1).max()
+    after = np.linalg.norm(refined.to_image(uv) - centres, axis=1).max()
+    assert after < 0.05 * refined.px_per_square < before, (before, after)
+
+
+def test_no_grid_or_corners_in_the_wrong_order_leave_the_calibration_as_given() -> None:
+    from synthetic import draw
+
+    img, corners = draw(START)
+    for image, pts in ((np.full((480, 640, 3), 128, np.uint8), corners),
+                       (img, np.roll(corners, 1, axis=0))):
+        cal = BoardCalibration.from_corners(pts, (640, 480))
+        refined, fit = refine_corners(image, cal)
+        assert fit['accepted'] == 0.0 and refined is cal, fit
