@@ -309,7 +309,7 @@ def evaluate(cases: Sequence[Case], config: ReaderConfig | None = None,
                 'setting': case.setting, 'truth': case.move, 'extra': case.extra,
                 'tamper': case.tamper, 'status': r.status, 'move': r.move, 'best': r.best,
                 'confidence': r.confidence, 'ms': 1e3 * dt, 'reason': r.reason,
-                'support': r.support,
+                'support': r.support, 'rival': r.rival, 'appearance': r.appearance,
                 'change_z': None if r.change_z is None else [round(float(v), 1)
                                                             for v in r.change_z],
                 'fit_d2': None if r.fit_d2 is None else [round(float(v), 1)

@@ -26,7 +26,8 @@ import numpy as np
 
 from delta_vision.calibration import BoardCalibration
 
-__all__ = ['FEATURE_NAMES', 'SquareFeatures', 'PatchSampler', 'extract', 'light_squares']
+__all__ = ['FEATURE_FLOOR', 'FEATURE_NAMES', 'RELATIVE_L', 'SquareFeatures', 'PatchSampler',
+           'extract', 'light_squares']
 
 FEATURE_NAMES: Final = (
     'L', 'a', 'b',          # centre disc, CIE Lab after the lighting gain
@@ -36,6 +37,12 @@ FEATURE_NAMES: Final = (
     'iso',                  # log mean smaller eigenvalue of the structure tensor (outlines)
     'spread',               # log std of L inside the disc (shading of a round piece)
 )
+FEATURE_FLOOR: Final = np.array([1.5, 0.8, 0.8, 1.5, 1.5, 0.06, 0.15, 0.06])
+"""Smallest standard deviation of each feature (its measurement floor)."""
+COLOUR: Final = (0, 1, 2)
+"""The features that describe a piece's own colour (the same on either parity)."""
+RELATIVE_L: Final = (3, 4)
+"""The features that are an L relative to the square's own (they shift with the square)."""
 
 DISC_R: Final = 0.24
 """Radius of the centre disc (squares)."""

@@ -17,7 +17,7 @@ from typing import Final
 
 import numpy as np
 
-from delta_vision.features import FEATURE_NAMES
+from delta_vision.features import COLOUR, FEATURE_FLOOR, FEATURE_NAMES, RELATIVE_L
 
 __all__ = ['EMPTY', 'WHITE', 'BLACK', 'LABEL_CHARS', 'SquareModel']
 
@@ -28,10 +28,8 @@ LABEL_CHARS: Final = '.wb'
 """One character per label, as in BoardObservation.squares."""
 
 _D: Final = len(FEATURE_NAMES)
-_FLOOR: Final = np.array([1.5, 0.8, 0.8, 1.5, 1.5, 0.06, 0.15, 0.06])
-"""Smallest standard deviation of each feature (measurement floor), FEATURE_NAMES order."""
-_COLOUR: Final = slice(0, 3)
-_CONTRAST: Final = slice(3, _D)
+_FLOOR: Final = FEATURE_FLOOR
+_CONTRAST: Final = np.array([i for i in range(_D) if i not in COLOUR])
 NU: Final = 4.0
 """Degrees of freedom of the Student-t class densities (heavy tails: outliers stay finite)."""
 OUTLIER: Final = 0.02
@@ -170,8 +168,7 @@ class SquareModel:
         if empty_here is not None and empty_there is not None:
             # the piece's colour stays; its contrast with the square changes with the square
             dl = empty_there.mean[0] - empty_here.mean[0]
-            mean[3] += dl
-            mean[4] += dl
+            mean[list(RELATIVE_L)] += dl
         idx = groups[(lab, par)]
         if len(idx) == 1:
             mean = 0.5 * (mean + x[idx[0]])

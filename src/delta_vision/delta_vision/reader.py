@@ -55,7 +55,7 @@ class ReaderConfig:
     """Share of each class's examples its spread is estimated from in that second fit
     (the squares left are settled: their odd looks, shadows and leaning neighbours, belong
     to the class)."""
-    outlier: float = 0.02
+    outlier: float = 0.0
     """Weight of a wide background density in each square class (SquareModel)."""
     temperature: float = 2.0
     """Hypothesis scores (nats) are divided by this before the softmax."""
@@ -64,6 +64,9 @@ class ReaderConfig:
     contradiction: float = 8.0
     """A square whose reading is this much (nats) more likely under another label than the
     best hypothesis's contradicts it."""
+    self_train: bool = True
+    """Without a before image, a side with no settled piece learns its look from the squares
+    that look least like anything else (BoardReader._self_train)."""
     min_support: float = 0.0
     """Each square a move changes must favour its new label over its old one by this much
     (nats, the change since the before image included)."""
@@ -166,6 +169,10 @@ class MoveReading:
     """(64,) squared Mahalanobis distance of each square to the nearest class."""
     support: float = math.nan
     """Least evidence (nats) a square the best move changes gives for its change."""
+    rival: float = math.nan
+    """Strongest evidence (nats) a square the best move leaves alone gives against it."""
+    appearance: float = math.nan
+    """Least evidence (nats) a square the best move changes gives by its look alone."""
 
     def to_json(self) -> dict:
         """Return the CLI's JSON object."""
@@ -309,6 +316,32 @@ class BoardReader:
             if use.sum() < 16:
                 break
         return z
+
+    def _self_train(self, first: SquareModel, fa: SquareFeatures, top_labels: np.ndarray,
+                    labels0: np.ndarray, best: np.ndarray, settled: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the labels and squares to fit on, a side without a settled piece seeded.
+
+        A side with a single piece (a lone king) that may have moved has no square that shows
+        it for sure: its look is learned from the square the leading hypotheses put it on
+        that looks least like an empty square and least like the other side, not from where
+        it stood (now empty, if it moved).
+        """
+        labels = best.copy()
+        fit = settled.copy()
+        ll = first.loglik(fa.x, self.light)
+        for side, other in ((WHITE, BLACK), (BLACK, WHITE)):
+            if np.any(settled & (best == side)):
+                continue
+            cand = np.flatnonzero(np.any(top_labels == side, axis=0))
+            n = int(np.sum(labels0 == side))
+            if not 1 <= n <= 2 or len(cand) == 0:
+                continue
+            unlike = -np.maximum(ll[cand, EMPTY], ll[cand, other])
+            pick = cand[np.argsort(-unlike)[:n]]
+            labels[pick] = side
+            fit[pick] = True
+        return labels, fit
 
     def thumbnail(self, image: np.ndarray, side: int = 64) -> np.ndarray:
         """Return the board as a small grey image (side x side, float32 0..255).
@@ -470,12 +503,15 @@ class BoardReader:
             if zc is not None:     # and whatever changed since the before image
                 settled &= zc < 2.0 * cfg.change_z0
             fa = extract(self.sampler, sampled, best_labels == EMPTY)
-            model, rel, new_scores = score(fa, best_labels, settled, first_model)
+            fit_labels = best_labels
+            if fb is None and cfg.self_train:
+                fit_labels, settled = self._self_train(first_model, fa, L[top], labels0,
+                                                       best_labels, settled)
+            model, rel, new_scores = score(fa, fit_labels, settled, first_model)
             same_best = int(np.argmax(new_scores)) == int(top[0])
             scores = new_scores
             if same_best:
                 break
-
         probs = _softmax(scores / cfg.temperature)
         order = np.argsort(-probs)
         ib = int(order[0])
@@ -528,11 +564,13 @@ class BoardReader:
         best_name = hb.name
 
         least = math.nan
+        rival = math.nan
+        seen = math.nan
 
         def result(status: str, reason: str, move: str | None = None) -> MoveReading:
             return MoveReading(move, status, max(0.0, min(1.0, confidence)), alternatives,
                                chars, reason, best_name, hb.kind if hb.move else '', zc,
-                               fit, least)
+                               fit, least, rival, seen)
 
         if (contra | unexplained).sum() >= cfg.occluded_squares or \
                 chg_bad.sum() >= cfg.occluded_changes:
@@ -542,6 +580,27 @@ class BoardReader:
         if bad.any():
             return result('illegal', f'the board matches no legal move: {names} '
                           f'contradict the best one ({best_name})')
+        # Each square the move changes must show the change itself: its new label more
+        # likely than its old one (with the change since the before image, if any). Kept for
+        # the record: the strongest evidence against the move on a square it leaves alone
+        # (the image's own level of misreadings) and the least the looks alone show.
+        if hb.move is not None:
+            idx = np.arange(64)
+            support = rel[idx, hb.labels] - rel[idx, labels0] + llr
+            moved = hb.changed & (hb.labels != labels0)
+            least = float(support[moved].min()) if moved.any() else math.nan
+            look = (rel[idx, hb.labels] - rel[idx, labels0])[moved]
+            seen = float(look.min()) if look.size else math.nan
+            other = rel.copy()
+            other[idx, hb.labels] = -np.inf
+            contrary = other.max(axis=1) - rel[idx, hb.labels] + np.maximum(llr, 0.0)
+            contrary[hb.changed] = -np.inf
+            rival = float(contrary.max())
+            weak_sq = np.flatnonzero(moved & (support < cfg.min_support))
+            if len(weak_sq):
+                where = ', '.join(chess.square_name(int(q)) for q in weak_sq)
+                return result('ambiguous', f'{best_name} is the best reading but {where} '
+                              'does not clearly show the change')
         if len(same) > 1:
             pick, why = self._promotion(hb, [hyps[i] for i in same], depth, intrinsics)
             if pick is None:
@@ -551,18 +610,6 @@ class BoardReader:
                 best_name = pick.name
                 alternatives = [(m, p) for m, p in alternatives if m != pick.name]
                 return result('ok', f'promotion {pick.name} ({why})', pick.name)
-        # Each square the move changes must show the change itself: its new label more
-        # likely than its old one (with the change since the before image, if any).
-        if hb.move is not None:
-            idx = np.arange(64)
-            support = rel[idx, hb.labels] - rel[idx, labels0] + llr
-            moved = hb.changed & (hb.labels != labels0)
-            least = float(support[moved].min()) if moved.any() else math.nan
-            weak_sq = np.flatnonzero(moved & (support < cfg.min_support))
-            if len(weak_sq):
-                where = ', '.join(chess.square_name(int(q)) for q in weak_sq)
-                return result('ambiguous', f'{best_name} is the best reading but {where} '
-                              'does not clearly show the change')
         if confidence < cfg.min_confidence:
             nxt = hyps[others[0]].name if others else '-'
             return result('ambiguous', f'{best_name} is not clearly better than {nxt} '
