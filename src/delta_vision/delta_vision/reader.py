@@ -219,6 +219,18 @@ def _hypotheses(board: chess.Board) -> list[_Hypothesis]:
     return out
 
 
+def _next_to(mask: np.ndarray) -> np.ndarray:
+    """Return (64,) bool: the squares next to (the eight neighbours of) any square in mask."""
+    m = np.asarray(mask, dtype=bool).reshape(8, 8)
+    p = np.pad(m, 1)
+    out = np.zeros((8, 8), dtype=bool)
+    for dr in (-1, 0, 1):
+        for df in (-1, 0, 1):
+            if dr or df:
+                out |= p[1 + dr:9 + dr, 1 + df:9 + df]
+    return (out & ~m).reshape(64)
+
+
 def _softmax(x: np.ndarray) -> np.ndarray:
     e = np.exp(x - np.max(x))
     return e / e.sum()
@@ -527,13 +539,26 @@ class BoardReader:
 
         fit = model.fit_distance(fa.x, self.light)
         unexplained = fit > cfg.outlier_d2
-        contra = rel[np.arange(64), hb.labels] < -cfg.contradiction
+        idx = np.arange(64)
+        mine, mine_first = rel[idx, hb.labels], rel_first[idx, hb.labels]
+        replaced = np.zeros(64, dtype=bool)
+        if zc is not None:
+            # A capture's square that changed clearly no longer holds the piece it held:
+            # what the capturing side's piece is measured against is the best reading other
+            # than the captured side (a piece of the same colour as before cannot be there).
+            replaced = (hb.changed & (labels0 != EMPTY) & (hb.labels != EMPTY)
+                        & (hb.labels != labels0) & (zc > cfg.change_unexplained_z))
+            if replaced.any():
+                for r, m in ((rel, mine), (rel_first, mine_first)):
+                    alt = r.copy()
+                    alt[idx, labels0] = -np.inf
+                    m[replaced] = (r[idx, hb.labels] - alt.max(axis=1))[replaced]
+        contra = mine < -cfg.contradiction
         # The refit learns from the settled squares, a knocked piece's or a stray object's
         # too: the first fit (trimmed) still sees what does not belong.
-        contra |= ((rel_first[np.arange(64), hb.labels] < -cfg.contradiction)
-                   & (rel[np.arange(64), hb.labels] < -cfg.weak_contradiction))
+        contra |= (mine_first < -cfg.contradiction) & (mine < -cfg.weak_contradiction)
         # Every square the move changes must itself look like what the move puts there.
-        contra |= hb.changed & (rel[np.arange(64), hb.labels] < -cfg.weak_contradiction)
+        contra |= hb.changed & (mine < -cfg.weak_contradiction)
         chg_bad = np.zeros(64, dtype=bool)
         if zc is not None:
             chg_bad = (zc > cfg.change_unexplained_z) & ~hb.changed
@@ -545,13 +570,19 @@ class BoardReader:
             # With the before image to compare, what changed is known: each square that
             # changed must look like what the best hypothesis puts there.
             steady = zc < cfg.change_z0
-            weak = rel[np.arange(64), hb.labels] < -cfg.weak_contradiction
+            weak = mine < -cfg.weak_contradiction
             strong_change = zc > cfg.change_unexplained_z
             # A piece that stays by the hypothesis but looks very different from before
             # was knocked over or swapped.
             disturbed = (zc > cfg.disturbed_z) & ~hb.changed & (labels0 != EMPTY)
-            contra = ((contra & ~steady) | (hb.changed & steady)
+            # An empty square next to one the move changes that changed a little (less than
+            # a piece arriving or leaving) shows the moved piece's shadow or its lean, not a
+            # piece: it counts towards occlusion only.
+            shade = (~hb.changed & (labels0 == EMPTY) & ~strong_change
+                     & _next_to(hb.changed))
+            contra = ((contra & ~steady & ~shade) | (hb.changed & steady)
                       | (weak & (hb.changed | strong_change)) | disturbed)
+            chg_bad |= shade & (mine < -cfg.weak_contradiction) & ~steady
             read = np.where(steady, labels0, read)
         chars = ''.join('?' if unexplained[s] else LABEL_CHARS[int(read[s])] for s in range(64))
         contra &= ~unexplained
