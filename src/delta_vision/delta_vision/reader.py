@@ -75,6 +75,9 @@ class ReaderConfig:
     another label than the best hypothesis's contradicts it."""
     outlier_d2: float = 400.0
     """A square farther than this (squared Mahalanobis) from every class fits nothing."""
+    clear_d2: float = 50.0
+    """When a square the move changes fits nothing, another of its squares must fit its class
+    within this (squared Mahalanobis): a piece lying across two squares fits neither."""
     occluded_squares: int = 5
     """This many contradicting or unexplained squares make the view occluded."""
     occluded_changes: int = 10
@@ -611,6 +614,21 @@ class BoardReader:
         if bad.any():
             return result('illegal', f'the board matches no legal move: {names} '
                           f'contradict the best one ({best_name})')
+        # A move shows a piece leaving one square and arriving on another: when one of its
+        # squares looks like nothing on a board (a shadow, a lean, glare may do that to one),
+        # another must look clearly like what the move puts there. Neither does for a piece
+        # knocked over and lying across its square and the next.
+        if hb.move is not None and (hb.changed & unexplained).any():
+            rest = fit[hb.changed & ~unexplained]
+            if rest.size == 0 or float(rest.min()) > cfg.clear_d2:
+                lost = ', '.join(chess.square_name(int(q))
+                                 for q in np.flatnonzero(hb.changed & unexplained))
+                unclear = ', '.join(chess.square_name(int(q))
+                                    for q in np.flatnonzero(hb.changed & ~unexplained))
+                return result('illegal', f'the board matches no legal move: {best_name} is the '
+                              f'best reading but {lost} looks like nothing on a board and '
+                              f'{unclear or "no other square"} not clearly like what the move '
+                              'puts there (a piece knocked over?)')
         # Each square the move changes must show the change itself: its new label more
         # likely than its old one (with the change since the before image, if any). Kept for
         # the record: the strongest evidence against the move on a square it leaves alone

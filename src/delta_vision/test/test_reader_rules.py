@@ -1,9 +1,10 @@
-"""The reader's rules for a capture's square and a moved piece's neighbours (before image).
+"""The reader's rules for a capture's square, a moved piece's neighbours and a lying piece.
 
-Three benchmark positions (delta_vision.bench_reader, seed 16) that the rules were made
-for: a capture whose new piece still reads a little like the captured side's (a light piece
-in a glare, a dark one on a light square in a 1280x720 webcam image), and a king whose lean
-darkens the empty square beside it. Each was read `illegal` before the rules.
+Benchmark positions (delta_vision.bench_reader, seed 16) that the rules were made for: a
+capture whose new piece still reads a little like the captured side's (a light piece in a
+glare, a dark one on a light square in a 1280x720 webcam image) and a king whose lean
+darkens the empty square beside it, each read `illegal` before the rules; and a pawn
+knocked over onto the square in front of it, which was read as the pawn's move.
 """
 
 import numpy as np
@@ -39,3 +40,15 @@ def test_benchmark_positions_the_rules_were_made_for(cases: dict, index: int) ->
     calib, _ = refine_corners(after, calib)
     r = BoardReader(calib).infer_move(after, case.fen, before)
     assert (r.status, r.move) == ('ok', case.move), r.reason
+
+
+def test_a_pawn_lying_across_two_squares_is_not_its_move(cases: dict) -> None:
+    case = cases[1133]
+    assert case.tamper == 'knocked'
+    before, after, corners, _, _ = bench_reader.render_case(case)
+    calib = BoardCalibration.from_corners(corners, (after.shape[1], after.shape[0]))
+    calib, _ = refine_corners(after, calib)
+    r = BoardReader(calib).infer_move(after, case.fen, before)
+    assert r.best == 'f7f6'         # the pawn lies over f6, as if it had moved there
+    assert r.status == 'illegal' and r.move is None, r.reason
+    assert 'nothing on a board' in r.reason
