@@ -55,7 +55,7 @@ class ReaderConfig:
     """Share of each class's examples its spread is estimated from in that second fit
     (the squares left are settled: their odd looks, shadows and leaning neighbours, belong
     to the class)."""
-    outlier: float = 0.02
+    outlier: float = 0.0
     """Weight of a wide background density in each square class (SquareModel)."""
     temperature: float = 2.0
     """Hypothesis scores (nats) are divided by this before the softmax."""
@@ -64,6 +64,9 @@ class ReaderConfig:
     contradiction: float = 8.0
     """A square whose reading is this much (nats) more likely under another label than the
     best hypothesis's contradicts it."""
+    self_train: bool = True
+    """Without a before image, a side with no settled piece learns its look from the squares
+    that look least like anything else (BoardReader._self_train)."""
     min_support: float = 0.0
     """Each square a move changes must favour its new label over its old one by this much
     (nats, the change since the before image included)."""
@@ -72,6 +75,9 @@ class ReaderConfig:
     another label than the best hypothesis's contradicts it."""
     outlier_d2: float = 400.0
     """A square farther than this (squared Mahalanobis) from every class fits nothing."""
+    clear_d2: float = 50.0
+    """When a square the move changes fits nothing, another of its squares must fit its class
+    within this (squared Mahalanobis): a piece lying across two squares fits neither."""
     occluded_squares: int = 5
     """This many contradicting or unexplained squares make the view occluded."""
     occluded_changes: int = 10
@@ -166,6 +172,10 @@ class MoveReading:
     """(64,) squared Mahalanobis distance of each square to the nearest class."""
     support: float = math.nan
     """Least evidence (nats) a square the best move changes gives for its change."""
+    rival: float = math.nan
+    """Strongest evidence (nats) a square the best move leaves alone gives against it."""
+    appearance: float = math.nan
+    """Least evidence (nats) a square the best move changes gives by its look alone."""
 
     def to_json(self) -> dict:
         """Return the CLI's JSON object."""
@@ -210,6 +220,18 @@ def _hypotheses(board: chess.Board) -> list[_Hypothesis]:
         changed = np.array([pieces.get(s) != now.get(s) for s in range(64)])
         out.append(_Hypothesis(move, after, changed, kind, fen))
     return out
+
+
+def _next_to(mask: np.ndarray) -> np.ndarray:
+    """Return (64,) bool: the squares next to (the eight neighbours of) any square in mask."""
+    m = np.asarray(mask, dtype=bool).reshape(8, 8)
+    p = np.pad(m, 1)
+    out = np.zeros((8, 8), dtype=bool)
+    for dr in (-1, 0, 1):
+        for df in (-1, 0, 1):
+            if dr or df:
+                out |= p[1 + dr:9 + dr, 1 + df:9 + df]
+    return (out & ~m).reshape(64)
 
 
 def _softmax(x: np.ndarray) -> np.ndarray:
@@ -309,6 +331,32 @@ class BoardReader:
             if use.sum() < 16:
                 break
         return z
+
+    def _self_train(self, first: SquareModel, fa: SquareFeatures, top_labels: np.ndarray,
+                    labels0: np.ndarray, best: np.ndarray, settled: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the labels and squares to fit on, a side without a settled piece seeded.
+
+        A side with a single piece (a lone king) that may have moved has no square that shows
+        it for sure: its look is learned from the square the leading hypotheses put it on
+        that looks least like an empty square and least like the other side, not from where
+        it stood (now empty, if it moved).
+        """
+        labels = best.copy()
+        fit = settled.copy()
+        ll = first.loglik(fa.x, self.light)
+        for side, other in ((WHITE, BLACK), (BLACK, WHITE)):
+            if np.any(settled & (best == side)):
+                continue
+            cand = np.flatnonzero(np.any(top_labels == side, axis=0))
+            n = int(np.sum(labels0 == side))
+            if not 1 <= n <= 2 or len(cand) == 0:
+                continue
+            unlike = -np.maximum(ll[cand, EMPTY], ll[cand, other])
+            pick = cand[np.argsort(-unlike)[:n]]
+            labels[pick] = side
+            fit[pick] = True
+        return labels, fit
 
     def thumbnail(self, image: np.ndarray, side: int = 64) -> np.ndarray:
         """Return the board as a small grey image (side x side, float32 0..255).
@@ -470,12 +518,15 @@ class BoardReader:
             if zc is not None:     # and whatever changed since the before image
                 settled &= zc < 2.0 * cfg.change_z0
             fa = extract(self.sampler, sampled, best_labels == EMPTY)
-            model, rel, new_scores = score(fa, best_labels, settled, first_model)
+            fit_labels = best_labels
+            if fb is None and cfg.self_train:
+                fit_labels, settled = self._self_train(first_model, fa, L[top], labels0,
+                                                       best_labels, settled)
+            model, rel, new_scores = score(fa, fit_labels, settled, first_model)
             same_best = int(np.argmax(new_scores)) == int(top[0])
             scores = new_scores
             if same_best:
                 break
-
         probs = _softmax(scores / cfg.temperature)
         order = np.argsort(-probs)
         ib = int(order[0])
@@ -491,13 +542,26 @@ class BoardReader:
 
         fit = model.fit_distance(fa.x, self.light)
         unexplained = fit > cfg.outlier_d2
-        contra = rel[np.arange(64), hb.labels] < -cfg.contradiction
+        idx = np.arange(64)
+        mine, mine_first = rel[idx, hb.labels], rel_first[idx, hb.labels]
+        replaced = np.zeros(64, dtype=bool)
+        if zc is not None:
+            # A capture's square that changed clearly no longer holds the piece it held:
+            # what the capturing side's piece is measured against is the best reading other
+            # than the captured side (a piece of the same colour as before cannot be there).
+            replaced = (hb.changed & (labels0 != EMPTY) & (hb.labels != EMPTY)
+                        & (hb.labels != labels0) & (zc > cfg.change_unexplained_z))
+            if replaced.any():
+                for r, m in ((rel, mine), (rel_first, mine_first)):
+                    alt = r.copy()
+                    alt[idx, labels0] = -np.inf
+                    m[replaced] = (r[idx, hb.labels] - alt.max(axis=1))[replaced]
+        contra = mine < -cfg.contradiction
         # The refit learns from the settled squares, a knocked piece's or a stray object's
         # too: the first fit (trimmed) still sees what does not belong.
-        contra |= ((rel_first[np.arange(64), hb.labels] < -cfg.contradiction)
-                   & (rel[np.arange(64), hb.labels] < -cfg.weak_contradiction))
+        contra |= (mine_first < -cfg.contradiction) & (mine < -cfg.weak_contradiction)
         # Every square the move changes must itself look like what the move puts there.
-        contra |= hb.changed & (rel[np.arange(64), hb.labels] < -cfg.weak_contradiction)
+        contra |= hb.changed & (mine < -cfg.weak_contradiction)
         chg_bad = np.zeros(64, dtype=bool)
         if zc is not None:
             chg_bad = (zc > cfg.change_unexplained_z) & ~hb.changed
@@ -509,13 +573,19 @@ class BoardReader:
             # With the before image to compare, what changed is known: each square that
             # changed must look like what the best hypothesis puts there.
             steady = zc < cfg.change_z0
-            weak = rel[np.arange(64), hb.labels] < -cfg.weak_contradiction
+            weak = mine < -cfg.weak_contradiction
             strong_change = zc > cfg.change_unexplained_z
             # A piece that stays by the hypothesis but looks very different from before
             # was knocked over or swapped.
             disturbed = (zc > cfg.disturbed_z) & ~hb.changed & (labels0 != EMPTY)
-            contra = ((contra & ~steady) | (hb.changed & steady)
+            # An empty square next to one the move changes that changed a little (less than
+            # a piece arriving or leaving) shows the moved piece's shadow or its lean, not a
+            # piece: it counts towards occlusion only.
+            shade = (~hb.changed & (labels0 == EMPTY) & ~strong_change
+                     & _next_to(hb.changed))
+            contra = ((contra & ~steady & ~shade) | (hb.changed & steady)
                       | (weak & (hb.changed | strong_change)) | disturbed)
+            chg_bad |= shade & (mine < -cfg.weak_contradiction) & ~steady
             read = np.where(steady, labels0, read)
         chars = ''.join('?' if unexplained[s] else LABEL_CHARS[int(read[s])] for s in range(64))
         contra &= ~unexplained
@@ -528,11 +598,13 @@ class BoardReader:
         best_name = hb.name
 
         least = math.nan
+        rival = math.nan
+        seen = math.nan
 
         def result(status: str, reason: str, move: str | None = None) -> MoveReading:
             return MoveReading(move, status, max(0.0, min(1.0, confidence)), alternatives,
                                chars, reason, best_name, hb.kind if hb.move else '', zc,
-                               fit, least)
+                               fit, least, rival, seen)
 
         if (contra | unexplained).sum() >= cfg.occluded_squares or \
                 chg_bad.sum() >= cfg.occluded_changes:
@@ -542,6 +614,42 @@ class BoardReader:
         if bad.any():
             return result('illegal', f'the board matches no legal move: {names} '
                           f'contradict the best one ({best_name})')
+        # A move shows a piece leaving one square and arriving on another: when one of its
+        # squares looks like nothing on a board (a shadow, a lean, glare may do that to one),
+        # another must look clearly like what the move puts there. Neither does for a piece
+        # knocked over and lying across its square and the next.
+        if hb.move is not None and (hb.changed & unexplained).any():
+            rest = fit[hb.changed & ~unexplained]
+            if rest.size == 0 or float(rest.min()) > cfg.clear_d2:
+                lost = ', '.join(chess.square_name(int(q))
+                                 for q in np.flatnonzero(hb.changed & unexplained))
+                unclear = ', '.join(chess.square_name(int(q))
+                                    for q in np.flatnonzero(hb.changed & ~unexplained))
+                return result('illegal', f'the board matches no legal move: {best_name} is the '
+                              f'best reading but {lost} looks like nothing on a board and '
+                              f'{unclear or "no other square"} not clearly like what the move '
+                              'puts there (a piece knocked over?)')
+        # Each square the move changes must show the change itself: its new label more
+        # likely than its old one (with the change since the before image, if any). Kept for
+        # the record: the strongest evidence against the move on a square it leaves alone
+        # (the image's own level of misreadings) and the least the looks alone show.
+        if hb.move is not None:
+            idx = np.arange(64)
+            support = rel[idx, hb.labels] - rel[idx, labels0] + llr
+            moved = hb.changed & (hb.labels != labels0)
+            least = float(support[moved].min()) if moved.any() else math.nan
+            look = (rel[idx, hb.labels] - rel[idx, labels0])[moved]
+            seen = float(look.min()) if look.size else math.nan
+            other = rel.copy()
+            other[idx, hb.labels] = -np.inf
+            contrary = other.max(axis=1) - rel[idx, hb.labels] + np.maximum(llr, 0.0)
+            contrary[hb.changed] = -np.inf
+            rival = float(contrary.max())
+            weak_sq = np.flatnonzero(moved & (support < cfg.min_support))
+            if len(weak_sq):
+                where = ', '.join(chess.square_name(int(q)) for q in weak_sq)
+                return result('ambiguous', f'{best_name} is the best reading but {where} '
+                              'does not clearly show the change')
         if len(same) > 1:
             pick, why = self._promotion(hb, [hyps[i] for i in same], depth, intrinsics)
             if pick is None:
@@ -551,18 +659,6 @@ class BoardReader:
                 best_name = pick.name
                 alternatives = [(m, p) for m, p in alternatives if m != pick.name]
                 return result('ok', f'promotion {pick.name} ({why})', pick.name)
-        # Each square the move changes must show the change itself: its new label more
-        # likely than its old one (with the change since the before image, if any).
-        if hb.move is not None:
-            idx = np.arange(64)
-            support = rel[idx, hb.labels] - rel[idx, labels0] + llr
-            moved = hb.changed & (hb.labels != labels0)
-            least = float(support[moved].min()) if moved.any() else math.nan
-            weak_sq = np.flatnonzero(moved & (support < cfg.min_support))
-            if len(weak_sq):
-                where = ', '.join(chess.square_name(int(q)) for q in weak_sq)
-                return result('ambiguous', f'{best_name} is the best reading but {where} '
-                              'does not clearly show the change')
         if confidence < cfg.min_confidence:
             nxt = hyps[others[0]].name if others else '-'
             return result('ambiguous', f'{best_name} is not clearly better than {nxt} '
@@ -632,8 +728,11 @@ def infer_move(after: np.ndarray, fen: str, corners: Sequence[float] | np.ndarra
                config: ReaderConfig | None = None) -> MoveReading:
     """Read the move from images and four corner pixels (a1, h1, h8, a8): one-shot helper.
 
-    A bad calibration gives status no_board (with the reason) rather than an error.
+    The corners are moved onto the board's grid when the image shows it clearly
+    (calibration.refine_corners). A bad calibration gives status no_board (with the reason)
+    rather than an error.
     """
+    from delta_vision.calibration import refine_corners
     from delta_vision.errors import BoardNotFoundError
 
     after = _check_image(after, 'after image')
@@ -642,4 +741,5 @@ def infer_move(after: np.ndarray, fen: str, corners: Sequence[float] | np.ndarra
                                               (after.shape[1], after.shape[0]))
     except BoardNotFoundError as exc:
         return MoveReading(None, 'no_board', 0.0, [], '?' * 64, str(exc))
+    calib, _ = refine_corners(after, calib)
     return BoardReader(calib, config).infer_move(after, fen, before)
