@@ -113,6 +113,15 @@
 # Limitation: no pad friction along y on a gripped object, so a y motion of the gripper
 # in the step in which it lifts the object leaves it behind by up to vy dt.
 #
+# Human finger (World.place_human_finger, docs/finger_safety.md). ISO/TS 15066 Annex A's
+# body model of the hand and fingers: an effective mass (0.6 kg) on a spring (75 N/mm),
+# here with a damper, as a horizontal cylinder of a child's size. Clamped, it lies on the
+# board and does not move: pressed, it feels k d + c d_dot (quasi-static contact).
+# Free, it is a body of the effective mass held above the board with no gravity and no
+# restoring force: struck, it is pushed away (transient contact). The gripper's parts
+# and a carried piece touch it through one spring per side; its force is recorded each
+# substep and the gripper feels the reaction (momentum balance tested).
+#
 # Substeps and stability. A 10 g piece on a pad spring k = 2e4 N/m has
 # omega = sqrt(k / m) = 1.4e3 rad/s; the symplectic Euler update of objects and fingers
 # needs omega h < 2 for stability, and omega h <= 0.3 keeps the frequency error below
@@ -142,9 +151,9 @@ Vector = Union[Sequence[float], 'NDArray[np.float64]']
 """A short vector: a tuple or list of floats or a numpy array (only indexed and len())."""
 
 __all__ = [
-    'CHESS_PIECES', 'COLORS', 'DuplicateObjectError', 'GripperParams', 'JENGA_BLOCK',
-    'ObjectSpec', 'ObjectState', 'PIECE_TYPES', 'PlacementError', 'TactileParams',
-    'TactileSensor', 'UnknownObjectError',
+    'CHESS_PIECES', 'COLORS', 'DuplicateObjectError', 'GripperParams', 'HUMAN_FINGER_AXES',
+    'HumanFingerParams', 'HumanFingerState', 'JENGA_BLOCK', 'ObjectSpec', 'ObjectState',
+    'PIECE_TYPES', 'PlacementError', 'TactileParams', 'TactileSensor', 'UnknownObjectError',
     'World', 'WorldError', 'WorldInputError', 'WorldOutput', 'WorldParameterError',
     'WorldParams', 'WorldState', 'benchmark_step_us',
 ]
@@ -597,6 +606,9 @@ class WorldOutput:
     """The finger command exceeded the speed limit and was saturated."""
     substeps: int
     """Substeps used for this step."""
+    human_force: float = 0.0
+    """Largest force the human finger felt in a substep of this step (N; 0 without one,
+    see World.place_human_finger)."""
 
 
 # --------------------------------------------------------------------------- tactile
@@ -651,6 +663,191 @@ class TactileSensor:
         """Zero the filter and restart the noise sequence from the seed."""
         self.filtered[0] = self.filtered[1] = 0.0
         self._rng.seed(self.params.seed)
+
+
+# --------------------------------------------------------------------------- human finger
+
+HUMAN_FINGER_AXES: Final = ('x', 'y')
+_HUMAN_OMEGA_H: Final = 1.0 / 3.0
+"""Fraction of contact_omega_h for the human finger's substep: its peak force is the
+measured quantity (a struck finger's peak 0.8 % above the spring-damper law at zeta 0.1
+and 0.44 ms steps instead of 2.2 %, test_human_finger.py); 3 substeps per 0.44 ms, only
+while the gripper is near it."""
+"""Directions a human finger may lie along (its long axis, horizontal)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class HumanFingerParams:
+    """A person's finger as ISO/TS 15066's body model: effective mass, spring, damping, shape.
+
+    The mass and the spring constant are ISO/TS 15066:2016 Annex A's for hands and fingers
+    (effective mass 0.6 kg, 75 N/mm); the standard gives no damping and no shape, so those
+    are assumptions (a child's finger, docs/finger_safety.md).
+    """
+
+    mass: float = 0.6
+    """Effective mass of the hand/finger body region (kg), ISO/TS 15066 Annex A."""
+    stiffness: float = 75.0e3
+    """Effective spring constant of the region (N/m), ISO/TS 15066 Annex A: 75 N/mm."""
+    damping_ratio: float = 0.1
+    """Damping ratio zeta of the spring for the effective mass (-), assumed: soft tissue is
+    viscoelastic; c = 2 zeta sqrt(k m). 0 gives the standard's undamped spring."""
+    diameter: float = 0.014
+    """Diameter of the finger (m), assumed: a 7-year-old's index finger, 12-14 mm."""
+    length: float = 0.06
+    """Length of the finger that lies on or over the board (m), assumed."""
+
+    def __post_init__(self) -> None:
+        """Validate every field."""
+        _check_fields(self, ('mass', 'stiffness', 'diameter', 'length'), ('damping_ratio',))
+
+    @property
+    def damping(self) -> float:
+        """Damping coefficient c = 2 zeta sqrt(k m) (N s/m)."""
+        return 2.0 * self.damping_ratio * math.sqrt(self.stiffness * self.mass)
+
+
+@dataclasses.dataclass(frozen=True)
+class HumanFingerState:
+    """State and contact force of the human finger (delta_base, m, z down)."""
+
+    position: tuple[float, float, float]
+    """Centre of the finger's axis (m)."""
+    velocity: tuple[float, float, float]
+    """Velocity of the centre (m/s); zero for a clamped finger."""
+    axis: str
+    """'x' or 'y': the direction it lies along."""
+    clamped: bool
+    """Lying on the board, held by it (the robot can press it against the board); False:
+    held free above the board (the robot can hit it and push it away)."""
+    force: float
+    """Contact force it feels now (N, the last substep; see World.place_human_finger)."""
+    peak_force: float
+    """Largest contact force since it was placed or the peak was reset (N)."""
+    params: HumanFingerParams
+    """Its mass, spring, damping and shape."""
+
+
+class _HumanFinger:
+    """Mutable state of the human finger: a horizontal cylinder on a spring (plain floats)."""
+
+    __slots__ = ('params', 'axis', 'clamped', 'x', 'y', 'z', 'vx', 'vy', 'vz', 'radius',
+                 'half_length', 'k', 'c', 'mass', 'h_max', 'force', 'peak', 'record',
+                 'times', 'forces')
+
+    def __init__(self, params: HumanFingerParams, axis: str, clamped: bool,
+                 position: tuple[float, float, float], record: bool,
+                 omega_h: float) -> None:
+        self.params = params
+        self.axis = axis
+        self.clamped = clamped
+        self.x, self.y, self.z = position
+        self.vx = self.vy = self.vz = 0.0
+        self.radius = 0.5 * params.diameter
+        self.half_length = 0.5 * params.length
+        self.k = params.stiffness
+        self.c = params.damping
+        self.mass = params.mass
+        self.h_max = omega_h / math.sqrt(params.stiffness / params.mass)
+        self.force = 0.0
+        self.peak = 0.0
+        self.record = record
+        self.times: list[float] = []
+        self.forces: list[float] = []
+
+    def bounds(self) -> tuple[float, float, float, float, float, float]:
+        """Return its axis-aligned bounding box (x0, x1, y0, y1, z0, z1)."""
+        r = self.radius
+        hx = self.half_length if self.axis == 'x' else r
+        hy = self.half_length if self.axis == 'y' else r
+        return (self.x - hx, self.x + hx, self.y - hy, self.y + hy, self.z - r, self.z + r)
+
+    def contact(self, bx0: float, bx1: float, by0: float, by1: float, bz0: float,
+                bz1: float) -> tuple[float, float, float, float, int] | None:
+        """Return (depth, nx, ny, nz, face) of a box in the finger, n into it, or None.
+
+        The finger is a cylinder of radius r along its axis between two flat ends; the box
+        [bx0, bx1] x [by0, by1] x [bz0, bz1]. The contact is along the shallower of the
+        radial direction (from the box's point nearest the axis, in the cross-section) and
+        the axial one (a box over an end pushes it along the axis). face: +1 when the box
+        touches it with its +x face (x = bx1), -1 with its -x face, 0 otherwise (which
+        face of a gripper finger, the pad or not, touches).
+        """
+        r = self.radius
+        if self.axis == 'y':
+            a0, a1, ca = by0, by1, self.y
+            u0, u1, cu = bx0, bx1, self.x
+        else:
+            a0, a1, ca = bx0, bx1, self.x
+            u0, u1, cu = by0, by1, self.y
+        lo, hi = ca - self.half_length, ca + self.half_length
+        if a1 <= lo or a0 >= hi:
+            return None
+        cw = self.z
+        qu = u0 if cu < u0 else (u1 if cu > u1 else cu)
+        qw = bz0 if cw < bz0 else (bz1 if cw > bz1 else cw)
+        du = cu - qu
+        dw = cw - qw
+        d2 = du * du + dw * dw
+        if d2 >= r * r:
+            return None
+        if d2 > 0.0:
+            dist = math.sqrt(d2)
+            depth, nu, nw = r - dist, du / dist, dw / dist
+            side = 1 if cu > u1 else (-1 if cu < u0 else 0)
+        else:
+            depth, nu, nw, side = u1 - cu + r, 1.0, 0.0, 1
+            if cu - u0 + r < depth:
+                depth, nu, nw, side = cu - u0 + r, -1.0, 0.0, -1
+            if bz1 - cw + r < depth:
+                depth, nu, nw, side = bz1 - cw + r, 0.0, 1.0, 0
+            if cw - bz0 + r < depth:
+                depth, nu, nw, side = cw - bz0 + r, 0.0, -1.0, 0
+        na = 0.0
+        push_up = a1 - lo         # a box over the low end pushes it toward +axis
+        push_down = hi - a0
+        if push_up < depth and push_up <= push_down:
+            depth, nu, nw, na = push_up, 0.0, 0.0, 1.0
+        elif push_down < depth:
+            depth, nu, nw, na = push_down, 0.0, 0.0, -1.0
+        if self.axis == 'y':
+            return depth, nu, na, nw, (side if na == 0.0 else 0)
+        return depth, na, nu, nw, (int(na) if na != 0.0 else 0)
+
+    def advance(self, h: float, fx: float, fy: float, fz: float, surface_z: float) -> None:
+        """Move a free finger by h s under the contact force (symplectic Euler).
+
+        No gravity (the person holds its weight) and no restoring force: the standard's
+        free body. The board supports it: its bottom never goes below the surface.
+        """
+        if self.clamped:
+            return
+        inv = h / self.mass
+        self.vx += fx * inv
+        self.vy += fy * inv
+        self.vz += fz * inv
+        self.x += h * self.vx
+        self.y += h * self.vy
+        self.z += h * self.vz
+        floor = surface_z - self.radius
+        if self.z > floor:
+            self.z = floor
+            if self.vz > 0.0:
+                self.vz = 0.0
+
+    def state(self) -> HumanFingerState:
+        """Return its state (an immutable copy)."""
+        return HumanFingerState((self.x, self.y, self.z), (self.vx, self.vy, self.vz),
+                                self.axis, self.clamped, self.force, self.peak, self.params)
+
+    def note(self, t: float, force: float) -> None:
+        """Record the contact force of one substep ending at time t (s)."""
+        self.force = force
+        if force > self.peak:
+            self.peak = force
+        if self.record:
+            self.times.append(t)
+            self.forces.append(force)
 
 
 # --------------------------------------------------------------------------- world
@@ -857,6 +1054,7 @@ class World:
         # Finger on two pad springs: keep omega h within the same bound as the objects.
         self._h_finger = min(p.max_substep,
                              p.contact_omega_h / math.sqrt(2.0 * p.contact_stiffness / gp.m4))
+        self._human: _HumanFinger | None = None
 
     # ------------------------------------------------------------------ objects
 
@@ -956,6 +1154,89 @@ class World:
         fx, fy = _finite_vector('force', force, (2,))
         body.push_x, body.push_y = fx, fy
         body.pushed = fx != 0.0 or fy != 0.0
+
+    # ------------------------------------------------------------------ human finger
+
+    def place_human_finger(self, position: Vector, axis: str = 'y', clamped: bool = True,
+                           height: float = 0.0, params: HumanFingerParams | None = None,
+                           record: bool = True) -> HumanFingerState:
+        """Put a person's finger on the board or above it (replacing any) and return its state.
+
+        A horizontal cylinder (HumanFingerParams: ISO/TS 15066's effective mass and spring
+        for hands and fingers, a damping, a child's size) lying along `axis` ('x' or 'y')
+        with its centre at position (x, y). clamped: it lies on the board, which holds it
+        (the gripper can press it against the board; it does not move); otherwise it is
+        held free with its underside `height` m above the board (a free body of its
+        effective mass, no gravity, no restoring force: the gripper can hit it and push it
+        away; the board stops it from below). Every gripper part (both fingers' faces and
+        tips, the palm) and a carried object touch it through its spring-damper,
+        F = k d + c d_dot >= 0; a gripper finger's inner face feels it on its tactile pad.
+        Pieces and the finger ignore each other (but it cannot be placed inside one).
+
+        The force it feels is recorded at every substep (record: also as a time series,
+        `human_finger_trace`): the larger of the strongest single contact and the net
+        contact force (a pinch between the pads feels one pad's force; two fingertips
+        pressing it onto the board, their sum).
+        Raise WorldInputError (axis, position, height) or PlacementError (inside an
+        object or the gripper).
+        """
+        if axis not in HUMAN_FINGER_AXES:
+            raise WorldInputError(f'human finger axis must be one of {HUMAN_FINGER_AXES}, '
+                                  f'got {axis!r}')
+        hp = params if params is not None else HumanFingerParams()
+        if not isinstance(hp, HumanFingerParams):
+            raise WorldInputError(f'human finger params must be HumanFingerParams, got {hp!r}')
+        x, y = _finite_vector('human finger position', position, (2,))
+        lift = _finite('human finger height', height)
+        if lift < 0.0:
+            raise WorldInputError(f'human finger height must be >= 0 m above the board, got '
+                                  f'{lift}')
+        if clamped and lift != 0.0:
+            raise WorldInputError(f'a clamped human finger lies on the board: height must be '
+                                  f'0, got {lift} m')
+        z = self._zs - lift - 0.5 * hp.diameter
+        finger = _HumanFinger(hp, axis, bool(clamped), (x, y, z), bool(record),
+                              _HUMAN_OMEGA_H * self.params.contact_omega_h)
+        x0, x1, y0, y1, z0, z1 = finger.bounds()
+        for b in self._free:
+            if (z1 > b.top and x0 < b.x + b.rx - _TOUCH_TOL and x1 > b.x - b.rx + _TOUCH_TOL
+                    and y0 < b.y + b.ry - _TOUCH_TOL and y1 > b.y - b.ry + _TOUCH_TOL):
+                raise PlacementError(f'the human finger at ({x:.6g}, {y:.6g}) m would be '
+                                     f'inside object {b.name!r} at ({b.x:.6g}, {b.y:.6g}) m')
+        if self._gripper is not None:
+            for part, box in zip(('finger 1', 'finger 2', 'palm'), self._gripper_boxes()):
+                c = finger.contact(*box)
+                if c is not None and c[0] > _TOUCH_TOL:
+                    raise PlacementError(f'the human finger at ({x:.6g}, {y:.6g}) m would be '
+                                         f'inside the gripper ({part}, depth '
+                                         f'{c[0] * 1e3:.3g} mm)')
+        self._human = finger
+        return finger.state()
+
+    def remove_human_finger(self) -> bool:
+        """Take the human finger away; return whether there was one."""
+        had = self._human is not None
+        self._human = None
+        return had
+
+    def human_finger_state(self) -> HumanFingerState | None:
+        """Return the human finger's state, None when there is none."""
+        return None if self._human is None else self._human.state()
+
+    def human_finger_trace(self) -> tuple[list[float], list[float]]:
+        """Return the recorded (times s, forces N) of every substep since it was placed."""
+        f = self._human
+        if f is None:
+            return [], []
+        return list(f.times), list(f.forces)
+
+    def reset_human_finger_peak(self) -> None:
+        """Zero the human finger's peak force and its recorded trace."""
+        f = self._human
+        if f is not None:
+            f.peak = 0.0
+            f.times.clear()
+            f.forces.clear()
 
     def set_fingers(self, separation: float, velocity: float = 0.0) -> None:
         """Set the finger state (m, m/s), e.g. to start a scenario; keep it within the travel.
@@ -1136,6 +1417,16 @@ class World:
                 b.gripped = False
                 if b.sliding or b.pushed:
                     self._slide(b, dt, b.push_x, b.push_y, b.weight)
+        hf = self._human
+        human = False
+        human_peak = 0.0
+        if hf is not None:
+            human = self._human_near(hf, px, py, pz, ex, ey, ez, s, margin)
+            if human:
+                h_max = min(h_max, hf.h_max)
+            else:
+                hf.advance(dt, 0.0, 0.0, 0.0, zs)
+                hf.note(self._time + dt, 0.0)
         n = 1 if dt <= h_max else int(math.ceil(dt / h_max))
         h = dt / n
         if h != self._decay_h:
@@ -1348,6 +1639,32 @@ class World:
                 if Fx != 0.0 or Fy != 0.0 or b.sliding:
                     self._slide(b, h, Fx, Fy, normal)
 
+            if human:
+                assert hf is not None
+                hc = self._human_contacts(
+                    hf, ((f1x0, f1x1, y0, y1, zroot, ztip), (f2x0, f2x1, y0, y1, zroot, ztip),
+                         (gx - phx, gx + phx, gy - phy, gy + phy, zroot - ph, zroot)),
+                    (v1x, v2x, vx), vy, vz, gx, gy, gz)
+                if hc is not None:
+                    (hf1x, hf2x, hgx, hgy, hgz, ht1, ht2, hit1, hit2, hit_palm, hforce) = hc
+                    F1x += hf1x
+                    F2x += hf2x
+                    Gx += hgx
+                    Gy += hgy
+                    Gz += hgz
+                    T1 += ht1
+                    T2 += ht2
+                    touch1 = touch1 or hit1
+                    touch2 = touch2 or hit2
+                    palm = palm or hit_palm
+                    if hforce > human_peak:
+                        human_peak = hforce
+                    hf.advance(h, -hgx, -hgy, -hgz, zs)
+                    hf.note(self._time + t + h, hforce)
+                else:
+                    hf.advance(h, 0.0, 0.0, 0.0, zs)
+                    hf.note(self._time + t + h, 0.0)
+
             # Finger drive m4 s_ddot = kv4 (cmd - s_dot) + F2x - F1x, solved exactly for the
             # velocity with the contact forces held over the substep (stable for any h).
             target = cmd + (F2x - F1x) / kv4
@@ -1382,7 +1699,94 @@ class World:
         return WorldOutput(
             (imp_x * inv, imp_y * inv, imp_z * inv), s, sd, (f1, f2), counts,
             (pad1 * inv, pad2 * inv), (touch1, touch2), surface, palm, held,
-            tuple(b.name for b in self._carried), self._carried_mass, clamped, n)
+            tuple(b.name for b in self._carried), self._carried_mass, clamped, n, human_peak)
+
+    def _human_near(self, hf: _HumanFinger, px: float, py: float, pz: float, ex: float,
+                    ey: float, ez: float, s: float, margin: float) -> bool:
+        """Return whether the gripper (and what it carries) can touch the finger this step."""
+        reach_x = max(0.5 * s + self._thick, self._phx) + margin
+        reach_y = max(self._hw, self._phy) + margin
+        low = max(pz, ez) + self._tip + margin
+        high = min(pz, ez) + self._tip - self._fh - self._ph - margin
+        for b in self._carried:
+            reach_x = max(reach_x, abs(b.ox) + b.rx + margin)
+            reach_y = max(reach_y, abs(b.oy) + b.ry + margin)
+            low = max(low, max(pz, ez) + b.oz + 0.5 * b.height + margin)
+        x0, x1, y0, y1, z0, z1 = hf.bounds()
+        return (x0 < max(px, ex) + reach_x and x1 > min(px, ex) - reach_x
+                and y0 < max(py, ey) + reach_y and y1 > min(py, ey) - reach_y
+                and z0 < low and z1 > high)
+
+    def _human_contacts(self, hf: _HumanFinger,
+                        boxes: tuple[tuple[float, float, float, float, float, float], ...],
+                        part_vx: tuple[float, float, float], vy: float, vz: float, gx: float,
+                        gy: float, gz: float
+                        ) -> tuple[float, float, float, float, float, float, float, bool,
+                                   bool, bool, float] | None:
+        """Return the contact sums of one substep with the human finger, None if untouched.
+
+        boxes: finger 1, finger 2, palm (x0, x1, y0, y1, z0, z1); part_vx their x
+        velocities, vy, vz the gripper's; gx, gy, gz the gripper centre (carried objects).
+        Returns (F1x, F2x, Gx, Gy, Gz, T1, T2, touch1, touch2, palm, force): the x forces on
+        the two fingers (drive), the force on the gripper, the pads' normal forces, which
+        parts touched, and the force the finger feels (World.place_human_finger). The
+        caller advances the finger by the substep (its forces are minus the gripper's).
+        """
+        k, c = hf.k, hf.c
+        hvx, hvy, hvz = hf.vx, hf.vy, hf.vz
+        items = [(boxes[i], part_vx[i], i) for i in range(3)]
+        for b in self._carried:
+            bx, by, bz = gx + b.ox, gy + b.oy, gz + b.oz
+            hh = 0.5 * b.height
+            items.append(((bx - b.rx, bx + b.rx, by - b.ry, by + b.ry, bz - hh, bz + hh),
+                          part_vx[2], 3))
+        contacts = []
+        for box, bvx, part in items:
+            con = hf.contact(*box)
+            if con is not None:
+                depth, nx, ny, nz, face = con
+                rate = (bvx - hvx) * nx + (vy - hvy) * ny + (vz - hvz) * nz
+                contacts.append((depth, nx, ny, nz, face, rate, part))
+        if not contacts:
+            return None
+        # One spring per side: the contacts pressing it from one side (normals within 90
+        # degrees of the deepest one's) share k d + c d_dot of the deepest, in proportion
+        # to their depths, so two fingertips side by side are as stiff as one (the
+        # standard's single spring); a pinch has two sides, each its own spring.
+        f1x = f2x = gxs = gys = gzs = t1 = t2 = 0.0
+        touched = [False, False, False, False]
+        strongest = 0.0
+        contacts.sort(key=lambda item: -item[0])
+        while contacts:
+            d0, mx, my, mz = contacts[0][0], contacts[0][1], contacts[0][2], contacts[0][3]
+            side = [ct for ct in contacts if ct[1] * mx + ct[2] * my + ct[3] * mz > 0.0]
+            contacts = [ct for ct in contacts if ct[1] * mx + ct[2] * my + ct[3] * mz <= 0.0]
+            F_side = k * d0 + c * side[0][5]
+            if F_side <= 0.0:
+                continue
+            if F_side > strongest:
+                strongest = F_side
+            total = sum(ct[0] for ct in side)
+            for depth, nx, ny, nz, face, _rate, part in side:
+                F = F_side * depth / total
+                ax, ay, az = F * nx, F * ny, F * nz
+                gxs -= ax
+                gys -= ay
+                gzs -= az
+                touched[part] = True
+                if part == 0:
+                    f1x -= ax
+                    if face > 0 and ax > 0.0:
+                        t1 += ax
+                elif part == 1:
+                    f2x -= ax
+                    if face < 0 and ax < 0.0:
+                        t2 -= ax
+        if strongest == 0.0:
+            return None
+        net = math.sqrt(gxs * gxs + gys * gys + gzs * gzs)
+        force = strongest if strongest > net else net
+        return (f1x, f2x, gxs, gys, gzs, t1, t2, touched[0], touched[1], touched[2], force)
 
     def _fall(self, b: _Body, cx: float, cy: float,
               boxes: Sequence[tuple[float, float, float, float, float, float]]) -> bool:
