@@ -1,4 +1,4 @@
-"""`delta experiment grasp|admittance|trajectories|all [--out DIR] [--quick]`."""
+"""`delta experiment grasp|admittance|trajectories|finger|all [--out DIR] [--quick]`."""
 
 from __future__ import annotations
 
@@ -17,6 +17,8 @@ EXPERIMENTS = {
                    'x admittance, analytic vs the simulated closed loop (Fig. 5)'),
     'trajectories': ('delta_bringup.experiments.trajectories',
                      'chess-like pick-and-place moves, reference vs actual (Fig. 9)'),
+    'finger': ('delta_bringup.experiments.finger',
+               "a child's finger on the board: peak contact forces against ISO/TS 15066"),
 }
 
 

@@ -248,3 +248,37 @@ def trajectories(run: TrajectoryRun, path: Path) -> Path:
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, ncol=3)
     return _save(fig, path)
+
+
+def finger_forces(rows: Sequence[Mapping[str, Any]], clamped_target: float,
+                  transient_target: float, path: Path) -> Path:
+    """Bar chart of the peak force on the finger per scenario and controller, with targets."""
+    plt = _pyplot()
+    scenarios = list(dict.fromkeys(r['scenario'] for r in rows))
+    controllers = list(dict.fromkeys(r['controller'] for r in rows))
+    colors = ['tab:green', 'tab:orange', 'tab:red', 'tab:blue', 'tab:purple', 'tab:gray']
+    fig, ax = plt.subplots(figsize=(8.0, 4.5))
+    width = 0.8 / max(1, len(controllers))
+    for j, c in enumerate(controllers):
+        xs, ys = [], []
+        for i, s in enumerate(scenarios):
+            r = next((r for r in rows if r['scenario'] == s and r['controller'] == c), None)
+            if r is not None:
+                xs.append(i + (j - 0.5 * (len(controllers) - 1)) * width)
+                ys.append(r['peak_force_n'])
+        bars = ax.bar(xs, ys, width, label=c, color=colors[j % len(colors)])
+        ax.bar_label(bars, fmt='%.0f', fontsize=7)
+    for i, s in enumerate(scenarios):
+        kind = next(r['kind'] for r in rows if r['scenario'] == s)
+        target = clamped_target if kind == 'clamped' else transient_target
+        ax.hlines(target, i - 0.45, i + 0.45, colors='k', linestyles='--', linewidth=1.2,
+                  label=f'target {kind}' if i == [r['kind'] for r in rows].index(kind) else None)
+    ax.set_xticks(range(len(scenarios)),
+                  [f'{s}\n({next(r["kind"] for r in rows if r["scenario"] == s)})'
+                   for s in scenarios])
+    ax.set_yscale('symlog', linthresh=10.0)
+    ax.set_ylabel('peak force on the finger (N)')
+    ax.set_title('ISO/TS 15066 hand model (0.6 kg, 75 N/mm); targets: 35 N clamped, '
+                 '70 N transient', fontsize=9)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
