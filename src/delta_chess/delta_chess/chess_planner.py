@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 from delta_chess.board import BoardGeometry, GeometryError
 from delta_chess.engine import EngineError, EngineSettings, EngineSupervisor
 from delta_chess.game import GameError, MoveRecord, parse_color, ThinkSettings
-from delta_chess.motions import MotionLimits, PlannedWaypoint
+from delta_chess.motions import human_present_limits, MotionLimits, PlannedWaypoint
 from delta_chess.reading import pieces_from_world
 from delta_chess.script import Script, ScriptError
 from delta_chess.session import (
@@ -119,6 +119,10 @@ PARAMS = [
               0.01, 2.0, read_only=True),
     ParamSpec('approach_acceleration', 10.0, 'm/s^2', 0.1, 20.0, read_only=True),
     ParamSpec('approach_jerk', 300.0, 'm/s^3', 1.0, 500.0, read_only=True),
+    ParamSpec('human_present', False, 'a person may reach into the workspace: travel and '
+              'approach speeds capped so that a hit on a finger stays within 70 N transient '
+              'and 35 N clamped (ISO/TS 15066 hand model, docs/finger_safety.md)',
+              read_only=True),
     ParamSpec('blend_radius', 0.03, 'largest blend radius at a corner of a move where no '
               'gripper action stops it (each corner gets less where the pieces need it), m; '
               '0: stop at every waypoint', 0.0, 0.1, read_only=True),
@@ -230,6 +234,11 @@ class ChessPlanner(Node):
             SegmentLimits(p['approach_velocity'], p['approach_acceleration'],
                           p['approach_jerk']),
             p['close_timeout'], p['open_timeout'], p['blend_radius'])
+        if p['human_present']:
+            limits = human_present_limits(limits, geometry)
+            self.get_logger().info(
+                f'human_present: travel {limits.travel.v_max:.3f} m/s, approach '
+                f'{limits.approach.v_max:.3f} m/s (ISO/TS 15066 hand model)')
         color = parse_color(p['robot_color'], both=True)
         self.config = SessionConfig(
             geometry=geometry, robot_color=color, base_time=p['base_time'],

@@ -62,11 +62,18 @@ from delta_control.generator_core import (
     WaypointRequest,
 )
 from delta_control.model import DeltaParams
+from delta_control.speed_limit import (
+    CHILD_CLAMPED_FORCE_N,
+    CHILD_TRANSIENT_FORCE_N,
+    human_present_speeds,
+    HumanPresentSpeeds,
+)
 from delta_control.trajectory import CHECK_PERIOD_S, PlannedPath, SegmentLimits, TRAVEL_LIMITS
 
 __all__ = [
     'blend_radius_at', 'check_clearance', 'check_reach', 'CHESS_APPROACH_LIMITS',
-    'CHESS_BLEND_RADIUS', 'CHESS_TRAVEL_LIMITS', 'home_waypoint', 'Ledger',
+    'CHESS_BLEND_RADIUS', 'CHESS_TRAVEL_LIMITS', 'home_waypoint', 'human_present_caps',
+    'human_present_limits', 'Ledger',
     'motion_waypoints', 'MotionLimits', 'move_kind', 'MOVE_KINDS', 'move_waypoints',
     'MovePlan', 'piece_words', 'PieceMotion', 'plan_move', 'PlanError', 'PlannedWaypoint',
     'ReachCache', 'recovery_waypoints', 'retry_waypoints', 'validate_waypoints',
@@ -409,6 +416,38 @@ class MotionLimits:
         r = self.blend_radius
         if not (isinstance(r, (int, float)) and math.isfinite(r) and 0.0 <= r <= 0.1):
             raise ValueError(f'MotionLimits.blend_radius must be in [0, 0.1] m, got {r!r}')
+
+
+def human_present_caps(geometry: BoardGeometry,
+                       params: DeltaParams | None = None) -> HumanPresentSpeeds:
+    """Return the ISO/TS 15066 speed caps over this board (docs/finger_safety.md).
+
+    Travel: the transient limit (CHILD_TRANSIENT_FORCE_N on the standard's hand: 0.6 kg,
+    75 N/mm) along x and y at every square at the travel height; approach: the clamped
+    limit (CHILD_CLAMPED_FORCE_N, the finger cannot recoil) down at every square at each
+    piece type's grasp height; the robot's effective mass from the model's task-space
+    inertia with the heaviest piece as payload; the smallest of each.
+    """
+    assert geometry.pieces is not None
+    squares = [geometry.square_xy(sq) for sq in chess.SQUARES]
+    heights = sorted({geometry.grasp_z(t) for t in geometry.pieces})
+    payload = max(p.mass for p in geometry.pieces.values())
+    return human_present_speeds([(x, y, geometry.travel_z) for x, y in squares],
+                                [(x, y, z) for x, y in squares for z in heights],
+                                CHILD_TRANSIENT_FORCE_N, CHILD_CLAMPED_FORCE_N,
+                                params=params, payload=payload)
+
+
+def human_present_limits(limits: MotionLimits, geometry: BoardGeometry,
+                         params: DeltaParams | None = None) -> MotionLimits:
+    """Return limits with travel and approach speeds capped by human_present_caps."""
+    caps = human_present_caps(geometry, params)
+
+    def cap(lim: SegmentLimits, v: float) -> SegmentLimits:
+        return SegmentLimits(min(float(lim.v_max), v), lim.a_max, lim.j_max)  # type: ignore
+
+    return dataclasses.replace(limits, travel=cap(limits.travel, caps.travel),
+                               approach=cap(limits.approach, caps.approach))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,7 +35,8 @@ from delta_control.control import task_space_inertia
 from delta_control.errors import ParameterError
 from delta_control.model import DeltaParams
 
-__all__ = ['BodyRegion', 'clamped_speed_limit', 'HumanPresentSpeeds', 'human_present_speeds',
+__all__ = ['BodyRegion', 'CHILD_CLAMPED_FORCE_N', 'CHILD_TRANSIENT_FORCE_N',
+           'clamped_speed_limit', 'HumanPresentSpeeds', 'human_present_speeds',
            'ISO_TS_15066_HAND', 'TransientLimit', 'effective_mass', 'peak_transient_force',
            'reduced_mass', 'transient_speed_limit']
 
@@ -60,6 +61,12 @@ class BodyRegion:
 
 ISO_TS_15066_HAND = BodyRegion('hand and fingers', 0.6, 75.0e3)
 """ISO/TS 15066:2016 Annex A, hand and fingers: 0.6 kg, 75 N/mm."""
+
+CHILD_CLAMPED_FORCE_N = 35.0
+"""The project's target for a clamped (quasi-static) contact with a child's finger (N): a
+quarter of ISO/TS 15066:2016 Annex A's 140 N for adults' hands and fingers."""
+CHILD_TRANSIENT_FORCE_N = 70.0
+"""The project's transient target (N): a quarter of the standard's 280 N (2 x 140 N)."""
 
 
 @dataclasses.dataclass(frozen=True)

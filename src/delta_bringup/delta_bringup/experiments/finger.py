@@ -53,6 +53,8 @@ from delta_control.loop import (
 )
 from delta_control.model import DeltaParams
 from delta_control.speed_limit import (
+    CHILD_CLAMPED_FORCE_N,
+    CHILD_TRANSIENT_FORCE_N,
     human_present_speeds,
     HumanPresentSpeeds,
     ISO_TS_15066_HAND,
@@ -64,12 +66,11 @@ from delta_hw import world as world_mod
 
 FloatArray = NDArray[np.float64]
 
-CLAMPED_TARGET_N = 35.0
-"""Target peak force on a clamped finger (N): ISO/TS 15066 Table A.2's 140 N for hands and
-fingers (quasi-static, adults) divided by 4 for a child (issue 20)."""
-TRANSIENT_TARGET_N = 70.0
-"""Target peak transient force (N): twice the quasi-static target (ISO/TS 15066 Annex A,
-transient contact up to 2x the quasi-static limit for hands and fingers), 280 N / 4."""
+CLAMPED_TARGET_N = CHILD_CLAMPED_FORCE_N
+"""Target peak force on a clamped finger (N): a quarter of ISO/TS 15066 Annex A's 140 N
+for adults' hands and fingers (quasi-static)."""
+TRANSIENT_TARGET_N = CHILD_TRANSIENT_FORCE_N
+"""Target peak transient force (N): a quarter of the standard's 280 N (2 x 140 N)."""
 
 BASELINE_KP = 40000.0
 """Position gain of the baseline stiff position controller (1/s^2): 200 rad/s."""
