@@ -49,7 +49,9 @@ def test_run_writes_table_json_and_figure(tmp_path: Path) -> None:
     assert (tmp_path / 'finger_forces.png').stat().st_size > 10_000
     table = (tmp_path / 'finger.md').read_text()
     assert table.count('\n') == len(data['rows']) + 2
-    assert {r['controller'] for r in data['rows']} >= {'soft', 'baseline', 'soft, human_present'}
+    assert {r['controller'] for r in data['rows']} == {
+        'soft', 'baseline', 'soft + supervisor', 'soft + supervisor, human_present'}
+    assert data['false_alarms']['false_alarms'] == 0
     for r in summary['rows']:
         assert math.isfinite(r['peak_force_n'])
         assert r['target_n'] == (35.0 if r['kind'] == 'clamped' else 70.0)
@@ -60,3 +62,37 @@ def test_unknown_names_are_refused() -> None:
         fx.scene('elbow')
     with pytest.raises(ValueError, match='known'):
         fx.make_loop('pid')
+
+
+@pytest.mark.parametrize(('scenario', 'controller'), [('place_on_finger', 'baseline'),
+                                                      ('travel_through', 'soft')])
+def test_supervisor_detects_within_two_samples_and_stops_pressing(scenario: str,
+                                                                  controller: str) -> None:
+    free = fx.simulate(scenario, controller)
+    run = fx.simulate(scenario, controller, supervised=fx.Supervised())
+    sv = run.supervisor
+    assert sv is not None and sv['tripped'] and sv['source'] == 'force'
+    assert 0 <= sv['latency_samples'] <= 2
+    # The first impact is over before anything can act (it stays, within the baseline's
+    # later push: 153 -> 119 N); the pressing after it does not.
+    assert 0.7 * free.peak_force < run.peak_force <= 1.01 * free.peak_force
+    assert run.sustained_force == 0.0
+    assert run.contact_s < free.contact_s or free.sustained_force == 0.0
+    if controller == 'baseline':
+        assert free.sustained_force > 2.0 * fx.CLAMPED_TARGET_N
+
+
+def test_pads_closing_on_a_finger_are_detected_by_its_width() -> None:
+    run = fx.simulate('close_on_finger', 'soft', supervised=fx.Supervised())
+    sv = run.supervisor
+    assert sv is not None and sv['tripped'] and sv['source'] == 'tactile'
+    assert '14 mm' in sv['reason'] and sv['latency_samples'] <= 10
+
+
+def test_no_false_alarm_over_normal_moves_and_a_scripted_game() -> None:
+    result = fx.false_alarms()
+    assert len(result['runs']) == 7
+    assert result['false_alarms'] == 0, [r['reason'] for r in result['runs'] if r['tripped']]
+    # Margins: what the observer saw against the thresholds (8 N away, 25 N near the board).
+    assert result['largest_force_away_n'] < 0.5 * 8.0
+    assert result['largest_force_zone_n'] < 0.5 * 25.0

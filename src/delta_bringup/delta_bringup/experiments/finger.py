@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 import time
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,6 +42,7 @@ from delta_bringup.experiments import trajectories as traj
 from delta_chess.motions import CHESS_APPROACH_LIMITS, CHESS_TRAVEL_LIMITS
 from delta_control import kinematics as kin
 from delta_control import trajectory as tr
+from delta_control.collision import CollisionEvent, CollisionSupervisor, SupervisorConfig
 from delta_control.control import ControllerCore, gravity_compensation
 from delta_control.loop import (
     GainBounds,
@@ -109,6 +110,8 @@ class Scene:
     clamped: bool
     finger_height: float = 0.0
     """Underside above the board (m) for a free finger."""
+    expected_piece: str = 'pawn'
+    """What the planner believes it grasps (its width goes to the supervisor)."""
     enter_at_grasp: bool = False
     """The finger comes into the world when the gripper closes on the piece (it would be
     inside the gripper waiting at home); otherwise it is there from the start."""
@@ -124,7 +127,8 @@ def scene(name: str) -> Scene:
         d = world_mod.HumanFingerParams().diameter
         height = traj.SURFACE_Z - travel_z - 0.5 * d
         return Scene(name, {'e2': 'pawn'}, ('e2', 'e7'),
-                     (traj.square_xy('e4')[0], TRAVEL_SQUARE_Y), 'x', False, height, True)
+                     (traj.square_xy('e4')[0], TRAVEL_SQUARE_Y), 'x', False, height,
+                     enter_at_grasp=True)
     if name == 'close_on_finger':
         return Scene(name, {}, ('e4', 'c5'), traj.square_xy('e4'), 'y', True)
     raise ValueError(f'unknown finger scenario {name!r}; known: {", ".join(SCENARIOS)}')
@@ -217,19 +221,56 @@ def plan(sc: Scene, travel: tr.SegmentLimits = CHESS_TRAVEL_LIMITS,
     return tr.plan_path(traj.HOME, waypoints, travel, lambda p: kin.check_reachable(p, params))
 
 
-Observer = Callable[[ImpedanceLoop, plant.Sample, LoopOutput], None]
+class Supervised:
+    """The collision supervisor in the loop: detection per sample, reaction on the loop."""
+
+    def __init__(self, config: Optional[SupervisorConfig] = None,
+                 params: DeltaParams = DEFAULT_PARAMS) -> None:
+        cfg = config if config is not None else SupervisorConfig(board_z=traj.SURFACE_Z)
+        self.supervisor = CollisionSupervisor(cfg, params)
+        self.event: Optional[CollisionEvent] = None
+
+    def expect_grasp(self, width: Optional[float]) -> None:
+        """Pass the planner's expected grasp width on (m, None: no grasp)."""
+        self.supervisor.expect_grasp(width)
+
+    def __call__(self, loop: ImpedanceLoop, s: plant.Sample, out: LoopOutput) -> None:
+        """Take one sample; on a collision stop, soften, retract and open (once)."""
+        res = out.result
+        if res is None or self.event is not None:
+            return
+        ev = self.supervisor.update(s.seq, s.t, res.q, res.z, s.y_dot, s.torque,
+                                    s.tactile_force, s.finger_position)
+        if ev is None:
+            return
+        self.event = ev
+        t, r, rd, rdd = self.supervisor.retract_track(res.z)
+        cfg = self.supervisor.config
+        loop.set_trajectory(ReferenceTrack(t, r, rd, rdd, track_id='retract'))
+        loop.set_gains((cfg.soft_kp,) * 3, (cfg.soft_kv,) * 3, 0.0, 0.0)
+        loop.set_gripper(int(GripperMode.OPEN), traj.OPEN_WIDTH, traj.OPEN_SPEED)
+
+    def report(self) -> dict[str, Any]:
+        """Return what it saw and did."""
+        sv = self.supervisor
+        ev = self.event
+        return {'tripped': ev is not None, 'seq': ev.seq if ev else None,
+                't': ev.t if ev else None, 'source': ev.source if ev else None,
+                'reason': ev.reason if ev else None,
+                'peak_observed_force_n': sv.peak, 'peak_observed_force_zone_n': sv.peak_zone}
 
 
 def simulate(scenario: str, controller: str = 'soft',
              travel: tr.SegmentLimits = CHESS_TRAVEL_LIMITS,
              approach: tr.SegmentLimits = CHESS_APPROACH_LIMITS,
-             supervise: Optional[Callable[[ImpedanceLoop], Observer]] = None,
+             supervised: Optional[Supervised] = None,
              params: DeltaParams = DEFAULT_PARAMS, finger: bool = True,
              finger_params: Optional[world_mod.HumanFingerParams] = None) -> FingerRun:
     """Run one scenario with one controller in-process (lockstep) and return its numbers.
 
-    supervise: a factory of a per-sample observer (the collision supervisor), called with
-    the armed loop; it sees every sample and its answer and may act on the loop.
+    supervised: the collision supervisor (Supervised): it sees every sample and the
+    loop's answer, is told of each grasp (the expected piece's width), and on a collision
+    acts on the loop; the plan's later gripper events are then not sent (the game pauses).
     finger False: the same run without the human finger (for false alarms);
     finger_params: its mass, spring and damping (None: HumanFingerParams()).
     """
@@ -259,16 +300,22 @@ def simulate(scenario: str, controller: str = 'soft',
     events = [e for e in planned.events
               if e.command in (tr.GripperCommand.OPEN, tr.GripperCommand.CLOSE_UNTIL_CONTACT)]
     fired = [False] * len(events)
-    observer = supervise(loop) if supervise is not None else None
+    observer = supervised
+    width = world_mod.CHESS_PIECES[sc.expected_piece].size[0]
     speed: list[float] = []
 
     def hook(k: int, s: plant.Sample, out: LoopOutput) -> None:
         t_rel = s.t - start
         if observer is not None:
             observer(loop, s, out)
+        if observer is not None and observer.event is not None:
+            events.clear()                           # the game pauses: no more commands
         for i, ev in enumerate(events):
-            if not fired[i] and t_rel >= ev.start_s and loop.track is not None:
+            if not fired[i] and t_rel >= ev.start_s:
                 fired[i] = True
+                if observer is not None:
+                    grasping = ev.command is tr.GripperCommand.CLOSE_UNTIL_CONTACT
+                    observer.expect_grasp(width if grasping else None)
                 if ev.command is tr.GripperCommand.CLOSE_UNTIL_CONTACT:
                     loop.set_gripper(int(GripperMode.CLOSE), 0.0, traj.CLOSE_SPEED)
                     if finger and sc.enter_at_grasp and world.human_finger_state() is None:
@@ -280,6 +327,7 @@ def simulate(scenario: str, controller: str = 'soft',
         speed.append(float(np.linalg.norm(zd)))
 
     n = round((planned.duration + 0.3) / SAMPLE_PERIOD)
+    rec_seq0 = board.seq
     rec = closed_loop.run(board, loop, n, hook)
     if board.mode != plant.Mode.ARMED:
         raise RuntimeError(f'the board left the armed mode: {board.fault_message}')
@@ -293,7 +341,11 @@ def simulate(scenario: str, controller: str = 'soft',
                     float(touching.size * SAMPLE_PERIOD))
     run.sustained_force = sustained_force(f)
     if observer is not None:
-        run.supervisor = getattr(observer, 'report', lambda: None)()
+        run.supervisor = observer.report()
+        ev = observer.event
+        if ev is not None and touching.size:
+            first_seq = int(rec_seq0) + int(touching[0])
+            run.supervisor['latency_samples'] = ev.seq - first_seq
     run.wall_s = time.perf_counter() - wall0
     return run
 
@@ -351,15 +403,52 @@ def speed_limit(params: DeltaParams = DEFAULT_PARAMS) -> TransientLimit:
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """Return a markdown table of the peak forces (one row per scenario and controller)."""
     lines = ['| scenario | kind | controller | peak force (N) | target (N) | x target | '
-             'sustained force (N) | speed at contact (m/s) |',
-             '|---|---|---|---:|---:|---:|---:|---:|']
+             'sustained force (N) | speed at contact (m/s) | detected after (samples) |',
+             '|---|---|---|---:|---:|---:|---:|---:|---:|']
     for r in rows:
         v = r['contact_speed_m_s']
+        sv = r['supervisor']
+        lat = '-' if sv is None else (sv.get('latency_samples', 'no contact') if sv['tripped']
+                                      else 'not tripped')
         lines.append(f'| {r["scenario"]} | {r["kind"]} | {r["controller"]} | '
                      f'{r["peak_force_n"]:.1f} | {r["target_n"]:.0f} | '
                      f'{r["over_target"]:.2f} | {r["sustained_force_n"]:.1f} | '
-                     f'{"-" if v is None else format(v, ".3f")} |')
+                     f'{"-" if v is None else format(v, ".3f")} | {lat} |')
     return '\n'.join(lines)
+
+
+GAME_MOVES = traj.FULL_MOVES + (('f3', 'e5'), ('c6', 'e5'))
+"""The scripted game of the false-alarm count: 1. e4 d5 2. exd5 Nf3-e5 Nc6xe5 (two captures
+to the graveyard), on trajectories.py's board."""
+
+
+def false_alarms(quick: bool = False) -> dict[str, Any]:
+    """Run normal moves with the supervisor and no finger; return what it saw.
+
+    The three scenes' moves at the demo's speeds and at the human_present caps, and the
+    scripted game (GAME_MOVES, trajectories.py's limits); a trip is a false alarm. quick:
+    the demo's speeds and one move of the game only.
+    """
+    caps = human_present()
+    speeds = {'demo': (CHESS_TRAVEL_LIMITS, CHESS_APPROACH_LIMITS),
+              'human_present': (limits_capped(CHESS_TRAVEL_LIMITS, caps.travel),
+                                limits_capped(CHESS_APPROACH_LIMITS, caps.approach))}
+    if quick:
+        del speeds['human_present']
+    runs: list[dict[str, Any]] = []
+    for name, (travel, approach) in speeds.items():
+        for scenario in SCENARIOS:
+            sup = Supervised()
+            simulate(scenario, 'soft', travel, approach, supervised=sup, finger=False)
+            runs.append({'moves': scenario, 'speeds': name, **sup.report()})
+    sup = Supervised()
+    moves = traj.QUICK_MOVES if quick else GAME_MOVES
+    traj.simulate(moves, observer=sup)
+    runs.append({'moves': ' '.join(a + b for a, b in moves), 'speeds': 'trajectories.py',
+                 **sup.report()})
+    return {'runs': runs, 'false_alarms': sum(1 for r in runs if r['tripped']),
+            'largest_force_away_n': max(r['peak_observed_force_n'] for r in runs),
+            'largest_force_zone_n': max(r['peak_observed_force_zone_n'] for r in runs)}
 
 
 def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
@@ -371,10 +460,15 @@ def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
     caps = human_present()
     travel = limits_capped(CHESS_TRAVEL_LIMITS, caps.travel)
     approach = limits_capped(CHESS_APPROACH_LIMITS, caps.approach)
+    for c in ('soft',) if quick else controllers:
+        for s in SCENARIOS:
+            runs.append(simulate(s, c, supervised=Supervised()))
+            runs[-1].controller = f'{c} + supervisor'
     for s in SCENARIOS:
-        runs.append(simulate(s, 'soft', travel, approach))
-        runs[-1].controller = 'soft, human_present'
+        runs.append(simulate(s, 'soft', travel, approach, supervised=Supervised()))
+        runs[-1].controller = 'soft + supervisor, human_present'
     rows = [r.summary() for r in runs]
+    alarms = false_alarms(quick)
     summary: dict[str, Any] = {
         'experiment': 'a finger on the board: peak contact force against ISO/TS 15066',
         'targets_n': {'clamped': CLAMPED_TARGET_N, 'transient': TRANSIENT_TARGET_N},
@@ -382,7 +476,9 @@ def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
         'baseline_gains': {'kp': BASELINE_KP, 'kv': BASELINE_KV},
         'speed_limit': dataclasses.asdict(limit),
         'human_present_m_s': {'travel': caps.travel, 'approach': caps.approach},
+        'supervisor': dataclasses.asdict(SupervisorConfig(board_z=traj.SURFACE_Z)),
         'rows': rows,
+        'false_alarms': alarms,
     }
     table = format_table(rows)
     print('a finger on the board (ISO/TS 15066 hand: 0.6 kg, 75 N/mm; targets 35 N clamped, '
@@ -391,6 +487,14 @@ def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
     print(f'  transient speed limit along the travel: v_max = {limit.v_max:.3f} m/s '
           f'(robot {limit.robot_mass:.3f} kg, reduced mass {limit.reduced_mass:.3f} kg); '
           f'human_present caps: travel {caps.travel:.3f} m/s, approach {caps.approach:.3f} m/s')
+    for r in rows:
+        sv = r['supervisor']
+        if sv is not None and sv['tripped']:
+            print(f'  {r["scenario"]} ({r["controller"]}): detected {sv.get("latency_samples")} '
+                  f'samples after the first contact ({sv["source"]}): {sv["reason"]}')
+    print(f'  false alarms over normal moves: {alarms["false_alarms"]} of {len(alarms["runs"])} '
+          f'runs (largest observed force {alarms["largest_force_away_n"]:.2f} N away from the '
+          f'board, {alarms["largest_force_zone_n"]:.2f} N in the contact zone)')
     summary['wall_s'] = time.perf_counter() - wall0
     if out_dir is not None:
         from delta_bringup.experiments import plots

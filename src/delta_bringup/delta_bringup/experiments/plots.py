@@ -252,33 +252,38 @@ def trajectories(run: TrajectoryRun, path: Path) -> Path:
 
 def finger_forces(rows: Sequence[Mapping[str, Any]], clamped_target: float,
                   transient_target: float, path: Path) -> Path:
-    """Bar chart of the peak force on the finger per scenario and controller, with targets."""
+    """Bars of the peak and the sustained force on the finger per scenario and controller."""
     plt = _pyplot()
     scenarios = list(dict.fromkeys(r['scenario'] for r in rows))
     controllers = list(dict.fromkeys(r['controller'] for r in rows))
-    colors = ['tab:green', 'tab:orange', 'tab:red', 'tab:blue', 'tab:purple', 'tab:gray']
-    fig, ax = plt.subplots(figsize=(8.0, 4.5))
+    kinds = {r['scenario']: r['kind'] for r in rows}
+    cmap = plt.get_cmap('tab10')
+    fig, axes = plt.subplots(2, 1, figsize=(9.0, 7.5), sharex=True)
     width = 0.8 / max(1, len(controllers))
-    for j, c in enumerate(controllers):
-        xs, ys = [], []
+    for ax, key, title in ((axes[0], 'peak_force_n', 'peak force'),
+                           (axes[1], 'sustained_force_n',
+                            'sustained force (50 ms into the first contact and later)')):
+        for j, c in enumerate(controllers):
+            xs, ys = [], []
+            for i, s in enumerate(scenarios):
+                r = next((r for r in rows if r['scenario'] == s and r['controller'] == c), None)
+                if r is not None:
+                    xs.append(i + (j - 0.5 * (len(controllers) - 1)) * width)
+                    ys.append(max(r[key], 0.1))
+            bars = ax.bar(xs, ys, width, label=c, color=cmap(j % 10))
+            ax.bar_label(bars, labels=[f'{y:.0f}' if y >= 1 else '0' for y in ys], fontsize=6)
+        labelled = set()
         for i, s in enumerate(scenarios):
-            r = next((r for r in rows if r['scenario'] == s and r['controller'] == c), None)
-            if r is not None:
-                xs.append(i + (j - 0.5 * (len(controllers) - 1)) * width)
-                ys.append(r['peak_force_n'])
-        bars = ax.bar(xs, ys, width, label=c, color=colors[j % len(colors)])
-        ax.bar_label(bars, fmt='%.0f', fontsize=7)
-    for i, s in enumerate(scenarios):
-        kind = next(r['kind'] for r in rows if r['scenario'] == s)
-        target = clamped_target if kind == 'clamped' else transient_target
-        ax.hlines(target, i - 0.45, i + 0.45, colors='k', linestyles='--', linewidth=1.2,
-                  label=f'target {kind}' if i == [r['kind'] for r in rows].index(kind) else None)
-    ax.set_xticks(range(len(scenarios)),
-                  [f'{s}\n({next(r["kind"] for r in rows if r["scenario"] == s)})'
-                   for s in scenarios])
-    ax.set_yscale('symlog', linthresh=10.0)
-    ax.set_ylabel('peak force on the finger (N)')
-    ax.set_title('ISO/TS 15066 hand model (0.6 kg, 75 N/mm); targets: 35 N clamped, '
-                 '70 N transient', fontsize=9)
-    ax.legend(fontsize=8)
+            kind = kinds[s]
+            target = clamped_target if kind == 'clamped' else transient_target
+            ax.hlines(target, i - 0.45, i + 0.45, colors='k', linestyles='--', linewidth=1.2,
+                      label=None if kind in labelled else f'target {kind} ({target:g} N)')
+            labelled.add(kind)
+        ax.set_yscale('log')
+        ax.set_ylim(0.5, 400.0)
+        ax.set_ylabel(f'{title} (N)')
+    axes[1].set_xticks(range(len(scenarios)), [f'{s}\n({kinds[s]})' for s in scenarios])
+    axes[0].set_title('simulated finger: ISO/TS 15066 hand model (0.6 kg, 75 N/mm)',
+                      fontsize=9)
+    axes[0].legend(fontsize=7, ncol=2)
     return _save(fig, path)

@@ -160,8 +160,14 @@ class TrajectoryRun:
 
 
 def simulate(moves: Sequence[tuple[str, str]], gains: GainTable = GainTable(),
-             params: DeltaParams = DEFAULT_PARAMS) -> TrajectoryRun:
-    """Run the moves in closed loop (in-process lockstep) and return the histories."""
+             params: DeltaParams = DEFAULT_PARAMS, observer: Optional[Any] = None
+             ) -> TrajectoryRun:
+    """Run the moves in closed loop (in-process lockstep) and return the histories.
+
+    observer: called as observer(loop, sample, output) at every sample, and told of each
+    grasp with observer.expect_grasp(width of the piece, m) and of each release with
+    expect_grasp(None) (the collision supervisor, experiments/finger.py).
+    """
     wall0 = time.perf_counter()
     world = world_mod.World(world_mod.WorldParams(surface_z=SURFACE_Z))
     for square, kind in START_PIECES.items():
@@ -187,14 +193,27 @@ def simulate(moves: Sequence[tuple[str, str]], gains: GainTable = GainTable(),
     events = [e for e in planned.events
               if e.command in (tr.GripperCommand.OPEN, tr.GripperCommand.CLOSE_UNTIL_CONTACT)]
     fired = [False] * len(events)
+    kinds = dict(START_PIECES)                     # square -> piece type, as the moves go
+    widths: list[float] = []
+    for label in labels:
+        kind = kinds.pop(label[:2])
+        widths.append(world_mod.CHESS_PIECES[kind].size[0])
+        if label[2:] != 'x':
+            kinds[label[2:]] = kind
+    picks = iter(widths)
     kp_hist: list[FloatArray] = []
     fz_hist: list[float] = []
 
     def hook(k: int, s: plant.Sample, out: LoopOutput) -> None:
         t_rel = s.t - start
+        if observer is not None:
+            observer(loop, s, out)
         for i, ev in enumerate(events):
             if not fired[i] and t_rel >= ev.start_s:
                 fired[i] = True
+                if observer is not None:
+                    closing = ev.command is tr.GripperCommand.CLOSE_UNTIL_CONTACT
+                    observer.expect_grasp(next(picks) if closing else None)
                 if ev.command is tr.GripperCommand.CLOSE_UNTIL_CONTACT:
                     loop.set_gripper(int(GripperMode.CLOSE), 0.0, CLOSE_SPEED)
                 else:
