@@ -1,10 +1,10 @@
 """A child's finger on the board: peak contact forces against ISO/TS 15066 (issue 20).
 
-Three scenes of a chess move on delta_hw.world's board (surface_z = 0.55 m, 35 mm
-squares, trajectories.py's plan: pick_and_place_path at the demo's travel and approach
-limits), each with a person's finger in the world (World.place_human_finger: ISO/TS
-15066 Annex A's hand and finger body model, effective mass 0.6 kg on a 75 N/mm spring,
-damping ratio 0.1 assumed):
+Three scenes of a chess move on trajectories.py's board (surface_z = 0.55 m, 35 mm
+squares; pick_and_place_path at the chess demo's travel and approach limits,
+delta_chess.motions: 1 m/s and 0.5 m/s), each with a person's finger in the world
+(World.place_human_finger: ISO/TS 15066 Annex A's hand and finger body model, effective
+mass 0.6 kg on a 75 N/mm spring, damping ratio 0.1 assumed):
 
 - ``place_on_finger`` (clamped): a pawn carried e2 -> e4 and set down where a fingertip
   lies flat on e4 (along the file): the robot can press it against the board.
@@ -17,8 +17,10 @@ damping ratio 0.1 assumed):
 Each with three controllers at the same planned motion: ``soft`` (the default height
 schedule: kp = 100, kv = 20 at the grasp height, stiff in travel), ``stiff`` (the travel
 gains kp = 2500, kv = 100 everywhere) and ``baseline`` (a stiff position controller:
-kp = 40000 1/s^2, kv = 400 1/s everywhere, beyond the node's accepted bounds on purpose:
-a conventional industrial position loop the chess robot of 2022 stands for). The
+kp = 40000 1/s^2, kv = 400 1/s everywhere, beyond the node's accepted bounds on
+purpose), each also with the collision supervisor (Supervised: delta_control.collision
+in the loop), and the soft schedule with the supervisor at the human_present speed caps
+(delta_control.speed_limit). false_alarms runs normal moves with the supervisor. The
 targets are a quarter of ISO/TS 15066's adult limits for hands and fingers: 35 N clamped
 (quasi-static, 140 N / 4) and 70 N transient (280 N / 4).
 
