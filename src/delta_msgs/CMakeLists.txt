@@ -24,6 +24,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ChessStatus.msg"
   "srv/SetMode.srv"
   "srv/SetObject.srv"
+  "srv/SetHumanFinger.srv"
   "srv/ChessNewGame.srv"
   "srv/ChessTypedMove.srv"
   "action/ExecutePath.action"

@@ -62,6 +62,8 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     'estop': (lambda a: _ops().cmd_mode('estop', a), 'e-stop the hardware and the controller'),
     'reset': (lambda a: _ops().cmd_mode('reset', a), 'clear a latched e-stop or error'),
     'gains': (lambda a: _ops().cmd_gains(a), 'send impedance gains (kp, kv, k*, ramp)'),
+    'world': (lambda a: _ops().cmd_world(a), "the simulated world: put a person's finger "
+              'on the board (ISO/TS 15066 hand model)'),
     'demo': (_cmd_demo, 'the main job on the simulator: a game of speed chess (grasp: the '
              'block demo)'),
     'bench': (_cmd_bench, 'run the benchmarks (medians, p99, machine load) into JSON'),

@@ -93,6 +93,84 @@ class OperatorNode:
         return False, f'no answer on {topics.GAINS_STATUS} within {timeout} s'
 
 
+    def set_human_finger(self, request: Any, timeout: float = 5.0) -> Any:
+        """Call world/set_human_finger with a SetHumanFinger request; return the response.
+
+        Raise TimeoutError naming the service when it is missing or does not answer.
+        """
+        from delta_control import topics
+        from delta_msgs.srv import SetHumanFinger
+
+        client = self.node.create_client(
+            SetHumanFinger, f'{self._namespace}/{topics.WORLD_SET_HUMAN_FINGER}')
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f'no service {client.srv_name} (is sim_hardware running with '
+                               'a world?)')
+        future = client.call_async(request)
+        self._rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout)
+        if not future.done() or future.result() is None:
+            raise TimeoutError(f'{client.srv_name} did not answer within {timeout} s')
+        return future.result()
+
+
+def cmd_world(argv: Sequence[str]) -> int:
+    """`delta world finger [--square SQ | --xy X Y] [--height H] [--axis x|y] | --remove`."""
+    parser = argparse.ArgumentParser(
+        prog='delta world', description="the simulated world: put a person's finger (the "
+        'ISO/TS 15066 hand model) on the board or above it, take it away, or read the force '
+        'it felt (docs/finger_safety.md)')
+    sub = parser.add_subparsers(dest='what', required=True)
+    finger = sub.add_parser('finger', help="a person's finger")
+    where = finger.add_mutually_exclusive_group()
+    where.add_argument('--square', help='a square of the simulated board, e.g. e4')
+    where.add_argument('--xy', type=float, nargs=2, metavar=('X', 'Y'),
+                       help='its centre in delta_base, m')
+    where.add_argument('--remove', action='store_true', help='take it away')
+    where.add_argument('--query', action='store_true',
+                       help='print its state and the peak force it felt')
+    finger.add_argument('--height', type=float, default=0.0,
+                        help='its underside above the board, m (0: lying on it, clamped; '
+                        'default 0)')
+    finger.add_argument('--axis', choices=('x', 'y'), default='y',
+                        help='the direction it lies along (default y: along a file)')
+    finger.add_argument('--timeout', type=float, default=5.0, help='seconds')
+    args = parser.parse_args(argv)
+    from delta_msgs.srv import SetHumanFinger
+
+    req = SetHumanFinger.Request(axis=args.axis, height=float(args.height))
+    if args.remove:
+        req.operation = SetHumanFinger.Request.REMOVE
+    elif args.query:
+        req.operation = SetHumanFinger.Request.QUERY
+    elif args.square or args.xy:
+        req.operation = SetHumanFinger.Request.PLACE
+        if args.square:
+            req.square = args.square
+        else:
+            req.x, req.y = args.xy
+    else:
+        parser.error('delta world finger: give --square, --xy, --remove or --query')
+    ops = OperatorNode()
+    try:
+        res = ops.set_human_finger(req, args.timeout)
+    except TimeoutError as exc:
+        print(f'delta world: {exc}')
+        return 1
+    finally:
+        ops.close()
+    if not res.success:
+        print(f'REFUSED: {res.message}')
+        return 1
+    line = res.message
+    if res.present:
+        x, y, z = res.position
+        line += (f'; centre ({x:.4f}, {y:.4f}, {z:.4f}) m, '
+                 f'{"clamped" if res.clamped else "free"}, force {res.force:.2f} N, '
+                 f'peak {res.peak_force:.2f} N')
+    print(line)
+    return 0
+
+
 def cmd_mode(name: str, argv: Sequence[str]) -> int:
     """`delta arm|disarm|estop|reset [--only hardware|controller]`."""
     parser = argparse.ArgumentParser(prog=f'delta {name}',

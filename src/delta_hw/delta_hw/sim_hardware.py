@@ -59,7 +59,7 @@ from delta_control.shutdown import StopSignals
 from delta_hw import chess_set, interface, plant
 from delta_hw import world as world_mod
 from delta_msgs.msg import WorldObject, WorldState
-from delta_msgs.srv import SetObject
+from delta_msgs.srv import SetHumanFinger, SetObject
 
 SURFACE_Z_MIN = 0.3
 """Lowest surface_z (m) other than 0 (the world's own)."""
@@ -411,6 +411,8 @@ class SimHardware(Node):
                                                     topics.STATUS_QOS)
             self._world_out = rt.RawPublisher(self._world_pub)
             self.create_service(SetObject, topics.WORLD_SET_OBJECT, self._on_set_object)
+            self.create_service(SetHumanFinger, topics.WORLD_SET_HUMAN_FINGER,
+                                self._on_set_human_finger)
         self._channel_closed = False
         self._thread: Optional[threading.Thread] = None
         self.stats_file = str(p['stats_file'])
@@ -671,6 +673,45 @@ class SimHardware(Node):
             response.success, response.message = True, f'{obj.name}: done'
         except (ValueError, KeyError) as exc:
             response.success, response.message = False, f'{obj.name}: {exc}'
+        return response
+
+    def _on_set_human_finger(self, request: SetHumanFinger.Request,
+                             response: SetHumanFinger.Response) -> SetHumanFinger.Response:
+        try:
+            with self._lock:
+                if request.operation == SetHumanFinger.Request.PLACE:
+                    square = str(request.square).strip()
+                    if square:
+                        try:
+                            xy = self.board_geometry.square_xy(square)
+                        except (ValueError, KeyError, IndexError):
+                            raise ValueError(f'unknown square {square!r} (a1 to h8)') from None
+                    else:
+                        xy = (request.x, request.y)
+                    height = float(request.height)
+                    self.world.place_human_finger(xy, str(request.axis) or 'y', height == 0.0,
+                                                  height)
+                    where = square or f'({xy[0]:.4f}, {xy[1]:.4f}) m'
+                    text = (f'finger placed at {where}, '
+                            + ('lying on the board' if height == 0.0
+                               else f'held {height * 1e3:.1f} mm above the board'))
+                elif request.operation == SetHumanFinger.Request.REMOVE:
+                    had = self.world.remove_human_finger()
+                    text = 'finger removed' if had else 'there was no finger'
+                elif request.operation == SetHumanFinger.Request.QUERY:
+                    text = 'finger state'
+                else:
+                    raise ValueError(f'unknown operation {request.operation}')
+            response.success, response.message = True, text
+        except (ValueError, KeyError) as exc:
+            response.success, response.message = False, str(exc)
+        with self._lock:
+            state = self.world.human_finger_state()
+        if state is not None:                 # after a refusal too: the finger it kept
+            response.present = True
+            response.position = [float(v) for v in state.position]
+            response.clamped = state.clamped
+            response.force, response.peak_force = state.force, state.peak_force
         return response
 
     def _place(self, obj: WorldObject) -> None:
