@@ -91,7 +91,7 @@ def test_pads_closing_on_a_finger_are_detected_by_its_width() -> None:
 
 def test_no_false_alarm_over_normal_moves_and_a_scripted_game() -> None:
     result = fx.false_alarms()
-    assert len(result['runs']) == 7
+    assert len(result['runs']) == 9
     assert result['false_alarms'] == 0, [r['reason'] for r in result['runs'] if r['tripped']]
     # Margins: what the observer saw against the thresholds (8 N away, 25 N near the board).
     assert result['largest_force_away_n'] < 0.5 * 8.0

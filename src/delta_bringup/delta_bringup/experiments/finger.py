@@ -428,8 +428,8 @@ def false_alarms(quick: bool = False) -> dict[str, Any]:
     """Run normal moves with the supervisor and no finger; return what it saw.
 
     The three scenes' moves at the demo's speeds and at the human_present caps, and the
-    scripted game (GAME_MOVES, trajectories.py's limits); a trip is a false alarm. quick:
-    the demo's speeds and one move of the game only.
+    scripted game (GAME_MOVES) at trajectories.py's limits, the demo's and the caps; a
+    trip is a false alarm. quick: no caps, one move of the game only.
     """
     caps = human_present()
     speeds = {'demo': (CHESS_TRAVEL_LIMITS, CHESS_APPROACH_LIMITS),
@@ -443,11 +443,14 @@ def false_alarms(quick: bool = False) -> dict[str, Any]:
             sup = Supervised()
             simulate(scenario, 'soft', travel, approach, supervised=sup, finger=False)
             runs.append({'moves': scenario, 'speeds': name, **sup.report()})
-    sup = Supervised()
     moves = traj.QUICK_MOVES if quick else GAME_MOVES
-    traj.simulate(moves, observer=sup)
-    runs.append({'moves': ' '.join(a + b for a, b in moves), 'speeds': 'trajectories.py',
-                 **sup.report()})
+    for name, (travel, approach) in {'trajectories.py': (tr.TRAVEL_LIMITS,
+                                                         tr.APPROACH_LIMITS),
+                                     **speeds}.items():
+        sup = Supervised()
+        traj.simulate(moves, observer=sup, travel=travel, approach=approach)
+        runs.append({'moves': ' '.join(a + b for a, b in moves), 'speeds': name,
+                     **sup.report()})
     return {'runs': runs, 'false_alarms': sum(1 for r in runs if r['tripped']),
             'largest_force_away_n': max(r['peak_observed_force_n'] for r in runs),
             'largest_force_zone_n': max(r['peak_observed_force_zone_n'] for r in runs)}

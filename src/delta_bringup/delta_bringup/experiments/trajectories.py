@@ -87,8 +87,14 @@ def square_xy(square: str) -> tuple[float, float]:
 
 
 def plan_moves(moves: Sequence[tuple[str, str]], occupied: Sequence[str],
-               params: DeltaParams = DEFAULT_PARAMS) -> tuple[tr.PlannedPath, list[str]]:
-    """Plan the moves from HOME (captures first to the graveyard); return path and labels."""
+               params: DeltaParams = DEFAULT_PARAMS,
+               travel: tr.SegmentLimits = tr.TRAVEL_LIMITS,
+               approach: tr.SegmentLimits = tr.APPROACH_LIMITS
+               ) -> tuple[tr.PlannedPath, list[str]]:
+    """Plan the moves from HOME (captures first to the graveyard); return path and labels.
+
+    travel, approach: the segment limits (default: delta_control.trajectory's).
+    """
     close = tr.GripperAction.close_until_contact(0.9)
     release = tr.GripperAction.open(0.5, OPEN_WIDTH)
     board = set(occupied)
@@ -102,13 +108,13 @@ def plan_moves(moves: Sequence[tuple[str, str]], occupied: Sequence[str],
         for a, b, xy in jobs:
             pick = (*square_xy(a), GRASP_Z)
             place = (*xy, GRASP_Z)
-            waypoints += tr.pick_and_place_path(pick, place, SAFE_HEIGHT, close=close,
-                                                release=release)
+            waypoints += tr.pick_and_place_path(pick, place, SAFE_HEIGHT, travel, approach,
+                                                close=close, release=release)
             labels.append(f'{a}{b}')
         board.discard(src)
         board.add(dst)
-        waypoints.append(tr.Waypoint(HOME, tr.TRAVEL_LIMITS))
-    planned = tr.plan_path(HOME, waypoints, tr.TRAVEL_LIMITS,
+        waypoints.append(tr.Waypoint(HOME, travel))
+    planned = tr.plan_path(HOME, waypoints, travel,
                            lambda p: kin.check_reachable(p, params))
     return planned, labels
 
@@ -160,8 +166,9 @@ class TrajectoryRun:
 
 
 def simulate(moves: Sequence[tuple[str, str]], gains: GainTable = GainTable(),
-             params: DeltaParams = DEFAULT_PARAMS, observer: Optional[Any] = None
-             ) -> TrajectoryRun:
+             params: DeltaParams = DEFAULT_PARAMS, observer: Optional[Any] = None,
+             travel: tr.SegmentLimits = tr.TRAVEL_LIMITS,
+             approach: tr.SegmentLimits = tr.APPROACH_LIMITS) -> TrajectoryRun:
     """Run the moves in closed loop (in-process lockstep) and return the histories.
 
     observer: called as observer(loop, sample, output) at every sample, and told of each
@@ -173,7 +180,7 @@ def simulate(moves: Sequence[tuple[str, str]], gains: GainTable = GainTable(),
     for square, kind in START_PIECES.items():
         world.add_object(square, world_mod.CHESS_PIECES[kind], square_xy(square))
     world.set_fingers(OPEN_WIDTH)
-    planned, labels = plan_moves(moves, list(START_PIECES), params)
+    planned, labels = plan_moves(moves, list(START_PIECES), params, travel, approach)
     board = plant.SimulatedServoBoard(params, plant.SimConfig(start_position=HOME), world=world)
     loop = ImpedanceLoop(ControllerCore(params, kp=gains.kp[-1], kv=gains.kv[-1]),
                          LoopConfig())
