@@ -16,6 +16,7 @@ package_name = 'delta_control'
 console_scripts: list[str] = [
     'trajectory_generator = delta_control.trajectory_generator:main',
     'impedance_controller = delta_control.impedance_controller:main',
+    'collision_supervisor = delta_control.collision_supervisor:main',
 ]
 
 

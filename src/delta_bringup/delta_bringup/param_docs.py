@@ -19,6 +19,7 @@ NODES: tuple[tuple[str, str, str], ...] = (
     ('delta_hw', 'hardware_bridge', 'delta_hw.hardware_bridge'),
     ('delta_control', 'impedance_controller', 'delta_control.impedance_controller'),
     ('delta_control', 'trajectory_generator', 'delta_control.trajectory_generator'),
+    ('delta_control', 'collision_supervisor', 'delta_control.collision_supervisor'),
     ('delta_chess', 'chess_planner', 'delta_chess.chess_planner'),
     ('delta_chess', 'sim_opponent', 'delta_chess.sim_opponent'),
     ('delta_vision', 'sim_camera', 'delta_vision.sim_camera'),

@@ -48,7 +48,11 @@ from delta_control.model import DeltaParams
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ['CollisionEvent', 'CollisionSupervisor', 'SupervisorConfig', 'external_force']
+MAX_GAP_SAMPLES = 5
+"""Up to this many samples apart, two updates still give a velocity change."""
+
+__all__ = ['CollisionEvent', 'CollisionSupervisor', 'external_force', 'MAX_GAP_SAMPLES',
+           'SupervisorConfig']
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,6 +149,9 @@ class CollisionSupervisor:
         self.grasp_width: Optional[float] = None
         """Expected width of the piece being grasped (m); None: no grasp expected."""
         self._releasing = False
+        self._seq_prev: Optional[int] = None
+        self.gaps = 0
+        """Samples missed between updates (the observer restarts after each)."""
 
     def expect_grasp(self, width: Optional[float]) -> None:
         """Tell it a grasp of a piece this wide starts (m), or None when it is over."""
@@ -160,6 +167,7 @@ class CollisionSupervisor:
         self.force = np.zeros(3)
         self._ydot_prev = None
         self._releasing = False
+        self._seq_prev = None
 
     def in_contact_zone(self, z: ArrayLike) -> bool:
         """Return whether the fingertips at gripper position z are in the contact zone."""
@@ -177,8 +185,16 @@ class CollisionSupervisor:
         """
         c = self.config
         yd = np.asarray(ydot, dtype=np.float64)
+        step = 1 if self._seq_prev is None else int(seq) - self._seq_prev
+        if step != 1:
+            self.gaps += 1
+            if not 1 < step <= MAX_GAP_SAMPLES:
+                self._ydot_prev = None        # too many lost: no velocity change to use
+        self._seq_prev = int(seq)
         if self._ydot_prev is not None:
-            raw = external_force(q, yd, self._ydot_prev, tau_applied, c.sample_period,
+            # Over lost samples, the velocity change of all of them against this sample's
+            # torque (a subscriber that cannot keep up still sees a lasting force).
+            raw = external_force(q, yd, self._ydot_prev, tau_applied, step * c.sample_period,
                                  self.params)
             self.force = self.force + self._alpha * (raw - self.force)
         self._ydot_prev = yd.copy()

@@ -42,16 +42,20 @@ def test_observer_recovers_the_force_on_the_gripper(f_ext: tuple[float, ...]) ->
 
 
 def feed(sup: CollisionSupervisor, forces: list[np.ndarray],
-         z_height: float = 0.45) -> list[int]:
-    """Drive the supervisor with samples of the model under a force per sample; return trips."""
+         z_height: float = 0.45, every: int = 1) -> list[int]:
+    """Drive the supervisor with samples of the model under a force per sample; return trips.
+
+    every: it sees only every n-th sample (a subscriber that loses samples).
+    """
     q, v = start_state((0.0, 0.0, z_height))
     tau = gravity_compensation(q, PARAMS)
     trips = []
     for k, f in enumerate(forces):
         z = kin.end_effector_position(q, PARAMS)
-        ev = sup.update(k, k * T, q, z, v[kin.Y_INDEX], tau, (0.0, 0.0), 0.03)
-        if ev is not None:
-            trips.append(k)
+        if k % every == 0:
+            ev = sup.update(k, k * T, q, z, v[kin.Y_INDEX], tau, (0.0, 0.0), 0.03)
+            if ev is not None:
+                trips.append(k)
         tau = gravity_compensation(q, PARAMS)
         q, v = one_sample(q, v, tau, f)
     return trips
@@ -72,6 +76,16 @@ def test_detection_latency_is_bounded_in_samples() -> None:
     assert ev is not None and ev.source == 'force'
     assert ev.retract[1] < -0.9                   # retreat along the push (away from it)
     assert 'away from the board' in ev.reason
+
+
+def test_lost_samples_still_show_a_lasting_force() -> None:
+    cfg = SupervisorConfig(bandwidth=5000.0)          # no filter lag: compare the estimate
+    sup = CollisionSupervisor(cfg, PARAMS)
+    assert feed(sup, [np.array([0.0, 6.0, 0.0])] * 30, every=3) == []
+    assert sup.gaps == 9 and sup.force[1] == pytest.approx(6.0, abs=0.3)
+    sup = CollisionSupervisor(cfg, PARAMS)
+    feed(sup, [np.zeros(3)] * 12, every=7)             # 7 apart: too far, no estimate
+    assert np.all(sup.force == 0.0)
 
 
 def test_a_force_under_the_threshold_never_trips() -> None:
