@@ -284,6 +284,8 @@ class ChessPlanner(Node):
 
         self.create_subscription(DiagnosticStatus, f'{ns}/{topics.EXECUTE_PATH}/status',
                                  self._on_path_status, topics.STATUS_QOS)
+        self.create_subscription(DiagnosticStatus, f'{ns}/{topics.COLLISION_STATUS}',
+                                 self._on_collision, topics.LATCHED_QOS)
         self._action_name = f'{ns}/{topics.EXECUTE_PATH}'
         self._action = ActionClient(self, ExecutePath, self._action_name)
         self._last_fen = ''
@@ -393,6 +395,17 @@ class ChessPlanner(Node):
     # --- subscriptions ---------------------------------------------------------------------
     def _on_state(self, msg: ControllerState) -> None:
         self._latest = msg
+
+    def _on_collision(self, msg: Any) -> None:
+        """Pause the game when collision_supervisor reports a hit (its latched ERROR)."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        if msg.level != DiagnosticStatus.ERROR:
+            return
+        ok, text = self.session.pause(f'collision: {msg.message}')
+        if ok:
+            self.get_logger().warning(text)
+            self._wake.set()
 
     def _on_world(self, msg: WorldState) -> None:
         if self.config.move_source != 'world':

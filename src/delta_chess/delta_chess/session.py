@@ -296,6 +296,22 @@ class Session:
             self._changed()
             return True, game.describe_end()
 
+    def pause(self, reason: str) -> tuple[bool, str]:
+        """Pause the game from outside with the reason (a collision supervisor's).
+
+        Nothing more is started until resume(); a move under way is not stopped here (the
+        robot's own reaction stops it, and its failure joins this reason). False when
+        there is no game or it is paused already.
+        """
+        with self.lock:
+            if self.game is None:
+                return False, 'no game: nothing to pause'
+            if self.paused is not None:
+                return False, f'already paused: {self.paused.reason}'
+            gen = self.generation
+        self._pause(gen, reason)
+        return True, f'paused: {reason}'
+
     def resume(self) -> tuple[bool, str]:
         """Go on after a pause (the rest of the robot's move, if one was under way)."""
         with self.lock:
@@ -639,6 +655,8 @@ class Session:
         with self.lock:
             if self.generation != gen:
                 return
+            if self.paused is not None and self.paused.plan is None:
+                reason = f'{self.paused.reason}; then {reason}'   # an outside pause first
             self.paused = _Paused(reason, plan, next_motion, think, chosen_at)
             self.activity = ''
             self._log(f'paused: {reason}')

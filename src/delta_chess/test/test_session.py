@@ -363,3 +363,36 @@ def test_the_ply_limit_stops_the_game_and_its_clocks() -> None:
     robot.t += 100.0
     assert s.status(robot.t).black_clock == st.black_clock      # no clock runs
     assert '[Termination "unterminated"]' in s.game.pgn()
+
+
+def test_an_outside_pause_stops_the_next_move_keeps_its_reason_and_resumes() -> None:
+    s = session('e2e4 e7e5 g1f3')
+    robot = FakeRobot()
+    ok, msg = s.pause('collision: unexpected contact away from the board: 13.5 N')
+    assert ok and msg.startswith('paused: collision')
+    st = s.status(0.0)
+    assert st.state == 'paused' and 'collision: unexpected contact' in st.reason
+    s.step(robot)
+    assert robot.paths == []                               # nothing started
+    assert s.pause('again')[0] is False
+    assert s.resume() == (True, 'resumed')
+    s.step(robot)
+    assert [r.san for r in s.drain_records()] == ['e4']
+
+
+def test_a_move_failing_after_an_outside_pause_joins_both_reasons() -> None:
+    s = session('e2e4')
+    robot = FakeRobot([ExecutionResult(False, 'waypoint 3: trajectory replaced', 3)])
+    # The pause arrives while the move runs: simulate it by pausing inside execute.
+    real = robot.execute
+
+    def execute(path: Sequence[PlannedWaypoint]) -> ExecutionResult:
+        if not s.paused:
+            s.pause('collision: 20 N')
+        return real(path)
+
+    robot.execute = execute  # type: ignore[method-assign]
+    s.step(robot)
+    st = s.status(robot.t)
+    assert st.state == 'paused'
+    assert st.reason.startswith('collision: 20 N; then ') and 'trajectory replaced' in st.reason

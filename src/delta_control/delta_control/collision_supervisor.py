@@ -34,9 +34,6 @@ from delta_msgs.msg import (
     TrajectoryPoint,
 )
 
-COLLISION_STATUS = 'collision/status'
-"""Where the detection and its reason are published (relative to the namespace)."""
-
 _D = SupervisorConfig()
 
 PARAMS = [
@@ -86,7 +83,7 @@ class CollisionSupervisorNode(Node):
                                            topics.COMMAND_QOS)
         self._gripper = self.create_publisher(GripperCommand, topics.GRIPPER_COMMAND,
                                               topics.COMMAND_QOS)
-        self._status = self.create_publisher(DiagnosticStatus, COLLISION_STATUS,
+        self._status = self.create_publisher(DiagnosticStatus, topics.COLLISION_STATUS,
                                              topics.LATCHED_QOS)
         self.create_subscription(HardwareState, topics.HARDWARE_STATE, self._on_state,
                                  topics.LOOP_QOS)
