@@ -66,6 +66,8 @@ class DemoSettings:
     fifo: int = 0
     script: str = ''
     """UCI moves both sides play while the game follows them (then the engines)."""
+    supervisor: bool = False
+    """Run collision_supervisor in the graph (its verdict goes into the summary)."""
 
 
 def graph_specs(s: DemoSettings, out: Path) -> list[Any]:
@@ -83,7 +85,7 @@ def graph_specs(s: DemoSettings, out: Path) -> list[Any]:
         'script': s.script, 'large_offset': HAND_LARGE_OFFSET}
     specs = chess_graph(s.mode, planner, opponent, {
         'sim_hardware': {'lockstep_timeout': 0.2, 'piece_offset_seed': s.seed,
-                         'stats_file': str(out / 'sim_timing.json')}})
+                         'stats_file': str(out / 'sim_timing.json')}}, s.supervisor)
     if not s.self_play:
         specs += [
             NodeSpec('delta_vision', 'sim_camera', {'compressed_rate': CAMERA_RECORD_HZ,
@@ -123,7 +125,12 @@ class DemoView:
         self.observations: dict[str, int] = {}
         """Non-ok statuses of the board reader's observations, counted by 'status: reason'."""
         self.observed = 0
+        self.collision: Optional[Any] = None
+        """The last collision/status (collision_supervisor), None without one."""
         n = self.node
+        from diagnostic_msgs.msg import DiagnosticStatus
+        n.create_subscription(DiagnosticStatus, topics.COLLISION_STATUS, self._on_collision,
+                              topics.LATCHED_QOS)
         n.create_subscription(ChessStatus, '/chess/status', self._on_status,
                               topics.LATCHED_QOS)
         n.create_subscription(ChessMove, '/chess/move', self._on_move, topics.STATUS_QOS)
@@ -137,6 +144,9 @@ class DemoView:
 
     def _on_status(self, msg: Any) -> None:
         self.status = msg
+
+    def _on_collision(self, msg: Any) -> None:
+        self.collision = msg
 
     def _on_move(self, msg: Any) -> None:
         self.moves.append(msg)
@@ -448,6 +458,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     p.add_argument('--timeout', type=float, default=900.0, help='wall-clock limit, s')
     p.add_argument('--fifo', type=int, default=0, metavar='PRIORITY',
                    help='sim_hardware and impedance_controller under SCHED_FIFO (0: off)')
+    p.add_argument('--supervisor', action='store_true',
+                   help='run collision_supervisor too; its verdict (a collision pauses the '
+                   'game) and counts go into the summary')
     a = p.parse_args(argv)
     if a.plies < 1:
         p.error(f'--plies {a.plies}: must be >= 1')
@@ -466,7 +479,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             p.error(f'--script: {exc}')
     s = DemoSettings(mode=a.mode, plies=a.plies, self_play=a.self_play, seed=a.seed,
                      think=a.think, opponent_skill=a.opponent_skill, timeout=a.timeout,
-                     fifo=a.fifo, script=a.script)
+                     fifo=a.fifo, script=a.script, supervisor=a.supervisor)
     out = a.out or Path(tempfile.mkdtemp(prefix='delta_chess_demo_'))
     out.mkdir(parents=True, exist_ok=True)
     graph = Graph(graph_specs(s, out), out / 'logs')
@@ -500,6 +513,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         if view is not None:
             summary['vision_abstentions'] = view.observations
             summary['observations'] = view.observed
+            if view.collision is not None:
+                c = view.collision
+                summary['collision'] = {'level': int.from_bytes(c.level, 'little')
+                                        if isinstance(c.level, bytes) else int(c.level),
+                                        'message': c.message,
+                                        **{kv.key: kv.value for kv in c.values}}
             view.close()
         stopped = graph.stop()
         summary['stopped'] = {k: list(v) for k, v in stopped.items()}
@@ -556,6 +575,12 @@ def print_summary(s: dict[str, Any]) -> None:
         print(f'  board reader: {s["observations"]} observations, '
               f'{sum(ab.values())} abstentions' + ''.join(
                   f'\n    {n:4d} x {k}' for k, n in sorted(ab.items(), key=lambda kv: -kv[1])[:6]))
+    col = s.get('collision')
+    if col:
+        print(f'  collision_supervisor: {col["message"]}' + (
+            f' ({col["samples"]} samples seen, {col["gaps"]} gaps, largest observed force '
+            f'{col["peak_away_n"]} N away from the board, {col["peak_zone_n"]} N near it)'
+            if 'samples' in col else ''))
     timing = s.get('loop_timing', {})
     if timing:
         if s['mode'] == 'lockstep':

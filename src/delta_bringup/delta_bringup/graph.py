@@ -83,8 +83,11 @@ def sim_graph(mode: str = 'realtime', world: str = 'jenga',
 
 def chess_graph(mode: str = 'lockstep', planner: Optional[dict[str, object]] = None,
                 opponent: Optional[dict[str, object]] = None,
-                extra: Optional[dict[str, dict[str, object]]] = None) -> list[NodeSpec]:
+                extra: Optional[dict[str, dict[str, object]]] = None,
+                supervisor: bool = False) -> list[NodeSpec]:
     """Return the simulated chess graph: sim_graph on world:=chess, chess_planner, sim_opponent.
+
+    supervisor: add collision_supervisor (on the board's height; docs/finger_safety.md).
 
     The board's height (delta_chess BoardGeometry().surface_z) goes to sim_hardware and to
     the gain schedules of impedance_controller and trajectory_generator; the robot starts
@@ -104,6 +107,9 @@ def chess_graph(mode: str = 'lockstep', planner: Optional[dict[str, object]] = N
     for name, values in (extra or {}).items():
         base[name] = {**base.get(name, {}), **values}
     specs = sim_graph(mode, 'chess', base)
+    if supervisor:
+        specs.append(NodeSpec('delta_control', 'collision_supervisor',
+                              {'board_z': g.surface_z, **base.get('collision_supervisor', {})}))
     specs.append(NodeSpec('delta_chess', 'chess_planner', dict(planner or {})))
     if opponent is not None:
         specs.append(NodeSpec('delta_chess', 'sim_opponent', dict(opponent)))

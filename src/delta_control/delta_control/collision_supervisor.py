@@ -5,7 +5,9 @@ kinematics, to delta_control.collision.CollisionSupervisor's force observer. On 
 collision it reacts once through the controller's existing inputs: soft gains (gains,
 ramp 0), a retreat along the observed force that replaces the trajectory (trajectory,
 id 'retract'), the fingers opened (gripper/command), and the reason on collision/status
-(latched, level ERROR) for whoever pauses the game. It stays latched until restarted.
+(latched, level ERROR) for whoever pauses the game (chess_planner does). It stays
+latched until restarted; until then it publishes OK each second with the samples seen,
+the gaps, and the largest observed force away from and near the board.
 The pads' width rule needs the expected piece, which the graph does not publish: the node
 uses the force observer only. It is outside the controller's per-sample path.
 """
@@ -87,7 +89,9 @@ class CollisionSupervisorNode(Node):
                                              topics.LATCHED_QOS)
         self.create_subscription(HardwareState, topics.HARDWARE_STATE, self._on_state,
                                  topics.LOOP_QOS)
+        self.samples = 0
         self._publish_status(DiagnosticStatus.OK, 'watching: no collision', {})
+        self.create_timer(1.0, self._report)
 
     def _on_state(self, msg: HardwareState) -> None:
         if self.supervisor.event is not None:
@@ -101,11 +105,20 @@ class CollisionSupervisorNode(Node):
         self._x = kin.split_xy(q)[0]             # the next sample's starting guess
         z = kin.end_effector_position(q, self.params)
         t = msg.stamp.sec + 1e-9 * msg.stamp.nanosec
+        self.samples += 1
         ev = self.supervisor.update(int(msg.seq), t, q, z, msg.servo_velocity,
                                     msg.servo_torque, (0.0, 0.0), float(msg.finger_position))
         if ev is None:
             return
         self._react(z)
+
+    def _report(self) -> None:
+        """Publish OK with what it has seen so far (until a collision latches ERROR)."""
+        sv = self.supervisor
+        if sv.event is None:
+            self._publish_status(DiagnosticStatus.OK, 'watching: no collision', {
+                'samples': str(self.samples), 'gaps': str(sv.gaps),
+                'peak_away_n': f'{sv.peak:.3f}', 'peak_zone_n': f'{sv.peak_zone:.3f}'})
 
     def _react(self, z: np.ndarray) -> None:
         ev = self.supervisor.event
