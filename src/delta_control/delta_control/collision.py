@@ -48,8 +48,12 @@ from delta_control.model import DeltaParams
 
 FloatArray = NDArray[np.float64]
 
-MAX_GAP_SAMPLES = 5
-"""Up to this many samples apart, two updates still give a velocity change."""
+MAX_GAP_SAMPLES = 20
+"""Up to this many samples apart (18 ms), two updates still give a velocity change: its
+mean acceleration against the newest torque. The torque of a jerk-limited move changes
+little in that time (200 m/s^3 over 18 ms: 3.6 m/s^2, under 2 N on the arm's ~0.9 kg
+for the estimate's mean), and a hit within the gap still shows as its impulse over the
+gap (a subscriber in the lockstep graph sees about half the samples)."""
 
 __all__ = ['CollisionEvent', 'CollisionSupervisor', 'external_force', 'MAX_GAP_SAMPLES',
            'SupervisorConfig']

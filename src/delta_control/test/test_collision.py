@@ -84,7 +84,7 @@ def test_lost_samples_still_show_a_lasting_force() -> None:
     assert feed(sup, [np.array([0.0, 6.0, 0.0])] * 30, every=3) == []
     assert sup.gaps == 9 and sup.force[1] == pytest.approx(6.0, abs=0.3)
     sup = CollisionSupervisor(cfg, PARAMS)
-    feed(sup, [np.zeros(3)] * 12, every=7)             # 7 apart: too far, no estimate
+    feed(sup, [np.zeros(3)] * 44, every=21)            # 21 apart: too far, no estimate
     assert np.all(sup.force == 0.0)
 
 
