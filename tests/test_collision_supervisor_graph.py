@@ -77,6 +77,8 @@ def test_supervisor_stays_quiet_holding_and_catches_a_finger(launcher: Any,
     # Holding for 2 s of samples: no alarm.
     spin_until(ros_node, lambda: False, 2.0)
     assert status[-1].level == DiagnosticStatus.OK, status[-1].message
+    seen = {kv.key: kv.value for kv in status[-1].values}
+    print(f'holding: {seen}')
     # A finger held free across the path, at the gripper's height, 40 mm ahead.
     req = SetHumanFinger.Request(operation=SetHumanFinger.Request.PLACE, x=0.0, y=0.04,
                                  axis='x', height=SURFACE - START[2] - 0.007)
