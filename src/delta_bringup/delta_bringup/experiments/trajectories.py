@@ -87,8 +87,14 @@ def square_xy(square: str) -> tuple[float, float]:
 
 
 def plan_moves(moves: Sequence[tuple[str, str]], occupied: Sequence[str],
-               params: DeltaParams = DEFAULT_PARAMS) -> tuple[tr.PlannedPath, list[str]]:
-    """Plan the moves from HOME (captures first to the graveyard); return path and labels."""
+               params: DeltaParams = DEFAULT_PARAMS,
+               travel: tr.SegmentLimits = tr.TRAVEL_LIMITS,
+               approach: tr.SegmentLimits = tr.APPROACH_LIMITS
+               ) -> tuple[tr.PlannedPath, list[str]]:
+    """Plan the moves from HOME (captures first to the graveyard); return path and labels.
+
+    travel, approach: the segment limits (default: delta_control.trajectory's).
+    """
     close = tr.GripperAction.close_until_contact(0.9)
     release = tr.GripperAction.open(0.5, OPEN_WIDTH)
     board = set(occupied)
@@ -102,13 +108,13 @@ def plan_moves(moves: Sequence[tuple[str, str]], occupied: Sequence[str],
         for a, b, xy in jobs:
             pick = (*square_xy(a), GRASP_Z)
             place = (*xy, GRASP_Z)
-            waypoints += tr.pick_and_place_path(pick, place, SAFE_HEIGHT, close=close,
-                                                release=release)
+            waypoints += tr.pick_and_place_path(pick, place, SAFE_HEIGHT, travel, approach,
+                                                close=close, release=release)
             labels.append(f'{a}{b}')
         board.discard(src)
         board.add(dst)
-        waypoints.append(tr.Waypoint(HOME, tr.TRAVEL_LIMITS))
-    planned = tr.plan_path(HOME, waypoints, tr.TRAVEL_LIMITS,
+        waypoints.append(tr.Waypoint(HOME, travel))
+    planned = tr.plan_path(HOME, waypoints, travel,
                            lambda p: kin.check_reachable(p, params))
     return planned, labels
 
@@ -160,14 +166,21 @@ class TrajectoryRun:
 
 
 def simulate(moves: Sequence[tuple[str, str]], gains: GainTable = GainTable(),
-             params: DeltaParams = DEFAULT_PARAMS) -> TrajectoryRun:
-    """Run the moves in closed loop (in-process lockstep) and return the histories."""
+             params: DeltaParams = DEFAULT_PARAMS, observer: Optional[Any] = None,
+             travel: tr.SegmentLimits = tr.TRAVEL_LIMITS,
+             approach: tr.SegmentLimits = tr.APPROACH_LIMITS) -> TrajectoryRun:
+    """Run the moves in closed loop (in-process lockstep) and return the histories.
+
+    observer: called as observer(loop, sample, output) at every sample, and told of each
+    grasp with observer.expect_grasp(width of the piece, m) and of each release with
+    expect_grasp(None) (the collision supervisor, experiments/finger.py).
+    """
     wall0 = time.perf_counter()
     world = world_mod.World(world_mod.WorldParams(surface_z=SURFACE_Z))
     for square, kind in START_PIECES.items():
         world.add_object(square, world_mod.CHESS_PIECES[kind], square_xy(square))
     world.set_fingers(OPEN_WIDTH)
-    planned, labels = plan_moves(moves, list(START_PIECES), params)
+    planned, labels = plan_moves(moves, list(START_PIECES), params, travel, approach)
     board = plant.SimulatedServoBoard(params, plant.SimConfig(start_position=HOME), world=world)
     loop = ImpedanceLoop(ControllerCore(params, kp=gains.kp[-1], kv=gains.kv[-1]),
                          LoopConfig())
@@ -187,14 +200,27 @@ def simulate(moves: Sequence[tuple[str, str]], gains: GainTable = GainTable(),
     events = [e for e in planned.events
               if e.command in (tr.GripperCommand.OPEN, tr.GripperCommand.CLOSE_UNTIL_CONTACT)]
     fired = [False] * len(events)
+    kinds = dict(START_PIECES)                     # square -> piece type, as the moves go
+    widths: list[float] = []
+    for label in labels:
+        kind = kinds.pop(label[:2])
+        widths.append(world_mod.CHESS_PIECES[kind].size[0])
+        if label[2:] != 'x':
+            kinds[label[2:]] = kind
+    picks = iter(widths)
     kp_hist: list[FloatArray] = []
     fz_hist: list[float] = []
 
     def hook(k: int, s: plant.Sample, out: LoopOutput) -> None:
         t_rel = s.t - start
+        if observer is not None:
+            observer(loop, s, out)
         for i, ev in enumerate(events):
             if not fired[i] and t_rel >= ev.start_s:
                 fired[i] = True
+                if observer is not None:
+                    closing = ev.command is tr.GripperCommand.CLOSE_UNTIL_CONTACT
+                    observer.expect_grasp(next(picks) if closing else None)
                 if ev.command is tr.GripperCommand.CLOSE_UNTIL_CONTACT:
                     loop.set_gripper(int(GripperMode.CLOSE), 0.0, CLOSE_SPEED)
                 else:
