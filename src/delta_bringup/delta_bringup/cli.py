@@ -62,6 +62,9 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     'estop': (lambda a: _ops().cmd_mode('estop', a), 'e-stop the hardware and the controller'),
     'reset': (lambda a: _ops().cmd_mode('reset', a), 'clear a latched e-stop or error'),
     'gains': (lambda a: _ops().cmd_gains(a), 'send impedance gains (kp, kv, k*, ramp)'),
+    'move': (lambda a: _ops().cmd_move(a), 'move the gripper in a straight line to X Y Z'),
+    'twohost': (lambda a: importlib.import_module('delta_bringup.twohost_cli').main(a),
+                'the graph split over two network namespaces, with injected faults (root)'),
     'demo': (_cmd_demo, 'the main job on the simulator: a game of speed chess (grasp: the '
              'block demo)'),
     'bench': (_cmd_bench, 'run the benchmarks (medians, p99, machine load) into JSON'),

@@ -1,4 +1,4 @@
-"""Operator commands of the `delta` CLI: arm/disarm/estop/reset, gains, launch."""
+"""Operator commands of the `delta` CLI: arm/disarm/estop/reset, gains, move, launch."""
 
 from __future__ import annotations
 
@@ -140,6 +140,65 @@ def cmd_gains(argv: Sequence[str]) -> int:
         ops.close()
     print(('accepted: ' if ok else 'REJECTED: ') + message)
     return 0 if ok else 1
+
+
+MOVE_RETRY_S = 10.0
+"""A goal refused only because the generator has not heard the controller is resent this long."""
+
+
+def cmd_move(argv: Sequence[str]) -> int:
+    """`delta move X Y Z [--velocity V] [--wait]`: one straight move through execute_path."""
+    parser = argparse.ArgumentParser(
+        prog='delta move', description='move the gripper in a straight line to X Y Z '
+        '(delta_base, z down, m) through the execute_path action; the generator validates '
+        'the goal (a refused one prints the reason)')
+    parser.add_argument('position', type=float, nargs=3, metavar=('X', 'Y', 'Z'))
+    parser.add_argument('--velocity', type=float, default=0.0,
+                        help="largest speed, m/s (0: the generator's default)")
+    parser.add_argument('--wait', action='store_true', help='wait for the move to finish')
+    parser.add_argument('--timeout', type=float, default=30.0, help='seconds in all')
+    args = parser.parse_args(argv)
+    from rclpy.action import ActionClient
+
+    from delta_control import topics
+    from delta_msgs.action import ExecutePath
+    from delta_msgs.msg import PathWaypoint
+
+    waypoint = PathWaypoint(max_velocity=args.velocity)
+    waypoint.position.x, waypoint.position.y, waypoint.position.z = args.position
+    ops = OperatorNode()
+    deadline = time.monotonic() + args.timeout
+    retry_until = time.monotonic() + MOVE_RETRY_S
+    try:
+        client = ActionClient(ops.node, ExecutePath, topics.EXECUTE_PATH)
+        if not client.wait_for_server(timeout_sec=args.timeout):
+            print(f'no action server {topics.EXECUTE_PATH} (is trajectory_generator running?)')
+            return 1
+        while True:
+            future = client.send_goal_async(ExecutePath.Goal(waypoints=[waypoint]))
+            ops._rclpy.spin_until_future_complete(
+                ops.node, future, timeout_sec=max(0.1, deadline - time.monotonic()))
+            handle = future.result() if future.done() else None
+            if handle is not None and handle.accepted:
+                break
+            if handle is None or time.monotonic() > retry_until:
+                print('the goal was not accepted (the generator logs why)')
+                return 1
+            time.sleep(0.3)  # refused: typically no controller/state heard yet
+        print('accepted', flush=True)
+        if not args.wait:
+            return 0
+        result = handle.get_result_async()
+        ops._rclpy.spin_until_future_complete(
+            ops.node, result, timeout_sec=max(0.1, deadline - time.monotonic()))
+        if not result.done():
+            print(f'the move did not finish within {args.timeout} s')
+            return 1
+        res = result.result().result
+        print(('done: ' if res.success else 'FAILED: ') + res.message)
+        return 0 if res.success else 1
+    finally:
+        ops.close()
 
 
 def cmd_launch(argv: Sequence[str]) -> int:
