@@ -40,7 +40,7 @@ SERVER_PORT = 47001
 RELAY_PORT = 47002
 """The relay's front port, which hardware_bridge talks to."""
 
-ARMED, ESTOP, SAFE_STATE, COMMAND_STALE = 1, 2, 4, 1 << 8
+ARMED, ESTOP, SAFE_STATE, COMMAND_MISSED, COMMAND_STALE = 1, 2, 4, 1 << 7, 1 << 8
 """StateFlag bits of a STATE packet (delta_hw.protocol.StateFlag, PROTOCOL.md)."""
 
 START_POSITION = (0.0, 0.0, 0.45)
@@ -397,6 +397,8 @@ class TwoHostRun:
                 return True, ''
             failed = [line for line in out.splitlines() if 'FAILED' in line]
             why = failed[0].strip() if failed else 'armed, but the drives stay in the safe state'
+            if 'refused' in why:  # a latched state: arming again changes nothing
+                break
             time.sleep(1.0)
         return False, why
 
@@ -407,7 +409,6 @@ class TwoHostRun:
         run.t_fault_ns = time.time_ns()
         if fault.kind == 'link_cut':
             pair.set_link('a', False)
-            run.t_fault_ns = time.time_ns()  # `ip` took a few ms: the link is down now
             time.sleep(fault.duration_s)
             pair.set_link('a', True)
         elif fault.kind == 'kill_controller':
@@ -569,9 +570,10 @@ def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int, t_end_ns: in
                 t_operator_ns: int) -> dict[str, Any]:
     """Measure what the robot did from the server's samples (the relay's tap).
 
-    Samples to the safe state: from the first sample at or after the fault to the first
-    of SAFE_RUN samples in a row with no drive torque (SAFE_STATE set or not ARMED); for a
-    killed server, the samples it still sent (its successor's session starts disarmed).
+    Samples to the safe state: from the onset (the first of the samples in a row whose
+    command had not arrived, up to the safe state) to the first of SAFE_RUN samples in a
+    row with no drive torque (SAFE_STATE set or not ARMED); for a killed server, the
+    samples it still sent (its successor's session starts disarmed).
     Motion: the largest displacement of the gripper from where it was at the safe
     state's first sample, over the samples up to the operator's first action (within one
     server session; a new session's robot starts where the emulator starts it).
@@ -604,12 +606,21 @@ def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int, t_end_ns: in
                    resumed_without_arm=True)
         return out
     safe = after[safe_i]
+    # The onset: the first of the samples in a row, up to the safe state, whose command had
+    # not arrived (the last command came just before it); `ip` or a kill takes a few ms.
+    onset = safe_i
+    while onset > 0 and after[onset - 1]['flags'] & COMMAND_MISSED:
+        onset -= 1
+    if safe['session'] == first['session']:
+        out['fault_to_safe_samples'] = int(safe['seq'] - first['seq'])
+    first = after[onset]
     old_session = before[-1]['session'] if before else None
     if safe['session'] != old_session:
         out['new_session'] = True
         gone = [s for s in after[:safe_i + 1] if s['session'] == old_session]
         # The old server's samples up to its death, then a new session's first ones.
-        out['samples_to_safe'] = (int(gone[-1]['seq'] - first['seq']) if gone else 0)
+        out['samples_to_safe'] = (int(gone[-1]['seq'] - first['seq'])
+                                  if gone and first['session'] == old_session else 0)
     else:
         out['samples_to_safe'] = int(safe['seq'] - first['seq'])
     restarted = [s for s in after if s['session'] != old_session]
@@ -670,10 +681,18 @@ def recorder_loss(sent: Sequence[tuple[int, int, int]], received: Sequence[tuple
     """Count what the far recorder lost of what was sent while the link was up.
 
     A message is identified by its source timestamp and seq (the same at both recorders).
-    `sent` is what the publisher's own host recorded; messages sent during a link-down
-    interval (`down`, wall ns, padded) cannot arrive and are counted apart.
+    `sent` is what the publisher's own host recorded, counted from the first to the last
+    message the far recorder received (before that it had not matched the topic yet);
+    messages sent during a link-down interval (`down`, wall ns, padded) cannot arrive and
+    are counted apart.
     """
     got = {(p, s) for p, _, s in received}
+    if not received:
+        return {'sent_link_up': len(sent), 'lost_link_up': len(sent), 'sent_link_down': 0,
+                'received_of_link_down': 0}
+    start = min(p for p, _, _ in received)
+    end = max(p for p, _, _ in received)
+    sent = [m for m in sent if start <= m[0] <= end]
     in_down = [m for m in sent if any(a <= m[1] <= b for a, b in down)]
     up = [m for m in sent if not any(a <= m[1] <= b for a, b in down)]
     lost = [m for m in up if (m[0], m[2]) not in got]
@@ -701,10 +720,23 @@ def analyse(run: FaultRun, out_dir: Path) -> dict[str, Any]:
         other = 'b' if host == 'a' else 'a'
         loss[topic] = recorder_loss(bags[host][topic], bags[other][topic], down)
         loss[topic]['recorded_by_publisher_host'] = len(bags[host][topic])
-    # The bridge's own host against the server: what hardware/state missed at the source.
     result['recorder_loss'] = loss
-    result['local_state_recorded'] = len(bags['a'][STATE])
+    result['bags'] = {h: bag_check(out_dir / f'host_{h}.mcap') for h in 'ab'}
     return result
+
+
+def bag_check(path: Path) -> dict[str, Any]:
+    """Return whether a recorder's file is complete (footer, its counts all read back)."""
+    from delta_bringup.bagfile import bag_info, BagError
+
+    try:
+        info = bag_info(path)
+    except BagError as exc:
+        return {'complete': False, 'problems': [str(exc)], 'messages': 0}
+    problems = info.problems()
+    if not info.recorder_counts():
+        problems.append('no per-topic counts: the recorder did not finish')
+    return {'complete': not problems, 'problems': problems, 'messages': info.message_count}
 
 
 # --------------------------------------------------------------------------- reporting
@@ -741,6 +773,26 @@ def markdown_table(results: Sequence[dict[str, Any]]) -> str:
         rows.append(f"| {fault.text} | {sts_text} | {r.get('safe_state', 'n/a')} | {motion} "
                     f"| {_yes_no(r.get('resumed_without_arm'))} | {actions} | {lost} |")
     return head + '\n'.join(rows) + '\n'
+
+
+def reanalyse(out_dir: Path) -> list[dict[str, Any]]:
+    """Measure again the runs saved under out_dir (each fault's result.json, tap, bags)."""
+    results = []
+    names = set(FaultRun.__dataclass_fields__)
+    for path in sorted(out_dir.glob('*/result.json'),
+                       key=lambda p: list(FAULTS).index(p.parent.name)
+                       if p.parent.name in FAULTS else len(FAULTS)):
+        saved = json.loads(path.read_text())
+        if 'error' in saved or saved.get('fault') not in FAULTS:
+            results.append(saved)
+            continue
+        run = FaultRun(**{k: v for k, v in saved.items() if k in names})
+        result = analyse(run, path.parent)
+        path.write_text(json.dumps(result, indent=2))
+        results.append(result)
+    (out_dir / 'faults.json').write_text(json.dumps(results, indent=2))
+    (out_dir / 'faults.md').write_text(markdown_table(results))
+    return results
 
 
 def run_faults(names: Sequence[str], out_dir: Path, link: LinkOptions = LinkOptions(),

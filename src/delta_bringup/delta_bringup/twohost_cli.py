@@ -29,9 +29,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--fifo', type=int, default=0, metavar='PRIORITY',
                         help='run the loop (emulator, relay, bridge, controller) under '
                         'SCHED_FIFO at this priority (1-99; 0: off, default)')
+    parser.add_argument('--reanalyse', type=Path, default=None, metavar='DIR',
+                        help='measure again the runs saved in DIR (an earlier --out); '
+                        'no namespaces, no nodes')
     parser.add_argument('--cleanup', action='store_true',
                         help='only remove namespaces left by dead runs, then exit')
     args = parser.parse_args(argv)
+    if args.reanalyse is not None:
+        results = twohost.reanalyse(args.reanalyse)
+        print(twohost.markdown_table(results))
+        return 0
     ok, why = netns.can_create_namespaces()
     if not ok:
         print(f'delta twohost: {why}', file=sys.stderr)
