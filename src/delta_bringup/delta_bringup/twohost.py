@@ -566,18 +566,30 @@ def safe_kind(flags: int) -> str:
     return 'armed, safe state requested by the controller'
 
 
-def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int, t_end_ns: int,
+def _displacement_mm(samples: Sequence[dict[str, Any]]) -> tuple[float, float]:
+    """Return the largest z and 3-D displacement from the first sample, per session, mm."""
+    worst_z = worst_3d = 0.0
+    for session in dict.fromkeys(s['session'] for s in samples):
+        part = [s for s in samples if s['session'] == session][::5]
+        pos = [p for p in gripper_positions([s['angles'] for s in part]) if not math.isnan(p[0])]
+        if pos:
+            worst_z = max(worst_z, max(abs(p[2] - pos[0][2]) for p in pos))
+            worst_3d = max(worst_3d, max(math.dist(p, pos[0]) for p in pos))
+    return round(worst_z * 1e3, 2), round(worst_3d * 1e3, 2)
+
+
+def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int,
                 t_operator_ns: int) -> dict[str, Any]:
     """Measure what the robot did from the server's samples (the relay's tap).
 
     Samples to the safe state: from the onset (the first of the samples in a row whose
     command had not arrived, up to the safe state) to the first of SAFE_RUN samples in a
-    row with no drive torque (SAFE_STATE set or not ARMED); for a killed server, the
-    samples it still sent (its successor's session starts disarmed).
-    Motion: the largest displacement of the gripper from where it was at the safe
-    state's first sample, over the samples up to the operator's first action (within one
-    server session; a new session's robot starts where the emulator starts it).
-    Resumed: a driven sample after the safe state and before the operator did anything.
+    row with no drive torque (SAFE_STATE set or not ARMED). A restarted server (a new
+    session) is measured apart: how long it was silent and from which of its samples it
+    drove. Motion: the largest displacement of the gripper from the safe state's first
+    sample (in a new session: from its first sample), up to the operator's first action.
+    Resumed: a driven sample after the safe state (or in the new session) before the
+    operator did anything.
     """
     out: dict[str, Any] = {'tap_samples': len(samples)}
     after = [s for s in samples if t_fault_ns <= s['t_ns'] < t_operator_ns]
@@ -586,10 +598,23 @@ def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int, t_end_ns: in
     if len(before) >= 120:
         z = gripper_positions([before[-111]['angles'], before[-1]['angles']])
         out['speed_at_fault_mm_s'] = round(1e3 * math.dist(z[0], z[1]) / 0.1, 1)
-    if not after:
-        out.update(samples_to_safe=None, safe_state='no samples from the server')
-        return out
-    first = after[0]
+    window = before[-2200:]
+    if window:
+        out['inactive_before_fault_pct'] = round(
+            100.0 * sum(not active(s) for s in window) / len(window), 1)
+    old_session = before[-1]['session'] if before else None
+    new = [s for s in after if s['session'] != old_session]
+    after = [s for s in after if s['session'] == old_session]
+    resumed = False
+    if new:
+        out['new_session'] = True
+        out['server_silent_s'] = round(
+            (new[0]['t_ns'] - (after[-1] if after else before[-1])['t_ns']) * 1e-9, 3)
+        driven_new = [s for s in new if active(s)]
+        out['new_session_driven_from_sample'] = driven_new[0]['seq'] if driven_new else None
+        out['new_session_driven_samples'] = len(driven_new)
+        resumed = bool(driven_new)
+        out['motion_new_session_z_mm'], out['motion_new_session_mm'] = _displacement_mm(new)
     safe_i = None
     run = 0
     for i, s in enumerate(after):
@@ -597,13 +622,13 @@ def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int, t_end_ns: in
         if run == SAFE_RUN:
             safe_i = i - SAFE_RUN + 1
             break
-    window = before[-2200:]
-    if window:
-        out['inactive_before_fault_pct'] = round(
-            100.0 * sum(not active(s) for s in window) / len(window), 1)
     if safe_i is None:
-        out.update(samples_to_safe=None, safe_state='never (driving throughout)',
-                   resumed_without_arm=True)
+        out.update(samples_to_safe=None, resumed_without_arm=resumed or bool(after),
+                   safe_state=('the server stopped' if new and len(after) < SAFE_RUN
+                               else 'never (driving throughout)'))
+        if new:
+            out['motion_after_safe_z_mm'] = out['motion_new_session_z_mm']
+            out['motion_after_safe_mm'] = out['motion_new_session_mm']
         return out
     safe = after[safe_i]
     # The onset: the first of the samples in a row, up to the safe state, whose command had
@@ -611,56 +636,36 @@ def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int, t_end_ns: in
     onset = safe_i
     while onset > 0 and after[onset - 1]['flags'] & COMMAND_MISSED:
         onset -= 1
-    if safe['session'] == first['session']:
-        out['fault_to_safe_samples'] = int(safe['seq'] - first['seq'])
-    first = after[onset]
-    old_session = before[-1]['session'] if before else None
-    if safe['session'] != old_session:
-        out['new_session'] = True
-        gone = [s for s in after[:safe_i + 1] if s['session'] == old_session]
-        # The old server's samples up to its death, then a new session's first ones.
-        out['samples_to_safe'] = (int(gone[-1]['seq'] - first['seq'])
-                                  if gone and first['session'] == old_session else 0)
-    else:
-        out['samples_to_safe'] = int(safe['seq'] - first['seq'])
-    restarted = [s for s in after if s['session'] != old_session]
-    if restarted and before:
-        last_old = max((s for s in samples if s['session'] == old_session),
-                       key=lambda s: s['t_ns'])
-        out['server_silent_s'] = round((restarted[0]['t_ns'] - last_old['t_ns']) * 1e-9, 3)
+    out['fault_to_safe_samples'] = int(safe['seq'] - after[0]['seq'])
+    out['samples_to_safe'] = int(safe['seq'] - after[onset]['seq'])
     out['safe_state'] = safe_kind(safe['flags'])
     rest = after[safe_i:]
     driven = [s for s in rest if active(s)]
-    out['resumed_without_arm'] = bool(driven)
+    out['resumed_without_arm'] = resumed or bool(driven)
     out['driven_samples_after_safe'] = len(driven)
-    inactive = [s for s in rest if not active(s)]
-    out['max_torque_in_safe_state'] = max((abs(t) for s in inactive for t in s['torques']),
-                                          default=0.0)
-    # Displacement per session, against the first sample of the window in that session.
-    step = 5
-    worst_z = worst_3d = 0.0
-    for session in dict.fromkeys(s['session'] for s in rest):
-        part = [s for s in rest if s['session'] == session][::step]
-        pos = gripper_positions([s['angles'] for s in part])
-        pos = [p for p in pos if not math.isnan(p[0])]
-        if not pos:
-            continue
-        worst_z = max(worst_z, max(abs(p[2] - pos[0][2]) for p in pos))
-        worst_3d = max(worst_3d, max(math.dist(p, pos[0]) for p in pos))
-    out['motion_after_safe_z_mm'] = round(worst_z * 1e3, 2)
-    out['motion_after_safe_mm'] = round(worst_3d * 1e3, 2)
+    out['max_torque_in_safe_state'] = max(
+        (abs(t) for s in rest if not active(s) for t in s['torques']), default=0.0)
+    z_mm, d_mm = _displacement_mm(rest)
+    if new:
+        z_mm = max(z_mm, out['motion_new_session_z_mm'])
+        d_mm = max(d_mm, out['motion_new_session_mm'])
+    out['motion_after_safe_z_mm'], out['motion_after_safe_mm'] = z_mm, d_mm
     out['observed_s'] = round((after[-1]['t_ns'] - safe['t_ns']) * 1e-9, 2)
     return out
 
 
-def read_bag(path: Path, topics: Iterable[str]) -> dict[str, list[tuple[int, int, int]]]:
-    """Return per topic the (publish time ns, log time ns, seq) of each message of a bag."""
+Message = tuple[int, int, int, int]
+"""(source time stamp ns, receive time ns, the message's seq, DDS sequence number)."""
+
+
+def read_bag(path: Path, topics: Iterable[str]) -> dict[str, list[Message]]:
+    """Return per topic the (publish ns, log ns, seq, DDS sequence) of each message."""
     from mcap_ros2._dynamic import generate_dynamic
 
     from delta_bringup.bagfile import BagReader
 
     wanted = set(topics)
-    out: dict[str, list[tuple[int, int, int]]] = {t: [] for t in wanted}
+    out: dict[str, list[Message]] = {t: [] for t in wanted}
     if not path.exists():
         return out
     reader = BagReader(path)
@@ -672,40 +677,51 @@ def read_bag(path: Path, topics: Iterable[str]) -> dict[str, list[tuple[int, int
             schema = reader.report.schemas[channel.schema_id]
             decode = generate_dynamic(schema.name, schema.data.decode())[schema.name]
             decoders[m.channel_id] = decode
-        out[m.topic].append((m.publish_time_ns, m.log_time_ns, int(decode(m.data).seq)))
+        out[m.topic].append((m.publish_time_ns, m.log_time_ns, int(decode(m.data).seq),
+                             m.sequence))
     return out
 
 
-def recorder_loss(sent: Sequence[tuple[int, int, int]], received: Sequence[tuple[int, int, int]],
+def _writers(sent: Sequence[Message]) -> list[list[Message]]:
+    """Split a recording into its writers: a DDS sequence number going back is a new one."""
+    parts: list[list[Message]] = []
+    for m in sorted(sent, key=lambda m: m[1]):
+        if not parts or m[3] < parts[-1][-1][3]:
+            parts.append([])
+        parts[-1].append(m)
+    return parts
+
+
+def recorder_loss(sent: Sequence[Message], received: Sequence[Message],
                   down: Sequence[tuple[int, int]]) -> dict[str, int]:
     """Count what the far recorder lost of what was sent while the link was up.
 
     A message is identified by its source timestamp and seq (the same at both recorders).
-    `sent` is what the publisher's own host recorded, counted from the first to the last
-    message the far recorder received (before that it had not matched the topic yet);
-    messages sent during a link-down interval (`down`, wall ns, padded) cannot arrive and
-    are counted apart.
+    `sent` is what the publisher's own host recorded; for each writer (a restarted node
+    is a new one) it is counted from the first to the last of its messages the far
+    recorder received (before, discovery had not matched it yet). Messages sent during a
+    link-down interval (`down`, wall ns, padded) cannot arrive and are counted apart.
     """
-    got = {(p, s) for p, _, s in received}
-    if not received:
-        return {'sent_link_up': len(sent), 'lost_link_up': len(sent), 'sent_link_down': 0,
-                'received_of_link_down': 0}
-    start = min(p for p, _, _ in received)
-    end = max(p for p, _, _ in received)
-    sent = [m for m in sent if start <= m[0] <= end]
-    in_down = [m for m in sent if any(a <= m[1] <= b for a, b in down)]
-    up = [m for m in sent if not any(a <= m[1] <= b for a, b in down)]
+    got = {(m[0], m[2]) for m in received}
+    counted: list[Message] = []
+    for writer in _writers(sent):
+        seen = [i for i, m in enumerate(writer) if (m[0], m[2]) in got]
+        if seen:
+            counted += writer[seen[0]:seen[-1] + 1]
+    in_down = [m for m in counted if any(a <= m[1] <= b for a, b in down)]
+    up = [m for m in counted if not any(a <= m[1] <= b for a, b in down)]
     lost = [m for m in up if (m[0], m[2]) not in got]
     return {'sent_link_up': len(up), 'lost_link_up': len(lost),
             'sent_link_down': len(in_down),
-            'received_of_link_down': sum(1 for m in in_down if (m[0], m[2]) in got)}
+            'received_of_link_down': sum(1 for m in in_down if (m[0], m[2]) in got),
+            'writers': len(_writers(sent))}
 
 
 def analyse(run: FaultRun, out_dir: Path) -> dict[str, Any]:
     """Return the measurements of one fault's run (the tap and both bags)."""
     tap = Tap(out_dir / 'tap.jsonl').samples()
     result: dict[str, Any] = asdict(run)
-    result.update(analyse_tap(tap, run.t_fault_ns, run.t_fault_end_ns, run.t_operator_ns))
+    result.update(analyse_tap(tap, run.t_fault_ns, run.t_operator_ns))
     restarted = [s for s in tap if run.t_operator_ns <= s['t_ns'] < run.t_arm_ns]
     if run.t_arm_ns > run.t_operator_ns and restarted:
         driven = sum(map(active, restarted))
@@ -760,8 +776,12 @@ def markdown_table(results: Sequence[dict[str, Any]]) -> str:
                         '| | | | | |')
             continue
         sts = r.get('samples_to_safe')
-        sts_text = ('n/a' if sts is None else
-                    f'{sts}' + (' (new session)' if r.get('new_session') else ''))
+        sts_text = 'n/a' if sts is None else str(sts)
+        if r.get('new_session'):
+            sts_text += f" (server silent {r['server_silent_s']} s"
+            first = r.get('new_session_driven_from_sample')
+            sts_text += (f'; its successor drove from its sample {first})' if first is not None
+                         else '; its successor never drove)')
         motion = (f"{r.get('motion_after_safe_z_mm', 'n/a')} / "
                   f"{r.get('motion_after_safe_mm', 'n/a')} mm")
         loss = r['recorder_loss']

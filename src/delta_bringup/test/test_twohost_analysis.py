@@ -40,7 +40,7 @@ def test_analyse_tap_counts_from_the_first_missed_command_to_a_lasting_safe_stat
     samples += [_sample(k, ACTIVE, Q_HOME) for k in range(200, 203)]
     samples += [_sample(k, ACTIVE | twohost.COMMAND_MISSED, Q_HOME) for k in range(203, 205)]
     samples += [_sample(k, STALE, Q_HOME if k < 300 else Q_LOW) for k in range(205, 400)]
-    out = twohost.analyse_tap(samples, 200_000_000, 200_000_000, 400_000_000)
+    out = twohost.analyse_tap(samples, 200_000_000, 400_000_000)
     assert out['driving_at_fault']
     assert out['fault_to_safe_samples'] == 5
     assert out['samples_to_safe'] == 2
@@ -54,7 +54,7 @@ def test_analyse_tap_sees_a_drive_that_resumes_by_itself() -> None:
     samples = [_sample(k, ACTIVE, Q_HOME) for k in range(100)]
     samples += [_sample(k, STALE, Q_HOME) for k in range(100, 150)]
     samples += [_sample(k, ACTIVE, Q_HOME) for k in range(150, 160)]
-    out = twohost.analyse_tap(samples, 100_000_000, 100_000_000, 160_000_000)
+    out = twohost.analyse_tap(samples, 100_000_000, 160_000_000)
     assert out['samples_to_safe'] == 0
     assert out['resumed_without_arm'] is True
     assert out['driven_samples_after_safe'] == 10
@@ -64,29 +64,35 @@ def test_analyse_tap_short_stale_runs_are_not_the_safe_state() -> None:
     """Fewer than SAFE_RUN inactive samples in a row: the watchdog's answer to a late one."""
     samples = [_sample(k, ACTIVE, Q_HOME) for k in range(100)]
     samples += [_sample(k, STALE if k % 10 == 0 else ACTIVE, Q_HOME) for k in range(100, 300)]
-    out = twohost.analyse_tap(samples, 100_000_000, 100_000_000, 300_000_000)
+    out = twohost.analyse_tap(samples, 100_000_000, 300_000_000)
     assert out['samples_to_safe'] is None
     assert out['resumed_without_arm'] is True
 
 
 def test_analyse_tap_a_restarted_server_starts_a_new_session() -> None:
     samples = [_sample(k, ACTIVE, Q_HOME) for k in range(100)]
-    new = [_sample(k, STALE, Q_LOW, session=8) for k in range(0, 60)]
+    new = [_sample(k, STALE if k < 30 else ACTIVE, Q_LOW if k < 30 else Q_HOME, session=8)
+           for k in range(0, 60)]
     for s in new:
         s['t_ns'] += 150_000_000
-    out = twohost.analyse_tap(samples + new, 100_000_000, 100_000_000, 400_000_000)
+    out = twohost.analyse_tap(samples + new, 100_000_000, 400_000_000)
     assert out['new_session'] is True
-    assert out['samples_to_safe'] == 0
+    assert out['samples_to_safe'] is None and out['safe_state'] == 'the server stopped'
     assert out['server_silent_s'] == pytest.approx(0.051, abs=1e-3)
-    assert out['motion_after_safe_z_mm'] == 0.0  # each session against its own start
+    assert out['new_session_driven_from_sample'] == 30
+    assert out['resumed_without_arm'] is True
+    assert out['motion_new_session_z_mm'] == pytest.approx(50.0, abs=0.1)
 
 
-def test_recorder_loss_ignores_link_down_and_the_far_side_start() -> None:
-    sent = [(1000 + k, 1000 + k, k) for k in range(100)]
-    received = [m for m in sent if m[2] >= 10 and not 40 <= m[2] < 60 and m[2] != 80]
+def test_recorder_loss_ignores_link_down_and_what_discovery_had_not_matched() -> None:
+    sent = [(1000 + k, 1000 + k, k, k + 1) for k in range(100)]
+    # A restarted writer: DDS sequence numbers from 1 again, seen from its 5th message.
+    sent += [(2000 + k, 2000 + k, k, k + 1) for k in range(20)]
+    received = [m for m in sent if (m[0] < 2000 and m[2] >= 10 and not 40 <= m[2] < 60
+                                    and m[2] != 80) or (m[0] >= 2000 and m[2] >= 5)]
     loss = twohost.recorder_loss(sent, received, [(1040, 1059)])
-    assert loss == {'sent_link_up': 70, 'lost_link_up': 1, 'sent_link_down': 20,
-                    'received_of_link_down': 0}
+    assert loss == {'sent_link_up': 70 + 15, 'lost_link_up': 1, 'sent_link_down': 20,
+                    'received_of_link_down': 0, 'writers': 2}
 
 
 def test_gripper_positions_round_trip() -> None:
