@@ -96,3 +96,58 @@ def test_no_namespace_is_left() -> None:
     """Runs after the module's runs (pytest keeps file order); none of ours remains."""
     if netns.can_create_namespaces()[0]:
         assert _ours() == []
+
+
+def _our_processes(marker: str) -> list[str]:
+    """Return the command lines of running processes that mention `marker`."""
+    out = []
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as fh:
+                cmd = fh.read().replace(b'\0', b' ').decode(errors='replace')
+        except OSError:
+            continue
+        if marker in cmd:
+            out.append(f'{pid}: {cmd}')
+    return out
+
+
+def test_a_failed_run_leaves_no_namespace_and_no_process(tmp_path: Path) -> None:
+    """The emulator refuses its options: the fault is not measured, everything is removed."""
+    ok, why = netns.can_create_namespaces()
+    if not ok:
+        pytest.skip(why)
+    link = twohost.LinkOptions(emulator_args=('--no-such-option',))
+    runs = twohost.run_faults(['controller_kill'], tmp_path, link)
+    assert len(runs) == 1 and 'the emulator' in runs[0]['error'], runs
+    assert _ours() == []
+    assert _our_processes(str(tmp_path)) == []
+
+
+def test_sigterm_stops_delta_twohost_and_removes_its_namespaces(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import time
+
+    ok, why = netns.can_create_namespaces()
+    if not ok:
+        pytest.skip(why)
+    proc = subprocess.Popen(['delta', 'twohost', 'link_cut_50ms', '--out', str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    prefix = f'{netns.PREFIX}{proc.pid}n'
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not (tmp_path / 'link_cut_50ms').is_dir():
+            time.sleep(0.1)
+        time.sleep(2.0)  # nodes are starting in the namespaces
+        assert any(n.startswith(prefix) for n in netns.list_namespaces())
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, out
+    assert 'stopped (SIGTERM); namespaces removed' in out
+    assert [n for n in netns.list_namespaces() if n.startswith(prefix)] == []
+    assert _our_processes(str(tmp_path)) == []

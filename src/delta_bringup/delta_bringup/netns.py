@@ -167,10 +167,32 @@ class NamespacePair:
                 ip('link', 'set', dev, 'up', netns=ns)
                 # Multicast (DDS's default discovery) leaves through the veth: no other route.
                 ip('route', 'add', '224.0.0.0/4', 'dev', dev, netns=ns)
+            # Static neighbours, as on a point-to-point cable: after a cut, the first ARP
+            # request can go out before the far end has its carrier back, and the kernel
+            # asks again only 1 s later (measured: a 50 ms cut then cost 1.08 s).
+            for host in ('a', 'b'):
+                self._static_neighbour(host)
         except BaseException:
             self.close()
             raise
         return self
+
+    def _static_neighbour(self, host: str) -> None:
+        """Make the other host's address a permanent neighbour entry on host's veth."""
+        ns, dev, peer, peer_ns, peer_dev = (
+            (self.ns_a, self.dev_a, self.addr_b, self.ns_b, self.dev_b) if host == 'a'
+            else (self.ns_b, self.dev_b, self.addr_a, self.ns_a, self.dev_a))
+        ip('neigh', 'replace', peer, 'lladdr', self.mac(peer_ns, peer_dev), 'dev', dev,
+           'nud', 'permanent', netns=ns)
+
+    @staticmethod
+    def mac(netns: str, dev: str) -> str:
+        """Return the MAC address of `dev` in namespace `netns`."""
+        out = ip('-o', 'link', 'show', dev, netns=netns).stdout
+        match = re.search(r'link/ether ([0-9a-f:]{17})', out)
+        if match is None:
+            raise NamespaceError(f'no MAC address for {dev} in {netns}: {out.strip()}')
+        return match.group(1)
 
     def exec_prefix(self, host: str) -> list[str]:
         """Return the command prefix that runs a program on host 'a' or 'b'."""
@@ -191,9 +213,10 @@ class NamespacePair:
         ns = self._ns(host)
         ip('link', 'set', self.dev_a if host == 'a' else self.dev_b, 'up' if up else 'down',
            netns=ns)
-        if up:  # a link brought down loses its routes: put the multicast route back
+        if up:  # a link brought down loses its routes and neighbours: put them back
             ip('route', 'replace', '224.0.0.0/4', 'dev',
                self.dev_a if host == 'a' else self.dev_b, netns=ns)
+            self._static_neighbour(host)
 
     def link_state(self, host: str) -> str:
         """Return 'UP' or 'DOWN' as `ip link` shows host's end of the veth."""
