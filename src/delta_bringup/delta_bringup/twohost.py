@@ -50,7 +50,7 @@ MOVE_TO = (0.06, 0.0, 0.47)
 MOVE_VELOCITY = 0.04
 """m/s: a move of about 2 s, so a fault after FAULT_AFTER_S lands in its middle."""
 FAULT_AFTER_S = 0.7
-"""Wall time from the goal's acceptance to the fault, s."""
+"""Wall time from the goal's acceptance to the fault, s (the drives are checked in it)."""
 OBSERVE_S = 3.0
 """Wall time after the fault (its end) with no operator action, s."""
 RESTART_WAIT_S = 8.0
@@ -482,6 +482,43 @@ def _delta() -> Path:
     return Path(path)
 
 
+def _prepare(graph: TwoHostRun, fault: Fault) -> None:
+    """Start the graph, arm, start the move; raise RuntimeError if the robot does not drive."""
+    graph.start(fault)
+    ok, why = graph.arm()
+    if not ok:
+        raise RuntimeError(f'the robot could not be armed before the fault: {why}')
+    time.sleep(1.0)  # the recorders have matched every topic by now
+    ok, out = graph.operator('move', *map(str, MOVE_TO), '--velocity', str(MOVE_VELOCITY))
+    if not ok:
+        raise RuntimeError(f'the move was refused: {out.strip()[-500:]}')
+    if not graph.drives(FAULT_AFTER_S):
+        raise RuntimeError('the drives were not driving the move before the fault')
+
+
+def _stop(graph: TwoHostRun, run: FaultRun) -> None:
+    for name, (_code, how) in graph.stop().items():
+        if how == 'SIGKILL':
+            run.notes.append(f'{name} needed SIGKILL to stop')
+    relay = graph.procs.get('relay')
+    if relay is not None:
+        run.relay_counters = _relay_counters(relay.output())
+
+
+def _set_aside(out_dir: Path, name: str) -> None:
+    """Move the files of an abandoned attempt into out_dir/name."""
+    aside = out_dir / name
+    aside.mkdir(exist_ok=True)
+    for f in out_dir.iterdir():
+        if f.is_file():
+            f.rename(aside / f.name)
+
+
+ATTEMPTS = 2
+"""A fresh graph is tried this often when the robot does not drive before the fault (a
+stall of the loaded machine can latch the controller's gap error, and the arm sinks)."""
+
+
 def run_fault(pair: NamespacePair, fault: Fault, out_dir: Path, domain_id: int,
               link: LinkOptions = LinkOptions(), log: Callable[[str], None] = print,
               fifo: int = 0) -> dict[str, Any]:
@@ -491,36 +528,28 @@ def run_fault(pair: NamespacePair, fault: Fault, out_dir: Path, domain_id: int,
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     run = FaultRun(fault.name, str(out_dir))
-    graph = TwoHostRun(pair, out_dir, domain_id, link, log, fifo)
     log(f'{fault.name}: {fault.text}')
-    try:
-        graph.start(fault)
-        ok, why = graph.arm()
-        for _ in range(2):  # a stall of the loaded machine may latch a gap error first
-            if ok:
-                break
-            run.notes.append(f'before the fault: {why}; reset and armed again')
-            graph.operator('reset', '--timeout', '15')
-            ok, why = graph.arm(attempts=1)
-        if not ok:
-            raise RuntimeError(f'the robot could not be armed before the fault: {why}')
-        time.sleep(1.0)  # the recorders have matched every topic by now
-        ok, out = graph.operator('move', *map(str, MOVE_TO), '--velocity', str(MOVE_VELOCITY))
-        if not ok:
-            raise RuntimeError(f'the move was refused: {out.strip()[-500:]}')
-        time.sleep(FAULT_AFTER_S)
-        graph.inject(fault, run)
-        time.sleep(OBSERVE_S)
-        graph.recover(fault, run)
-        time.sleep(0.5)
-    finally:
-        stopped = graph.stop()
-        for name, (_code, how) in stopped.items():
-            if how == 'SIGKILL':
-                run.notes.append(f'{name} needed SIGKILL to stop')
-        relay = graph.procs.get('relay')
-        if relay is not None:
-            run.relay_counters = _relay_counters(relay.output())
+    for attempt in range(1, ATTEMPTS + 1):
+        graph = TwoHostRun(pair, out_dir, domain_id, link, log, fifo)
+        try:
+            _prepare(graph, fault)
+        except RuntimeError as exc:
+            _stop(graph, run)
+            if attempt == ATTEMPTS:
+                raise
+            run.notes.append(f'attempt {attempt} abandoned before the fault ({exc}); '
+                             'a fresh graph')
+            log(f'  {run.notes[-1]}')
+            _set_aside(out_dir, f'abandoned-{attempt}')
+            continue
+        try:
+            graph.inject(fault, run)
+            time.sleep(OBSERVE_S)
+            graph.recover(fault, run)
+            time.sleep(0.5)
+        finally:
+            _stop(graph, run)
+        break
     result = analyse(run, out_dir)
     (out_dir / 'result.json').write_text(json.dumps(result, indent=2))
     return result
@@ -717,10 +746,57 @@ def recorder_loss(sent: Sequence[Message], received: Sequence[Message],
             'writers': len(_writers(sent))}
 
 
+# HardwareState.STATUS_* bits (delta_msgs/msg/HardwareState.msg).
+_HW_ARMED, _HW_ESTOP, _HW_SAFE, _HW_STALE = 1, 2, 4, 32
+
+
+def samples_from_bag(path: Path) -> list[dict[str, Any]]:
+    """Return host A's recorded hardware/state as tap samples (when the tap has none).
+
+    The fallback for a servo-board protocol the relay cannot decode: the bridge's view,
+    with a gap wherever no bridge ran. A sample's command counts as missed when the
+    hardware's missed-command count rose; a new session where the seq goes back.
+    """
+    from mcap_ros2._dynamic import generate_dynamic
+
+    from delta_bringup.bagfile import BagReader
+
+    if not path.exists():
+        return []
+    reader = BagReader(path)
+    decode = None
+    out: list[dict[str, Any]] = []
+    session, last_seq, last_missed = 1, -1, 0
+    for m in reader.messages([STATE]):
+        if decode is None:
+            schema = reader.report.schemas[reader.report.channels[m.channel_id].schema_id]
+            decode = generate_dynamic(schema.name, schema.data.decode())[schema.name]
+        msg = decode(m.data)
+        if msg.seq < last_seq:
+            session += 1
+            last_missed = 0
+        flags = ((ARMED if msg.status & _HW_ARMED else 0) | (ESTOP if msg.status & _HW_ESTOP
+                                                              else 0)
+                 | (SAFE_STATE if msg.status & _HW_SAFE else 0)
+                 | (COMMAND_STALE if msg.status & _HW_STALE else 0)
+                 | (COMMAND_MISSED if msg.missed_commands > last_missed else 0))
+        last_seq, last_missed = msg.seq, msg.missed_commands
+        out.append({'t_ns': m.log_time_ns, 'seq': int(msg.seq), 'session': session,
+                    'flags': flags, 'angles': [float(v) for v in msg.servo_angle],
+                    'torques': [float(v) for v in msg.servo_torque],
+                    'missed': int(msg.missed_commands)})
+    return out
+
+
 def analyse(run: FaultRun, out_dir: Path) -> dict[str, Any]:
     """Return the measurements of one fault's run (the tap and both bags)."""
     tap = Tap(out_dir / 'tap.jsonl').samples()
+    source = 'the server (relay tap)'
+    if not tap:
+        tap = samples_from_bag(out_dir / 'host_a.mcap')
+        source = "host A's hardware/state (the tap decoded nothing)"
     result: dict[str, Any] = asdict(run)
+    result['samples_source'] = source
     result.update(analyse_tap(tap, run.t_fault_ns, run.t_operator_ns))
     restarted = [s for s in tap if run.t_operator_ns <= s['t_ns'] < run.t_arm_ns]
     if run.t_arm_ns > run.t_operator_ns and restarted:

@@ -29,6 +29,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--fifo', type=int, default=0, metavar='PRIORITY',
                         help='run the loop (emulator, relay, bridge, controller) under '
                         'SCHED_FIFO at this priority (1-99; 0: off, default)')
+    parser.add_argument('--emulator-arg', action='append', default=[], metavar='ARG',
+                        help='an extra servo_board_emulator argument (repeat; e.g. '
+                        '--emulator-arg=--key-file --emulator-arg=/path)')
+    parser.add_argument('--bridge-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='an extra hardware_bridge ROS parameter (repeat)')
     parser.add_argument('--reanalyse', type=Path, default=None, metavar='DIR',
                         help='measure again the runs saved in DIR (an earlier --out); '
                         'no namespaces, no nodes')
@@ -47,11 +52,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         removed = netns.remove_stale()
         print('removed: ' + (', '.join(removed) or 'nothing'))
         return 0
+    params = []
+    for item in args.bridge_param:
+        name, sep, value = item.partition(':=')
+        if not sep or not name:
+            parser.error(f'--bridge-param {item!r}: expected NAME:=VALUE')
+        params.append((name, value))
+    link = twohost.LinkOptions(emulator_args=tuple(args.emulator_arg),
+                               bridge_params=tuple(params))
     names = list(args.faults) or list(twohost.SHORT_FAULTS if args.short else twohost.FAULTS)
     out = args.out or Path(tempfile.mkdtemp(prefix='delta_twohost_'))
     try:
         with netns.SignalsAsExceptions():
-            results = twohost.run_faults(names, out, fifo=args.fifo)
+            results = twohost.run_faults(names, out, link, fifo=args.fifo)
     except KeyboardInterrupt as exc:
         print(f'delta twohost: stopped ({exc}); namespaces removed', file=sys.stderr)
         return 130

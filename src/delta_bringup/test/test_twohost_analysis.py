@@ -266,3 +266,38 @@ def test_relay_taps_state_packets() -> None:
     line = json.loads(sink[0])
     assert (line['seq'], line['session'], line['flags']) == (42, 9, 5)
     assert line['torques'] == [1.0, 2.0, 3.0]
+
+
+def test_samples_from_bag_map_hardware_state(tmp_path: Any) -> None:
+    """The fallback reads host A's hardware/state: flags mapped, a new session at seq 0."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from delta_bringup import bagfile
+
+    type_name = 'delta_msgs/msg/HardwareState'
+    try:
+        text = bagfile.message_definition(type_name)
+    except bagfile.BagError as exc:
+        pytest.skip(f'delta_msgs is not installed: {exc}')
+    encode = serialize_dynamic(type_name, text)[type_name]
+    path = tmp_path / 'host_a.mcap'
+    with bagfile.BagWriter(path) as writer:
+        channel = writer.add_topic(twohost.STATE, type_name, definition=text)
+        # (seq, status, missed): armed; armed + missed; safe + stale (watchdog); new session.
+        for i, (seq, status, missed) in enumerate(((7, 1, 0), (8, 1, 1), (9, 1 | 4 | 32, 2),
+                                                   (0, 4, 0))):
+            data = encode({'seq': seq, 'stamp': {'sec': 0, 'nanosec': 0},
+                           'servo_angle': Q_HOME, 'servo_velocity': [0.0] * 3,
+                           'servo_torque': [0.5, 0.0, 0.0] if status == 1 else [0.0] * 3,
+                           'finger_position': 0.04, 'finger_velocity': 0.0,
+                           'tactile_force': [0.0, 0.0], 'status': status,
+                           'missed_commands': missed})
+            writer.write(channel, bytes(data), 1000 + i)
+    got = twohost.samples_from_bag(path)
+    assert [s['seq'] for s in got] == [7, 8, 9, 0]
+    assert [s['session'] for s in got] == [1, 1, 1, 2]
+    assert [twohost.active(s) for s in got] == [True, True, False, False]
+    assert got[1]['flags'] & twohost.COMMAND_MISSED and not got[0]['flags'] & 128
+    assert got[2]['flags'] & twohost.COMMAND_STALE
+    assert got[3]['flags'] == twohost.SAFE_STATE
+    assert got[0]['torques'] == [0.5, 0.0, 0.0] and got[0]['angles'] == pytest.approx(Q_HOME)
