@@ -152,7 +152,8 @@ def cmd_move(argv: Sequence[str]) -> int:
         prog='delta move', description='move the gripper in a straight line to X Y Z '
         '(delta_base, z down, m) through the execute_path action; the generator validates '
         'the goal (a refused one prints the reason)')
-    parser.add_argument('position', type=float, nargs=3, metavar=('X', 'Y', 'Z'))
+    for axis in 'xyz':
+        parser.add_argument(axis, type=float, metavar=axis.upper(), help=f'{axis}, m')
     parser.add_argument('--velocity', type=float, default=0.0,
                         help="largest speed, m/s (0: the generator's default)")
     parser.add_argument('--wait', action='store_true', help='wait for the move to finish')
@@ -165,7 +166,7 @@ def cmd_move(argv: Sequence[str]) -> int:
     from delta_msgs.msg import PathWaypoint
 
     waypoint = PathWaypoint(max_velocity=args.velocity)
-    waypoint.position.x, waypoint.position.y, waypoint.position.z = args.position
+    waypoint.position.x, waypoint.position.y, waypoint.position.z = args.x, args.y, args.z
     ops = OperatorNode()
     deadline = time.monotonic() + args.timeout
     retry_until = time.monotonic() + MOVE_RETRY_S
