@@ -61,6 +61,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     link = twohost.LinkOptions(emulator_args=tuple(args.emulator_arg),
                                bridge_params=tuple(params))
     names = list(args.faults) or list(twohost.SHORT_FAULTS if args.short else twohost.FAULTS)
+    unknown = [n for n in names if n not in twohost.FAULTS]
+    if unknown:
+        parser.error(f'unknown faults {unknown} (known: {", ".join(twohost.FAULTS)})')
     out = args.out or Path(tempfile.mkdtemp(prefix='delta_twohost_'))
     try:
         with netns.SignalsAsExceptions():
