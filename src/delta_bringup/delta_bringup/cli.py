@@ -64,6 +64,9 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     'gains': (lambda a: _ops().cmd_gains(a), 'send impedance gains (kp, kv, k*, ramp)'),
     'world': (lambda a: _ops().cmd_world(a), "the simulated world: put a person's finger "
               'on the board (ISO/TS 15066 hand model)'),
+    'move': (lambda a: _ops().cmd_move(a), 'move the gripper in a straight line to X Y Z'),
+    'twohost': (lambda a: importlib.import_module('delta_bringup.twohost_cli').main(a),
+                'the graph split over two network namespaces, with injected faults (root)'),
     'demo': (_cmd_demo, 'the main job on the simulator: a game of speed chess (grasp: the '
              'block demo)'),
     'bench': (_cmd_bench, 'run the benchmarks (medians, p99, machine load) into JSON'),
