@@ -652,7 +652,8 @@ def analyse_tap(samples: Sequence[dict[str, Any]], t_fault_ns: int,
             safe_i = i - SAFE_RUN + 1
             break
     if safe_i is None:
-        out.update(samples_to_safe=None, resumed_without_arm=resumed or bool(after),
+        # A server that died: whether its successor drove; otherwise it drove throughout.
+        out.update(samples_to_safe=None, resumed_without_arm=resumed if new else bool(after),
                    safe_state=('the server stopped' if new and len(after) < SAFE_RUN
                                else 'never (driving throughout)'))
         if new:

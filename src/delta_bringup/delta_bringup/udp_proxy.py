@@ -103,6 +103,10 @@ def _tap_line(data: bytes, now_ns: int) -> Optional[str]:
         _, ptype = protocol.peek_header(data)
         if ptype != protocol.PacketType.STATE:
             return None
+        # The packet before its authentication tag: the relay has no session key and
+        # trusts nothing it reads; the tap is a measurement, the server's peer verifies.
+        if len(data) == protocol.STATE_SIZE + protocol.TAG_SIZE:
+            data = data[:protocol.STATE_SIZE]
         s = protocol.decode_state(data)
     except (ValueError, TypeError):
         return None

@@ -82,6 +82,13 @@ def test_analyse_tap_a_restarted_server_starts_a_new_session() -> None:
     assert out['new_session_driven_from_sample'] == 30
     assert out['resumed_without_arm'] is True
     assert out['motion_new_session_z_mm'] == pytest.approx(50.0, abs=0.1)
+    # A successor that never drives: no drive resumed, though the old server drove to its
+    # end (the samples it sent after the fault's command, before it died).
+    dying = [_sample(k, ACTIVE, Q_HOME) for k in range(100, 110)]
+    quiet = [dict(s, flags=STALE) for s in new]
+    out = twohost.analyse_tap(samples + dying + quiet, 100_000_000, 400_000_000)
+    assert out['new_session'] is True and out['new_session_driven_from_sample'] is None
+    assert out['resumed_without_arm'] is False
 
 
 def test_recorder_loss_ignores_link_down_and_what_discovery_had_not_matched() -> None:
@@ -301,3 +308,17 @@ def test_samples_from_bag_map_hardware_state(tmp_path: Any) -> None:
     assert got[2]['flags'] & twohost.COMMAND_STALE
     assert got[3]['flags'] == twohost.SAFE_STATE
     assert got[0]['torques'] == [0.5, 0.0, 0.0] and got[0]['angles'] == pytest.approx(Q_HOME)
+
+
+def test_tap_reads_an_authenticated_state_without_its_key() -> None:
+    from delta_hw import protocol
+    packet = protocol.StatePacket(41, 7, 0, 123, (0.1, 0.2, 0.3), (0.0, 0.0, 0.0),
+                                  (1.0, -1.0, 0.5), 0.02, 0.0, (0, 0), 0, 3, 40)
+    body = protocol.encode_state(packet)
+    sealed = bytearray(body) + bytearray(protocol.TAG_SIZE)
+    protocol.seal_frame(sealed, protocol.STATE_SIZE, b'k' * 32)
+    line = json.loads(udp_proxy._tap_line(bytes(sealed), 5) or 'null')
+    assert (line['seq'], line['session'], line['missed']) == (41, 7, 3)
+    assert line['torques'] == [1.0, -1.0, 0.5]
+    # Not a state: nothing tapped.
+    assert udp_proxy._tap_line(bytes(sealed[:20]), 5) is None
