@@ -118,9 +118,11 @@ def _hardware(node: str, *extra_pub: str, world: bool = False) -> Profile:
 
 def _operator(ns: str, node: str) -> Profile:
     return Profile(ns, node, publish=(GAINS, GAIN_SCHEDULE),
-                   subscribe=(GAINS_STATUS, CONTROLLER_STATE, PATH_STATUS, WORLD_STATE, COLLISION_STATUS,
-                              '/chess/status', '/chess/move', '/chess/observed'),
-                   request=(HARDWARE_MODE, CONTROLLER_MODE, HOME, WORLD_SET_FINGER, *CHESS_SERVICES),
+                   subscribe=(GAINS_STATUS, CONTROLLER_STATE, PATH_STATUS, WORLD_STATE,
+                              COLLISION_STATUS, '/chess/status', '/chess/move',
+                              '/chess/observed'),
+                   request=(HARDWARE_MODE, CONTROLLER_MODE, HOME, WORLD_SET_FINGER,
+                            *CHESS_SERVICES),
                    call=(EXECUTE_PATH,))
 
 
