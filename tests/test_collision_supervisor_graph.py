@@ -63,6 +63,9 @@ def test_supervisor_stays_quiet_holding_and_catches_a_finger(launcher: Any,
                                  states.append, topics.DIAGNOSTIC_QOS)
     ros_node.create_subscription(DiagnosticStatus, '/delta/collision/status', status.append,
                                  topics.LATCHED_QOS)
+    verdicts: list[Any] = []   # the controller's word on each trajectory and gains message
+    ros_node.create_subscription(DiagnosticStatus, '/delta/' + topics.GAINS_STATUS,
+                                 verdicts.append, topics.STATUS_QOS)
     traj_pub = ros_node.create_publisher(TaskTrajectory, '/delta/' + topics.TRAJECTORY,
                                          topics.COMMAND_QOS)
     finger = ros_node.create_client(SetHumanFinger, '/delta/world/set_human_finger')
@@ -92,7 +95,8 @@ def test_supervisor_stays_quiet_holding_and_catches_a_finger(launcher: Any,
     values = {kv.key: kv.value for kv in status[-1].values}
     fy = float(values['force_n'].split()[1])
     assert fy < -8.0                                # the finger pushes the gripper back (-y)
-    assert spin_until(ros_node, lambda: states[-1].trajectory_id == 'retract', 5.0)
+    assert spin_until(ros_node, lambda: states[-1].trajectory_id == 'retract', 5.0), [
+        v.message for v in verdicts[-4:]]
     future = finger.call_async(SetHumanFinger.Request(operation=SetHumanFinger.Request.QUERY))
     assert spin_until(ros_node, future.done, 10.0)
     peak = future.result().peak_force

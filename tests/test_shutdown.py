@@ -57,6 +57,7 @@ NODES = [
          lambda tmp, case: ['--port', '0'], ros=False),
     Case('delta_control', 'impedance_controller', 'disarmed until controller/set_mode ARM'),
     Case('delta_control', 'trajectory_generator', 'ready:'),
+    Case('delta_control', 'collision_supervisor', 'watching hardware/state'),
     Case('delta_bringup', 'hardware_monitor', 'no samples on'),
     Case('delta_bringup', 'bag_recorder', 'recording every topic',
          lambda tmp, case: ['-o', str(tmp / f'{case}.mcap')]),

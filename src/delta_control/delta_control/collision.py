@@ -84,7 +84,10 @@ class SupervisorConfig:
     retract_distance: float = 0.015
     """Retreat along the observed force (m)."""
     retract_time: float = 0.06
-    """Time of the retreat (s)."""
+    """Shortest time of the retreat (s); longer if retract_max_acceleration asks it."""
+    retract_max_acceleration: float = 18.0
+    """Peak acceleration of the retreat (m/s^2): under the controller's limit on raw tracks
+    (trajectory_max_acceleration, 20), which would refuse a faster retreat."""
     soft_kp: float = 100.0
     """Position gain after a collision (1/s^2)."""
     soft_kv: float = 20.0
@@ -254,12 +257,15 @@ class CollisionSupervisor:
         if self.event is None:
             raise ValueError('no collision event to retract from')
         c = self.config
-        n = max(2, int(math.ceil(c.retract_time / c.sample_period)) + 1)
-        t = np.linspace(0.0, c.retract_time, n)
-        s = t / c.retract_time
+        # The quintic's peak acceleration is (10 / sqrt(3)) d / T^2.
+        duration = max(c.retract_time, math.sqrt(10.0 / math.sqrt(3.0) * c.retract_distance
+                                                 / c.retract_max_acceleration))
+        n = max(2, int(math.ceil(duration / c.sample_period)) + 1)
+        t = np.linspace(0.0, duration, n)
+        s = t / duration
         pos = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
-        vel = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / c.retract_time
-        acc = (60 * s - 180 * s ** 2 + 120 * s ** 3) / c.retract_time ** 2
+        vel = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / duration
+        acc = (60 * s - 180 * s ** 2 + 120 * s ** 3) / duration ** 2
         u = np.asarray(self.event.retract) * c.retract_distance
         z0 = np.asarray(z, dtype=np.float64)
         return (t, z0 + np.outer(pos, u), np.outer(vel, u), np.outer(acc, u))

@@ -92,6 +92,10 @@ class CollisionSupervisorNode(Node):
         self.samples = 0
         self._publish_status(DiagnosticStatus.OK, 'watching: no collision', {})
         self.create_timer(1.0, self._report)
+        self.get_logger().info(
+            f'watching hardware/state: a collision is a force over {cfg.travel_threshold:g} N '
+            f'away from the board, {cfg.contact_threshold:g} N within '
+            f'{cfg.contact_zone * 1e3:g} mm of it (board_z {cfg.board_z:g} m)')
 
     def _on_state(self, msg: HardwareState) -> None:
         if self.supervisor.event is not None:

@@ -335,6 +335,10 @@ class ImpedanceLoop:
         self._override_profile = False
         self._filtered = (0.0, 0.0)
 
+    def position(self) -> FloatArray:
+        """Return the gripper's position z of the last sample (forward kinematics), m."""
+        return kin.end_effector_position(self._q, self.params)
+
     # --- operator -------------------------------------------------------------------------
     def arm(self) -> tuple[bool, str]:
         """Start driving, holding the current pose (bumpless)."""

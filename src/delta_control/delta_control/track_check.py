@@ -11,7 +11,12 @@ hands it to the loop only if it passes (nothing changes otherwise):
 * each axis's velocity and acceleration, given at the points and implied by consecutive
   points (finite differences), within the limits (the generator's maxima by default);
 * a start that continues the reference the loop gives at the track's start time (the
-  held pose, or the followed track there): position and velocity within tolerances.
+  held pose, or the followed track there): position and velocity within tolerances; or a
+  stop where the robot is: a start at rest within `stop_position_tol` of the gripper's
+  measured position. The second is how a collision reaction (collision_supervisor's
+  retreat) takes over from a moving reference: moving the reference onto the measured
+  pose at rest lowers what the controller commands (the error and its rate go to about
+  zero), so it cannot make a jump; the rest of the track is held to the same shape rules.
 """
 
 from __future__ import annotations
@@ -50,11 +55,14 @@ class TrackLimits:
     """Largest distance of the first point from the loop's reference at the start, m."""
     start_velocity_tol: float = 0.05
     """Largest difference of the first velocity from the reference's, m/s."""
+    stop_position_tol: float = 3e-3
+    """Largest distance of a start at rest from the measured position, m (the robot moves
+    a millimetre or two between the sample a reaction was computed from and the check)."""
 
     def __post_init__(self) -> None:
         """Check: every field finite and > 0."""
         for name in ('max_velocity', 'max_acceleration', 'start_position_tol',
-                     'start_velocity_tol'):
+                     'start_velocity_tol', 'stop_position_tol'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be finite and > 0, got {value!r}')
@@ -172,7 +180,20 @@ def check_start_against(loop: ImpedanceLoop, track: ReferenceTrack,
     """check_start against the reference `loop` (an up-to-date one) gives at the takeover."""
     at, t_rel = takeover(loop, track)
     r, rd = reference_at(loop, at)
-    check_start(track, r, rd, t_rel, limits)
+    try:
+        check_start(track, r, rd, t_rel, limits)
+    except TrackRejectedError as exc:
+        if not starts_at_rest_where_it_is(track, loop.position(), t_rel, limits):
+            raise
+        del exc  # a stop where the robot is: accepted (module docstring)
+
+
+def starts_at_rest_where_it_is(track: ReferenceTrack, position: FloatArray, t_rel: float,
+                               limits: TrackLimits = TrackLimits()) -> bool:
+    """Return True if `track` at `t_rel` is at rest within stop_position_tol of `position`."""
+    r0, rd0, _, _, _, _ = track.sample(max(0.0, t_rel))
+    return (float(np.linalg.norm(r0 - position)) <= limits.stop_position_tol
+            and float(np.linalg.norm(rd0)) <= limits.start_velocity_tol)
 
 
 def check_against(loop: ImpedanceLoop, track: ReferenceTrack, params: DeltaParams,

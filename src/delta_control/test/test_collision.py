@@ -122,7 +122,16 @@ def test_retract_track_is_rest_to_rest_along_the_event() -> None:
     t, r, rd, rdd = sup.retract_track((0.0, 0.0, 0.45))
     assert np.allclose(r[0], (0.0, 0.0, 0.45)) and np.allclose(rd[[0, -1]], 0.0)
     assert r[-1][0] == pytest.approx(0.02, rel=1e-3)   # pushed toward +x: retreat to +x
-    assert t[-1] == pytest.approx(sup.config.retract_time)
+    # 20 mm in 60 ms would peak at 32 m/s^2: stretched to the acceleration bound, which the
+    # controller's raw-track check (20 m/s^2) accepts.
+    peak = float(np.max(np.linalg.norm(rdd, axis=1)))
+    assert peak <= sup.config.retract_max_acceleration * 1.001
+    assert peak == pytest.approx(sup.config.retract_max_acceleration, rel=0.01)
+    assert t[-1] > sup.config.retract_time
+    quick = CollisionSupervisor(SupervisorConfig(retract_distance=0.002), PARAMS)
+    feed(quick, [np.zeros(3)] * 3 + [np.array([30.0, 0.0, 0.0])] * 5)
+    assert quick.retract_track((0.0, 0.0, 0.45))[0][-1] == pytest.approx(
+        quick.config.retract_time)
 
 
 def test_bad_config_and_width_are_refused() -> None:

@@ -132,6 +132,34 @@ def test_a_track_replacing_a_moving_one_must_continue_it() -> None:
     check_against(loop, track([r, r + 0.02 * rd], [0.0, 0.02], [rd, rd]), P)
 
 
+def test_a_stop_where_the_robot_is_takes_over_from_a_moving_reference() -> None:
+    """A track at rest at the measured pose (a collision's retreat) replaces a moving one."""
+    board, loop = armed_pair()
+    hold = np.array(loop.hold)
+    planned = tr.plan_path(hold, [tr.Waypoint((0.06, 0.0, 0.45))], tr.TRAVEL_LIMITS,
+                           lambda p: kin.check_reachable(p, P))
+    loop.set_trajectory(ReferenceTrack.from_planned(planned, 1.0 / 1100.0))
+    closed_loop.run(board, loop, int(planned.duration * 1100 / 2))
+    followed = loop.track
+    r, rd, _, _, _, _ = followed.sample(loop.last_t - followed.start)
+    assert float(np.linalg.norm(rd)) > 0.1          # mid-move: the reference is moving
+    z = loop.position()
+    assert float(np.linalg.norm(z - board.gripper_position())) < 1e-3  # a sample behind
+    # At rest 4 mm from where the robot is: neither a continuation nor a stop, refused.
+    with pytest.raises(TrackRejectedError, match='from the current reference'):
+        check_against(loop, track([z + (0.0, 0.004, 0.0)] * 2, [0.0, 0.5]), P)
+    assert loop.track is followed
+    # At rest where the robot is: accepted, and the arm stops there.
+    stop = track([z, z], [0.0, 0.5])
+    check_against(loop, stop, P)
+    loop.set_trajectory(stop)
+    closed_loop.run(board, loop, 1100)
+    assert float(np.linalg.norm(board.gripper_position() - z)) < 0.01
+    before = board.gripper_position()
+    closed_loop.run(board, loop, 550)
+    assert float(np.linalg.norm(board.gripper_position() - before)) < 2e-4
+
+
 def test_track_limits_refuse_bad_values() -> None:
     with pytest.raises(ValueError, match='max_velocity'):
         TrackLimits(max_velocity=0.0)
