@@ -9,6 +9,7 @@ import struct
 import subprocess
 import sys
 import time
+from types import ModuleType
 
 from mcap.reader import make_reader
 from mcap.records import Message
@@ -17,7 +18,17 @@ from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 import pytest
 
-from delta_bringup import bagfile
+from delta_bringup import (
+    bag_cli,
+    bag_errors,
+    bag_format,
+    bag_info,
+    bag_qos,
+    bag_reader,
+    bag_seq,
+    bag_writer,
+    bagfile,
+)
 from delta_bringup.bagfile import (
     BagError,
     BagExistsError,
@@ -108,6 +119,35 @@ def write_bag(path: Path, definition: str, n: int = 2000, chunk_size: int = 4096
 
 
 # --- message definitions --------------------------------------------------------------------
+BAG_MODULES = (bag_cli, bag_errors, bag_format, bag_info, bag_qos, bag_reader, bag_seq,
+               bag_writer)
+
+
+def defined_names(module: ModuleType) -> list[str]:
+    """Return the public names a module's own top level defines (classes, functions, names)."""
+    import ast
+
+    out = []
+    for node in ast.parse(Path(str(module.__file__)).read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            out.append(node.name)
+        elif isinstance(node, ast.Assign):
+            out.extend(t.id for t in node.targets if isinstance(t, ast.Name))
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            out.append(node.target.id)
+    return [n for n in out if not n.startswith('_')]
+
+
+@pytest.mark.parametrize('module', BAG_MODULES, ids=lambda m: m.__name__)
+def test_bagfile_reexports_every_public_name_of_the_bag_modules(module: ModuleType) -> None:
+    """Whatever a bag_* module defines publicly is the same object in bagfile."""
+    names = defined_names(module)
+    assert names, module.__name__
+    for name in names:
+        assert getattr(bagfile, name, None) is getattr(module, name), (module.__name__, name)
+    assert set(names) <= set(bagfile.__all__), set(names) - set(bagfile.__all__)
+
+
 def test_definition_is_rosbag2s_layout_depth_first_sorted_once_each(tmp_path: Path) -> None:
     outer = ('# Outer: comments and constants are kept\nuint8 LIMIT = 3  # a constant\n'
              'pkg_b/Leaf leaf\nInner[] inners\nInner[2] pair\nstring<=8 short\n')
