@@ -12,7 +12,7 @@ import zlib
 
 import pytest
 
-from delta_hw import link_security
+from delta_hw import endpoints, link_security, packets, supervisor
 from delta_hw import protocol as p
 from delta_hw.protocol import (
     ClientEndpoint,
@@ -96,14 +96,25 @@ CODEC_IDS = [c[0] for c in CODECS]
 # --------------------------------------------------------------------------- layout
 
 
-def test_module_imports_no_ros() -> None:
-    """The protocol layer must stay importable without ROS."""
-    tree = ast.parse(Path(p.__file__).read_text())
+@pytest.mark.parametrize('module', [p, packets, supervisor, endpoints],
+                         ids=lambda m: m.__name__)
+def test_module_imports_no_ros(module: Any) -> None:
+    """The protocol layer (the facade and each module it re-exports) imports no ROS."""
+    tree = ast.parse(Path(module.__file__).read_text())
     names = {a.name.split('.')[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
              for a in n.names}
     names |= {(n.module or '').split('.')[0] for n in ast.walk(tree)
               if isinstance(n, ast.ImportFrom)}
     assert not names & {'rclpy', 'rosidl_runtime_py', 'std_msgs', 'delta_msgs'}
+
+
+def test_protocol_reexports_every_public_name_of_its_modules() -> None:
+    """Whatever the split modules define publicly is importable from delta_hw.protocol."""
+    for module in (packets, supervisor, endpoints):
+        for name, value in vars(module).items():
+            if name.startswith('_') or getattr(value, '__module__', None) != module.__name__:
+                continue
+            assert getattr(p, name, None) is value, (module.__name__, name)
 
 
 def test_packet_sizes_match_protocol_md() -> None:
