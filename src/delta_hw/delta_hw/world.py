@@ -1006,6 +1006,23 @@ def _footprints_overlap(a: _Body, ax: float, ay: float, b: _Body, bx: float, by:
     return cyl.radius + min(box.hx - abs(px - cx), box.hy - abs(py - cy))
 
 
+class _Contacts:
+    """What the contacts of one substep add up to (World.step's accumulators).
+
+    f1x, f2x: x force on finger 1 and finger 2 (N); gx, gy, gz: the world's force on the
+    gripper (N); t1, t2: the pads' normal forces (N): reset every substep. touch1, touch2,
+    surface, palm: whether finger 1, finger 2, the fingertips or a carried body on the
+    board, and the palm touched anything: for the whole step.
+    """
+
+    __slots__ = ('f1x', 'f2x', 'gx', 'gy', 'gz', 't1', 't2', 'touch1', 'touch2', 'surface',
+                 'palm')
+
+    def __init__(self) -> None:
+        self.f1x = self.f2x = self.gx = self.gy = self.gz = self.t1 = self.t2 = 0.0
+        self.touch1 = self.touch2 = self.surface = self.palm = False
+
+
 class World:
     """Surface, objects, gripper fingers and tactile pads around the robot's gripper.
 
@@ -1349,57 +1366,128 @@ class World:
         delta_base, z down (extrapolated linearly inside the step). finger_velocity_command:
         separation rate (m/s, positive opening), saturated at the speed limit.
         Raise WorldInputError for a malformed or non-finite input (nothing changes).
+
+        Phases: check the input; pick the bodies the gripper can reach and the substep
+        they need; then per substep the fingertips on the board, each carried and each
+        free body against the fingers and the palm, the person's finger, and the finger
+        drive; last, holds and the readings.
         """
+        px, py, pz, vx, vy, vz, cmd, dt, clamped = self._step_input(
+            dt, p, pd, finger_velocity_command)
+        ex, ey, ez = px + vx * dt, py + vy * dt, pz + vz * dt
+        margin = (abs(vx) + abs(vy) + abs(vz) + abs(self._sd) + self._vlim) * dt + 1e-3
+        active, h_max = self._reachable(dt, px, py, pz, vz, ex, ey, ez, margin)
+        hf = self._human
+        human = False
+        if hf is not None:
+            human = self._human_near(hf, px, py, pz, ex, ey, ez, self._s, margin)
+            if human:
+                h_max = min(h_max, hf.h_max)
+            else:
+                hf.advance(dt, 0.0, 0.0, 0.0, self._zs)
+                hf.note(self._time + dt, 0.0)
+        n = 1 if dt <= h_max else int(math.ceil(dt / h_max))
+        h = dt / n
+        if h != self._decay_h:
+            self._decay_h = h
+            self._decay = math.exp(-self._kv4 * h / self._m4)
+
+        acc = _Contacts()
+        s = self._s
+        sd = self._sd
+        sensor = self.tactile
+        imp_x = imp_y = imp_z = 0.0
+        pad1 = pad2 = 0.0
+        human_peak = 0.0
+        for i in range(n):
+            t = i * h
+            gx = px + vx * t
+            gy = py + vy * t
+            gz = pz + vz * t
+            boxes = self._boxes(gx, gy, gz, s)
+            part_vx = (vx - 0.5 * sd, vx + 0.5 * sd, vx)
+            acc.f1x = acc.f2x = 0.0
+            acc.gx = acc.gy = acc.gz = 0.0
+            acc.t1 = acc.t2 = 0.0
+            self._tips_on_surface(acc, boxes[0][5], part_vx, vy, vz)
+            for b in active:
+                if b.carried:
+                    self._carried_contacts(acc, b, boxes, gx, gy, gz, sd, vx, vy, vz)
+                else:
+                    self._free_contacts(acc, b, boxes, part_vx, vy, vz, gz, h)
+            if human:
+                assert hf is not None
+                hforce = self._human_substep(acc, hf, boxes, part_vx, vy, vz, gx, gy, gz,
+                                             self._time + t + h, h)
+                if hforce > human_peak:
+                    human_peak = hforce
+            s, sd = self._drive(s, sd, cmd, acc.f1x, acc.f2x, h)
+            sensor.filter(acc.t1, acc.t2, h)
+            imp_x += acc.gx
+            imp_y += acc.gy
+            imp_z += acc.gz
+            pad1 += acc.t1
+            pad2 += acc.t2
+
+        self._s = s
+        self._sd = sd
+        self._time += dt
+        self._gripper = (ex, ey, ez)
+        self._gripper_velocity = (vx, vy, vz)
+        held: tuple[str, ...] = ()
+        for b in active:
+            if self._update_hold(b, ex, ey, ez, vx, vy):
+                held += (b.name,)
+        (f1, f2), counts = sensor.sample()
+        inv = 1.0 / n
+        return WorldOutput(
+            (imp_x * inv, imp_y * inv, imp_z * inv), s, sd, (f1, f2), counts,
+            (pad1 * inv, pad2 * inv), (acc.touch1, acc.touch2), acc.surface, acc.palm, held,
+            tuple(b.name for b in self._carried), self._carried_mass, clamped, n, human_peak)
+
+    def _step_input(self, dt: float, p: Vector, pd: Vector, finger_velocity_command: float
+                    ) -> tuple[float, float, float, float, float, float, float, float, bool]:
+        """Return px, py, pz, vx, vy, vz, the saturated command, dt and whether it was cut."""
         try:
             if len(p) != 3 or len(pd) != 3:
                 raise TypeError
             px, py, pz = float(p[0]), float(p[1]), float(p[2])
             vx, vy, vz = float(pd[0]), float(pd[1]), float(pd[2])
             cmd = float(finger_velocity_command)
-            dt = float(dt)
+            step = float(dt)
         except (TypeError, ValueError):
             self._reject(dt, p, pd, finger_velocity_command)
-        if not (math.isfinite(px + py + pz + vx + vy + vz + cmd + dt) and dt > 0.0):
-            self._reject(dt, p, pd, finger_velocity_command)
+        if not (math.isfinite(px + py + pz + vx + vy + vz + cmd + step) and step > 0.0):
+            self._reject(step, p, pd, finger_velocity_command)
         lim = self._vlim
         clamped = False
         if cmd > lim:
             cmd, clamped = lim, True
         elif cmd < -lim:
             cmd, clamped = -lim, True
+        return px, py, pz, vx, vy, vz, cmd, step, clamped
 
+    def _reachable(self, dt: float, px: float, py: float, pz: float, vz: float, ex: float,
+                   ey: float, ez: float, margin: float) -> tuple[list[_Body], float]:
+        """Return the bodies the gripper can touch during this step, and the substep they need.
+
+        Candidates: the carried bodies and the free ones whose box (with the margin) meets
+        the gripper's sweep; the substep keeps the tips' and the lightest candidate's
+        friction stable. The free bodies out of reach lose their grip, and those that
+        slide (or are pushed) are integrated in one implicit step here.
+        """
         zs = self._zs
-        s = self._s
-        sd = self._sd
-        thick = self._thick
-        hw = self._hw
-        tip_off = self._tip
-        fh = self._fh
-        phx, phy, ph = self._phx, self._phy, self._ph
-        k = self._k
         ks = self._ks
-        cs = self._cs
-        vreg = self._vreg
-        mu_tip = self._mu_tip
-        mu_pad = self._mu_pad
-        kv4 = self._kv4
-        m4 = self._m4
-        smax = self._smax
-
-        # Objects the gripper can touch during this step (AABB with a margin), and the
-        # substep they need; far objects that slide are integrated in one implicit step.
-        ex, ey, ez = px + vx * dt, py + vy * dt, pz + vz * dt
-        margin = (abs(vx) + abs(vy) + abs(vz) + abs(sd) + lim) * dt + 1e-3
-        low = max(pz, ez) + tip_off + margin
+        low = max(pz, ez) + self._tip + margin
         h_max = self._h_finger
         depth_max = low - margin - zs
         if depth_max > 0.0:
-            n_tip = ks * depth_max + cs * abs(vz)
-            h_max = min(h_max, 0.5 * m4 * vreg / (mu_tip * n_tip + 1e-300))
+            n_tip = ks * depth_max + self._cs * abs(vz)
+            h_max = min(h_max, 0.5 * self._m4 * self._vreg / (self._mu_tip * n_tip + 1e-300))
         active: list[_Body] = list(self._carried)
         if low > zs - self._max_height:
-            reach_x = max(0.5 * s + thick, phx) + margin
-            reach_y = max(hw, phy) + margin
+            reach_x = max(0.5 * self._s + self._thick, self._phx) + margin
+            reach_y = max(self._hw, self._phy) + margin
             x_lo, x_hi = min(px, ex) - reach_x, max(px, ex) + reach_x
             y_lo, y_hi = min(py, ey) - reach_y, max(py, ey) + reach_y
             for b in self._free:
@@ -1417,289 +1505,244 @@ class World:
                 b.gripped = False
                 if b.sliding or b.pushed:
                     self._slide(b, dt, b.push_x, b.push_y, b.weight)
-        hf = self._human
-        human = False
-        human_peak = 0.0
-        if hf is not None:
-            human = self._human_near(hf, px, py, pz, ex, ey, ez, s, margin)
-            if human:
-                h_max = min(h_max, hf.h_max)
+        return active, h_max
+
+    def _boxes(self, gx: float, gy: float, gz: float, s: float
+               ) -> tuple[tuple[float, float, float, float, float, float], ...]:
+        """Return the finger 1, finger 2 and palm boxes (x0, x1, y0, y1, z0, z1) at a centre."""
+        half = 0.5 * s
+        f2x0 = gx + half
+        y0 = gy - self._hw
+        y1 = gy + self._hw
+        ztip = gz + self._tip
+        zroot = ztip - self._fh
+        return ((gx - half - self._thick, gx - half, y0, y1, zroot, ztip),
+                (f2x0, f2x0 + self._thick, y0, y1, zroot, ztip),
+                (gx - self._phx, gx + self._phx, gy - self._phy, gy + self._phy,
+                 zroot - self._ph, zroot))
+
+    def _tips_on_surface(self, acc: '_Contacts', ztip: float,
+                         part_vx: tuple[float, float, float], vy: float, vz: float) -> None:
+        """Add the board's push and friction on both fingertips (pressed to depth ztip - zs)."""
+        d = ztip - self._zs
+        if d > 0.0:
+            N = self._ks * d + self._cs * vz
+            if N > 0.0:
+                acc.surface = True
+                acc.gz -= 2.0 * N
+                c = self._mu_tip * N
+                vreg = self._vreg
+                v1x = part_vx[0]
+                sp = math.hypot(v1x, vy)
+                scale = c / (sp if sp > vreg else vreg)
+                acc.f1x -= scale * v1x
+                acc.gx -= scale * v1x
+                acc.gy -= scale * vy
+                v2x = part_vx[1]
+                sp = math.hypot(v2x, vy)
+                scale = c / (sp if sp > vreg else vreg)
+                acc.f2x -= scale * v2x
+                acc.gx -= scale * v2x
+                acc.gy -= scale * vy
+
+    def _carried_contacts(self, acc: '_Contacts', b: _Body,
+                          boxes: tuple[tuple[float, float, float, float, float, float], ...],
+                          gx: float, gy: float, gz: float, sd: float, vx: float, vy: float,
+                          vz: float) -> None:
+        """Add a carried body's pad forces, weight and board contact (it moves with the hand)."""
+        k = self._k
+        bx = gx + b.ox
+        by = gy + b.oy
+        bz = gz + b.oz
+        hh = 0.5 * b.height
+        top = bz - hh
+        bottom = bz + hh
+        n1 = n2 = 0.0
+        for finger in (0, 1):
+            x0, x1, y0, y1, z0, z1 = boxes[finger]
+            con = _contact(x0, x1, y0, y1, z0, z1, b, bx, by, top, bottom)
+            if con is None:
+                continue
+            depth, nx, ny, nz = con
+            if finger == 0:
+                F = k * depth - b.damping * 0.5 * sd * nx
+                if F > 0.0:
+                    acc.touch1 = True
+                    acc.f1x -= F * nx
+                    if nx > 0.0 and nz == 0.0:
+                        n1 = F * nx
             else:
-                hf.advance(dt, 0.0, 0.0, 0.0, zs)
-                hf.note(self._time + dt, 0.0)
-        n = 1 if dt <= h_max else int(math.ceil(dt / h_max))
-        h = dt / n
-        if h != self._decay_h:
-            self._decay_h = h
-            self._decay = math.exp(-kv4 * h / m4)
-        decay = self._decay
+                F = k * depth + b.damping * 0.5 * sd * nx
+                if F > 0.0:
+                    acc.touch2 = True
+                    acc.f2x -= F * nx
+                    if nx < 0.0 and nz == 0.0:
+                        n2 = -F * nx
+        b.n1 = n1
+        b.n2 = n2
+        acc.gz += b.weight
+        d = bottom - self._zs
+        if d > 0.0:
+            N = self._ks * d + self._cs * vz
+            if N > 0.0:
+                acc.surface = True
+                acc.gz -= N
+                vreg = self._vreg
+                sp = math.hypot(vx, vy)
+                scale = b.mu_k * N / (sp if sp > vreg else vreg)
+                acc.gx -= scale * vx
+                acc.gy -= scale * vy
+                # The surface's friction -scale vx on the block is balanced by the pads,
+                # n1 - n2 = scale vx (their sum, hence the drive and the grip, unchanged):
+                # the tactile pads feel the drag.
+                fr = 0.5 * scale * vx
+                n1 = n1 + fr if n1 + fr > 0.0 else 0.0
+                n2 = n2 - fr if n2 - fr > 0.0 else 0.0
+        acc.t1 += n1
+        acc.t2 += n2
 
-        imp_x = imp_y = imp_z = 0.0
-        pad1 = pad2 = 0.0
-        touch1 = touch2 = surface = palm = False
-        sensor = self.tactile
-        for i in range(n):
-            t = i * h
-            gx = px + vx * t
-            gy = py + vy * t
-            gz = pz + vz * t
-            half = 0.5 * s
-            f1x0 = gx - half - thick
-            f1x1 = gx - half
-            f2x0 = gx + half
-            f2x1 = f2x0 + thick
-            y0 = gy - hw
-            y1 = gy + hw
-            ztip = gz + tip_off
-            zroot = ztip - fh
-            v1x = vx - 0.5 * sd
-            v2x = vx + 0.5 * sd
-            F1x = F2x = 0.0
-            Gx = Gy = Gz = 0.0
-            T1 = T2 = 0.0
+    def _free_contacts(self, acc: '_Contacts', b: _Body,
+                       boxes: tuple[tuple[float, float, float, float, float, float], ...],
+                       part_vx: tuple[float, float, float], vy: float, vz: float, gz: float,
+                       h: float) -> None:
+        """Press a free body with finger 1, finger 2 and the palm; grip, tip or slide it.
 
-            d = ztip - zs
-            if d > 0.0:
-                N = ks * d + cs * vz
-                if N > 0.0:
-                    surface = True
-                    Gz -= 2.0 * N
-                    c = mu_tip * N
-                    sp = math.hypot(v1x, vy)
-                    scale = c / (sp if sp > vreg else vreg)
-                    F1x -= scale * v1x
-                    Gx -= scale * v1x
-                    Gy -= scale * vy
-                    sp = math.hypot(v2x, vy)
-                    scale = c / (sp if sp > vreg else vreg)
-                    F2x -= scale * v2x
-                    Gx -= scale * v2x
-                    Gy -= scale * vy
+        Each part's contact is a spring-damper F = k d + c (v_part - v_body) . n >= 0 along
+        the contact normal n; the body takes +F n, the gripper -F n, the fingers' x forces
+        drive the finger coordinate and their inner faces' normal force is the pad reading.
+        """
+        k = self._k
+        zs = self._zs
+        bx = b.x
+        by = b.y
+        top = b.top
+        bvx = b.vx
+        bvy = b.vy
+        Fx = b.push_x
+        Fy = b.push_y
+        Fdown = 0.0
+        pax = pay = 0.0
+        n1 = n2 = 0.0
+        was = b.on_top
+        on = 0
+        for part in (0, 1, 2):                  # finger 1, finger 2, palm
+            bit = 1 << part
+            x0, x1, y0, y1, z0, z1 = boxes[part]
+            con = _contact(x0, x1, y0, y1, z0, z1, b, bx, by, top, zs, was & bit)
+            if con is None:
+                continue
+            depth, nx, ny, nz = con
+            if nz != 0.0:
+                on |= bit
+            F = k * depth + b.damping * ((part_vx[part] - bvx) * nx + (vy - bvy) * ny
+                                         + vz * nz)
+            if not F > 0.0:
+                continue
+            ax = F * nx
+            ay = F * ny
+            az = F * nz
+            Fx += ax
+            Fy += ay
+            Fdown += az
+            acc.gx -= ax
+            acc.gy -= ay
+            acc.gz -= az
+            if part == 0:
+                acc.touch1 = True
+                acc.f1x -= ax
+                if ax > 0.0 and nz == 0.0:
+                    n1 = ax
+            elif part == 1:
+                acc.touch2 = True
+                acc.f2x -= ax
+                if ax < 0.0 and nz == 0.0:
+                    n2 = -ax
+            else:
+                acc.palm = True
+                pax = ax
+                pay = ay
+        b.on_top = on
+        b.n1 = n1
+        b.n2 = n2
+        acc.t1 += n1
+        acc.t2 += n2
+        normal = b.weight + Fdown
+        if b.gripped:
+            # The pads' vertical grip: k_s (lift_ref - z) (the surface spring, as a carried
+            # object has it) takes weight off the support as the gripper rises, up to all
+            # of it, or presses the object onto the support as it goes lower, up to the
+            # pads' friction mu_pad (n1 + n2) (then they slip, lift_ref follows): the
+            # support's normal force and friction limit change by as much.
+            share = self._ks * (b.lift_ref - gz)
+            if share > b.weight:
+                share = b.weight
+            elif share < 0.0:
+                cap = self._mu_pad * (n1 + n2)
+                if share < -cap:
+                    share = -cap
+            normal -= share
+            acc.gz += share
+        elif b.tips and not b.sliding:
+            # Tipping while static friction holds (module notes): the contacts' horizontal
+            # resultant c, the fingers' share at their tips' height, the palm's at its
+            # underside.
+            cx = Fx - b.push_x
+            cy = Fy - b.push_y
+            if (cx != 0.0 or cy != 0.0) and math.hypot(Fx, Fy) <= b.mu_s * normal:
+                zroot, ztip = boxes[0][4], boxes[0][5]
+                lever = zs - ztip if ztip < zs else 0.0
+                moment = (lever * ((cx - pax) * cx + (cy - pay) * cy)
+                          + (zs - zroot) * (pax * cx + pay * cy))
+                if moment > normal * b.radius * math.hypot(cx, cy) and self._fall(
+                        b, cx, cy, boxes):
+                    return
+        if Fx != 0.0 or Fy != 0.0 or b.sliding:
+            self._slide(b, h, Fx, Fy, normal)
 
-            for b in active:
-                if b.carried:
-                    bx = gx + b.ox
-                    by = gy + b.oy
-                    bz = gz + b.oz
-                    hh = 0.5 * b.height
-                    top = bz - hh
-                    bottom = bz + hh
-                    n1 = n2 = 0.0
-                    con = _contact(f1x0, f1x1, y0, y1, zroot, ztip, b, bx, by, top, bottom)
-                    if con is not None:
-                        depth, nx, ny, nz = con
-                        F = k * depth - b.damping * 0.5 * sd * nx
-                        if F > 0.0:
-                            touch1 = True
-                            F1x -= F * nx
-                            if nx > 0.0 and nz == 0.0:
-                                n1 = F * nx
-                    con = _contact(f2x0, f2x1, y0, y1, zroot, ztip, b, bx, by, top, bottom)
-                    if con is not None:
-                        depth, nx, ny, nz = con
-                        F = k * depth + b.damping * 0.5 * sd * nx
-                        if F > 0.0:
-                            touch2 = True
-                            F2x -= F * nx
-                            if nx < 0.0 and nz == 0.0:
-                                n2 = -F * nx
-                    b.n1 = n1
-                    b.n2 = n2
-                    Gz += b.weight
-                    d = bottom - zs
-                    if d > 0.0:
-                        N = ks * d + cs * vz
-                        if N > 0.0:
-                            surface = True
-                            Gz -= N
-                            sp = math.hypot(vx, vy)
-                            scale = b.mu_k * N / (sp if sp > vreg else vreg)
-                            Gx -= scale * vx
-                            Gy -= scale * vy
-                            # The surface's friction -scale vx on the block is balanced by
-                            # the pads, n1 - n2 = scale vx (their sum, hence the drive and
-                            # the grip, unchanged): the tactile pads feel the drag.
-                            fr = 0.5 * scale * vx
-                            n1 = n1 + fr if n1 + fr > 0.0 else 0.0
-                            n2 = n2 - fr if n2 - fr > 0.0 else 0.0
-                    T1 += n1
-                    T2 += n2
-                    continue
+    def _human_substep(self, acc: '_Contacts', hf: _HumanFinger,
+                       boxes: tuple[tuple[float, float, float, float, float, float], ...],
+                       part_vx: tuple[float, float, float], vy: float, vz: float, gx: float,
+                       gy: float, gz: float, t_end: float, h: float) -> float:
+        """Add the person's finger's contact forces, move it by h; return its force (N)."""
+        hc = self._human_contacts(hf, boxes, part_vx, vy, vz, gx, gy, gz)
+        if hc is None:
+            hf.advance(h, 0.0, 0.0, 0.0, self._zs)
+            hf.note(t_end, 0.0)
+            return 0.0
+        (hf1x, hf2x, hgx, hgy, hgz, ht1, ht2, hit1, hit2, hit_palm, hforce) = hc
+        acc.f1x += hf1x
+        acc.f2x += hf2x
+        acc.gx += hgx
+        acc.gy += hgy
+        acc.gz += hgz
+        acc.t1 += ht1
+        acc.t2 += ht2
+        acc.touch1 = acc.touch1 or hit1
+        acc.touch2 = acc.touch2 or hit2
+        acc.palm = acc.palm or hit_palm
+        hf.advance(h, -hgx, -hgy, -hgz, self._zs)
+        hf.note(t_end, hforce)
+        return hforce
 
-                bx = b.x
-                by = b.y
-                top = b.top
-                bvx = b.vx
-                bvy = b.vy
-                Fx = b.push_x
-                Fy = b.push_y
-                Fdown = 0.0
-                pax = pay = 0.0
-                n1 = n2 = 0.0
-                was = b.on_top
-                on = 0
-                con = _contact(f1x0, f1x1, y0, y1, zroot, ztip, b, bx, by, top, zs, was & 1)
-                if con is not None:
-                    depth, nx, ny, nz = con
-                    if nz != 0.0:
-                        on = 1
-                    F = k * depth + b.damping * ((v1x - bvx) * nx + (vy - bvy) * ny + vz * nz)
-                    if F > 0.0:
-                        touch1 = True
-                        ax = F * nx
-                        ay = F * ny
-                        az = F * nz
-                        Fx += ax
-                        Fy += ay
-                        Fdown += az
-                        F1x -= ax
-                        Gx -= ax
-                        Gy -= ay
-                        Gz -= az
-                        if ax > 0.0 and nz == 0.0:
-                            n1 = ax
-                con = _contact(f2x0, f2x1, y0, y1, zroot, ztip, b, bx, by, top, zs, was & 2)
-                if con is not None:
-                    depth, nx, ny, nz = con
-                    if nz != 0.0:
-                        on |= 2
-                    F = k * depth + b.damping * ((v2x - bvx) * nx + (vy - bvy) * ny + vz * nz)
-                    if F > 0.0:
-                        touch2 = True
-                        ax = F * nx
-                        ay = F * ny
-                        az = F * nz
-                        Fx += ax
-                        Fy += ay
-                        Fdown += az
-                        F2x -= ax
-                        Gx -= ax
-                        Gy -= ay
-                        Gz -= az
-                        if ax < 0.0 and nz == 0.0:
-                            n2 = -ax
-                con = _contact(gx - phx, gx + phx, gy - phy, gy + phy, zroot - ph, zroot,
-                               b, bx, by, top, zs, was & 4)
-                if con is not None:
-                    depth, nx, ny, nz = con
-                    if nz != 0.0:
-                        on |= 4
-                    F = k * depth + b.damping * ((vx - bvx) * nx + (vy - bvy) * ny + vz * nz)
-                    if F > 0.0:
-                        palm = True
-                        ax = F * nx
-                        ay = F * ny
-                        az = F * nz
-                        pax = ax
-                        pay = ay
-                        Fx += ax
-                        Fy += ay
-                        Fdown += az
-                        Gx -= ax
-                        Gy -= ay
-                        Gz -= az
-                b.on_top = on
-                b.n1 = n1
-                b.n2 = n2
-                T1 += n1
-                T2 += n2
-                normal = b.weight + Fdown
-                if b.gripped:
-                    # The pads' vertical grip: k_s (lift_ref - z) (the surface spring, as a
-                    # carried object has it) takes weight off the support as the gripper
-                    # rises, up to all of it, or presses the object onto the support as it
-                    # goes lower, up to the pads' friction mu_pad (n1 + n2) (then they
-                    # slip, lift_ref follows): the support's normal force and friction
-                    # limit change by as much.
-                    share = ks * (b.lift_ref - gz)
-                    if share > b.weight:
-                        share = b.weight
-                    elif share < 0.0:
-                        cap = mu_pad * (n1 + n2)
-                        if share < -cap:
-                            share = -cap
-                    normal -= share
-                    Gz += share
-                elif b.tips and not b.sliding:
-                    # Tipping while static friction holds (module notes): the contacts'
-                    # horizontal resultant c, the fingers' share at their tips' height,
-                    # the palm's at its underside.
-                    cx = Fx - b.push_x
-                    cy = Fy - b.push_y
-                    if (cx != 0.0 or cy != 0.0) and math.hypot(Fx, Fy) <= b.mu_s * normal:
-                        lever = zs - ztip if ztip < zs else 0.0
-                        moment = (lever * ((cx - pax) * cx + (cy - pay) * cy)
-                                  + (zs - zroot) * (pax * cx + pay * cy))
-                        if moment > normal * b.radius * math.hypot(cx, cy) and self._fall(
-                                b, cx, cy, ((f1x0, f1x1, y0, y1, zroot, ztip),
-                                            (f2x0, f2x1, y0, y1, zroot, ztip),
-                                            (gx - phx, gx + phx, gy - phy, gy + phy,
-                                             zroot - ph, zroot))):
-                            continue
-                if Fx != 0.0 or Fy != 0.0 or b.sliding:
-                    self._slide(b, h, Fx, Fy, normal)
+    def _drive(self, s: float, sd: float, cmd: float, f1x: float, f2x: float, h: float
+               ) -> tuple[float, float]:
+        """Return the finger separation and its rate after h s of the drive.
 
-            if human:
-                assert hf is not None
-                hc = self._human_contacts(
-                    hf, ((f1x0, f1x1, y0, y1, zroot, ztip), (f2x0, f2x1, y0, y1, zroot, ztip),
-                         (gx - phx, gx + phx, gy - phy, gy + phy, zroot - ph, zroot)),
-                    (v1x, v2x, vx), vy, vz, gx, gy, gz)
-                if hc is not None:
-                    (hf1x, hf2x, hgx, hgy, hgz, ht1, ht2, hit1, hit2, hit_palm, hforce) = hc
-                    F1x += hf1x
-                    F2x += hf2x
-                    Gx += hgx
-                    Gy += hgy
-                    Gz += hgz
-                    T1 += ht1
-                    T2 += ht2
-                    touch1 = touch1 or hit1
-                    touch2 = touch2 or hit2
-                    palm = palm or hit_palm
-                    if hforce > human_peak:
-                        human_peak = hforce
-                    hf.advance(h, -hgx, -hgy, -hgz, zs)
-                    hf.note(self._time + t + h, hforce)
-                else:
-                    hf.advance(h, 0.0, 0.0, 0.0, zs)
-                    hf.note(self._time + t + h, 0.0)
-
-            # Finger drive m4 s_ddot = kv4 (cmd - s_dot) + F2x - F1x, solved exactly for the
-            # velocity with the contact forces held over the substep (stable for any h).
-            target = cmd + (F2x - F1x) / kv4
-            sd = target + (sd - target) * decay
-            s += h * sd
-            if s < 0.0:
-                s = 0.0
-                if sd < 0.0:
-                    sd = 0.0
-            elif s > smax:
-                s = smax
-                if sd > 0.0:
-                    sd = 0.0
-            sensor.filter(T1, T2, h)
-            imp_x += Gx
-            imp_y += Gy
-            imp_z += Gz
-            pad1 += T1
-            pad2 += T2
-
-        self._s = s
-        self._sd = sd
-        self._time += dt
-        self._gripper = (ex, ey, ez)
-        self._gripper_velocity = (vx, vy, vz)
-        held: tuple[str, ...] = ()
-        for b in active:
-            if self._update_hold(b, ex, ey, ez, vx, vy):
-                held += (b.name,)
-        (f1, f2), counts = sensor.sample()
-        inv = 1.0 / n
-        return WorldOutput(
-            (imp_x * inv, imp_y * inv, imp_z * inv), s, sd, (f1, f2), counts,
-            (pad1 * inv, pad2 * inv), (touch1, touch2), surface, palm, held,
-            tuple(b.name for b in self._carried), self._carried_mass, clamped, n, human_peak)
+        m4 s_ddot = kv4 (cmd - s_dot) + F2x - F1x, solved exactly for the velocity with the
+        contact forces held over the substep (stable for any h); s stays in [0, smax].
+        """
+        target = cmd + (f2x - f1x) / self._kv4
+        sd = target + (sd - target) * self._decay
+        s += h * sd
+        if s < 0.0:
+            s = 0.0
+            if sd < 0.0:
+                sd = 0.0
+        elif s > self._smax:
+            s = self._smax
+            if sd > 0.0:
+                sd = 0.0
+        return s, sd
 
     def _human_near(self, hf: _HumanFinger, px: float, py: float, pz: float, ex: float,
                     ey: float, ez: float, s: float, margin: float) -> bool:
