@@ -20,6 +20,7 @@ import chess
 import cv2
 import numpy as np
 
+from delta_chess.motions import move_kind
 from delta_vision.calibration import BoardCalibration
 from delta_vision.errors import ImageError, PositionError
 from delta_vision.features import extract, light_squares, PatchSampler, SquareFeatures
@@ -105,19 +106,6 @@ def labels_of(board: chess.Board) -> np.ndarray:
     for sq, piece in board.piece_map().items():
         out[sq] = WHITE if piece.color == chess.WHITE else BLACK
     return out
-
-
-def move_kind(board: chess.Board, move: chess.Move) -> str:
-    """Return 'quiet', 'capture', 'castling', 'en_passant' or 'promotion' for a legal move."""
-    if move.promotion:
-        return 'promotion'
-    if board.is_castling(move):
-        return 'castling'
-    if board.is_en_passant(move):
-        return 'en_passant'
-    if board.is_capture(move):
-        return 'capture'
-    return 'quiet'
 
 
 @dataclasses.dataclass

@@ -7,12 +7,24 @@ darkens the empty square beside it, each read `illegal` before the rules; and a 
 knocked over onto the square in front of it, which was read as the pawn's move.
 """
 
+import chess
 import numpy as np
 import pytest
 
-from delta_vision import bench_reader
+from delta_chess import motions
+from delta_vision import bench_reader, reader
 from delta_vision.calibration import BoardCalibration, refine_corners
 from delta_vision.reader import _next_to, BoardReader
+
+
+def test_the_reader_classifies_moves_with_the_one_move_kind_of_delta_chess() -> None:
+    """One source: the reader's move_kind is delta_chess.motions.move_kind."""
+    assert reader.move_kind is motions.move_kind
+    board = chess.Board('r3k2r/1P6/8/3pP3/8/8/8/R3K2R w KQkq d6 0 1')
+    kinds = {uci: reader.move_kind(board, chess.Move.from_uci(uci))
+             for uci in ('e1g1', 'e5d6', 'b7a8q', 'a1a8', 'e5e6')}
+    assert kinds == {'e1g1': 'castling', 'e5d6': 'en_passant', 'b7a8q': 'promotion',
+                     'a1a8': 'capture', 'e5e6': 'quiet'}
 
 
 def test_next_to_is_the_eight_neighbours() -> None:
