@@ -37,7 +37,9 @@ from numpy.typing import NDArray
 from delta_control import fast
 from delta_control import loop as loop_module
 from delta_control.control import ControlStepResult
+from delta_control.hardware_bits import FLAG_REQUEST_SAFE_STATE, STATUS_ESTOP
 from delta_control.loop import (
+    GripperMode,
     ImpedanceLoop,
     LoopOutput,
     LoopState,
@@ -162,10 +164,11 @@ T_SIZE = 19
 _P_SIZE = int(DeltaParams().packed.size)
 _STATE_LEN = STATE_DTYPE.itemsize
 _COMMAND_LEN = COMMAND_DTYPE.itemsize
-_ESTOP_BIT = 2              # delta_msgs/HardwareState.STATUS_ESTOP
-_SAFE_FLAG = 1              # delta_msgs/HardwareCommand.FLAG_REQUEST_SAFE_STATE
+_ESTOP_BIT = STATUS_ESTOP                   # HardwareState.status bit
+_SAFE_FLAG = FLAG_REQUEST_SAFE_STATE        # HardwareCommand.flags bit
 _ARMED, _ERROR, _ESTOP = int(LoopState.ARMED), int(LoopState.ERROR), int(LoopState.ESTOP)
-_G_OPEN, _G_CLOSE, _G_NARROW = 1, 2, 3
+_G_OPEN, _G_CLOSE, _G_NARROW = (int(GripperMode.OPEN), int(GripperMode.CLOSE),
+                                  int(GripperMode.NARROW))
 _OPEN_DEADBAND = OPEN_DEADBAND
 
 

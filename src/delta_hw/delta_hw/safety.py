@@ -52,22 +52,24 @@ import enum
 import math
 from typing import Optional
 
-# Status bits: the same values as delta_msgs/HardwareState.STATUS_* (checked by a test).
-STATUS_ARMED = 1
-STATUS_ESTOP = 2
-STATUS_SAFE_STATE = 4
-STATUS_FAULT = 8
-STATUS_CLAMPED = 16
-STATUS_STALE = 32
-STATUS_BAD_COMMAND = 64
-STATUS_SIMULATED = 128
-STATUS_BRAKED = 256
+# Status bits and the command flag: delta_msgs/HardwareState.STATUS_* and
+# HardwareCommand.FLAG_REQUEST_SAFE_STATE (checked by a test), defined once for the
+# compiled loop and the boards in delta_control.hardware_bits.
+from delta_control.hardware_bits import (  # noqa: F401 - re-exported
+    FLAG_REQUEST_SAFE_STATE,
+    STATUS_ARMED,
+    STATUS_BAD_COMMAND,
+    STATUS_BRAKED,
+    STATUS_CLAMPED,
+    STATUS_ESTOP,
+    STATUS_FAULT,
+    STATUS_SAFE_STATE,
+    STATUS_SIMULATED,
+    STATUS_STALE,
+)
 
 LOST_SAMPLES = 110
 """Armed and stale for this many decisions in a row: the stream is lost (100 ms)."""
-
-#: delta_msgs/HardwareCommand.FLAG_REQUEST_SAFE_STATE (checked by a test).
-FLAG_REQUEST_SAFE_STATE = 1
 
 Vector3 = tuple[float, float, float]
 _ZERO: Vector3 = (0.0, 0.0, 0.0)

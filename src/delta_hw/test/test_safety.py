@@ -365,15 +365,29 @@ def test_status_bits_and_flag_match_the_message_definitions() -> None:
 
 
 def test_safety_module_is_standard_library_only() -> None:
+    """The standard library and the bit values (an import-free module), no numpy, no ROS."""
     import ast
     from pathlib import Path
+    import subprocess
+    import sys
+
+    from delta_control import hardware_bits
 
     tree = ast.parse(Path(safety.__file__).read_text())
     names = {a.name.split('.')[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
              for a in n.names}
-    names |= {(n.module or '').split('.')[0] for n in ast.walk(tree)
-              if isinstance(n, ast.ImportFrom)}
-    assert names <= {'__future__', 'dataclasses', 'enum', 'math', 'typing'}
+    names |= {(n.module or '') if (n.module or '').startswith('delta_control') else
+              (n.module or '').split('.')[0]
+              for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert names <= {'__future__', 'dataclasses', 'enum', 'math', 'typing',
+                     'delta_control.hardware_bits'}
+    bits = ast.parse(Path(hardware_bits.__file__).read_text())
+    assert not [n for n in ast.walk(bits) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    loaded = subprocess.run(
+        [sys.executable, '-c', 'import sys, delta_hw.safety; print(sorted({m.split(".")[0] '
+         'for m in sys.modules} & {"numpy", "rclpy", "delta_msgs", "rosidl_runtime_py"}))'],
+        capture_output=True, text=True, timeout=60, check=True)
+    assert loaded.stdout.strip() == '[]', loaded.stdout
 
 
 def test_a_lost_command_stream_disarms_but_safe_state_requests_do_not() -> None:
