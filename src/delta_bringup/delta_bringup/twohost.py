@@ -17,6 +17,10 @@ relay's tap (what the server sent, even while no bridge published) and the two b
 `NodeSpec`); the servo-board link's options go through `LinkOptions` only.
 
 ROS-free: processes, `ip`, MCAP files; no rclpy in this process.
+
+One module though over 800 lines: the processes of a run, the measurement of its recordings
+and the report are one experiment (`delta twohost`), read and changed together; splitting
+it is left for later.
 """
 
 from __future__ import annotations

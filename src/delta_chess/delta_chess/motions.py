@@ -29,6 +29,10 @@ over (`blend_radius_at`); `check_clearance` checks the planned path against them
 reachability check (a cache keeps repeated segments cheap); `validate_waypoints` runs the
 trajectory generator's own goal validation (reach, limits, ruckig, the plan's check at the
 loop period) on the whole path before it is sent.
+
+One module though over 800 lines: the plan of a move, its waypoints and their checks are
+one pipeline over the same types (plan_move, then move_waypoints, then validate_waypoints
+and check_clearance), each step feeding the next.
 """
 
 from __future__ import annotations

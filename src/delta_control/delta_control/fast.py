@@ -6,6 +6,10 @@ pivoting, block-diagonal M exploited through a Schur complement in the DAE) and 
 equal to them to 1e-12. The numba cache folder is numba's NUMBA_CACHE_DIR environment
 variable. If numba cannot be imported, every public function here falls back to the
 reference implementation with a logged warning (AVAILABLE is False).
+
+One module though over 800 lines: the kernels call one another (the control step calls the
+kinematics and dynamics kernels) and share one fallback switch (AVAILABLE), so the twins
+stay together.
 """
 
 from __future__ import annotations

@@ -22,6 +22,10 @@ numba kernel (``_sample``) over the loop's state held in numpy arrays:
 
 Messages are not built in the kernel: it stores a code and its numbers; Python formats the
 same text as ImpedanceLoop when it reads them (``message_text``).
+
+One module though over 800 lines: numba compiles the kernels with this module's layout
+constants (S_*, R_*, T_*) frozen in as globals, and the copy of the state in and out of the
+ImpedanceLoop must change with that layout, in the same file.
 """
 
 from __future__ import annotations

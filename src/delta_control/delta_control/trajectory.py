@@ -7,6 +7,9 @@ the next segment's profile starts before the previous one has ended, and the two
 second within the radius, and is exactly on the lines elsewhere. `check_path` samples a
 plan at the control loop's period and checks limits, lines, blends, workspace and
 continuity.
+
+One module though over 800 lines: planning (plan_path), sampling and checking (check_path)
+share the segment, blend and limit types and form one layer under the trajectory generator.
 """
 
 from __future__ import annotations

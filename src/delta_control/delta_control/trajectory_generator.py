@@ -50,6 +50,10 @@ only stores the message and adds its error to the running statistics); an accept
 or a home request runs in a worker thread that polls the latest state every 2 ms, and
 the action/service coroutine awaits it. (rclpy's MultiThreadedExecutor delivered only
 about a quarter of the 1.1 kHz states on a 2-core machine.)
+
+One module though over 800 lines: it is one node, the action server with its run-by-run
+execution (`_Execution`), which runs on the node's callbacks and state; the planning is in
+trajectory and generator_core.
 """
 
 from __future__ import annotations

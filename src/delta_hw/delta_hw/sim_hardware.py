@@ -36,6 +36,10 @@ Python thread sleeps, publishes and steps itself.
 
 The executor (main thread) serves only set_mode and world/set_object. Stamps are
 simulated time (seq * sample_period), never the wall clock.
+
+One module though over 800 lines: it is one node (one Node subclass per module), whose
+clock threads, command input and timing counters share its state; the physics is in
+delta_hw.plant and delta_hw.world.
 """
 
 import json

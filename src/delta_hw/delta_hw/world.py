@@ -1,4 +1,9 @@
-"""ROS-free simulated world of the delta robot: finger drive, tactile pads, surface, objects."""
+"""ROS-free simulated world of the delta robot: finger drive, tactile pads, surface, objects.
+
+One module though over 800 lines: the bodies' private state (_Body), the contact function
+and World.step's phases form one hot loop, and the public value types (parameters, states,
+outputs) are what that loop reads and writes.
+"""
 
 # The model, in the order a reader needs it (frame delta_base, metres, z pointing DOWN,
 # gravity along +z; the paper's section 3 and Figs. 4-7; the README's sim_hardware entry

@@ -57,6 +57,9 @@ the same vertical field: fy = 240 / tan(21 deg) = 625 px. Factory calibrations o
 units report fx, fy = 614-617 px, principal point within a few pixels of the centre and
 zero distortion for this stream (published camera_info dumps of D435 units), so we take
 fx = fy = 615, cx = 320, cy = 240, no distortion.
+
+One module though over 800 lines: the scene, the camera model and the passes of the
+renderer (colour, depth, truth) are the one pipeline of one call, render().
 """
 
 from __future__ import annotations
