@@ -1537,18 +1537,16 @@ class World:
                 acc.gz -= 2.0 * N
                 c = self._mu_tip * N
                 vreg = self._vreg
-                v1x = part_vx[0]
-                sp = math.hypot(v1x, vy)
-                scale = c / (sp if sp > vreg else vreg)
-                acc.f1x -= scale * v1x
-                acc.gx -= scale * v1x
-                acc.gy -= scale * vy
-                v2x = part_vx[1]
-                sp = math.hypot(v2x, vy)
-                scale = c / (sp if sp > vreg else vreg)
-                acc.f2x -= scale * v2x
-                acc.gx -= scale * v2x
-                acc.gy -= scale * vy
+                for finger in (0, 1):
+                    v = part_vx[finger]
+                    sp = math.hypot(v, vy)
+                    scale = c / (sp if sp > vreg else vreg)
+                    if finger == 0:
+                        acc.f1x -= scale * v
+                    else:
+                        acc.f2x -= scale * v
+                    acc.gx -= scale * v
+                    acc.gy -= scale * vy
 
     def _carried_contacts(self, acc: '_Contacts', b: _Body,
                           boxes: tuple[tuple[float, float, float, float, float, float], ...],
