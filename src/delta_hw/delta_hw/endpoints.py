@@ -59,6 +59,10 @@ from delta_hw.packets import (
     WrongPacketTypeError,
 )
 
+__all__ = [
+    'ClientEndpoint', 'LinkStats', 'SequenceFilter', 'ServerEndpoint', 'ServerInfo',
+]
+
 _SO_RXQ_OVFL: Final = 40
 """Linux SO_RXQ_OVFL: the kernel reports the datagrams it dropped on a full buffer."""
 

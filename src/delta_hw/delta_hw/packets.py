@@ -18,6 +18,22 @@ import zlib
 
 from delta_hw.link_security import TAG_SIZE
 
+__all__ = [
+    'AuthenticationError', 'BadMagicError', 'Buffer', 'ChecksumError', 'command_for',
+    'COMMAND_SIZE', 'CommandFlag', 'CommandPacket', 'CRC', 'decode_command', 'decode_hello',
+    'decode_hello_ack', 'decode_packet', 'decode_state', 'DEFAULT_FINGER_SPEED_LIMIT',
+    'DEFAULT_HOST', 'DEFAULT_MAX_COMMAND_AGE', 'DEFAULT_PEER_TIMEOUT', 'DEFAULT_PORT',
+    'DEFAULT_RECEIVE_BUDGET', 'DEFAULT_TAU_PEAK', 'encode_command', 'encode_hello',
+    'encode_hello_ack', 'encode_state', 'HEADER', 'HEADER_PREFIX', 'HEADER_SIZE',
+    'HELLO_ACK_SIZE', 'HELLO_SIZE', 'HelloAckPacket', 'HelloPacket', 'MAGIC', 'MAX_DATAGRAM',
+    'NAME_SIZE', 'NO_COMMAND', 'NonFiniteValueError', 'open_frame', 'OversizedPacketError',
+    'Packet', 'PACKET_SIZES', 'PacketSizeError', 'PacketType', 'peek_header',
+    'PROTOCOL_VERSION', 'ProtocolError', 'SAMPLE_PERIOD_NS', 'seal_frame', 'SEQ_MAX',
+    'STATE_SIZE', 'StateFlag', 'StatePacket', 'tactile_forces', 'TactileCalibration',
+    'TruncatedPacketError', 'UnauthenticatedError', 'UnsupportedVersionError', 'Vector3',
+    'WrongPacketTypeError',
+]
+
 # --------------------------------------------------------------------------- constants
 
 MAGIC: Final = b'DLTA'

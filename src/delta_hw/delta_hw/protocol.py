@@ -17,83 +17,25 @@ import threading
 import time
 from typing import Callable
 
-from delta_hw.endpoints import (  # noqa: F401 - re-exported
-    ClientEndpoint,
-    LinkStats,
-    SequenceFilter,
-    ServerEndpoint,
-    ServerInfo,
-)
+# Every public name of the three modules (their __all__), re-exported.
+from delta_hw.endpoints import *  # noqa: F401,F403
+from delta_hw.endpoints import ClientEndpoint, SequenceFilter, ServerEndpoint
 from delta_hw.link_security import TAG_SIZE  # noqa: F401 - re-exported
-from delta_hw.packets import (  # noqa: F401 - re-exported
-    AuthenticationError,
-    BadMagicError,
-    Buffer,
-    ChecksumError,
+from delta_hw.packets import *  # noqa: F401,F403
+from delta_hw.packets import (
     command_for,
-    COMMAND_SIZE,
     CommandFlag,
     CommandPacket,
-    CRC,
     decode_command,
-    decode_hello,
-    decode_hello_ack,
-    decode_packet,
     decode_state,
-    DEFAULT_FINGER_SPEED_LIMIT,
     DEFAULT_HOST,
-    DEFAULT_MAX_COMMAND_AGE,
-    DEFAULT_PEER_TIMEOUT,
-    DEFAULT_PORT,
-    DEFAULT_RECEIVE_BUDGET,
-    DEFAULT_TAU_PEAK,
     encode_command,
-    encode_hello,
-    encode_hello_ack,
     encode_state,
-    HEADER,
-    HEADER_PREFIX,
-    HEADER_SIZE,
-    HELLO_ACK_SIZE,
-    HELLO_SIZE,
-    HelloAckPacket,
-    HelloPacket,
-    MAGIC,
-    MAX_DATAGRAM,
-    NAME_SIZE,
-    NO_COMMAND,
-    NonFiniteValueError,
-    open_frame,
-    OversizedPacketError,
-    Packet,
-    PACKET_SIZES,
-    PacketSizeError,
-    PacketType,
-    peek_header,
-    PROTOCOL_VERSION,
-    ProtocolError,
-    SAMPLE_PERIOD_NS,
-    seal_frame,
-    SEQ_MAX,
-    STATE_SIZE,
     StateFlag,
     StatePacket,
-    tactile_forces,
-    TactileCalibration,
-    TruncatedPacketError,
-    UnauthenticatedError,
-    UnsupportedVersionError,
-    Vector3,
-    WrongPacketTypeError,
 )
-from delta_hw.supervisor import (  # noqa: F401 - re-exported
-    CommandWatchdog,
-    decision_flags,
-    DriveDecision,
-    DriveSupervisor,
-    sanitize_command,
-    SanitizedCommand,
-)
+from delta_hw.supervisor import *  # noqa: F401,F403
+from delta_hw.supervisor import sanitize_command
 
 # --------------------------------------------------------------------------- benchmark
 

@@ -32,6 +32,11 @@ from delta_hw.safety import (
     STATUS_STALE,
 )
 
+__all__ = [
+    'CommandWatchdog', 'decision_flags', 'DriveDecision', 'DriveSupervisor',
+    'sanitize_command', 'SanitizedCommand',
+]
+
 # --------------------------------------------------------------------------- safety
 # The decision itself is delta_hw.safety (shared with the simulated servo board); this
 # section is the protocol's side of it: the watchdog and clamp rules for clients, and the
