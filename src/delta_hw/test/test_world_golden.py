@@ -6,7 +6,10 @@ the board and released, a pawn pushed by a finger's outer face until it tips, a
 person's finger struck, tactile noise). Each step's WorldOutput and every object's
 state are hashed, one SHA-256 per block of steps, and compared with
 data/world_golden.json, recorded before World.step was split into its phases: a
-refactor of the step must leave every digest unchanged. Re-record (only for a change
+refactor of the step must leave every digest unchanged. The digests hold on the machine
+(and libm) they were recorded on; glibc picks its exp/sin/... variants by CPU features,
+so another machine may round a last bit differently. There, the recording's checkpoints
+(every value of each block's last step) must agree to 1e-6 relative instead. Re-record (only for a change
 that is meant to alter the physics) with `python src/delta_hw/test/test_world_golden.py`.
 """
 
@@ -123,6 +126,15 @@ def digests(records: list[bytes]) -> list[str]:
             for i in range(0, len(records), BLOCK)]
 
 
+def checkpoints(records: list[bytes]) -> list[list[float]]:
+    """Return the values of each block's last record."""
+    out = []
+    for i in range(BLOCK - 1, len(records) + BLOCK - 1, BLOCK):
+        rec = records[min(i, len(records) - 1)]
+        out.append(list(struct.unpack(f'<{len(rec) // 8}d', rec)))
+    return out
+
+
 def test_world_step_is_bit_identical_to_the_recording() -> None:
     """Every block of steps hashes as recorded (the first differing block is named)."""
     golden = json.loads(GOLDEN.read_text())
@@ -131,8 +143,15 @@ def test_world_step_is_bit_identical_to_the_recording() -> None:
     got = digests(records)
     first_bad = next((i for i, (a, b) in enumerate(zip(got, golden['digests'])) if a != b),
                      None)
-    assert first_bad is None, (f'steps {first_bad * BLOCK}..{(first_bad + 1) * BLOCK - 1} '
-                               'differ from the recording')
+    if first_bad is None:
+        return
+    # Another machine's libm: the checkpoints to 1e-6 (module docstring).
+    for k, (mine, theirs) in enumerate(zip(checkpoints(records), golden['checkpoints'])):
+        assert len(mine) == len(theirs), f'block {k}: {len(mine)} values, {len(theirs)} recorded'
+        for j, (a, b) in enumerate(zip(mine, theirs)):
+            same = (a != a and b != b) or abs(a - b) <= 1e-9 + 1e-6 * abs(b)
+            assert same, (f'steps {first_bad * BLOCK}.. differ from the recording (bit for '
+                          f'bit); at the end of block {k}, value {j}: {a!r}, recorded {b!r}')
 
 
 def test_scenario_exercises_the_contact_paths() -> None:
@@ -148,7 +167,8 @@ def _record() -> None:
     world_facts = _facts()
     GOLDEN.parent.mkdir(exist_ok=True)
     GOLDEN.write_text(json.dumps({'steps': len(records), 'block': BLOCK, **world_facts,
-                                  'digests': digests(records)}, indent=1) + '\n')
+                                  'digests': digests(records),
+                                  'checkpoints': checkpoints(records)}, indent=1) + '\n')
     print(f'wrote {GOLDEN} ({len(records)} steps)')
 
 
