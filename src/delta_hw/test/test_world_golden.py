@@ -7,10 +7,11 @@ person's finger struck, tactile noise). Each step's WorldOutput and every object
 state are hashed, one SHA-256 per block of steps, and compared with
 data/world_golden.json, recorded before World.step was split into its phases: a
 refactor of the step must leave every digest unchanged. The digests hold on the machine
-(and libm) they were recorded on; glibc picks its exp/sin/... variants by CPU features,
-so another machine may round a last bit differently. There, the recording's checkpoints
-(every value of each block's last step) must agree to 1e-6 relative instead. Re-record (only for a change
-that is meant to alter the physics) with `python src/delta_hw/test/test_world_golden.py`.
+(and libm) they were recorded on; glibc picks its exp/sin/... variants by CPU
+features, so another machine may round a last bit differently. There, the
+recording's checkpoints (every value of each block's last step) must agree to 1e-6
+relative instead. Re-record (only for a change that is meant to alter the physics)
+with `python src/delta_hw/test/test_world_golden.py`.
 """
 
 import hashlib
@@ -147,7 +148,8 @@ def test_world_step_is_bit_identical_to_the_recording() -> None:
         return
     # Another machine's libm: the checkpoints to 1e-6 (module docstring).
     for k, (mine, theirs) in enumerate(zip(checkpoints(records), golden['checkpoints'])):
-        assert len(mine) == len(theirs), f'block {k}: {len(mine)} values, {len(theirs)} recorded'
+        assert len(mine) == len(theirs), (
+            f'block {k}: {len(mine)} values, {len(theirs)} recorded')
         for j, (a, b) in enumerate(zip(mine, theirs)):
             same = (a != a and b != b) or abs(a - b) <= 1e-9 + 1e-6 * abs(b)
             assert same, (f'steps {first_bad * BLOCK}.. differ from the recording (bit for '
