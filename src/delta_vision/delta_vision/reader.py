@@ -97,6 +97,16 @@ class ReaderConfig:
     their other pieces below 25)."""
     min_parity_contrast: float = 1.5
     """Empty light squares must be this much (in their spread) lighter than empty dark ones."""
+    single_look: float = 8.0
+    """Without a before image: each square the move changes must look this much (nats) more
+    like what the move puts there than like what stood there (the evidence that makes a
+    square contradict a reading, `contradiction`): a shadow, a neighbour's leaning top or a
+    glare makes an empty square look a little like a piece, and a piece taken off the board
+    then reads as its move to that square."""
+    single_margin: float = 0.0
+    """Without a before image: that least evidence must also exceed, by this much (nats), the
+    strongest evidence against the position on a square the move leaves alone (the image's
+    own level of misreading)."""
 
 
 def labels_of(board: chess.Board) -> np.ndarray:
@@ -650,6 +660,21 @@ class BoardReader:
                 where = ', '.join(chess.square_name(int(q)) for q in weak_sq)
                 return result('ambiguous', f'{best_name} is the best reading but {where} '
                               'does not clearly show the change')
+            if zc is None:
+                # From one image the only evidence of a move is how its squares look, and a
+                # piece taken off the board leaves the same empty square as a move does: the
+                # square the piece went to must show it as clearly as a square must look
+                # wrong to contradict a reading, and more clearly than any square the move
+                # leaves alone looks wrong (a shadow or a leaning top that fools one square
+                # may fool another).
+                need = max(cfg.single_look, rival + cfg.single_margin)
+                faint = np.flatnonzero(moved & (rel[idx, hb.labels] - rel[idx, labels0] < need))
+                if len(faint):
+                    where = ', '.join(chess.square_name(int(q)) for q in faint)
+                    return result('ambiguous', f'{best_name} is the best reading but from this '
+                                  f'one image {where} shows the change by only {seen:.1f} nats '
+                                  f'(needed {need:.1f} without a before image): a shadow or '
+                                  "a neighbour's leaning top?")
         if len(same) > 1:
             pick, why = self._promotion(hb, [hyps[i] for i in same], depth, intrinsics)
             if pick is None:

@@ -4,7 +4,9 @@ Benchmark positions (delta_vision.bench_reader, seed 16) that the rules were mad
 capture whose new piece still reads a little like the captured side's (a light piece in a
 glare, a dark one on a light square in a 1280x720 webcam image) and a king whose lean
 darkens the empty square beside it, each read `illegal` before the rules; and a pawn
-knocked over onto the square in front of it, which was read as the pawn's move.
+knocked over onto the square in front of it, which was read as the pawn's move; and from a
+single image, a knight taken off the board that was read as its move to a square a shadow
+crosses.
 """
 
 import numpy as np
@@ -12,7 +14,7 @@ import pytest
 
 from delta_vision import bench_reader
 from delta_vision.calibration import BoardCalibration, refine_corners
-from delta_vision.reader import _next_to, BoardReader
+from delta_vision.reader import _next_to, BoardReader, ReaderConfig
 
 
 def test_next_to_is_the_eight_neighbours() -> None:
@@ -52,3 +54,26 @@ def test_a_pawn_lying_across_two_squares_is_not_its_move(cases: dict) -> None:
     assert r.best == 'f7f6'         # the pawn lies over f6, as if it had moved there
     assert r.status == 'illegal' and r.move is None, r.reason
     assert 'nothing on a board' in r.reason
+
+
+def test_from_one_image_a_piece_taken_off_is_not_a_move_to_a_shadowed_square(cases: dict
+                                                                          ) -> None:
+    # A near-top-down webcam; white's knight taken off c3. A long shadow crosses the empty
+    # light square e2 (white pieces close to the light squares' colour), which then reads
+    # 5.6 nats more like a white piece than empty: with no before image that made c3e2.
+    case = cases[1091]
+    assert case.tamper == 'removed' and case.setting == 'webcam'
+    before, after, corners, _, _ = bench_reader.render_case(case)
+    calib = BoardCalibration.from_corners(corners, (after.shape[1], after.shape[0]))
+    calib, _ = refine_corners(after, calib)
+    reader = BoardReader(calib)
+    assert reader.infer_move(after, case.fen, before).status == 'illegal'
+    r = reader.infer_move(after, case.fen)
+    assert r.best == 'c3e2'
+    assert r.status == 'ambiguous' and r.move is None, r.reason
+    assert 'e2 shows the change by only' in r.reason
+    assert 4.0 < r.appearance < ReaderConfig().single_look
+    # without the rule the same reading is the move (what the rule is for)
+    loose = BoardReader(calib, ReaderConfig(single_look=-np.inf, single_margin=-np.inf))
+    r = loose.infer_move(after, case.fen)
+    assert (r.status, r.move) == ('ok', 'c3e2'), r.reason
