@@ -71,9 +71,29 @@ def test_from_one_image_a_piece_taken_off_is_not_a_move_to_a_shadowed_square(cas
     r = reader.infer_move(after, case.fen)
     assert r.best == 'c3e2'
     assert r.status == 'ambiguous' and r.move is None, r.reason
-    assert 'e2 shows the change by only' in r.reason
-    assert 4.0 < r.appearance < ReaderConfig().single_look
+    assert 'e2 shows a piece by only' in r.reason
+    assert 4.0 < r.arrival < ReaderConfig().single_look
     # without the rule the same reading is the move (what the rule is for)
     loose = BoardReader(calib, ReaderConfig(single_look=-np.inf, single_margin=-np.inf))
     r = loose.infer_move(after, case.fen)
     assert (r.status, r.move) == ('ok', 'c3e2'), r.reason
+
+
+@pytest.mark.parametrize('index, truth, misread', [(1214, 'h5a5', 'h5e8'), (1234, 'd5d4', 'd5e4')])
+def test_from_one_image_a_hard_render_is_not_read_as_another_move(index: int, truth: str,
+                                                                  misread: str) -> None:
+    # The benchmark's hard setting (a wide lens near the board, a taller set, JPEG 60-75,
+    # uneven light): a queen's and a king's move in endgames whose destination reads dark,
+    # read from the after image alone as another move of the same piece onto a square that
+    # reads a little like a piece (1.2 and 3.9 nats) without the arrival rule.
+    case = bench_reader.choose_cases(1000, 16, 40, 60, hard=200, hard_tampered=60)[index]
+    assert case.setting == bench_reader.HARD_SETTING and case.move == truth
+    _, after, corners, info, _ = bench_reader.render_case(case)
+    assert 60 <= info['jpeg'] <= 75
+    calib = BoardCalibration.from_corners(corners, (after.shape[1], after.shape[0]))
+    calib, _ = refine_corners(after, calib)
+    loose = BoardReader(calib, ReaderConfig(single_look=-np.inf)).infer_move(after, case.fen)
+    assert (loose.status, loose.move) == ('ok', misread), loose.reason
+    r = BoardReader(calib).infer_move(after, case.fen)
+    assert r.best == misread and r.status == 'ambiguous' and r.move is None, r.reason
+    assert r.arrival < 4.0
