@@ -473,8 +473,8 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run(n: int = 1000, seed: int = 16, out: Path | None = None, progress: bool = True,
-        special: int = 40, tampered: int = 60, hard: int = 0,
-        hard_tampered: int = 0) -> dict[str, Any]:
+        special: int = 40, tampered: int = 60, hard: int = 300,
+        hard_tampered: int = 100) -> dict[str, Any]:
     """Run the benchmark on n (+ rare-kind, + tampered, + hard) positions; return it."""
     cases = choose_cases(n, seed, special, tampered, hard=hard, hard_tampered=hard_tampered)
     if progress:
@@ -528,9 +528,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='extra positions of each rare kind of move')
     parser.add_argument('--tampered', type=int, default=60,
                         help='boards changed so that no legal move explains them')
-    parser.add_argument('--hard', type=int, default=0,
+    parser.add_argument('--hard', type=int, default=300,
                         help=f'positions in the hard setting ({HARD_SETTING})')
-    parser.add_argument('--hard-tampered', type=int, default=0,
+    parser.add_argument('--hard-tampered', type=int, default=100,
                         help='tampered boards in the hard setting')
     parser.add_argument('--out', type=Path, default=None)
     args = parser.parse_args(argv)
