@@ -67,8 +67,9 @@ PARAMS = [
               'before image yet (after a restart, or a move made before the position was kept): '
               'the move is then read from one image', 1, 60, read_only=True),
     ParamSpec('single_image_look', ReaderConfig().single_look, 'without a before image, how '
-              'much more (nats) each square a move changes must look like its new content '
-              'than its old one for the move to be ok', 0.0, 12.0, read_only=True),
+              'much more (nats) each square a move puts a piece on must look like that '
+              "piece's side than what stood there for the move to be ok", 0.0, 12.0,
+              read_only=True),
     ParamSpec('max_frame_change', 4.0, 'mean grey-level change of the board between two '
               'processed frames above which the view is unstable', 0.1, 255.0, read_only=True),
     ParamSpec('rate', 5.0, 'frames read per second at most (the newest image is taken), Hz',

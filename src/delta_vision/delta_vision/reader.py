@@ -98,8 +98,8 @@ class ReaderConfig:
     min_parity_contrast: float = 1.5
     """Empty light squares must be this much (in their spread) lighter than empty dark ones."""
     single_look: float = 8.0
-    """Without a before image: each square the move changes must look this much (nats) more
-    like what the move puts there than like what stood there (the evidence that makes a
+    """Without a before image: each square the move puts a piece on must look this much (nats)
+    more like that piece's side than like what stood there (the evidence that makes a
     square contradict a reading, `contradiction`): a shadow, a neighbour's leaning top or a
     glare makes an empty square look a little like a piece, and a piece taken off the board
     then reads as its move to that square."""
