@@ -244,6 +244,14 @@ class Graph:
         assert spin_until(self.node, future.done, timeout), 'no home response'
         return future.result()
 
+    def status_after(self, start: int, event: str, timeout: float = 10.0) -> Any:
+        """Return the first status with this event among those after the first `start`."""
+        def found() -> list:
+            return [s for s in self.status[start:] if _values(s)['event'] == event]
+        spin_until(self.node, lambda: bool(found()), timeout)
+        assert found(), f'no new {event} status in {[s.message for s in self.status]}'
+        return found()[0]
+
     def last_status(self, event: str, timeout: float = 3.0) -> Any:
         """Return the newest status with this event (waiting for it: another DDS entity)."""
         def found() -> list:
@@ -427,9 +435,10 @@ def test_blended_waypoints_run_as_one_trajectory_until_a_gripper_action_stops_it
     # Bad radii are refused, naming the waypoint.
     for bad, words in ((-0.01, 'blend_radius -0.01 must be in [0, 0.1] m'),
                        (math.nan, 'blend_radius nan'), (0.5, 'must be in [0, 0.1] m')):
+        start = len(graph.status)
         assert graph.send(ExecutePath.Goal(waypoints=[
             waypoint(0.0, 0.0, 0.42, blend=bad), waypoint(0.02, 0.0, 0.42)])) is None
-        status = graph.last_status('rejected')
+        status = graph.status_after(start, 'rejected')
         assert 'waypoint 0' in status.message and words in status.message, status.message
 
 
