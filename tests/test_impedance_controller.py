@@ -114,11 +114,11 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
     r0 = list(states[-1].r)
     z0 = list(states[-1].z)
     up = [r0[0], r0[1], r0[2] + 0.45]
-    aside = [r0[0] + 0.005, r0[1], r0[2]]
+    aside = [r0[0] + 0.015, r0[1], r0[2]]
     fast = [r0[0], r0[1] + 0.05, r0[2]]
     for msg, reason in ((_raw([r0, up], [0.0, 10.0], 'out'), 'outside the workspace'),
                         (_raw([aside, aside], [0.0, 1.0], 'aside'),
-                         '5.00 mm from the current reference'),
+                         '15.00 mm from the current reference'),
                         (_raw([r0, fast, fast], [0.0, 0.005, 1.0], 'fast'),
                          'imply a velocity')):
         st = answer_to(lambda m=msg: traj_pub.publish(m), reason)

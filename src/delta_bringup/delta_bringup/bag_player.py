@@ -66,6 +66,9 @@ def publisher_qos(qos_yaml: str, depth: int, reliable: bool = False) -> QoSProfi
                     else DurabilityPolicy.VOLATILE))
 
 
+NAME_GRACE_S = 2.0
+"""How long past the discovery wait a refusal waits for the live node's name, s."""
+
 class BagPlayer(Node):
     """Publishers for a bag's topics; `play` sends the messages with their timing."""
 
@@ -139,12 +142,16 @@ class BagPlayer(Node):
         """Look for live hardware for up to timeout s (discovery); return at the first seen.
 
         A publisher seen before its node's name (discovery brings endpoints first) is
-        waited on, within the timeout, until the name is known.
+        waited on, up to NAME_GRACE_S past the timeout, until the name is known (the
+        refusal is certain by then; the wait is for the message to name the node).
         """
         deadline = time.monotonic() + timeout
+        extended = False
         while True:
             live, refused = self.live_conflicts()
             named = all(n.name.startswith('/') for n in live)
+            if refused and not named and not extended and time.monotonic() >= deadline:
+                deadline, extended = time.monotonic() + NAME_GRACE_S, True
             if (refused and named) or time.monotonic() >= deadline or stop.is_set():
                 return live, refused
             time.sleep(0.05)

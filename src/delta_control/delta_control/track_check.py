@@ -55,9 +55,10 @@ class TrackLimits:
     """Largest distance of the first point from the loop's reference at the start, m."""
     start_velocity_tol: float = 0.05
     """Largest difference of the first velocity from the reference's, m/s."""
-    stop_position_tol: float = 3e-3
-    """Largest distance of a start at rest from the measured position, m (the robot moves
-    a millimetre or two between the sample a reaction was computed from and the check)."""
+    stop_position_tol: float = 10e-3
+    """Largest distance of a start at rest from the measured position, m: the robot moves
+    (pushed back by what it hit) between the sample a reaction was computed from and the
+    check (7.8 mm measured once); the error the controller then sees is at most this."""
 
     def __post_init__(self) -> None:
         """Check: every field finite and > 0."""

@@ -107,8 +107,8 @@ def test_an_acceleration_over_the_limit_is_refused() -> None:
 def test_a_start_away_from_the_current_reference_is_refused() -> None:
     board, loop = armed_pair()
     h = np.array(loop.hold)
-    offer(board, loop, track([h + (0.005, 0.0, 0.0), h + (0.005, 0.0, 0.0)], [0.0, 1.0]),
-          r'5\.00 mm from the current reference')
+    offer(board, loop, track([h + (0.015, 0.0, 0.0), h + (0.015, 0.0, 0.0)], [0.0, 1.0]),
+          r'15\.00 mm from the current reference')
     offer(board, loop, track([h, h + (0.05, 0.0, 0.0)], [0.0, 1.0],
                              [(0.1, 0.0, 0.0), (0.0, 0.0, 0.0)]),
           'start velocity')
@@ -145,9 +145,9 @@ def test_a_stop_where_the_robot_is_takes_over_from_a_moving_reference() -> None:
     assert float(np.linalg.norm(rd)) > 0.1          # mid-move: the reference is moving
     z = loop.position()
     assert float(np.linalg.norm(z - board.gripper_position())) < 1e-3  # a sample behind
-    # At rest 4 mm from where the robot is: neither a continuation nor a stop, refused.
+    # At rest 15 mm from where the robot is: neither a continuation nor a stop, refused.
     with pytest.raises(TrackRejectedError, match='from the current reference'):
-        check_against(loop, track([z + (0.0, 0.004, 0.0)] * 2, [0.0, 0.5]), P)
+        check_against(loop, track([z + (0.0, 0.015, 0.0)] * 2, [0.0, 0.5]), P)
     assert loop.track is followed
     # At rest where the robot is: accepted, and the arm stops there.
     stop = track([z, z], [0.0, 0.5])
