@@ -114,14 +114,20 @@ def test_a_start_away_from_the_current_reference_is_refused() -> None:
           'start velocity')
 
 
-def test_a_track_replacing_a_moving_one_must_continue_it() -> None:
-    """Mid-move, the reference is the followed track's: a track from the hold is refused."""
+def half_way():
+    """Return (board, loop, hold) half way through a 60 mm move from the held pose."""
     board, loop = armed_pair()
     hold = np.array(loop.hold)
     planned = tr.plan_path(hold, [tr.Waypoint((0.06, 0.0, 0.45))], tr.TRAVEL_LIMITS,
                            lambda p: kin.check_reachable(p, P))
     loop.set_trajectory(ReferenceTrack.from_planned(planned, 1.0 / 1100.0))
     closed_loop.run(board, loop, int(planned.duration * 1100 / 2))
+    return board, loop, hold
+
+
+def test_a_track_replacing_a_moving_one_must_continue_it() -> None:
+    """Mid-move, the reference is the followed track's: a track from the hold is refused."""
+    board, loop, hold = half_way()
     followed = loop.track
     with pytest.raises(TrackRejectedError, match='from the current reference'):
         check_against(loop, track([hold, hold], [0.0, 1.0]), P)
@@ -134,12 +140,7 @@ def test_a_track_replacing_a_moving_one_must_continue_it() -> None:
 
 def test_a_stop_where_the_robot_is_takes_over_from_a_moving_reference() -> None:
     """A track at rest at the measured pose (a collision's retreat) replaces a moving one."""
-    board, loop = armed_pair()
-    hold = np.array(loop.hold)
-    planned = tr.plan_path(hold, [tr.Waypoint((0.06, 0.0, 0.45))], tr.TRAVEL_LIMITS,
-                           lambda p: kin.check_reachable(p, P))
-    loop.set_trajectory(ReferenceTrack.from_planned(planned, 1.0 / 1100.0))
-    closed_loop.run(board, loop, int(planned.duration * 1100 / 2))
+    board, loop, hold = half_way()
     followed = loop.track
     r, rd, _, _, _, _ = followed.sample(loop.last_t - followed.start)
     assert float(np.linalg.norm(rd)) > 0.1          # mid-move: the reference is moving
