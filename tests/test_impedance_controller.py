@@ -323,6 +323,9 @@ def test_a_restarted_hardware_latches_the_controller_and_nothing_drives_again(
         assert ok, message
     assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ARMED
                       and samples and samples[-1].status & HardwareState.STATUS_ARMED, 20.0)
+    # The new one must not count past the old one's last seq before this node hears it: a
+    # loaded machine can take seconds to match the new publisher (seen: 58 samples old).
+    assert spin_until(delta_node, lambda: samples[-1].seq > 8000, 60.0), samples[-1].seq
     assert hw.stop() == 0
     hw = sim()                                              # counts from 0 again
     n = len(samples)
