@@ -48,6 +48,7 @@ def test_a_short_game_is_played_read_by_the_camera_recorded_and_plotted(tmp_path
     # Every opponent move came from the camera (move_source vision) and the robot's moves
     # are timed per kind; its placements were measured.
     assert summary['move_source'] == 'vision' and summary['observations'] > 0
+    assert summary['human_present'] is False        # no person at a simulated board
     kinds = summary['robot_time_per_kind']
     assert {'quiet', 'castling', 'capture'} <= set(kinds)
     assert all(0.0 < v['median_s'] <= v['max_s'] < 30.0 for v in kinds.values())

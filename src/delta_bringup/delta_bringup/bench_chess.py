@@ -167,7 +167,10 @@ def tracking(samples: list[tuple[float, float, float, float]]) -> dict[str, Any]
 
 def planning(repeats: int = 3, random_games: int = 2, plies: int = 60,
              seed: int = 5) -> dict[str, Any]:
-    """Time the planning of one robot move (ms; median, p99), blended and rest to rest.
+    """Time the planning of one robot move (ms; median, p99), three ways.
+
+    Blended, rest to rest, and at the human_present speed caps (a person at the board:
+    chess_planner's default).
 
     Moves: the robot's of SPECIAL_MOVES_GAME and every move of `random_games` random
     games of `plies` plies, each planned `repeats` times from home. planner: plan_move,
@@ -185,6 +188,7 @@ def planning(repeats: int = 3, random_games: int = 2, plies: int = 60,
     from delta_chess.board import BoardGeometry
     from delta_chess.motions import (
         check_clearance,
+        human_present_limits,
         Ledger,
         MotionLimits,
         move_waypoints,
@@ -222,8 +226,11 @@ def planning(repeats: int = 3, random_games: int = 2, plies: int = 60,
             ledger = plan.ledger_after
             board.push(move)
     out: dict[str, Any] = {'moves': len(positions), 'repeats': repeats}
+    # human_present: the default of a real game (a person at the board), planned only.
     for name, motion_limits in (('blended', MotionLimits()),
-                                ('rest_to_rest', MotionLimits(blend_radius=0.0))):
+                                ('rest_to_rest', MotionLimits(blend_radius=0.0)),
+                                ('human_present', human_present_limits(MotionLimits(),
+                                                                       geometry))):
         side: dict[str, list[float]] = {'planner_ms': [], 'generator_ms': [], 'total_ms': []}
         durations = []
         for _ in range(repeats):
@@ -369,10 +376,11 @@ def print_table(results: dict[str, Any]) -> None:
             print(f'    z tracking error near the board, {name}: RMS {near["rms_mm"][2]:.3f} mm,'
                   f' max {near["max_mm"][2]:.3f} mm ({near["samples"]} samples)')
     plan = results.get('planning', {})
-    for name in ('blended', 'rest_to_rest'):
+    for name in ('blended', 'rest_to_rest', 'human_present'):
         if name in plan:
             t = plan[name]['total_ms']
             print(f'  planning one move ({plan["moves"]} moves x {plan["repeats"]}), {name}: '
                   f'median {t["median"]:.1f} ms, p99 {t["p99"]:.1f} ms (planner '
                   f'{plan[name]["planner_ms"]["median"]:.1f}, generator '
-                  f'{plan[name]["generator_ms"]["median"]:.1f} ms median)')
+                  f'{plan[name]["generator_ms"]["median"]:.1f} ms median); planned move '
+                  f'{plan[name]["planned_s_median"]:.2f} s median')

@@ -68,6 +68,9 @@ class DemoSettings:
     """UCI moves both sides play while the game follows them (then the engines)."""
     supervisor: bool = False
     """Run collision_supervisor in the graph (its verdict goes into the summary)."""
+    human_present: bool = False
+    """Play at the speeds for a person at the board (chess_planner human_present): no
+    person reaches into the simulated board, so the demo plays at full speed unless asked."""
 
 
 def graph_specs(s: DemoSettings, out: Path) -> list[Any]:
@@ -79,6 +82,7 @@ def graph_specs(s: DemoSettings, out: Path) -> list[Any]:
         'move_source': 'world' if s.self_play else 'vision',
         'pgn_file': str(out / 'game.pgn'), 'max_think': s.think, 'max_plies': s.plies,
         'min_think': min(0.1, s.think), 'robot_script': s.script,
+        'human_present': s.human_present,
     }
     opponent: Optional[dict[str, object]] = None if s.self_play else {
         'color': 'black', 'skill_level': s.opponent_skill, 'seed': s.seed,
@@ -461,6 +465,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     p.add_argument('--supervisor', action='store_true',
                    help='run collision_supervisor too; its verdict (a collision pauses the '
                    'game) and counts go into the summary')
+    p.add_argument('--human-present', action='store_true',
+                   help='move at the speeds for a person at the board (chess_planner '
+                   'human_present; ISO/TS 15066 hand model): slower moves')
     a = p.parse_args(argv)
     if a.plies < 1:
         p.error(f'--plies {a.plies}: must be >= 1')
@@ -479,17 +486,20 @@ def main(argv: Optional[list[str]] = None) -> int:
             p.error(f'--script: {exc}')
     s = DemoSettings(mode=a.mode, plies=a.plies, self_play=a.self_play, seed=a.seed,
                      think=a.think, opponent_skill=a.opponent_skill, timeout=a.timeout,
-                     fifo=a.fifo, script=a.script, supervisor=a.supervisor)
+                     fifo=a.fifo, script=a.script, supervisor=a.supervisor,
+                     human_present=a.human_present)
     out = a.out or Path(tempfile.mkdtemp(prefix='delta_chess_demo_'))
     out.mkdir(parents=True, exist_ok=True)
     graph = Graph(graph_specs(s, out), out / 'logs')
     what = 'self-play' if s.self_play else 'robot (white) against the simulated opponent'
-    print(f'delta demo chess: {what}, {s.mode}, up to {s.plies} plies; output in {out}',
-          flush=True)
+    pace = ('the speeds for a person at the board (human_present)' if s.human_present else
+            'full speed: no person at a simulated board (--human-present for their speeds)')
+    print(f'delta demo chess: {what}, {s.mode}, up to {s.plies} plies, {pace}; output in '
+          f'{out}', flush=True)
     t_start = time.monotonic()
     summary: dict[str, Any] = {'mode': s.mode, 'self_play': s.self_play, 'ply_cap': s.plies,
                                'seed': s.seed, 'move_source': 'world' if s.self_play
-                               else 'vision'}
+                               else 'vision', 'human_present': s.human_present}
     view: Optional[DemoView] = None
     code = 1
     try:

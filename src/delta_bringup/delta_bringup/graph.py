@@ -91,7 +91,9 @@ def chess_graph(mode: str = 'lockstep', planner: Optional[dict[str, object]] = N
 
     The board's height (delta_chess BoardGeometry().surface_z) goes to sim_hardware and to
     the gain schedules of impedance_controller and trajectory_generator; the robot starts
-    at the board's home. `planner` and `opponent` are the two chess nodes' parameters
+    at the board's home. chess_planner runs with human_present false (its default is true:
+    a person at a real board) unless `planner` says otherwise. `planner` and `opponent` are
+    the two chess nodes' parameters
     (opponent None: no sim_opponent); `extra` overrides per executable as in sim_graph.
     """
     from delta_chess.board import BoardGeometry
@@ -110,7 +112,9 @@ def chess_graph(mode: str = 'lockstep', planner: Optional[dict[str, object]] = N
     if supervisor:
         specs.append(NodeSpec('delta_control', 'collision_supervisor',
                               {'board_z': g.surface_z, **base.get('collision_supervisor', {})}))
-    specs.append(NodeSpec('delta_chess', 'chess_planner', dict(planner or {})))
+    # No person reaches into a simulated board: the planner's full speeds unless asked.
+    specs.append(NodeSpec('delta_chess', 'chess_planner',
+                          {'human_present': False, **(planner or {})}))
     if opponent is not None:
         specs.append(NodeSpec('delta_chess', 'sim_opponent', dict(opponent)))
     return specs

@@ -119,10 +119,11 @@ PARAMS = [
               0.01, 2.0, read_only=True),
     ParamSpec('approach_acceleration', 10.0, 'm/s^2', 0.1, 20.0, read_only=True),
     ParamSpec('approach_jerk', 300.0, 'm/s^3', 1.0, 500.0, read_only=True),
-    ParamSpec('human_present', False, 'a person may reach into the workspace: travel and '
-              'approach speeds capped so that a hit on a finger stays within 70 N transient '
-              'and 35 N clamped (ISO/TS 15066 hand model, docs/finger_safety.md)',
-              read_only=True),
+    ParamSpec('human_present', True, 'a person may reach into the workspace (the default: '
+              'someone plays at the board): travel and approach speeds capped so that a hit '
+              'on a finger stays within 70 N transient and 35 N clamped (ISO/TS 15066 hand '
+              'model, docs/finger_safety.md); false only where no one can reach the board '
+              '(a simulated opponent, a guarded cell)', read_only=True),
     ParamSpec('blend_radius', 0.03, 'largest blend radius at a corner of a move where no '
               'gripper action stops it (each corner gets less where the pieces need it), m; '
               '0: stop at every waypoint', 0.0, 0.1, read_only=True),
