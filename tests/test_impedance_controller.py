@@ -56,7 +56,7 @@ def _raw(points: list[Any], times: list[float], name: str) -> Any:
     return msg
 
 
-@pytest.mark.parametrize('hot_path', ['native', 'listener', 'rt', 'rclpy'])
+@pytest.mark.parametrize('hot_path', ['native', 'reference'])
 def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
         launcher, delta_node, hot_path: str) -> None:
     from diagnostic_msgs.msg import DiagnosticStatus

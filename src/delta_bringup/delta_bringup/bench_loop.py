@@ -7,11 +7,13 @@ message types and QoS between two processes, no physics, no control law), with n
 on either side (a C clock thread and a C echo; also both under SCHED_FIFO), answered in C
 in the middleware's thread, in Python in that thread, in a Python thread of ours, through
 rclpy and over plain UDP, which bounds what the graph can reach on this machine; then the
-graph with its default hot paths (sim_hardware's clock in C, commands taken in the
+graph on its production paths (sim_hardware's clock in C, commands taken in the
 middleware's receive thread, the controller's loop compiled and called from C there),
-with the previous paths (sim_hardware's clock in Python; ImpedanceLoop in Python in that
-thread; rclpy's) and with sim_hardware and impedance_controller under SCHED_FIFO (whole
-processes, `chrt -f`), in both modes.
+with the slower paths instead (sim_hardware's `clock:=python`, the clock in Python;
+the controller's `reference` path, `hot_path:=reference`, ImpedanceLoop in Python in that
+thread) and with sim_hardware and impedance_controller under SCHED_FIFO (whole
+processes, `chrt -f`), in both modes. (The controller on rclpy's take/publish is no
+longer a node option; the transport floor's `rclpy` ping-pong measures that path.)
 
 Realtime: sim_hardware (1.1 kHz wall clock), impedance_controller and trajectory_generator
 as separate processes, armed, moving back and forth between two points for the whole
@@ -125,9 +127,7 @@ def _rearm_if_latched(client: Any, ops: Any) -> None:
 
 
 def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
-               hot_path: str = 'native', thread_priority: int = 0,
-               process_priority: int = 0, max_lag: float = 0.0,
-               command_reader: str = 'listener',
+               hot_path: str = 'native', process_priority: int = 0, max_lag: float = 0.0,
                controller: dict[str, object] | None = None,
                clock: str = 'c') -> dict[str, Any]:
     """Run the graph for `seconds` of wall time; return sim_hardware's timing summary."""
@@ -136,18 +136,15 @@ def _graph_run(mode: str, seconds: float, out: Path, moves: bool,
     from delta_bringup.ops import OperatorNode
     from delta_msgs.msg import PathWaypoint
 
-    label = (f'{mode}_{hot_path}_{command_reader}_thread{thread_priority}_'
-             f'proc{process_priority}_lag{max_lag:g}_clock_{clock}'
+    label = (f'{mode}_{hot_path}_proc{process_priority}_lag{max_lag:g}_clock_{clock}'
              + ''.join(f'_{k}{v}' for k, v in (controller or {}).items()))
     stats = out / f'timing_{label}.json'
     if stats.exists():
         stats.unlink()
     extra: dict[str, dict[str, object]] = {
         'sim_hardware': {'stats_file': str(stats), 'lockstep_timeout': 0.2,
-                         'clock_priority': thread_priority, 'max_lag': max_lag,
-                         'command_reader': command_reader, 'clock': clock},
-        'impedance_controller': {'hot_path': hot_path,
-                                 'hot_path_priority': thread_priority, **(controller or {})}}
+                         'max_lag': max_lag, 'clock': clock},
+        'impedance_controller': {'hot_path': hot_path, **(controller or {})}}
     graph = Graph(with_fifo(sim_graph(mode, 'table', extra), process_priority),
                   out / f'logs_{label}')
     client = None
@@ -216,10 +213,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     result['realtime_python_clock'] = _graph_run(
         'realtime', min(seconds, baseline_s), work, moves=True, clock='python')
     result['realtime_python_hot_path'] = _graph_run(
-        'realtime', min(seconds, baseline_s), work, moves=True, hot_path='listener')
-    result['realtime_rclpy_hot_path'] = _graph_run('realtime', min(seconds, baseline_s), work,
-                                                   moves=True, hot_path='rclpy',
-                                                   command_reader='thread')
+        'realtime', min(seconds, baseline_s), work, moves=True, hot_path='reference')
     # Real-time priority, measured too: the loop's two processes (every thread, DDS's
     # included) under SCHED_FIFO, as `chrt -f` or launch_ros's prefix would start them. It
     # needs root or CAP_SYS_NICE (chrt fails otherwise and the run reports the error).
@@ -249,7 +243,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     lc = _graph_run('lockstep', lockstep_s, work, moves=True, clock='python')
     lc['speed_vs_realtime'] = lc['rate_hz'] * period if 'rate_hz' in lc else float('nan')
     result['lockstep_python_clock'] = lc
-    lp = _graph_run('lockstep', lockstep_s, work, moves=True, hot_path='listener')
+    lp = _graph_run('lockstep', lockstep_s, work, moves=True, hot_path='reference')
     lp['speed_vs_realtime'] = lp['rate_hz'] * period if 'rate_hz' in lp else float('nan')
     result['lockstep_python_hot_path'] = lp
     result['machine_after'] = machine_load()
@@ -274,12 +268,10 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     for label, run_ in (('sim_hardware alone answered by a C echo (bound)', result['sim_c_echo']),
                         (f'the same under SCHED_FIFO {FIFO_PRIORITY}', result['sim_c_echo_fifo']),
                         ('realtime', rt),
-                        ("realtime, sim_hardware's clock in Python (previous default, "
+                        ("realtime, sim_hardware's clock in Python (clock:=python, "
                          'baseline)', result['realtime_python_clock']),
-                        ('realtime, the controller in Python in that thread (previous '
-                         'default, baseline)', result['realtime_python_hot_path']),
-                        ('realtime, rclpy hot path (baseline)',
-                         result['realtime_rclpy_hot_path']),
+                        ('realtime, the controller in Python in that thread '
+                         '(hot_path:=reference, baseline)', result['realtime_python_hot_path']),
                         (f'realtime, sim and controller under SCHED_FIFO {FIFO_PRIORITY}',
                          result['realtime_fifo']),
                         (f'realtime, SCHED_FIFO {FIFO_PRIORITY} and catching up '
@@ -299,8 +291,10 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
                         (f'the same under SCHED_FIFO {FIFO_PRIORITY}',
                          result['lockstep_sim_c_echo_fifo']),
                         ('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf),
-                        ("lockstep, sim_hardware's clock in Python (baseline)", lc),
-                        ('lockstep, the controller in Python (baseline)', lp)):
+                        ("lockstep, sim_hardware's clock in Python (clock:=python, "
+                         'baseline)', lc),
+                        ('lockstep, the controller in Python (hot_path:=reference, baseline)',
+                         lp)):
         print(f'{label}: {run_.get("rate_hz", 0):.0f} samples per wall second = '
               f'{run_["speed_vs_realtime"]:.2f}x real time (target >= 3x), '
               f'{run_.get("moves")} moves, {len(run_.get("failed_moves", []))} failed')

@@ -6,15 +6,17 @@ path itself allows on this machine. The clock side paces and publishes from Pyth
 stamps each answer's arrival in C; `--path` picks how both sides take and answer:
 
 - `rt`: delta_control.rt, the echo in a Python thread waiting in an rcl wait set, the
-  clock's arrivals taken by a C thread of its own (one wake-up more on each side);
+  clock's arrivals taken by a C thread of its own (one wake-up more on each side; the
+  echo's side is what the controller's removed hot_path:=rt did);
 - `rt_listen`: the same, but taken in the middleware's receive thread (rcl's
   on-new-message callback), which wakes the echo's Python thread;
 - `rt_inline`: the echo's Python runs in the middleware's receive thread itself (as
-  impedance_controller's hot_path:=listener);
+  impedance_controller's hot_path:=reference);
 - `rt_c`: the echo answered in C in that thread, no Python at all: the middleware alone;
 - `c_clock`: that echo, and the clock side paced and published by a C thread too
   (delta_control.rt.Clock, as sim_hardware's clock:=c): no Python on either side;
-- `rclpy`: rclpy's take/publish (delta_control.hot_path) on both sides;
+- `rclpy`: rclpy's take/publish (delta_control.hot_path) on both sides (the controller's
+  removed hot_path:=rclpy);
 - `udp`: the same bytes over a plain loopback UDP socket, without DDS (what the machine
   allows below the middleware).
 

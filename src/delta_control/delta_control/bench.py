@@ -230,7 +230,7 @@ def _sample_answer(p: DeltaParams, ys: FloatArray, yds: FloatArray, r: FloatArra
     """Time the controller's answer to one sample, CDR in to CDR out, both ways.
 
     Python: decode the HardwareState CDR, ImpedanceLoop.on_sample, encode the command (the
-    work of hot_path listener, without DDS). Native: the compiled loop's C entry, called
+    work of hot_path reference, without DDS). Native: the compiled loop's C entry, called
     through ctypes (its call costs about a microsecond more than the C listener's). Both
     follow the same trajectory (points every 10 ms with a gain profile) over the samples
     of the closed-loop run, armed, timed alternately on the same samples.

@@ -5,22 +5,21 @@ hardware/command echoing its sequence number (the hardware applies it at the nex
 All timing comes from the hardware stamps; the wall clock is read only to report the
 compute time. The per-sample logic is delta_control.loop.ImpedanceLoop (ROS-free).
 
-The sample is taken and the command published outside the executor, in one of four ways
-(parameter hot_path), all on the same topics with the same types and QoS:
+The sample is taken and the command published outside the executor, in the middleware's
+receive thread as the sample is delivered (rcl's on-new-message callback), on the same
+topics with the same types and QoS as any rclpy node; parameter hot_path says by what:
 
-* ``native`` (default): the per-sample loop compiled (delta_control.native_loop, tested
-  equal to ImpedanceLoop), called from C in the middleware's receive thread as the sample
-  is delivered, which publishes the command from there: no Python runs per sample. A
-  thread of ours publishes controller/state and joint_states from the records the loop
-  queues; commands (gains, trajectories, arming) run ImpedanceLoop's own code under the
-  loop's lock;
-* ``listener``: through rcl directly (delta_control.rt), answered from rcl's
-  on-new-message callback, i.e. in the middleware's receive thread as the sample is
-  delivered, by ImpedanceLoop in Python;
-* ``rt``: through rcl directly, by a thread of ours waiting in a wait set (one wake-up
-  more per sample);
-* ``rclpy``: rclpy's own take/publish in a thread of ours (the slowest; the baseline the
-  loop benchmark compares the others with).
+* ``native`` (default, the production path): the per-sample loop compiled
+  (delta_control.native_loop, tested equal to ImpedanceLoop), called from C, which
+  publishes the command from that thread: no Python runs per sample. A thread of ours
+  publishes controller/state and joint_states from the records the loop queues; commands
+  (gains, trajectories, arming) run ImpedanceLoop's own code under the loop's lock;
+* ``reference``: ImpedanceLoop itself, in Python, in that thread (through
+  delta_control.rt): the readable specification, run by the graph tests beside the
+  compiled loop, the benchmark's baseline, and the path of ``backend:=reference``.
+
+The paths measured slower and removed (rcl's wait set in a thread of ours, rclpy's own
+take and publish) are in docs/performance.md.
 """
 
 import ctypes
@@ -39,7 +38,7 @@ from sensor_msgs.msg import JointState
 from delta_control import rt, topics
 from delta_control.control import ControllerCore
 from delta_control.generator_core import MAX_ACCELERATION, MAX_VELOCITY
-from delta_control.hot_path import HotSubscription, OutsideExecutor
+from delta_control.hot_path import OutsideExecutor
 from delta_control.kinematics import end_effector_position
 from delta_control.loop import (
     GainBounds,
@@ -123,19 +122,16 @@ PARAMS = [
     ParamSpec('state_decimation', 1, 'publish controller/state every N samples', 1, 1100),
     ParamSpec('joint_state_rate', 100.0, 'sensor_msgs/JointState rate, Hz of hardware time',
               1.0, 1100.0, read_only=True),
-    ParamSpec('hot_path', 'native', 'how the 1.1 kHz sample is taken and answered: native '
-              "(the compiled loop, called from C in the middleware's receive thread; needs "
-              "backend fast), listener (ImpedanceLoop in Python, in the middleware's receive "
-              'thread), rt (rcl directly, in a thread of ours) or rclpy (rclpy take/publish, '
-              'the baseline)', read_only=True, choices=('native', 'listener', 'rt', 'rclpy')),
-    ParamSpec('hot_path_priority', 0, 'SCHED_FIFO priority of the hot-path thread of '
-              'hot_path rt or rclpy (0: normal scheduling; needs root or CAP_SYS_NICE)', 0,
-              99, read_only=True),
+    ParamSpec('hot_path', 'native', 'how the 1.1 kHz sample is answered, in the '
+              "middleware's receive thread: native (the compiled loop, called from C; needs "
+              'backend fast) or reference (ImpedanceLoop in Python: the specification the '
+              'compiled loop is tested against, and the benchmark baseline)', read_only=True,
+              choices=('native', 'reference')),
 ]
 
 
 class Sample:
-    """The fields of one hardware sample the controller uses (from either hot path)."""
+    """The fields of one hardware sample the controller uses (decoded, or a native record)."""
 
     __slots__ = ('seq', 'sec', 'nanosec', 'servo_angle', 'servo_velocity', 'tactile_force',
                  'finger_position', 'status')
@@ -156,20 +152,17 @@ class Sample:
         return self.sec + 1e-9 * self.nanosec
 
 
-class RtHotPath:
-    """The hot path through delta_control.rt: C takes and publishes; Python computes.
+class ReferenceHotPath:
+    """hot_path reference: C takes and publishes through delta_control.rt; Python computes.
 
-    ``inline=False``: one thread of ours loops: wait (in C, the GIL released) for the next
-    hardware/state, decode its CDR into a Sample, run the callback (which fills the
-    command record), publish the record's CDR. ``inline=True``: the same decode and
-    callback run from rcl's on-new-message callback, in the middleware's receive thread,
-    as the sample is delivered. Nothing is allocated per sample. An exception in the
-    callback stops the answers (the hardware's watchdog then gives its safe state), is
-    kept in `error` and logged as fatal.
+    rcl's on-new-message callback, in the middleware's receive thread, copies each
+    hardware/state's CDR, which is decoded into a Sample for the callback (which fills
+    the command record); the record's CDR is published from there. Nothing is allocated
+    per sample. An exception in the callback stops the answers (the hardware's watchdog
+    then gives its safe state), is kept in `error` and logged as fatal.
     """
 
-    def __init__(self, node: Node, publisher, callback, priority: int = 0,
-                 inline: bool = False) -> None:
+    def __init__(self, node: Node, publisher, callback) -> None:
         self._node = node
         self.subscription = node.create_subscription(
             HardwareState, topics.HARDWARE_STATE, lambda _msg: None, topics.LOOP_QOS,
@@ -179,30 +172,19 @@ class RtHotPath:
         """The command's CDR bytes (rt.COMMAND_STRUCT)."""
         self._publisher = rt.RawPublisher(publisher)
         self._callback = callback
-        self._priority = priority
-        self._inline = inline
         self._stop = threading.Event()
-        self._thread: Optional[threading.Thread] = None
-        self._handler = rt.HANDLER(self._on_delivered) if inline else None
+        self._handler = rt.HANDLER(self._on_delivered)
         self._sample = Sample()
         self.error: Optional[BaseException] = None
 
     def start(self) -> None:
-        """Start answering (the thread, or the listener)."""
-        if self._inline:
-            self.channel.listen(self._handler)
-            return
-        self._thread = threading.Thread(target=self._run, name='hot_path_rt', daemon=True)
-        self._thread.start()
+        """Start answering (rcl's on-new-message callback)."""
+        self.channel.listen(self._handler)
 
-    def stop(self, timeout: float = 1.0) -> None:
-        """End the thread (it wakes every 50 ms at least) or the listener; free the channel."""
+    def stop(self) -> None:
+        """Stop answering and free the channel (returns once no callback runs)."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            if self._thread.is_alive():
-                return          # never free a channel a live thread still waits on
-        self.channel.close()    # a listener: returns once no callback runs
+        self.channel.close()
 
     def _decode(self) -> Sample:
         (_, seq, sec, nanosec, a0, a1, a2, v0, v1, v2, _, _, _, finger, _, f0, f1, status,
@@ -236,23 +218,6 @@ class RtHotPath:
             ctypes.memmove(into.ctypes.data, buf, length)
             self._callback(self._decode())
         except BaseException as exc:  # noqa: BLE001 - a ctypes callback must not raise
-            self._failed(exc)
-
-    def _run(self) -> None:
-        if self._priority > 0:
-            rc = rt.set_thread_fifo(self._priority)
-            if rc != 0:
-                self._node.get_logger().warning(
-                    f'hot_path_priority {self._priority}: SCHED_FIFO refused (errno {rc}); '
-                    'running with normal scheduling')
-        ch = self.channel
-        context = self._node.context
-        try:
-            while not self._stop.is_set() and context.ok():
-                if ch.next(0.05) == 0:
-                    continue
-                self._callback(self._decode())
-        except BaseException as exc:  # noqa: BLE001 - reported by the node, not lost
             self._failed(exc)
 
     def publish(self, seq: int, sec: int, nanosec: int, torque, finger_velocity: float,
@@ -352,7 +317,6 @@ class ImpedanceController(Node):
         self._syncing_gains = False
         self.add_post_set_parameters_callback(self._apply_params)
         self._next_joint_t = 0.0
-        self._cmd = HardwareCommand()
         self._state = ControllerState()
         self._state.mode = MODES[self.mode]
         self._cmd_pub = self.create_publisher(HardwareCommand, topics.HARDWARE_COMMAND,
@@ -363,25 +327,20 @@ class ImpedanceController(Node):
                                                 topics.STATUS_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, topics.GAINS_STATUS,
                                                  topics.STATUS_QOS)
-        # The 1.1 kHz sample is taken by a dedicated thread (RtHotPath, or hot_path.py's
-        # HotSubscription); everything else runs on the executor. The lock keeps a command
-        # from landing mid-sample.
+        # The 1.1 kHz sample is answered in the middleware's receive thread (NativeHotPath
+        # or ReferenceHotPath); everything else runs on the executor. The lock keeps a
+        # command from landing mid-sample.
         self._lock = threading.Lock()
         self.hot_path = p['hot_path']
         self._sample = Sample()
-        self._hot: 'RtHotPath | HotSubscription | NativeHotPath'
+        self._hot: 'ReferenceHotPath | NativeHotPath'
         # The commands' target: the ImpedanceLoop, or the compiled loop wrapping it.
         self.ctl: 'ImpedanceLoop | NativeLoop' = self.loop
         if self.hot_path == 'native' and core.backend != 'fast':
             self.get_logger().warning(
                 f'hot_path native runs the compiled (fast) control step; backend is '
-                f'{core.backend}: using hot_path listener')
-            self.hot_path = 'listener'
-        if self.hot_path in ('listener', 'native') and int(p['hot_path_priority']) > 0:
-            self.get_logger().warning(
-                'hot_path_priority applies to hot_path rt or rclpy; the listener runs in the '
-                "middleware's receive thread, which takes the process's scheduling: start "
-                'the process under SCHED_FIFO (chrt -f, delta launch --fifo) instead')
+                f'{core.backend}: using hot_path reference')
+            self.hot_path = 'reference'
         if self.hot_path == 'native':
             try:
                 from delta_control.native_loop import NativeLoop
@@ -389,20 +348,14 @@ class ImpedanceController(Node):
                 self.native = NativeLoop(self.loop, self.state_decimation, self.joint_period)
             except Exception as exc:  # noqa: BLE001 - numba failed to compile or load
                 self.get_logger().error(f'hot_path native unavailable ({exc!r}): using '
-                                        'hot_path listener')
-                self.hot_path = 'listener'
+                                        'hot_path reference')
+                self.hot_path = 'reference'
         if self.hot_path == 'native':
             self.ctl = self.native
             self._hot = NativeHotPath(self, self._cmd_pub, self.native)
-        elif self.hot_path in ('rt', 'listener'):
-            self._hot = RtHotPath(self, self._cmd_pub, self._on_sample_locked,
-                                  int(p['hot_path_priority']),
-                                  inline=self.hot_path == 'listener')
-            self._send = self._hot.publish
         else:
-            self._hot = HotSubscription(self, HardwareState, topics.HARDWARE_STATE,
-                                        topics.LOOP_QOS, self._on_msg)
-            self._send = self._publish_cmd
+            self._hot = ReferenceHotPath(self, self._cmd_pub, self._on_sample_locked)
+            self._send = self._hot.publish
         self.create_subscription(ImpedanceGains, topics.GAINS, self._on_gains,
                                  topics.COMMAND_QOS)
         self.create_subscription(GainSchedule, topics.GAIN_SCHEDULE, self._on_schedule,
@@ -423,35 +376,11 @@ class ImpedanceController(Node):
         self._hot.start()
 
     def destroy_node(self) -> None:
-        """Stop the hot-path thread, then destroy the node."""
+        """Stop answering samples, then destroy the node."""
         self._hot.stop()
         super().destroy_node()
 
     # --- the hot path ---------------------------------------------------------------------
-    def _on_msg(self, msg: HardwareState) -> None:
-        """Rclpy hot path: copy the message into a Sample."""
-        sample = self._sample
-        sample.seq = msg.seq
-        sample.sec = msg.stamp.sec
-        sample.nanosec = msg.stamp.nanosec
-        sample.servo_angle[:] = msg.servo_angle
-        sample.servo_velocity[:] = msg.servo_velocity
-        sample.tactile_force[:] = msg.tactile_force
-        sample.finger_position = msg.finger_position
-        sample.status = msg.status
-        self._on_sample_locked(sample)
-
-    def _publish_cmd(self, seq: int, sec: int, nanosec: int, torque, finger_velocity: float,
-                     flags: int) -> None:
-        cmd = self._cmd
-        cmd.seq = seq
-        cmd.stamp.sec = sec
-        cmd.stamp.nanosec = nanosec
-        cmd.servo_torque = torque
-        cmd.finger_velocity = finger_velocity
-        cmd.flags = flags
-        self._cmd_pub.publish(cmd)
-
     def _on_sample_locked(self, sample: Sample) -> None:
         with self._lock:
             self._on_sample(sample)
