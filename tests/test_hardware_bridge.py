@@ -430,12 +430,11 @@ def test_bridge_endpoints_have_the_history_and_depth_of_sim_hardware(
     assert ('hardware/set_mode', 'SetMode') in sim_view['services']
 
 
-@pytest.mark.parametrize('reader', ['listener', 'executor'])
 def test_bridge_and_emulator_publish_what_sim_hardware_publishes(
-        launcher: Launcher, ros_node: Any, reader: str) -> None:
+        launcher: Launcher, ros_node: Any) -> None:
     ref = reference_run(launcher, ros_node)
     emu, port = start_emulator(launcher)
-    bridge = start_bridge(launcher, port, f'command_reader:={reader}')
+    bridge = start_bridge(launcher, port)
     launcher.wait_for_topics(ros_node, [STATE_TOPIC], watch=[emu, bridge])
     controller = LoopController(ros_node)
     try:

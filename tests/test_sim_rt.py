@@ -384,12 +384,10 @@ def check_nan_and_clamp(r: Responder, exact: bool) -> int:
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('reader,clock', [('listener', 'c'), ('thread', 'c'),
-                                          ('listener', 'python')])
+@pytest.mark.parametrize('clock', ['c', 'python'])
 def test_lockstep_applies_every_command_and_stops_on_sigint(
-        launcher, tmp_path, responder, reader, clock) -> None:
-    sim, stats = start_sim(launcher, tmp_path, 'lockstep', lockstep_timeout=0.5,
-                           command_reader=reader, clock=clock)
+        launcher, tmp_path, responder, clock) -> None:
+    sim, stats = start_sim(launcher, tmp_path, 'lockstep', lockstep_timeout=0.5, clock=clock)
     # Lockstep runs at speed only once the answers come: 2 NaN cycles in the window.
     wait_until(lambda: responder.last > min(responder.samples, default=0) + 3 * CYCLE, 90.0,
                sim)
@@ -405,7 +403,7 @@ def test_lockstep_applies_every_command_and_stops_on_sigint(
     assert summary['commands_received'] >= summary['answered']
     assert 0.0 < summary['latency_us']['p50'] < 0.5e6
     assert not summary['command_path_failed']
-    assert summary['command_reader'] == reader and summary['command_take_errors'] == 0
+    assert summary['command_take_errors'] == 0
     assert summary['clock'] == clock
     assert took < 2.0
 
@@ -440,11 +438,10 @@ def test_a_refused_clock_priority_is_a_warning_and_the_sim_runs_on(
     # Without CAP_SYS_NICE (and with RLIMIT_RTPRIO 0) the kernel refuses SCHED_FIFO.
     sim, stats = start_sim(launcher, tmp_path, 'lockstep',
                            wrap=('setpriv', '--bounding-set', '-sys_nice'), clock_priority=10,
-                           lockstep_timeout=0.5, command_reader='thread')
+                           lockstep_timeout=0.5)
     wait_until(lambda: len(responder.sent) > 200, 90.0, sim)
     stop_cleanly(sim)
     out = sim.output()
     assert 'refused SCHED_FIFO for the clock thread' in out, out
-    assert 'refused SCHED_FIFO for the command thread' in out, out
     assert 'refused SCHED_FIFO for the C clock thread' in out, out
     assert json.loads(stats.read_text())['answered'] > 100

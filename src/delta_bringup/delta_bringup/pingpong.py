@@ -6,8 +6,9 @@ path itself allows on this machine. The clock side paces and publishes from Pyth
 stamps each answer's arrival in C; `--path` picks how both sides take and answer:
 
 - `rt`: delta_control.rt, the echo in a Python thread waiting in an rcl wait set, the
-  clock's arrivals taken by a C thread of its own (one wake-up more on each side; the
-  echo's side is what the controller's removed hot_path:=rt did);
+  clock's arrivals taken by a C thread of its own (one wake-up more on each side; what
+  the controller's hot_path:=rt and sim_hardware's command_reader:=thread did, options
+  since removed: docs/performance.md);
 - `rt_listen`: the same, but taken in the middleware's receive thread (rcl's
   on-new-message callback), which wakes the echo's Python thread;
 - `rt_inline`: the echo's Python runs in the middleware's receive thread itself (as

@@ -8,13 +8,12 @@ interface.create_hardware_endpoints), so a controller cannot tell the two apart:
   mapping is bridge_core.StateMapper) written as CDR through rcl (delta_control.rt).
   Malformed, duplicate, out-of-order and other-session datagrams are dropped and counted
   by the protocol's SequenceFilter;
-* every HardwareCommand is taken, by default, in the middleware's receive thread as it
-  is delivered (rcl's on-new-message callback, delta_control.rt, as sim_hardware takes
-  them; ``command_reader:=executor``: by the node's executor, one thread wake-up and a
-  Python message later) and passes bridge_core.CommandGate (it must answer a state received,
-  be newer than the last one sent and not stale; torques clamped to the servo peak; a
-  non-finite value becomes a zero command with REQUEST_SAFE_STATE) and goes out as a
-  COMMAND packet;
+* every HardwareCommand is taken in the middleware's receive thread as it is delivered
+  (rcl's on-new-message callback, delta_control.rt, as sim_hardware takes them), passes
+  bridge_core.CommandGate (it must answer a state received, be newer than the last one
+  sent and not stale; torques clamped to the servo peak; a non-finite value becomes a
+  zero command with REQUEST_SAFE_STATE) and goes out as a COMMAND packet (taking them on
+  the node's executor instead measured slower and was removed: docs/performance.md);
 * hardware/set_mode becomes request bits of the commands: ARM is a level carried by the
   controller's commands; ESTOP and RESET also go out at once in a zero-torque command of
   their own, so they work with no controller running.
@@ -56,7 +55,7 @@ from delta_hw.protocol import (
     HelloAckPacket,
     TactileCalibration,
 )
-from delta_msgs.msg import HardwareCommand, HardwareState
+from delta_msgs.msg import HardwareState
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
@@ -85,9 +84,6 @@ PARAMS = [
               'characters)', read_only=True),
     ParamSpec('arm_on_start', False, 'send ARM from the first command on (otherwise call '
               'hardware/set_mode)', read_only=True),
-    ParamSpec('command_reader', 'listener', 'who takes hardware/command: listener (in the '
-              "middleware's receive thread, as it is delivered) or executor (the node's "
-              'executor, a Python message)', read_only=True, choices=('listener', 'executor')),
     ParamSpec('diagnostics_period', 1.0, 'period of /diagnostics and of the drop '
               'warnings, s', 0.1, 60.0, read_only=True),
     ParamSpec('stats_period', 10.0, 'period of the counter line in the log, s (0: never)',
@@ -134,19 +130,11 @@ class HardwareBridge(Node):
         self._thread: Optional[threading.Thread] = None
         self._msg = HardwareState()
         self._last_drops: dict[str, int] = {}
-        self.command_reader = str(p['command_reader'])
         self.malformed_commands = 0
-        self._commands: Optional[rt.Channel] = None
-        self._handler = None
-        if self.command_reader == 'listener':
-            taken: list = []
-            self._state_pub = interface.create_hardware_endpoints(
-                self, None, self._on_set_mode, taken_in_c=taken)
-            self._commands = rt.Channel(self, taken[0], rt.COMMAND_DTYPE, log_slots=1)
-            self._handler = rt.HANDLER(self._on_command_cdr)
-        else:
-            self._state_pub = interface.create_hardware_endpoints(self, self._on_command,
-                                                                  self._on_set_mode)
+        self._state_pub, command_sub = interface.create_hardware_endpoints(
+            self, self._on_set_mode)
+        self._commands = rt.Channel(self, command_sub, rt.COMMAND_DTYPE, log_slots=1)
+        self._handler = rt.HANDLER(self._on_command_cdr)
         self._state_out = rt.RawPublisher(self._state_pub)
         self._state_cdr = np.zeros(rt.STATE_DTYPE.itemsize, dtype=np.uint8)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
@@ -172,8 +160,7 @@ class HardwareBridge(Node):
         self._thread = threading.Thread(target=self._receive_loop, name='servo_board_rx',
                                         daemon=True)
         self._thread.start()
-        if self._commands is not None:
-            self._commands.listen(self._handler)
+        self._commands.listen(self._handler)
 
     def _bind(self, ack: HelloAckPacket) -> None:
         with self._tx_lock:
@@ -185,8 +172,7 @@ class HardwareBridge(Node):
     def stop(self) -> None:
         """Stop taking commands and the receive thread, then close the socket."""
         self._stop.set()
-        if self._commands is not None:
-            self._commands.close()      # returns once no command callback runs
+        self._commands.close()          # returns once no command callback runs
         if self._thread is not None:
             self._thread.join(timeout=self.connect_timeout + 2 * self.recv_timeout + 0.5)
         self.endpoint.close()
@@ -257,13 +243,8 @@ class HardwareBridge(Node):
             f[0], f[1], m.status, m.missed_commands)
         self._state_out.publish(self._state_cdr)
 
-    def _on_command(self, msg: HardwareCommand) -> None:
-        t = msg.servo_torque
-        self._forward(msg.seq, (float(t[0]), float(t[1]), float(t[2])),
-                      float(msg.finger_velocity), msg.flags)
-
     def _on_command_cdr(self, _user, buf, length: int, _arrival_ns: int) -> None:
-        """Take a command's CDR in the middleware's thread (listener; must not raise)."""
+        """Take a command's CDR in the middleware's thread (must not raise)."""
         rt.keep_thread_state()
         try:
             command = (interface.command_from_cdr(ctypes.string_at(buf, length))

@@ -24,27 +24,19 @@ from delta_msgs.srv import SetMode
 
 
 def create_hardware_endpoints(
-        node: Node, on_command: Optional[Callable[[HardwareCommand], None]],
-        on_set_mode: Callable[[int], tuple[bool, str]],
-        taken_in_c: Optional[list[Subscription]] = None) -> Publisher:
-    """Create hardware/state, hardware/command and hardware/set_mode; return the publisher.
+        node: Node, on_set_mode: Callable[[int], tuple[bool, str]]
+) -> tuple[Publisher, Subscription]:
+    """Create hardware/state, hardware/command and hardware/set_mode.
 
-    The command subscription is served, by default, by the node's executor (on_command);
-    with `taken_in_c` (a list), by nobody in Python: it is created in a callback group the
-    executor never runs and appended to the list, and the caller takes its messages
-    through delta_control.rt.Channel (on_command may be None).
-    The endpoints (names, types, QoS) are the same in every case.
+    Return the state publisher and the command subscription. Nobody in Python serves the
+    subscription: it is created in a callback group the executor never runs, and the
+    caller takes its messages through delta_control.rt.Channel. The endpoints (names,
+    types, QoS) are those of any rclpy node's.
     """
     state_pub = node.create_publisher(HardwareState, topics.HARDWARE_STATE, topics.LOOP_QOS)
-    if taken_in_c is not None:
-        taken_in_c.append(node.create_subscription(
-            HardwareCommand, topics.HARDWARE_COMMAND, _never_called, topics.LOOP_QOS,
-            callback_group=OutsideExecutor()))
-    elif on_command is None:
-        raise ValueError('create_hardware_endpoints: on_command is needed unless taken_in_c')
-    else:
-        node.create_subscription(HardwareCommand, topics.HARDWARE_COMMAND, on_command,
-                                 topics.LOOP_QOS)
+    command_sub = node.create_subscription(
+        HardwareCommand, topics.HARDWARE_COMMAND, _never_called, topics.LOOP_QOS,
+        callback_group=OutsideExecutor())
 
     def serve(request: SetMode.Request, response: SetMode.Response) -> SetMode.Response:
         response.success, response.message = on_set_mode(int(request.command))
@@ -56,7 +48,7 @@ def create_hardware_endpoints(
         return response
 
     node.create_service(SetMode, topics.HARDWARE_MODE, serve)
-    return state_pub
+    return state_pub, command_sub
 
 
 def _never_called(msg: HardwareCommand) -> None:

@@ -12,17 +12,16 @@ sample of delay, as on the robot). Two modes, each a dedicated thread (``sim_clo
   as a miss at the next decision), hands it to the board and ticks again. A lockstep run
   is deterministic and as fast as the machine allows.
 
-hardware/command is taken in C (delta_control.rt.Channel): by default rcl's on-new-message
-callback takes each command in the middleware's receive thread as it is delivered and
-stamps it with CLOCK_MONOTONIC (``command_reader:=thread``: a C thread of ours, woken
-through a wait set, one thread wake-up later); no Python runs per command. The clock
+hardware/command is taken in C (delta_control.rt.Channel): rcl's on-new-message callback
+takes each command in the middleware's receive thread as it is delivered and stamps it
+with CLOCK_MONOTONIC; no Python runs per command. The clock
 reads the newest (decoded to exactly the plant.Command that interface.to_command builds,
 non-finite values included: the board's safety decides on them) and publishes the sample
 as CDR through rcl (rt.RawPublisher). The loop timing statistics pair each sample's
 publish time with the C thread's arrival stamp of the command echoing it (one clock).
 Should the C thread stop (an rcl error) the node logs it as an error and submits nothing
 more: the board's watchdog then gives the stale safe state, as for a silent controller.
-``clock_priority`` > 0 runs the clock thread and the C thread under SCHED_FIFO.
+``clock_priority`` > 0 runs the clock threads (Python's and C's) under SCHED_FIFO.
 
 ``clock:=c`` (the default) moves the ticking and the publish into C
 (delta_control.rt.Clock): at each tick it latches the newest command and publishes the
@@ -32,7 +31,8 @@ sample has arrived, from the thread that takes it, without waking any Python), a
 Python clock thread then submits that command, steps the interval and hands the next
 sample over. The board sees the same commands at the same samples as with
 ``clock:=python`` (the earlier implementation, kept as a same-run baseline), where the
-Python thread sleeps, publishes and steps itself.
+Python thread sleeps, publishes and steps itself. The command reader measured slower and
+removed (a C thread of ours woken through a wait set) is in docs/performance.md.
 
 The executor (main thread) serves only set_mode and world/set_object. Stamps are
 simulated time (seq * sample_period), never the wall clock.
@@ -118,13 +118,9 @@ PARAMS = [
               read_only=True),
     ParamSpec('max_samples', 0, 'stop after this many samples (0: run until stopped)', 0,
               10**9, read_only=True),
-    ParamSpec('command_reader', 'listener', 'who takes hardware/command: listener (in the '
-              "middleware's receive thread, as it is delivered) or thread (a C thread of our "
-              'own woken through a wait set; one wake-up more, takes clock_priority)',
-              read_only=True, choices=('listener', 'thread')),
-    ParamSpec('clock_priority', 0, 'SCHED_FIFO priority of the clock thread and, with '
-              'command_reader:=thread, of the C thread taking hardware/command (0: normal '
-              'scheduling; needs root or CAP_SYS_NICE)', 0, 99, read_only=True),
+    ParamSpec('clock_priority', 0, 'SCHED_FIFO priority of the clock threads, the Python '
+              'one and the C one (0: normal scheduling; needs root or CAP_SYS_NICE)', 0, 99,
+              read_only=True),
     ParamSpec('clock', 'c', 'who keeps the time and publishes hardware/state: c (a C thread '
               'publishing each sample at its tick and latching the newest command, the '
               'Python thread stepping the plant in between) or python (the Python thread '
@@ -385,7 +381,6 @@ class SimHardware(Node):
         self.max_samples = int(p['max_samples'])
         self.lockstep_timeout = float(p['lockstep_timeout'])
         self.clock_priority = int(p['clock_priority'])
-        self.command_reader = str(p['command_reader'])
         self.max_lag = float(p['max_lag'])
         self.clock_kind = str(p['clock'])
         self._c_clock: Optional[rt.Clock] = None
@@ -402,15 +397,13 @@ class SimHardware(Node):
         self._clock_counts: dict[str, int] = {}
         self.finished = threading.Event()
         self.clock_error: Optional[BaseException] = None
-        taken: list = []
-        state_pub = interface.create_hardware_endpoints(self, None, self._on_set_mode,
-                                                        taken_in_c=taken)
+        state_pub, command_sub = interface.create_hardware_endpoints(self, self._on_set_mode)
         self._state_pub = state_pub
         self._state_out = rt.RawPublisher(state_pub)
         self._state_rec = rt.record(rt.STATE_DTYPE)
         self._state_buf = self._state_rec.view(np.uint8)
         self.commands = CommandInput(
-            rt.Channel(self, taken[0], rt.COMMAND_DTYPE), self.get_logger(),
+            rt.Channel(self, command_sub, rt.COMMAND_DTYPE), self.get_logger(),
             lambda: self.finished.is_set() or not self.context.ok())
         self._world_pub = None
         if self.world is not None:
@@ -432,15 +425,9 @@ class SimHardware(Node):
 
     # --- the clock ----------------------------------------------------------------------
     def start(self) -> None:
-        """Start taking commands (the C thread) and the clock thread of the mode."""
+        """Start taking commands (rcl's on-new-message callback) and the mode's clock thread."""
         channel = self.commands.channel
-        if self.command_reader == 'listener':
-            channel.listen()
-        else:
-            channel.start_thread(self.clock_priority)
-        if self.clock_priority > 0 and self.command_reader == 'thread':
-            time.sleep(0.02)            # the C thread sets its own scheduling first thing
-            self._check_priority('the command thread', channel.thread_priority)
+        channel.listen()
         if self.clock_kind == 'c':
             self._c_clock = rt.Clock(self._state_pub, channel, rt.STATE_DTYPE,
                                      self.board.config.sample_period,
@@ -752,7 +739,6 @@ class SimHardware(Node):
             summary['ticks_waiting_for_the_step'] = self._clock_counts['waited_for_owner']
             summary['ticks_woken_late'] = self._clock_counts['woke_late']
         summary['clock_priority'] = self.clock_priority
-        summary['command_reader'] = self.command_reader
         summary['command_take_errors'] = self.commands.take_errors
         summary['commands_received'] = self.commands.received
         summary['commands_ignored'] = self.board.safety.ignored
