@@ -67,10 +67,10 @@ class Loop:
 def loop(rclpy_context: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
     """sim_hardware (lockstep, armed at start) and impedance_controller, armed.
 
-    The simulator runs its Python clock here: with the C clock, lockstep runs at about 2x
-    real time, about 4,800 loop messages a second, above what the recorder takes (3,145 a
-    second measured, README), and a best-effort subscriber behind by more than its queue
-    loses samples. These tests are about the recorder's files, at a rate it keeps up with.
+    The simulator runs its reference clock (in Python) here: with the C clock, lockstep runs
+    at about 2x real time, about 4,800 loop messages a second, above what the recorder takes
+    (3,145 a second measured, README), and a best-effort subscriber behind by more than its
+    queue loses samples. These tests are about the recorder's files, at a rate it keeps up with.
     """
     import rclpy
     from rclpy.node import Node
@@ -84,7 +84,7 @@ def loop(rclpy_context: None, tmp_path_factory: pytest.TempPathFactory) -> Itera
     try:
         sim = launch.run('delta_hw', 'sim_hardware',
                          ros_args=['-p', 'mode:=lockstep', '-p', 'arm_on_start:=true',
-                                   '-p', 'clock:=python'])
+                                   '-p', 'clock:=reference'])
         ctl = launch.run('delta_control', 'impedance_controller')
         states: list = []
         sub = node.create_subscription(ControllerState, '/delta/controller/state',

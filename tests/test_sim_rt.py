@@ -384,7 +384,7 @@ def check_nan_and_clamp(r: Responder, exact: bool) -> int:
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('clock', ['c', 'python'])
+@pytest.mark.parametrize('clock', ['c', 'reference'])
 def test_lockstep_applies_every_command_and_stops_on_sigint(
         launcher, tmp_path, responder, clock) -> None:
     sim, stats = start_sim(launcher, tmp_path, 'lockstep', lockstep_timeout=0.5, clock=clock)
@@ -409,7 +409,7 @@ def test_lockstep_applies_every_command_and_stops_on_sigint(
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('clock', ['c', 'python'])
+@pytest.mark.parametrize('clock', ['c', 'reference'])
 def test_realtime_applies_commands_reports_latency_and_stops_on_sigterm(
         launcher, tmp_path, responder, clock) -> None:
     sim, stats = start_sim(launcher, tmp_path, 'realtime', clock=clock)

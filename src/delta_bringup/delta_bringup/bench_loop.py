@@ -9,8 +9,8 @@ in the middleware's thread, in Python in that thread, in a Python thread of ours
 rclpy and over plain UDP, which bounds what the graph can reach on this machine; then the
 graph on its production paths (sim_hardware's clock in C, commands taken in the
 middleware's receive thread, the controller's loop compiled and called from C there),
-with the slower paths instead (sim_hardware's `clock:=python`, the clock in Python;
-the controller's `reference` path, `hot_path:=reference`, ImpedanceLoop in Python in that
+with each node's `reference` path instead (sim_hardware's `clock:=reference`, the clock
+in Python; the controller's `hot_path:=reference`, ImpedanceLoop in Python in that
 thread) and with sim_hardware and impedance_controller under SCHED_FIFO (whole
 processes, `chrt -f`), in both modes. (The controller on rclpy's take/publish is no
 longer a node option; the transport floor's `rclpy` ping-pong measures that path.)
@@ -211,7 +211,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     rt = _graph_run('realtime', seconds, work, moves=True)
     result['realtime'] = rt
     result['realtime_python_clock'] = _graph_run(
-        'realtime', min(seconds, baseline_s), work, moves=True, clock='python')
+        'realtime', min(seconds, baseline_s), work, moves=True, clock='reference')
     result['realtime_python_hot_path'] = _graph_run(
         'realtime', min(seconds, baseline_s), work, moves=True, hot_path='reference')
     # Real-time priority, measured too: the loop's two processes (every thread, DDS's
@@ -240,7 +240,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     lf['speed_vs_realtime'] = lf['rate_hz'] * period if 'rate_hz' in lf else float('nan')
     lf['process_priority'] = FIFO_PRIORITY
     result['lockstep_fifo'] = lf
-    lc = _graph_run('lockstep', lockstep_s, work, moves=True, clock='python')
+    lc = _graph_run('lockstep', lockstep_s, work, moves=True, clock='reference')
     lc['speed_vs_realtime'] = lc['rate_hz'] * period if 'rate_hz' in lc else float('nan')
     result['lockstep_python_clock'] = lc
     lp = _graph_run('lockstep', lockstep_s, work, moves=True, hot_path='reference')
@@ -268,7 +268,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     for label, run_ in (('sim_hardware alone answered by a C echo (bound)', result['sim_c_echo']),
                         (f'the same under SCHED_FIFO {FIFO_PRIORITY}', result['sim_c_echo_fifo']),
                         ('realtime', rt),
-                        ("realtime, sim_hardware's clock in Python (clock:=python, "
+                        ("realtime, sim_hardware's clock in Python (clock:=reference, "
                          'baseline)', result['realtime_python_clock']),
                         ('realtime, the controller in Python in that thread '
                          '(hot_path:=reference, baseline)', result['realtime_python_hot_path']),
@@ -291,7 +291,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
                         (f'the same under SCHED_FIFO {FIFO_PRIORITY}',
                          result['lockstep_sim_c_echo_fifo']),
                         ('lockstep', ls), (f'lockstep, SCHED_FIFO {FIFO_PRIORITY}', lf),
-                        ("lockstep, sim_hardware's clock in Python (clock:=python, "
+                        ("lockstep, sim_hardware's clock in Python (clock:=reference, "
                          'baseline)', lc),
                         ('lockstep, the controller in Python (hot_path:=reference, baseline)',
                          lp)):

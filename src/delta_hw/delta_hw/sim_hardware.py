@@ -23,16 +23,17 @@ Should the C thread stop (an rcl error) the node logs it as an error and submits
 more: the board's watchdog then gives the stale safe state, as for a silent controller.
 ``clock_priority`` > 0 runs the clock threads (Python's and C's) under SCHED_FIFO.
 
-``clock:=c`` (the default) moves the ticking and the publish into C
+``clock:=c`` (the default, the production path) moves the ticking and the publish into C
 (delta_control.rt.Clock): at each tick it latches the newest command and publishes the
 sample handed over before (realtime: a C thread sleeping to each deadline,
 clock_nanosleep on absolute time; lockstep: as soon as the command echoing the last
 sample has arrived, from the thread that takes it, without waking any Python), and the
 Python clock thread then submits that command, steps the interval and hands the next
 sample over. The board sees the same commands at the same samples as with
-``clock:=python`` (the earlier implementation, kept as a same-run baseline), where the
-Python thread sleeps, publishes and steps itself. The command reader measured slower and
-removed (a C thread of ours woken through a wait set) is in docs/performance.md.
+``clock:=reference`` (the earlier implementation, the readable specification of the
+C clock and the benchmark's same-run baseline), where the Python thread sleeps,
+publishes and steps itself. The command reader measured slower and removed (a C thread
+of ours woken through a wait set) is in docs/performance.md.
 
 The executor (main thread) serves only set_mode and world/set_object. Stamps are
 simulated time (seq * sample_period), never the wall clock.
@@ -123,9 +124,9 @@ PARAMS = [
               read_only=True),
     ParamSpec('clock', 'c', 'who keeps the time and publishes hardware/state: c (a C thread '
               'publishing each sample at its tick and latching the newest command, the '
-              'Python thread stepping the plant in between) or python (the Python thread '
-              'does both; the earlier implementation, kept as a baseline)', read_only=True,
-              choices=('c', 'python')),
+              'Python thread stepping the plant in between) or reference (the Python thread '
+              'does both; the earlier implementation, kept as the readable specification and '
+              'the benchmark baseline)', read_only=True, choices=('c', 'reference')),
     # Realtime: how far behind its deadlines the clock may fall and still catch up, s.
     #
     # 0 (default): a tick later than one period moves the deadlines (a slip, counted) instead of
