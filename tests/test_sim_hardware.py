@@ -165,7 +165,8 @@ def test_a_forged_command_with_the_largest_seq_is_ignored_and_the_arm_keeps_hold
 
     holder = launcher.script(NODES_DIR / 'gravity_holder.py')
     launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
-    sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=1.0)
+    # 5 s: a loaded machine once stalled the holder past 1 s, a miss no forgery caused.
+    sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=5.0)
     samples = Samples(ros_node)
     launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim, holder])
     assert spin_until(ros_node, lambda: samples.last > 300, 60.0), sim.output()
