@@ -12,7 +12,12 @@ paper textures, gloss) in one of four camera settings:
   degrees off), turned to any angle about its axis (a1 in any corner of the image), with
   lens distortion the reader is not told about, 640x480: tall pieces lean up to a square
   into their neighbours;
-- ``webcam_hd`` and ``webcam_small``: the same at 1280x720 and 320x240.
+- ``webcam_hd`` and ``webcam_small``: the same at 1280x720 and 320x240;
+- ``webcam_hard`` (drawn apart, `choose_cases(hard=...)`): harder than a user's photograph
+  where it can be: a wider lens 0.20-0.32 m above the board (tall pieces lean further into
+  the next square), a taller set (heights x1.0-1.16, bases x1.0-1.2), JPEG 60-75 always,
+  uneven light (the strongest fall-off, low light, glare half the time, strong vignetting), mostly
+  strong wood grain, and colour schemes of the pieces and the board used nowhere else.
 
 The reader is given the rendered image's true corners plus a person's click error (2 px
 standard deviation per coordinate), refined on the board's grid (calibration.refine_corners,
@@ -40,6 +45,7 @@ import chess
 import chess.pgn
 import numpy as np
 
+from delta_chess.board import BoardGeometry
 from delta_vision import render
 from delta_vision.calibration import BoardCalibration, refine_corners
 from delta_vision.reader import BoardReader, move_kind, ReaderConfig
@@ -54,6 +60,29 @@ reader is not told about (a homography of four corners)."""
 CLICK_ERROR_PX = 2.0
 """Standard deviation of each corner coordinate's error (px): a person clicking corners."""
 TAMPERS = ('removed', 'illegal', 'knocked')
+HARD_SETTING = 'webcam_hard'
+HARD_VARIATION = render.Variation(
+    light_level=(0.3, 1.3), light_elevation_deg=(25.0, 75.0), shadow=(0.5, 0.9),
+    falloff=(0.2, 0.45), noise_sigma=(1.5, 7.0), jpeg_quality=(60, 75), jpeg_probability=1.0,
+    vignetting=(0.15, 0.45), glare_probability=0.5)
+"""The perturbation of the hard setting (the colours and textures are drawn apart)."""
+HARD_PIECE_PALETTES = (
+    ((226, 190, 140), (112, 48, 38)),     # boxwood and rosewood
+    ((214, 214, 200), (86, 92, 70)),      # cream and olive plastic
+    ((240, 240, 236), (150, 40, 40)),     # white and red
+    ((200, 170, 120), (58, 44, 40)),      # natural and stained wood
+)
+"""(white side, black side) piece colours of the hard setting, RGB, none in render's."""
+HARD_BOARD_PALETTES = (
+    ((214, 180, 128), (122, 78, 48), (72, 46, 30)),       # walnut and maple, darker
+    ((236, 232, 214), (96, 120, 150), (60, 70, 90)),      # cream and slate blue vinyl
+    ((226, 214, 190), (168, 132, 96), (110, 80, 56)),     # light woods, low contrast
+    ((244, 244, 240), (92, 92, 92), (30, 30, 30)),        # printed grey
+)
+"""(light square, dark square, border) colours of the hard setting, RGB."""
+HARD_PIECE_SCALES = ((1.0, 1.0), (1.1, 1.08), (1.2, 1.16))
+"""(base, height) scales of the hard setting's taller sets (a club set on 50 mm squares:
+a 95 mm king is 1.9 squares high)."""
 KINDS = ('quiet', 'capture', 'castling', 'en_passant', 'promotion')
 
 
@@ -103,12 +132,14 @@ def load_positions(path: Path | None = None) -> list[tuple[str, str, str, int, i
 
 
 def choose_cases(n: int, seed: int = 16, special: int = 40, tampered: int = 0,
-                 positions: Sequence[tuple[str, str, str, int, int]] | None = None
-                 ) -> list[Case]:
+                 positions: Sequence[tuple[str, str, str, int, int]] | None = None,
+                 hard: int = 0, hard_tampered: int = 0) -> list[Case]:
     """Return n positions drawn uniformly and extra ones.
 
     Up to `special` more of each rare kind of move, and `tampered` positions whose board is
-    changed in a way no legal move explains.
+    changed in a way no legal move explains; then `hard` positions drawn uniformly and
+    `hard_tampered` tampered ones in the hard setting (`HARD_SETTING`), from a generator of
+    their own (the other cases stay those of the same seed without them).
 
     The rare kinds (castling, en passant, promotion) are a few per cent of a game's moves;
     drawing extra ones of each makes their per-kind numbers mean something.
@@ -133,22 +164,33 @@ def choose_cases(n: int, seed: int = 16, special: int = 40, tampered: int = 0,
         tamper = str(rng.choice(TAMPERS)) if k >= len(picked) else ''
         cases.append(Case(k, fen, uci, kind, game, ply, setting, int(rng.integers(2**31)),
                           extra, tamper))
+    hrng = np.random.default_rng([seed, 1])
+    for j, i in enumerate(hrng.choice(len(pos), size=hard + hard_tampered, replace=False)):
+        fen, uci, kind, game, ply = pos[int(i)]
+        tamper = str(hrng.choice(TAMPERS)) if j >= hard else ''
+        cases.append(Case(len(cases), fen, uci, kind, game, ply, HARD_SETTING,
+                          int(hrng.integers(2**31)), False, tamper))
     return cases
 
 
-def _webcam(rng: np.random.Generator, g: Any, width: int, height: int) -> render.CameraModel:
+def _webcam(rng: np.random.Generator, g: Any, width: int, height: int,
+            hard: bool = False) -> render.CameraModel:
     """Return a webcam almost straight above the board, at any turn about its axis.
 
-    Drawn again until the playing area lies inside the image with a margin.
+    Drawn again until the playing area lies inside the image with a margin. `hard`: a wider
+    lens (vertical field of view 59-80 degrees) nearer the board, up to 8 degrees off.
     """
     cx, cy = g.center
     corners = [(x, y, g.surface_z) for x, y in g.corners().values()]
     cam = None
-    for _ in range(50):
-        h = float(rng.uniform(0.27, 0.40))
-        f = float(rng.uniform(0.88, 1.13)) * height     # vertical field of view 47-59 deg
+    for attempt in range(50):
+        # (hard: a little higher at each attempt, so that a wide lens fits the board at last)
+        h = float(rng.uniform(0.20, 0.32) + 0.004 * attempt if hard
+                  else rng.uniform(0.27, 0.40))
+        # vertical field of view 47-59 deg (hard: 59-80 deg)
+        f = float(rng.uniform(0.6, 0.88) if hard else rng.uniform(0.88, 1.13)) * height
         off = rng.uniform(-0.03, 0.03, 2)
-        tilt = math.radians(float(rng.uniform(0.0, 6.0)))
+        tilt = math.radians(float(rng.uniform(0.0, 8.0 if hard else 6.0)))
         az = float(rng.uniform(0, 2 * math.pi))
         pos = (cx + off[0], cy + off[1], g.surface_z - h)
         target = (pos[0] + h * math.tan(tilt) * math.cos(az),
@@ -172,6 +214,8 @@ def camera_for(setting: str, rng: np.random.Generator, g: Any) -> render.CameraM
     """Return the nominal camera of a setting (perturb moves it further)."""
     if setting == 'd435':
         return render.DEFAULT_MOUNT
+    if setting == HARD_SETTING:
+        return _webcam(rng, g, 640, 480, hard=True)
     size = {'webcam': (640, 480), 'webcam_hd': (1280, 720), 'webcam_small': (320, 240)}[setting]
     return _webcam(rng, g, *size)
 
@@ -243,6 +287,33 @@ def tampered_scene(scene: render.Scene, board: chess.Board, tamper: str,
     return dataclasses.replace(scene, pieces=tuple(pieces))
 
 
+def _hard_geometry(rng: np.random.Generator) -> Any:
+    """Return the board geometry with one of the taller sets (HARD_PIECE_SCALES)."""
+    g = BoardGeometry()
+    kd, kh = HARD_PIECE_SCALES[int(rng.integers(len(HARD_PIECE_SCALES)))]
+    assert g.pieces is not None
+    pieces = {t: dataclasses.replace(p, diameter=p.diameter * kd, height=p.height * kh)
+              for t, p in g.pieces.items()}
+    return dataclasses.replace(g, pieces=pieces)
+
+
+def _hard_look(look: render.Appearance, rng: np.random.Generator) -> render.Appearance:
+    """Return the look with the hard setting's colours and mostly strong wood grain."""
+    def jitter(c: tuple[int, int, int]) -> tuple[int, int, int]:
+        d = rng.uniform(-12.0, 12.0, 3)
+        v = [int(x) for x in np.clip(np.asarray(c) + d, 0, 255)]
+        return (v[0], v[1], v[2])
+
+    wp, bp = HARD_PIECE_PALETTES[int(rng.integers(len(HARD_PIECE_PALETTES)))]
+    ls, ds, bd = HARD_BOARD_PALETTES[int(rng.integers(len(HARD_BOARD_PALETTES)))]
+    wood = bool(rng.uniform() < 0.75)
+    return dataclasses.replace(
+        look, light_square=jitter(ls), dark_square=jitter(ds), border=jitter(bd),
+        white_pieces=jitter(wp), black_pieces=jitter(bp),
+        texture='wood' if wood else 'paper',
+        texture_strength=float(rng.uniform(0.6, 1.0)))
+
+
 def render_case(case: Case, variation: render.Variation | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any],
                            tuple[np.ndarray, np.ndarray]]:
@@ -252,12 +323,16 @@ def render_case(case: Case, variation: render.Variation | None = None
     look, and the after frame's depth (metres, NaN where none) with the camera's K.
     """
     rng = np.random.default_rng(case.seed)
-    var = render.Variation() if variation is None else variation
+    hard = case.setting == HARD_SETTING
+    var = (HARD_VARIATION if hard else render.Variation()) if variation is None else variation
     board = chess.Board(case.fen)
     move = chess.Move.from_uci(case.move)
-    base = render.Scene.from_board(board)
+    geometry = _hard_geometry(rng) if hard else None
+    base = render.Scene.from_board(board, geometry)
     cam0 = camera_for(case.setting, rng, base.geometry)
     scene, cam, light, look, sensor = render.perturb(base, cam0, rng, var)
+    if hard:
+        look = _hard_look(look, rng)
     if case.tamper:
         after_scene = tampered_scene(scene, board, case.tamper, rng)
     else:
@@ -339,11 +414,26 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
                 'abstained_pct': _pct(sum(abst.values()), n),
                 'wrong_cases': [(r['case'], r['truth'], r['move']) for r in wrong][:20]}
 
+    def tampered_block(tampered: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        """Count the tampered boards read as a move, and their statuses."""
+        moved = [r for r in tampered if r['status'] == 'ok']
+        return {
+            'n': len(tampered),
+            'move_applied': len(moved),
+            'moves_applied': [(r['case'], r['tamper'], r['move']) for r in moved][:20],
+            'statuses': dict(sorted(collections.Counter(
+                r['status'] for r in tampered).items())),
+            'by_tamper': {t: dict(sorted(collections.Counter(
+                r['status'] for r in tampered if r['tamper'] == t).items()))
+                for t in TAMPERS}}
+
     out: dict[str, Any] = {}
     for mode in ('before', 'after_only', 'before_depth'):
-        recs = [r for r in records if r['mode'] == mode]
+        every = [r for r in records if r['mode'] == mode]
+        recs = [r for r in every if r['setting'] != HARD_SETTING]
+        hard = [r for r in every if r['setting'] == HARD_SETTING]
         played = [r for r in recs if not r['tamper']]
-        if not recs:
+        if not every:
             continue
         m = block(played)
         m['uniform_sample'] = block([r for r in played if not r['extra']])
@@ -355,15 +445,16 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
             b.pop('wrong_cases')
         tampered = [r for r in recs if r['tamper']]
         if tampered:
-            moved = [r for r in tampered if r['status'] == 'ok']
-            m['tampered'] = {
-                'n': len(tampered),
-                'move_applied': len(moved),
-                'statuses': dict(sorted(collections.Counter(
-                    r['status'] for r in tampered).items())),
-                'by_tamper': {t: dict(sorted(collections.Counter(
-                    r['status'] for r in tampered if r['tamper'] == t).items()))
-                    for t in TAMPERS}}
+            m['tampered'] = tampered_block(tampered)
+        if hard:
+            h = block([r for r in hard if not r['tamper']])
+            h['by_kind'] = {k: block([r for r in hard if not r['tamper'] and r['kind'] == k])
+                            for k in KINDS}
+            for b in h['by_kind'].values():
+                b.pop('wrong_cases')
+            if any(r['tamper'] for r in hard):
+                h['tampered'] = tampered_block([r for r in hard if r['tamper']])
+            m['hard'] = h
         vga = [r['ms'] for r in recs if (r['width'], r['height']) == (640, 480)]
         if vga:
             m['latency_ms_640x480'] = {'median': round(float(np.median(vga)), 2),
@@ -382,9 +473,10 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run(n: int = 1000, seed: int = 16, out: Path | None = None, progress: bool = True,
-        special: int = 40, tampered: int = 60) -> dict[str, Any]:
-    """Run the benchmark on n (+ rare-kind, + tampered) positions; return (and write) it."""
-    cases = choose_cases(n, seed, special, tampered)
+        special: int = 40, tampered: int = 60, hard: int = 300,
+        hard_tampered: int = 100) -> dict[str, Any]:
+    """Run the benchmark on n (+ rare-kind, + tampered, + hard) positions; return it."""
+    cases = choose_cases(n, seed, special, tampered, hard=hard, hard_tampered=hard_tampered)
     if progress:
         kinds = collections.Counter(c.kind for c in cases)
         print(f'  {len(cases)} positions from {pgn_path().name} (Stockfish self-play): '
@@ -407,6 +499,11 @@ def run(n: int = 1000, seed: int = 16, out: Path | None = None, progress: bool =
                 t = m['tampered']
                 print(f'    tampered boards: {t["n"]}, a move applied {t["move_applied"]}, '
                       f'{t["by_tamper"]}')
+            if 'hard' in m:
+                h = m['hard']
+                print(f'    {HARD_SETTING}: right {h["right_pct"]} % of {h["n"]}, wrong '
+                      f'{h["wrong_applied"]}, abstained {h["abstained"]}, tampered read as a '
+                      f'move {h.get("tampered", {}).get("move_applied")}')
             for kind, b in m['by_kind'].items():
                 print(f'    {kind:11s} right {b["right_pct"]} % of {b["n"]}, wrong '
                       f'{b["wrong_applied"]}, abstained {b["abstained"]}')
@@ -431,9 +528,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='extra positions of each rare kind of move')
     parser.add_argument('--tampered', type=int, default=60,
                         help='boards changed so that no legal move explains them')
+    parser.add_argument('--hard', type=int, default=300,
+                        help=f'positions in the hard setting ({HARD_SETTING})')
+    parser.add_argument('--hard-tampered', type=int, default=100,
+                        help='tampered boards in the hard setting')
     parser.add_argument('--out', type=Path, default=None)
     args = parser.parse_args(argv)
-    run(args.n, args.seed, args.out, special=args.special, tampered=args.tampered)
+    run(args.n, args.seed, args.out, special=args.special, tampered=args.tampered,
+        hard=args.hard, hard_tampered=args.hard_tampered)
     return 0
 
 

@@ -13,7 +13,8 @@ calibration is kept while the arm hides a marker, and a marker that goes missing
 frame occluded) or from four corner pixels (calibration:=corners, corners:=[a1x, a1y, h1x,
 h1y, h8x, h8y, a8x, a8y]). The reading itself is delta_vision.reader; the agreement over
 frames delta_vision.tracker. The image of the position, taken when the board was read as
-unchanged, is kept as the 'before' image of the next reading.
+unchanged, is kept as the 'before' image of the next reading; until there is one, a move
+is read from the one image and needs single_image_frames_to_accept agreeing frames.
 """
 
 from __future__ import annotations
@@ -61,6 +62,14 @@ PARAMS = [
     ParamSpec('marker_side_m', 0.024, 'marker side (m)', 0.002, 0.2, read_only=True),
     ParamSpec('frames_to_accept', 3, 'consecutive stable frames that must read the same move '
               'before it is accepted', 1, 30, read_only=True),
+    ParamSpec('single_image_frames_to_accept', TrackerConfig().single_image_frames,
+              'consecutive stable frames that must read the same move when there is no '
+              'before image yet (after a restart, or a move made before the position was kept): '
+              'the move is then read from one image', 1, 60, read_only=True),
+    ParamSpec('single_image_look', ReaderConfig().single_look, 'without a before image, how '
+              'much more (nats) each square a move puts a piece on must look like that '
+              "piece's side than what stood there for the move to be ok", 0.0, 12.0,
+              read_only=True),
     ParamSpec('max_frame_change', 4.0, 'mean grey-level change of the board between two '
               'processed frames above which the view is unstable', 0.1, 255.0, read_only=True),
     ParamSpec('rate', 5.0, 'frames read per second at most (the newest image is taken), Hz',
@@ -100,9 +109,11 @@ class BoardReaderNode(Node):
                              'h8y, a8x, a8y] (8 pixel coordinates)')
         self.layout = MarkerLayout(float(p['square_m']), float(p['border_m']),
                                    float(p['marker_side_m']))
-        self.config = ReaderConfig(min_confidence=float(p['min_confidence']))
+        self.config = ReaderConfig(min_confidence=float(p['min_confidence']),
+                                   single_look=float(p['single_image_look']))
         self.tracker = MoveTracker(TrackerConfig(int(p['frames_to_accept']),
-                                                 float(p['max_frame_change'])))
+                                                 float(p['max_frame_change']),
+                                                 int(p['single_image_frames_to_accept'])))
         self.debug = bool(p['debug_image'])
         self.refine = bool(p['refine_corners'])
         self.fen = ''
@@ -260,7 +271,7 @@ class BoardReaderNode(Node):
                                   reading.squares, f'board marker(s) {hidden} hidden: '
                                   'something is over the board', reading.best, reading.kind)
         self.read_ms.append(1e3 * (time.perf_counter() - t0))
-        obs = self.tracker.update(reading, change)
+        obs = self.tracker.update(reading, change, single_image=self.before is None)
         if (reading.status == 'no_change' and obs.status == 'no_change'
                 and obs.frames_agreeing >= self.tracker.config.frames_to_accept):
             self.before = image     # the position as the camera sees it: the next 'before'

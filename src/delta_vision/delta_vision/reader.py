@@ -98,6 +98,16 @@ class ReaderConfig:
     their other pieces below 25)."""
     min_parity_contrast: float = 1.5
     """Empty light squares must be this much (in their spread) lighter than empty dark ones."""
+    single_look: float = 8.0
+    """Without a before image: each square the move puts a piece on must look this much (nats)
+    more like that piece's side than like what stood there (the evidence that makes a
+    square contradict a reading, `contradiction`): a shadow, a neighbour's leaning top or a
+    glare makes an empty square look a little like a piece, and a piece taken off the board
+    then reads as its move to that square."""
+    single_margin: float = 0.0
+    """Without a before image: that least evidence must also exceed, by this much (nats), the
+    strongest evidence against the position on a square the move leaves alone (the image's
+    own level of misreading)."""
 
 
 def labels_of(board: chess.Board) -> np.ndarray:
@@ -164,6 +174,9 @@ class MoveReading:
     """Strongest evidence (nats) a square the best move leaves alone gives against it."""
     appearance: float = math.nan
     """Least evidence (nats) a square the best move changes gives by its look alone."""
+    arrival: float = math.nan
+    """Least evidence (nats) by its look alone of a square the best move puts a piece on
+    (empty before, or a captured piece's), against what stood there."""
 
     def to_json(self) -> dict:
         """Return the CLI's JSON object."""
@@ -588,11 +601,12 @@ class BoardReader:
         least = math.nan
         rival = math.nan
         seen = math.nan
+        arrived = math.nan
 
         def result(status: str, reason: str, move: str | None = None) -> MoveReading:
             return MoveReading(move, status, max(0.0, min(1.0, confidence)), alternatives,
                                chars, reason, best_name, hb.kind if hb.move else '', zc,
-                               fit, least, rival, seen)
+                               fit, least, rival, seen, arrived)
 
         if (contra | unexplained).sum() >= cfg.occluded_squares or \
                 chg_bad.sum() >= cfg.occluded_changes:
@@ -638,6 +652,24 @@ class BoardReader:
                 where = ', '.join(chess.square_name(int(q)) for q in weak_sq)
                 return result('ambiguous', f'{best_name} is the best reading but {where} '
                               'does not clearly show the change')
+            arriving = moved & (hb.labels != EMPTY)
+            looks = rel[idx, hb.labels] - rel[idx, labels0]
+            arrived = float(looks[arriving].min()) if arriving.any() else math.nan
+            if zc is None and arriving.any():
+                # From one image the only evidence of a move is how its squares look, and a
+                # piece taken off the board leaves the same empty square as a move does: a
+                # square the piece went to (or took a piece on) must show it as clearly as a
+                # square must look wrong to contradict a reading, and more clearly than any
+                # square the move leaves alone looks wrong (a shadow or a leaning top that
+                # fools one square may fool another).
+                need = max(cfg.single_look, rival + cfg.single_margin)
+                faint = np.flatnonzero(arriving & (looks < need))
+                if len(faint):
+                    where = ', '.join(chess.square_name(int(q)) for q in faint)
+                    return result('ambiguous', f'{best_name} is the best reading but from this '
+                                  f'one image {where} shows a piece by only {arrived:.1f} nats '
+                                  f'(needed {need:.1f} without a before image): a shadow or '
+                                  "a neighbour's leaning top?")
         if len(same) > 1:
             pick, why = self._promotion(hb, [hyps[i] for i in same], depth, intrinsics)
             if pick is None:

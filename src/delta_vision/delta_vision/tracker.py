@@ -4,7 +4,9 @@ One `update` per processed frame (the board_reader node's frame rate); ROS-free.
 whose board changed much from the previous one is `unstable` (a hand moving, the arm
 passing) and breaks the agreement. A reading that matches no legal move (`illegal`) for as
 many frames as a move needs to be accepted latches `board_disagrees`: the game pauses until
-the board matches the position (no change) or a legal move again.
+the board matches the position (no change) or a legal move again. A move read from a single
+image (no before image kept yet: after a restart, or a move made before the position was
+seen still) needs more agreeing frames (`single_image_frames`).
 """
 
 from __future__ import annotations
@@ -25,11 +27,17 @@ class TrackerConfig:
     max_frame_change: float = 4.0
     """Mean absolute change of the board's grey levels (0..255) between two consecutive
     frames above which the frame is unstable."""
+    single_image_frames: int = 6
+    """Consecutive frames reading the same move before it is accepted when each was read
+    from a single image (no before image)."""
 
     def __post_init__(self) -> None:
         """Check the values."""
         if self.frames_to_accept < 1:
             raise ValueError(f'frames_to_accept must be >= 1, got {self.frames_to_accept}')
+        if self.single_image_frames < 1:
+            raise ValueError(f'single_image_frames must be >= 1, got '
+                             f'{self.single_image_frames}')
         if not self.max_frame_change > 0.0:
             raise ValueError(f'max_frame_change must be > 0, got {self.max_frame_change}')
 
@@ -71,9 +79,16 @@ class MoveTracker:
             self._illegal = 0
             self.disagrees = False
 
-    def update(self, reading: MoveReading, frame_change: float | None) -> Observation:
-        """Take one frame's reading and the board's change since the previous frame."""
+    def update(self, reading: MoveReading, frame_change: float | None,
+               single_image: bool = False) -> Observation:
+        """Take one frame's reading and the board's change since the previous frame.
+
+        `single_image`: the reading had no before image (a move then needs
+        single_image_frames agreeing frames, and frames_to_accept at least).
+        """
         cfg = self.config
+        need = max(cfg.frames_to_accept, cfg.single_image_frames) if single_image \
+            else cfg.frames_to_accept
         if frame_change is not None and frame_change > cfg.max_frame_change:
             self._last, self._count = '', 0
             status = 'board_disagrees' if self.disagrees else 'unstable'
@@ -97,8 +112,9 @@ class MoveTracker:
             return Observation('board_disagrees', False, '', self._count,
                                'the board matches no legal move from the position (game '
                                f'paused until it does): {reading.reason}')
-        accepted = reading.status == 'ok' and self._count >= cfg.frames_to_accept
+        accepted = reading.status == 'ok' and self._count >= need
         reason = reading.reason
         if reading.status == 'ok' and not accepted:
-            reason += f' ({self._count} of {cfg.frames_to_accept} frames)'
+            reason += (f' ({self._count} of {need} frames'
+                       + (', read from a single image)' if single_image else ')'))
         return Observation(reading.status, accepted, reading.move or '', self._count, reason)

@@ -60,3 +60,21 @@ def test_a_new_position_starts_over() -> None:
 def test_bad_config_is_refused() -> None:
     with pytest.raises(ValueError, match='frames_to_accept'):
         TrackerConfig(frames_to_accept=0)
+
+
+def test_a_move_read_from_a_single_image_needs_more_frames() -> None:
+    t = MoveTracker(TrackerConfig(frames_to_accept=2, single_image_frames=5))
+    t.reset('fen1')
+    out = [t.update(reading('ok', 'e2e4'), 0.1, single_image=True) for _ in range(6)]
+    assert [o.accepted for o in out] == [False] * 4 + [True, True]
+    assert '2 of 5 frames, read from a single image' in out[1].reason
+    # with the before image the usual count applies
+    t.reset('fen2')
+    assert [t.update(reading('ok', 'e2e4'), 0.1).accepted for _ in range(2)] == [False, True]
+    # fewer single-image frames than frames_to_accept: frames_to_accept still holds
+    t = MoveTracker(TrackerConfig(frames_to_accept=3, single_image_frames=1))
+    t.reset('fen1')
+    assert [t.update(reading('ok', 'e2e4'), 0.1, True).accepted for _ in range(3)] == [
+        False, False, True]
+    with pytest.raises(ValueError, match='single_image_frames'):
+        TrackerConfig(single_image_frames=0)
