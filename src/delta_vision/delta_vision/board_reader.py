@@ -12,9 +12,10 @@ The board is calibrated from its four ArUco markers (calibration:=markers, the d
 calibration is kept while the arm hides a marker, and a marker that goes missing marks the
 frame occluded) or from four corner pixels (calibration:=corners, corners:=[a1x, a1y, h1x,
 h1y, h8x, h8y, a8x, a8y]). The reading itself is delta_vision.reader; the agreement over
-frames delta_vision.tracker. The image of the position, taken when the board was read as
-unchanged, is kept as the 'before' image of the next reading; until there is one, a move
-is read from the one image and needs single_image_frames_to_accept agreeing frames.
+frames delta_vision.tracker. The newest image of the position, once before_frames stable frames
+(no change since the previous frame) read it as unchanged, is kept as the 'before' image of
+the next reading; until there is one, a move is read from the one image and needs
+single_image_frames_to_accept agreeing frames.
 """
 
 from __future__ import annotations
@@ -62,6 +63,10 @@ PARAMS = [
     ParamSpec('marker_side_m', 0.024, 'marker side (m)', 0.002, 0.2, read_only=True),
     ParamSpec('frames_to_accept', 3, 'consecutive stable frames that must read the same move '
               'before it is accepted', 1, 30, read_only=True),
+    ParamSpec('before_frames', TrackerConfig().before_frames, 'consecutive stable frames read '
+              'as the position unchanged after which the newest is kept as the before image of '
+              'the next move (a person may move within a second of the robot)', 1, 30,
+              read_only=True),
     ParamSpec('single_image_frames_to_accept', TrackerConfig().single_image_frames,
               'consecutive stable frames that must read the same move when there is no '
               'before image yet (after a restart, or a move made before the position was kept): '
@@ -113,7 +118,8 @@ class BoardReaderNode(Node):
                                    single_look=float(p['single_image_look']))
         self.tracker = MoveTracker(TrackerConfig(int(p['frames_to_accept']),
                                                  float(p['max_frame_change']),
-                                                 int(p['single_image_frames_to_accept'])))
+                                                 int(p['single_image_frames_to_accept']),
+                                                 int(p['before_frames'])))
         self.debug = bool(p['debug_image'])
         self.refine = bool(p['refine_corners'])
         self.fen = ''
@@ -272,8 +278,9 @@ class BoardReaderNode(Node):
                                   'something is over the board', reading.best, reading.kind)
         self.read_ms.append(1e3 * (time.perf_counter() - t0))
         obs = self.tracker.update(reading, change, single_image=self.before is None)
-        if (reading.status == 'no_change' and obs.status == 'no_change'
-                and obs.frames_agreeing >= self.tracker.config.frames_to_accept):
+        if obs.keep_before:
+            if self.before is None:
+                self.get_logger().debug(f'before image kept ({obs.frames_agreeing} frames)')
             self.before = image     # the position as the camera sees it: the next 'before'
         self.obs_pub.publish(_obs_msg(msg.header.stamp, self.fen, reading, obs))
         if obs.accepted:

@@ -30,6 +30,11 @@ class TrackerConfig:
     single_image_frames: int = 6
     """Consecutive frames reading the same move before it is accepted when each was read
     from a single image (no before image)."""
+    before_frames: int = 1
+    """Consecutive stable frames reading the position unchanged after which the newest is
+    kept as the before image of the next move. A person may move within a second of the
+    robot's withdrawal (the simulated opponent after 0.5 s): at 5 frames/s that leaves one
+    to three frames."""
 
     def __post_init__(self) -> None:
         """Check the values."""
@@ -38,6 +43,8 @@ class TrackerConfig:
         if self.single_image_frames < 1:
             raise ValueError(f'single_image_frames must be >= 1, got '
                              f'{self.single_image_frames}')
+        if self.before_frames < 1:
+            raise ValueError(f'before_frames must be >= 1, got {self.before_frames}')
         if not self.max_frame_change > 0.0:
             raise ValueError(f'max_frame_change must be > 0, got {self.max_frame_change}')
 
@@ -56,6 +63,9 @@ class Observation:
     """Consecutive stable frames that read the same thing as this one."""
     reason: str
     """Why, in words."""
+    keep_before: bool = False
+    """This frame may be kept as the before image of the next move: it read the position
+    unchanged, stable since the previous frame, for before_frames frames."""
 
 
 class MoveTracker:
@@ -112,9 +122,14 @@ class MoveTracker:
             return Observation('board_disagrees', False, '', self._count,
                                'the board matches no legal move from the position (game '
                                f'paused until it does): {reading.reason}')
+        # Only a frame whose stillness was measured (not the first after a calibration) and
+        # that reads the position itself may be the reference the next move is read against.
+        keep = (reading.status == 'no_change' and frame_change is not None
+                and self._count >= cfg.before_frames)
         accepted = reading.status == 'ok' and self._count >= need
         reason = reading.reason
         if reading.status == 'ok' and not accepted:
             reason += (f' ({self._count} of {need} frames'
                        + (', read from a single image)' if single_image else ')'))
-        return Observation(reading.status, accepted, reading.move or '', self._count, reason)
+        return Observation(reading.status, accepted, reading.move or '', self._count, reason,
+                           keep)

@@ -78,3 +78,23 @@ def test_a_move_read_from_a_single_image_needs_more_frames() -> None:
         False, False, True]
     with pytest.raises(ValueError, match='single_image_frames'):
         TrackerConfig(single_image_frames=0)
+
+
+def test_the_before_image_is_kept_only_from_still_frames_that_read_the_position() -> None:
+    t = MoveTracker(TrackerConfig(frames_to_accept=3, before_frames=1))
+    t.reset('fen1')
+    # the first frame after a calibration: its stillness was not measured
+    assert not t.update(reading('no_change'), None).keep_before
+    assert t.update(reading('no_change'), 0.5).keep_before
+    # the arm passing, a move read, a hidden marker: none is a reference
+    assert not t.update(reading('no_change'), 9.0).keep_before
+    for status, move in (('ok', 'e2e4'), ('occluded', None), ('ambiguous', None),
+                         ('illegal', None)):
+        assert not t.update(reading(status, move), 0.5).keep_before, status
+    # two frames asked: the second stable unchanged frame in a row, not the first
+    t = MoveTracker(TrackerConfig(before_frames=2))
+    t.reset('fen1')
+    out = [t.update(reading('no_change'), c).keep_before for c in (0.5, 0.5, 9.0, 0.5, 0.5)]
+    assert out == [False, True, False, False, True]
+    with pytest.raises(ValueError, match='before_frames'):
+        TrackerConfig(before_frames=0)
