@@ -51,8 +51,10 @@ PARAMS = [
               read_only=True),
     ParamSpec('think_time', 0.2, "the engine's time per move, s (wall clock)", 0.01, 60.0,
               read_only=True),
-    ParamSpec('move_delay', 0.5, 'from its turn to its move, s of simulated time', 0.0, 600.0,
-              read_only=True),
+    ParamSpec('move_delay', 1.5, 'from its turn (the robot home, its clock pressed) to its '
+              'move, s of simulated time: a quick person. The camera needs about 0.5 s to show '
+              "the position after the robot's move, which the board reader compares against",
+              0.0, 600.0, read_only=True),
     ParamSpec('piece_offset', 0.003, 'a piece is put down within this of its square centre, m',
               0.0, 0.013, read_only=True),
     ParamSpec('large_offset', 0.008, 'a careless put-down: up to this far, m', 0.0, 0.013,
