@@ -67,6 +67,8 @@ class FakeController:
         self.pending: Optional[Any] = None
         self.active: Optional[dict] = None
         self.finger = finger
+        self.finger_slowdown = 1.0
+        """The fingers move at the commanded speed times this (a slow gripper: < 1)."""
         self.gripper: Optional[Any] = None
         self.contact_time = 0.0
         self.trajectories: list[tuple[int, Any]] = []
@@ -120,7 +122,7 @@ class FakeController:
         g = self.gripper
         width = self.object_width
         if g is not None and g.mode == self.gc.OPEN and self.finger < g.target:
-            self.finger = min(g.target, self.finger + g.speed * PERIOD)
+            self.finger = min(g.target, self.finger + g.speed * self.finger_slowdown * PERIOD)
         elif g is not None and g.mode == self.gc.CLOSE:
             floor = width if width is not None and self.finger >= width else 0.0
             self.finger = max(floor, self.finger - g.speed * PERIOD)
@@ -608,6 +610,94 @@ def test_gripper_open_close_until_contact_and_wait(graph: Graph) -> None:
     # delays differ by a few samples)
     assert (s_stop - s_close2) * PERIOD >= 0.3 - 0.01
     assert graph.last_status('aborted').message.endswith(message)
+
+
+def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Graph) -> None:
+    from delta_msgs.action import ExecutePath
+    from delta_msgs.msg import GripperCommand, PathWaypoint
+
+    fake = graph.fake
+    passing, tol = PathWaypoint.GRIPPER_OPEN_PASSING, 2e-4
+    above, down = (0.12, 0.0, 0.45), (0.12, 0.0, 0.50)
+    assert fake.finger == 0.04 and fake.object_width == 0.03
+    handle = graph.send(ExecutePath.Goal(waypoints=[
+        waypoint(*START, action=passing, target=0.045),
+        waypoint(*above, blend=0.02),
+        waypoint(*down, v=0.5, action=PathWaypoint.GRIPPER_CLOSE_UNTIL_CONTACT),
+        waypoint(*above)]))
+    assert handle is not None, graph.status[-1].message
+    result = graph.result(handle)
+    assert result.result.success, result.result.message
+    gid = bytes(handle.goal_id.uuid).hex()
+    seq = {m.id: s for s, m in fake.trajectories}
+    # One run from home through the blend above the piece down to the grasp: the open
+    # held nothing up (no stop for it) ...
+    assert list(seq) == [f'{gid}/2', f'{gid}/3']
+    (s_open, open_cmd), (s_close, close_cmd) = fake.gripper_commands[:2]
+    assert open_cmd.mode == GripperCommand.OPEN and open_cmd.target == 0.045
+    by_seq = {s[0]: s for s in fake.samples}
+    assert s_open <= seq[f'{gid}/2'] and by_seq[seq[f'{gid}/2']][4] < 0.045 - tol
+    # ... and the pads were open before the descent began (z down: below the travel height).
+    run = [s for s in fake.samples if s[7] == f'{gid}/2']
+    done = min(s[0] for s in run if s[9])
+    lower = [s for s in run if s[2][2] > 0.45 + 1e-9 and s[0] < done]
+    assert lower and min(s[4] for s in lower) >= 0.045 - tol
+    moving = [s for s in run if np.linalg.norm(s[3]) > 1e-6 and s[4] < 0.045 - tol]
+    assert moving, 'the reference did not move while the pads opened'
+    # The grasp still stops: the close goes out once the run is done.
+    assert close_cmd.mode == GripperCommand.CLOSE and s_close >= done
+
+    # The pads hold the object (both forces up): an open while passing is refused then,
+    # and nothing moves.
+    count = len(fake.gripper_commands)
+    handle = graph.send(ExecutePath.Goal(waypoints=[
+        waypoint(*above, action=passing, target=0.05), waypoint(*START)]))
+    assert handle is not None, graph.status[-1].message
+    result = graph.result(handle)
+    assert not result.result.success and 'feel contact' in result.result.message, \
+        result.result.message
+    assert len(fake.gripper_commands) == count and list(seq) == [m.id for _, m in
+                                                                 fake.trajectories]
+
+    # Let go at rest, then an open too wide to be done on the way: waited for at rest.
+    handle = graph.send(ExecutePath.Goal(waypoints=[
+        waypoint(*above, action=PathWaypoint.GRIPPER_OPEN, target=0.035)]))
+    assert handle is not None and graph.result(handle).result.success
+    handle = graph.send(ExecutePath.Goal(waypoints=[
+        waypoint(*above, action=passing, target=0.075),
+        waypoint(*START, blend=0.02),
+        waypoint(0.0, 0.0, 0.50, v=0.5, action=PathWaypoint.GRIPPER_WAIT, duration=0.05)]))
+    assert handle is not None, graph.status[-1].message
+    result = graph.result(handle)
+    assert result.result.success, result.result.message
+    gid = bytes(handle.goal_id.uuid).hex()
+    s_traj, _ = fake.traj(f'{gid}/2')
+    assert by_seq_finger(fake, s_traj - 1) >= 0.075 - tol
+
+    # A gripper slower than it says: not done as the descent nears, the path stops (on the
+    # travel line) and the goal aborts; no wait or close follows.
+    fake.finger_slowdown = 0.2               # 4 mm: 0.1 s as commanded, 0.5 s as it goes
+    count = len(fake.gripper_commands)
+    handle = graph.send(ExecutePath.Goal(waypoints=[
+        waypoint(*START, action=passing, target=0.079),
+        waypoint(*above, blend=0.02),
+        waypoint(*down, v=0.5, action=PathWaypoint.GRIPPER_WAIT, duration=0.05)]))
+    assert handle is not None, graph.status[-1].message
+    result = graph.result(handle)
+    message = result.result.message
+    assert result.status == 6 and 'was not done' in message and 'stopped at' in message, \
+        message
+    gid = bytes(handle.goal_id.uuid).hex()
+    assert [m.id for _, m in fake.trajectories][-2:] == [f'{gid}/2', f'{gid}/stop']
+    assert [c.mode for _, c in fake.gripper_commands[count:]] == [GripperCommand.OPEN,
+                                                                   GripperCommand.STOP]
+    # (a time-optimal stop from the line's own braking ends at the corner at the latest)
+    mine = [s[2] for s in fake.samples if s[7] in (f'{gid}/2', f'{gid}/stop')]
+    assert max(r[2] for r in mine) < 0.45 + 1e-4 and mine[-1][0] <= above[0] + 1e-9
+
+
+def by_seq_finger(fake: FakeController, seq: int) -> float:
+    return next(s[4] for s in fake.samples if s[0] == seq)
 
 
 def test_inconsistent_parameters_stop_the_node_with_the_reason(launcher: Any) -> None:

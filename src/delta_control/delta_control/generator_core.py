@@ -10,7 +10,8 @@ test/test_trajectory_generator_logic.py); the node converts messages and does th
   radius in [0, maximum], gripper fields consistent, gains finite and >= 0; the whole path
   planned with nominal gripper durations and checked at the loop's period, the blends'
   samples inside the workspace) raising :class:`GoalRejectedError` naming the first bad
-  waypoint;
+  waypoint; the opens done while the path goes on (GRIPPER_OPEN_PASSING) found with
+  their deadlines (:class:`PassingOpen`, :func:`open_time`);
 * plans: :func:`run_of` and :func:`plan_run`, one run of the path (from a stop to the
   next: straight ruckig segments, blended where the waypoints ask) from the controller's
   actual reference, and :func:`schedule_from`, the gain schedule of the node's parameters;
@@ -63,8 +64,11 @@ GRIPPER_CLOSE_UNTIL_CONTACT = 2
 """PathWaypoint.GRIPPER_CLOSE_UNTIL_CONTACT."""
 GRIPPER_WAIT = 3
 """PathWaypoint.GRIPPER_WAIT."""
+GRIPPER_OPEN_PASSING = 4
+"""PathWaypoint.GRIPPER_OPEN_PASSING: open to a width as the reference passes, no stop."""
 GRIPPER_NAMES = {GRIPPER_NONE: 'none', GRIPPER_OPEN: 'open',
-                 GRIPPER_CLOSE_UNTIL_CONTACT: 'close_until_contact', GRIPPER_WAIT: 'wait'}
+                 GRIPPER_CLOSE_UNTIL_CONTACT: 'close_until_contact', GRIPPER_WAIT: 'wait',
+                 GRIPPER_OPEN_PASSING: 'open_passing'}
 """Names of the gripper actions, for messages."""
 
 MAX_VELOCITY = 2.0
@@ -200,6 +204,27 @@ class GoalLimits:
 
 
 @dataclass(frozen=True)
+class PassingOpen:
+    """An open that does not stop the path (GRIPPER_OPEN_PASSING), as validate_goal found it.
+
+    The generator commands it when the reference passes waypoint ``index`` (at the end of
+    that segment's motion: at rest there if the waypoint stops, at its nominal time in the
+    blend otherwise) and goes on; the fingers must be at the target before the motion of
+    segment ``deadline`` starts (the approach to the next waypoint with a gripper action),
+    or, without one, before the goal ends.
+    """
+
+    index: int
+    """The waypoint where it is commanded."""
+    target: float
+    """Finger separation (m)."""
+    timeout: float
+    """Time-out (s of hardware time) from the command; 0: the generator's default."""
+    deadline: Optional[int]
+    """Segment whose motion may start only with the open done; None: the goal's end."""
+
+
+@dataclass(frozen=True)
 class ValidatedGoal:
     """A goal that passed validate_goal: the waypoints resolved and the whole path planned."""
 
@@ -209,6 +234,15 @@ class ValidatedGoal:
     """The requests as given."""
     plan: PlannedPath
     """All segments planned from the start (nominal gripper durations): progress, timing."""
+    passing: tuple[PassingOpen, ...] = ()
+    """The opens done while the path goes on (GRIPPER_OPEN_PASSING), in order."""
+
+    def passing_at(self, index: int) -> Optional[PassingOpen]:
+        """Return the open commanded at waypoint ``index``, or None."""
+        for p in self.passing:
+            if p.index == index:
+                return p
+        return None
 
 
 def _finite(values: Iterable[float]) -> bool:
@@ -249,7 +283,10 @@ def _resolve_action(req: WaypointRequest, limits: GoalLimits, label: str,
         if duration <= 0.0:
             raise GoalRejectedError(f'{label}: wait needs gripper_duration > 0', index)
         return GripperAction.wait(duration)
-    return GripperAction()
+    if action == GRIPPER_OPEN_PASSING and not 0.0 < target <= limits.max_finger_opening:
+        raise GoalRejectedError(f'{label}: open_passing target {target!r} m must be in (0, '
+                                f'{limits.max_finger_opening}] m', index)
+    return GripperAction()   # none, or an open while passing: neither stops the path
 
 
 def _resolve_gains(gains: Optional[GainsRequest], label: str,
@@ -303,7 +340,10 @@ def validate_goal(start: Sequence[float], requests: Sequence[WaypointRequest],
     that fails trajectory.check_path sampled every ``period`` s (the blends' samples
     checked against the workspace margins too). A waypoint followed by one that sets gains
     (use_gains) comes to rest whatever its blend radius, so that one set of gains is in
-    force through each run.
+    force through each run. A GRIPPER_OPEN_PASSING is no action in the plan (it neither
+    stops nor holds the path); ValidatedGoal.passing has it with its deadline
+    (`_passing_opens`, which refuses one at the last waypoint, one while the pads hold a
+    grasped piece, and one commanded after its deadline).
     """
     margins = kin.WorkspaceMargins() if margins is None else margins
     if len(requests) == 0:
@@ -353,7 +393,55 @@ def validate_goal(start: Sequence[float], requests: Sequence[WaypointRequest],
                          check_points=reach_check(params, margins), period=period)
     except PathError as exc:
         raise GoalRejectedError(str(exc), exc.index) from exc
-    return ValidatedGoal(tuple(waypoints), tuple(requests), plan)
+    return ValidatedGoal(tuple(waypoints), tuple(requests), plan,
+                         _passing_opens(requests, plan))
+
+
+def _passing_opens(requests: Sequence[WaypointRequest], plan: PlannedPath
+                   ) -> tuple[PassingOpen, ...]:
+    """Return the goal's passing opens with their deadlines; GoalRejectedError for a bad one.
+
+    Refused: one at the last waypoint (nothing passes it: GRIPPER_OPEN stops there), one
+    while the pads hold what a close_until_contact grasped with no open since (letting
+    go must stop), and one whose deadline comes before it (the approach to the next
+    action starts inside the blend at the waypoint itself).
+    """
+    out: list[PassingOpen] = []
+    holding: Optional[int] = None
+    for i, req in enumerate(requests):
+        if req.gripper_action == GRIPPER_CLOSE_UNTIL_CONTACT:
+            holding = i
+        elif req.gripper_action == GRIPPER_OPEN:
+            holding = None
+        if req.gripper_action != GRIPPER_OPEN_PASSING:
+            continue
+        label = f'waypoint {i} {list(req.position)}'
+        if i == len(requests) - 1:
+            raise GoalRejectedError(f'{label}: open_passing at the last waypoint (nothing '
+                                    f'passes it: use open)', i)
+        if holding is not None:
+            raise GoalRejectedError(f'{label}: open_passing while the pads hold what waypoint '
+                                    f'{holding} grasped (letting go must stop: use open)', i)
+        deadline = next((k for k in range(i + 1, len(requests))
+                         if requests[k].gripper_action != GRIPPER_NONE), None)
+        if deadline is not None and \
+                plan.segments[deadline].start_s < plan.segments[i].motion_end_s - 1e-12:
+            raise GoalRejectedError(f'{label}: open_passing here would be commanded after the '
+                                    f'approach to waypoint {deadline} starts (in the blend '
+                                    f'at this waypoint): put it earlier', i)
+        out.append(PassingOpen(i, float(req.gripper_target), float(req.gripper_duration),
+                               deadline))
+    return tuple(out)
+
+
+def open_time(start: float, target: float, speed: float) -> float:
+    """Return how long (s) the fingers take from separation ``start`` to ``target`` at ``speed``.
+
+    The controller moves them at the commanded speed from either side (loop.GripperLogic).
+    """
+    if not speed > 0.0:
+        raise ValueError(f'gripper speed must be > 0, got {speed!r}')
+    return abs(float(target) - float(start)) / float(speed)
 
 
 def plan_run(start: Sequence[float], waypoints: Sequence[Waypoint],

@@ -15,6 +15,16 @@ tactile forces pass ``contact_threshold``, or wait). Every motion and gripper ti
 time (ControllerState stamps and trajectory_time); the wall clock is used only by
 watchdogs that abort a goal.
 
+An open while moving (GRIPPER_OPEN_PASSING, generator_core.PassingOpen) is commanded as
+the reference passes its waypoint (at rest there, or at its time in the blend) and the
+path goes on. It must be done before the approach to the next waypoint with a gripper
+action starts: a run whose approach would start before the open can be done at
+``gripper_speed`` (less a guard of two ``stop_lead_time`` s) waits for it at rest
+first; one still not done a guard before the approach stops the reference (as a cancel
+does, on the line before the approach) and aborts the goal. It is never commanded while
+either pad feels more than ``contact_threshold`` (the goal aborts), and the goal ends
+only once it is done.
+
 Trajectory points are spaced ``point_period`` = 1/1100 s, the hardware sample period,
 on a grid from the trajectory start. The controller starts a trajectory (start = 0) at
 the stamp of a sample, so its later samples fall on the points and its linear
@@ -90,6 +100,8 @@ from delta_control.generator_core import (
     MAX_ACCELERATION,
     MAX_VELOCITY,
     open_complete,
+    open_time,
+    PassingOpen,
     path_progress,
     requests_from_msgs,
     run_of,
@@ -225,6 +237,21 @@ class _CancelError(Exception):
 
 class _HardwareTimeoutError(Exception):
     """A hardware-time limit passed (the caller decides whether that is an error)."""
+
+
+class _OpenLateError(Exception):
+    """A passing open is not done as the approach it must precede is about to start."""
+
+
+class _OpenInFlight:
+    """A passing open commanded and not yet seen done."""
+
+    def __init__(self, passing: PassingOpen, start_finger: float, t0_ns: int,
+                 timeout: float) -> None:
+        self.passing = passing
+        self.start_finger = start_finger
+        self.t0_ns = t0_ns
+        self.timeout = timeout
 
 
 def _state_name(state: int) -> str:
@@ -582,6 +609,7 @@ class _Execution:
         self._next_feedback = 0.0
         self._stats: Optional[ErrorStats] = None
         self._t_start_ns: Optional[int] = None
+        self._open: Optional[_OpenInFlight] = None
 
     # --- the run ------------------------------------------------------------------------
     def run(self) -> tuple[ExecutePath.Result, str]:
@@ -593,6 +621,7 @@ class _Execution:
             for first, last in self.goal.plan.runs():
                 self.waypoint = first
                 self._run(first, last)
+            self._finish_open('before the goal ends')
             end = self.goal.waypoints[-1].position
             return self._result(True, f'reached waypoint {len(self.goal.waypoints) - 1} '
                                 f'{list(end)}'), 'succeeded'
@@ -603,6 +632,8 @@ class _Execution:
             return self._result(False, f'canceled at waypoint {self.waypoint}{detail}'), \
                 'canceled'
         finally:
+            if self._open is not None:      # aborted or canceled with the fingers moving
+                self.node.publish_gripper(GripperCommand.STOP)
             self.node.stop_stats()
 
     def _result(self, success: bool, message: str) -> ExecutePath.Result:
@@ -629,10 +660,12 @@ class _Execution:
         except PathError as exc:
             raise _AbortError(f'cannot plan from the current reference {list(start)}: {exc}') \
                 from exc
+        self._before_run(first, last, run_plan)
         if run_plan.segments[-1].motion_end_s == 0.0 and start == wp.position:
             # Nothing to move (an action where the reference already rests): no trajectory.
             self.waypoint = last
             self._gripper(last, wp)
+            self._passing_at_stop(last)
             return
         # A run has one set of gains in force (validate_goal stops before a waypoint that
         # sets gains), so its points carry those of its first segment (or the schedule's).
@@ -644,6 +677,30 @@ class _Execution:
         receipt_timeout = float(node._param('state_timeout'))
         motion = run_plan.segments[-1].motion_end_s
         seen = [False]
+        # Passing opens at the blended waypoints of this run: commanded as the reference
+        # passes them; each must be done before the approach after it starts (less a guard
+        # that leaves a stop time to begin before it).
+        due = [p for p in self.goal.passing if first <= p.index < last]
+        guard = self._open_guard()
+
+        def passing(st: ControllerState) -> None:
+            t = float(st.trajectory_time)
+            if due and t >= run_plan.segments[due[0].index - first].motion_end_s:
+                self._command_open(due.pop(0), st)
+            fl = self._open
+            if fl is None:
+                return
+            if open_complete(fl.start_finger, fl.passing.target, float(st.finger_position),
+                             float(node._param('finger_tolerance'))):
+                self._open = None
+                return
+            k = fl.passing.deadline
+            if k is not None and first <= k <= last and \
+                    t >= run_plan.segments[k - first].start_s - guard:
+                raise _OpenLateError(
+                    f'the open to {fl.passing.target} m commanded at waypoint '
+                    f'{fl.passing.index} was not done {guard:.3f} s before the approach to '
+                    f'waypoint {k} (finger at {float(st.finger_position):.4g} m)')
 
         def done(st: ControllerState) -> bool:
             if st.trajectory_id == traj_id:
@@ -651,6 +708,7 @@ class _Execution:
                 if not st.trajectory_done:
                     self.waypoint = first + run_plan.segment_index_at(
                         float(st.trajectory_time))
+                    passing(st)
                 return bool(st.trajectory_done)
             if seen[0]:
                 raise _AbortError(f'trajectory {traj_id} was replaced by {st.trajectory_id!r} '
@@ -671,8 +729,104 @@ class _Execution:
             self._wait(done, what=what, expected_hw=motion, progress=progress)
         except _CancelError:
             self._stop(run_plan, traj_id, first)  # raises _CancelError
+        except _OpenLateError as exc:
+            try:
+                self._stop(run_plan, traj_id, first)
+            except _CancelError as stopped:
+                raise _AbortError(f'{exc}; {stopped}') from None
+        if due:                   # passed so fast that no state showed it
+            p = due.pop(0)
+            if p.deadline is not None and p.deadline <= last:
+                raise _AbortError(f'no controller state showed the reference passing '
+                                  f'waypoint {p.index}: its open was not commanded before '
+                                  f'the approach to waypoint {p.deadline}')
+            st, _ = node.latest()
+            self._command_open(p, st)
         self.waypoint = last
         self._gripper(last, wp)
+        self._passing_at_stop(last)
+
+    # --- opens while moving (GRIPPER_OPEN_PASSING) ----------------------------------------
+    def _open_guard(self) -> float:
+        """Return how long (s) before its deadline an open must be done: two stop leads.
+
+        A late open stops the reference (stop_lead_time ahead of the latest state, more
+        when that planning is slow) before the approach it must precede starts.
+        """
+        return 2.0 * float(self.node._param('stop_lead_time')) + POLL_S
+
+    def _command_open(self, p: PassingOpen, st: Optional[ControllerState]) -> None:
+        """Command a passing open; refuse it while either pad feels contact."""
+        node = self.node
+        threshold = float(node._param('contact_threshold'))
+        if st is not None and max(float(st.tactile_force[0]),
+                                  float(st.tactile_force[1])) > threshold:
+            raise _AbortError(f'open_passing at waypoint {p.index}: the pads feel contact '
+                              f'(f1 = {float(st.tactile_force[0]):.3g} N, f2 = '
+                              f'{float(st.tactile_force[1]):.3g} N > contact_threshold = '
+                              f'{threshold} N): an open while moving never lets go')
+        timeout = p.timeout if p.timeout > 0.0 else float(node._param('gripper_timeout'))
+        finger = float(st.finger_position) if st is not None else 0.0
+        node.publish_gripper(GripperCommand.OPEN, p.target, float(node._param('gripper_speed')))
+        self._open = _OpenInFlight(p, finger, stamp_ns(st.stamp) if st is not None else 0,
+                                   timeout)
+
+    def _passing_at_stop(self, index: int) -> None:
+        """Command the passing open of a waypoint where the reference came to rest, if any."""
+        p = self.goal.passing_at(index)
+        if p is not None:
+            st, _ = self.node.latest()
+            self._command_open(p, st)
+
+    def _before_run(self, first: int, last: int, run_plan: PlannedPath) -> None:
+        """Keep the passing opens' deadlines for a run about to start.
+
+        An open under way whose deadline is this run's start, or that would not be done
+        (at the gripper speed, less the guard) by its deadline inside the run, is waited
+        for here, at rest; an open to be commanded inside the run that could not be done
+        by its deadline there refuses the run before it moves.
+        """
+        node = self.node
+        speed = float(node._param('gripper_speed'))
+        guard = self._open_guard()
+        fl = self._open
+        st, _ = node.latest()
+        finger = float(st.finger_position) if st is not None else 0.0
+        if fl is not None and fl.passing.deadline is not None and fl.passing.deadline <= last:
+            k = fl.passing.deadline
+            available = run_plan.segments[k - first].start_s if k > first else 0.0
+            if open_time(finger, fl.passing.target, speed) + guard > available:
+                self._finish_open(f'before the approach to waypoint {k}')
+        for p in self.goal.passing:
+            if first <= p.index < last and p.deadline is not None and p.deadline <= last:
+                available = (run_plan.segments[p.deadline - first].start_s -
+                             run_plan.segments[p.index - first].motion_end_s)
+                need = open_time(finger, p.target, speed) + guard
+                if need > available:
+                    raise _AbortError(
+                        f'the open to {p.target} m while passing waypoint {p.index} needs '
+                        f'{need:.3f} s from {finger:.4g} m at {speed} m/s, and the approach '
+                        f'to waypoint {p.deadline} starts {available:.3f} s after it (nothing '
+                        f'moved: make it a stopping open)')
+
+    def _finish_open(self, why: str) -> None:
+        """Wait at rest until the passing open under way is done (its time-out: abort)."""
+        fl = self._open
+        if fl is None:
+            return
+        node = self.node
+        tol = float(node._param('finger_tolerance'))
+        p = fl.passing
+        what = f'the open to {p.target} m commanded at waypoint {p.index}, {why}'
+        try:
+            self._wait(lambda st: open_complete(fl.start_finger, p.target,
+                                                float(st.finger_position), tol),
+                       what=what, expected_hw=fl.timeout, hw_timeout=fl.timeout,
+                       t0_ns=fl.t0_ns)
+        except _HardwareTimeoutError as exc:
+            raise _AbortError(f'{what} did not complete within {fl.timeout} s; fingers '
+                              f'stopped') from exc
+        self._open = None
 
     # --- gripper ------------------------------------------------------------------------
     def _gripper(self, index: int, wp: Waypoint) -> None:

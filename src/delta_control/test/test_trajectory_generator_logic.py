@@ -24,8 +24,11 @@ from delta_control.generator_core import (
     GoalRejectedError,
     GRIPPER_CLOSE_UNTIL_CONTACT,
     GRIPPER_OPEN,
+    GRIPPER_OPEN_PASSING,
     GRIPPER_WAIT,
     open_complete,
+    open_time,
+    PassingOpen,
     path_progress,
     plan_run,
     plan_segment,
@@ -154,6 +157,78 @@ def test_gripper_actions_get_nominal_durations_in_the_plan() -> None:
     assert goal.waypoints[0].action.target == 0.05
     assert goal.waypoints[2].action.duration_s == 0.4
     assert goal.plan.duration == pytest.approx(0.25 + 0.35 + 0.4)
+
+
+def pick_goal(passing: int = 0) -> list[WaypointRequest]:
+    """Return a pick as the chess planner makes one: open at the start, above, down, grasp."""
+    return [wp(*START, gripper_action=passing or GRIPPER_OPEN, gripper_target=0.03),
+            wp(0.06, 0.0, 0.45, blend_radius=0.02),
+            wp(0.06, 0.0, 0.50, max_velocity=0.5, gripper_action=GRIPPER_CLOSE_UNTIL_CONTACT),
+            wp(0.06, 0.0, 0.45, blend_radius=0.02),
+            wp(0.0, 0.05, 0.45)]
+
+
+def test_an_open_while_passing_does_not_stop_and_must_be_done_before_the_next_approach() -> None:
+    stopping = validate_goal(START, pick_goal(), LIMITS, PARAMS)
+    passing = validate_goal(START, pick_goal(GRIPPER_OPEN_PASSING), LIMITS, PARAMS)
+    # In the plan it is no action: nothing held for it, the rest of the plan the same.
+    assert passing.waypoints[0].action.command is GripperCommand.NONE
+    assert stopping.waypoints[0].action.command is GripperCommand.OPEN
+    assert passing.plan.duration == pytest.approx(stopping.plan.duration - 0.25, abs=1e-9)
+    assert passing.plan.runs() == stopping.plan.runs() == [(0, 0), (1, 2), (3, 4)]
+    assert stopping.passing == ()
+    # Its deadline: the approach to the grasp (segment 2), which starts in the blend at 1.
+    assert passing.passing == (PassingOpen(0, 0.03, 0.0, 2),)
+    assert passing.passing_at(0) == passing.passing[0] and passing.passing_at(1) is None
+    seg = passing.plan.segments
+    assert seg[1].blend_s > 0.0 and seg[2].start_s < seg[1].motion_end_s
+    # Inside a blended run: commanded at the waypoint's time, done by the approach's start.
+    goal = pick_goal()
+    goal[0] = wp(*START)
+    goal.insert(1, wp(0.03, 0.0, 0.45, blend_radius=0.01, gripper_action=GRIPPER_OPEN_PASSING,
+                      gripper_target=0.04, gripper_duration=0.6))
+    inside = validate_goal(START, goal, LIMITS, PARAMS)
+    assert inside.passing == (PassingOpen(1, 0.04, 0.6, 3),)
+    assert inside.plan.runs() == [(0, 0), (1, 3), (4, 5)]
+    assert not inside.plan.segments[1].stops
+    # With no later action the deadline is the goal's end.
+    tail = validate_goal(START, [wp(*START, gripper_action=GRIPPER_OPEN_PASSING,
+                                    gripper_target=0.02), wp(0.05, 0.0, 0.45)], LIMITS, PARAMS)
+    assert tail.passing == (PassingOpen(0, 0.02, 0.0, None),)
+
+
+def test_an_open_while_passing_is_refused_where_it_could_let_go_or_come_late() -> None:
+    goal = pick_goal()
+    goal.append(wp(0.0, 0.05, 0.47, gripper_action=GRIPPER_OPEN_PASSING, gripper_target=0.03))
+    goal.append(wp(0.0, 0.05, 0.50, gripper_action=GRIPPER_OPEN, gripper_target=0.03))
+    err = rejected(goal)                 # the pads hold the piece grasped at waypoint 2
+    assert err.index == 5 and 'hold what waypoint 2 grasped' in str(err)
+    goal[5] = wp(0.0, 0.05, 0.47, gripper_action=GRIPPER_OPEN, gripper_target=0.03)
+    goal.append(wp(0.0, 0.05, 0.45, gripper_action=GRIPPER_OPEN_PASSING, gripper_target=0.02))
+    err = rejected(goal)                 # after a release it may, but not at the last one
+    assert err.index == 7 and 'last waypoint' in str(err)
+    goal.append(wp(0.0, 0.0, 0.45))
+    assert validate_goal(START, goal, LIMITS, PARAMS).passing == (PassingOpen(7, 0.02, 0.0,
+                                                                              None),)
+    # Commanded where the approach it must precede has begun already (in its blend): late.
+    late = pick_goal()
+    late[0] = wp(*START)
+    late[1] = wp(0.06, 0.0, 0.45, blend_radius=0.02, gripper_action=GRIPPER_OPEN_PASSING,
+                 gripper_target=0.03)
+    err = rejected(late)
+    assert err.index == 1 and 'after the approach to waypoint 2 starts' in str(err)
+    for target in (0.0, 0.2, math.nan):
+        bad = pick_goal(GRIPPER_OPEN_PASSING)
+        bad[0] = wp(*START, gripper_action=GRIPPER_OPEN_PASSING, gripper_target=target)
+        err = rejected(bad)
+        assert err.index == 0 and 'target' in str(err)
+
+
+def test_open_time_is_the_finger_travel_at_the_gripper_speed() -> None:
+    assert open_time(0.025, 0.021, 0.04) == pytest.approx(0.1)
+    assert open_time(0.01, 0.03, 0.04) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match='speed'):
+        open_time(0.01, 0.02, 0.0)
 
 
 def test_requests_from_messages_and_goal_key() -> None:
