@@ -126,6 +126,10 @@ PARAMS = [
     ParamSpec('blend_radius', 0.03, 'largest blend radius at a corner of a move where no '
               'gripper action stops it (each corner gets less where the pieces need it), m; '
               '0: stop at every waypoint', 0.0, 0.1, read_only=True),
+    ParamSpec('open_on_the_way', True, "with blends, the pads open for a move's first piece "
+              'while the robot sets out from home (an open that does not stop the path, done '
+              'before the descent); false: they open at home first, the robot at rest',
+              read_only=True),
     ParamSpec('close_timeout', 1.0, 'a grasp not felt by both pads within this fails, s of '
               'hardware time', 0.05, 60.0, read_only=True),
     ParamSpec('open_timeout', 1.0, 'an open not done within this fails, s', 0.05, 60.0,
@@ -233,7 +237,7 @@ class ChessPlanner(Node):
             SegmentLimits(p['travel_velocity'], p['travel_acceleration'], p['travel_jerk']),
             SegmentLimits(p['approach_velocity'], p['approach_acceleration'],
                           p['approach_jerk']),
-            p['close_timeout'], p['open_timeout'], p['blend_radius'])
+            p['close_timeout'], p['open_timeout'], p['blend_radius'], p['open_on_the_way'])
         if p['human_present']:
             limits = human_present_limits(limits, geometry)
             self.get_logger().info(

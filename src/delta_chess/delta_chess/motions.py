@@ -21,8 +21,10 @@ at the end. The heights are the board's (travel_z, grasp_z); the gains come from
 height schedule of the trajectory generator (softer near the board). With blends
 (`MotionLimits.blend_radius` > 0) the path does not stop where no gripper action is: the
 corners above the pick and the place (lift to travel, travel to descent, retreat to the
-next travel) are blended, and the first motion's pads open at home before it sets out
-(role 'ready') so that it does not stop above the piece either. Each corner's radius is
+next travel) are blended, and the first motion's pads open as it sets out from home
+(role 'ready', GRIPPER_OPEN_PASSING: the path does not stop for it, the generator sees it
+done before the descent to the grasp) so that it stops neither at home nor above the
+piece. Each corner's radius is
 the largest that keeps the gripper and a carried piece clear of the pieces it can pass
 over (`blend_radius_at`); `check_clearance` checks the planned path against them.
 `check_reach` checks every waypoint and every straight segment with delta_control's
@@ -61,6 +63,7 @@ from delta_control.generator_core import (
     GRIPPER_CLOSE_UNTIL_CONTACT,
     GRIPPER_NONE,
     GRIPPER_OPEN,
+    GRIPPER_OPEN_PASSING,
     validate_goal,
     ValidatedGoal,
     WaypointRequest,
@@ -406,6 +409,9 @@ class MotionLimits:
     blend_radius: float = CHESS_BLEND_RADIUS
     """Largest blend radius at a corner with no gripper action (m); 0: stop at every
     waypoint, the pads opening above the piece (rest to rest)."""
+    open_on_the_way: bool = True
+    """With blends: the first motion's pads open as the robot leaves home
+    (GRIPPER_OPEN_PASSING, done before the descent), not at home at rest first."""
 
     def __post_init__(self) -> None:
         """Check the time-outs, the radius, and that the limits are scalars (one bound)."""
@@ -463,8 +469,9 @@ class PlannedWaypoint:
     motion: int
     """Index of its PieceMotion in the plan; -1 for home."""
     role: str
-    """'ready' (at home, the pads open for the first motion: with blends), 'above_pick'
-    (open there, unless 'ready' did), 'grasp' (down, close), 'lift', 'carry', 'release'
+    """'ready' (at home, the pads open for the first motion, on the way unless
+    MotionLimits.open_on_the_way is off: with blends), 'above_pick' (open there, unless
+    'ready' did), 'grasp' (down, close), 'lift', 'carry', 'release'
     (down, open), 'retreat', 'home'."""
     what: str
     """In words, for messages: 'down to g1 and grasp the white knight'."""
@@ -622,7 +629,8 @@ def move_waypoints(plan: MovePlan | Sequence[PieceMotion], geometry: BoardGeomet
     """Return the path of a plan's motions from index `first` on, then home.
 
     The path starts at home (where every move starts). With blends the first motion's
-    pads open there ('ready') and its corner above the piece is blended; later motions
+    pads open there ('ready': as the robot leaves, without stopping it, when
+    limits.open_on_the_way) and its corner above the piece is blended; later motions
     open above their piece (a stop in any case: the previous one ends with a set-down).
     """
     motions = plan.motions if isinstance(plan, MovePlan) else tuple(plan)
@@ -631,9 +639,11 @@ def move_waypoints(plan: MovePlan | Sequence[PieceMotion], geometry: BoardGeomet
     if blends and first < len(motions):
         m = motions[first]
         out.append(PlannedWaypoint(
-            _request(geometry.home, limits.travel, GRIPPER_OPEN, m.opening,
-                     limits.open_timeout), first, 'ready',
-            f'home, opening to {m.opening * 1e3:.1f} mm for the {piece_words(m.piece)}'))
+            _request(geometry.home, limits.travel,
+                     GRIPPER_OPEN_PASSING if limits.open_on_the_way else GRIPPER_OPEN,
+                     m.opening, limits.open_timeout), first, 'ready',
+            f'home, opening to {m.opening * 1e3:.1f} mm for the {piece_words(m.piece)}' +
+            (' on the way' if limits.open_on_the_way else '')))
     for i in range(first, len(motions)):
         goes_to = motions[i + 1].pick if i + 1 < len(motions) else geometry.home
         out += motion_waypoints(motions[i], i, geometry, limits, geometry.home, goes_to,
@@ -646,7 +656,7 @@ def _opening_for(path: Sequence[PlannedWaypoint], motion: int) -> tuple[float, f
     """Return (opening, time-out) of the open that prepares a motion's grasp."""
     for wp in path:
         if wp.motion == motion and wp.role in ('ready', 'above_pick') and \
-                wp.request.gripper_action == GRIPPER_OPEN:
+                wp.request.gripper_action in (GRIPPER_OPEN, GRIPPER_OPEN_PASSING):
             return wp.request.gripper_target, wp.request.gripper_duration
     raise ValueError(f'the path has no open before the grasp of motion {motion}')
 
@@ -738,7 +748,7 @@ def check_reach(start: Sequence[float], path: Sequence[PlannedWaypoint],
                     ('max_jerk', wp.request.max_jerk, goal_limits.max_jerk)):
                 if not 0.0 <= value <= high:
                     raise PlanError(f'{label}: {name} {value} outside [0, {high}]', i)
-            if wp.request.gripper_action == GRIPPER_OPEN and not (
+            if wp.request.gripper_action in (GRIPPER_OPEN, GRIPPER_OPEN_PASSING) and not (
                     0.0 < wp.request.gripper_target <= goal_limits.max_finger_opening):
                 raise PlanError(f'{label}: opening {wp.request.gripper_target} m outside (0, '
                                 f'{goal_limits.max_finger_opening}]', i)

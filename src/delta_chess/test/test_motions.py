@@ -9,6 +9,7 @@ import statistics
 from typing import Optional
 
 import chess
+import numpy as np
 import pytest
 
 from delta_chess import board as board_mod
@@ -39,6 +40,8 @@ from delta_control.generator_core import (
     GRIPPER_CLOSE_UNTIL_CONTACT,
     GRIPPER_NONE,
     GRIPPER_OPEN,
+    GRIPPER_OPEN_PASSING,
+    PassingOpen,
 )
 
 G = BoardGeometry()
@@ -115,13 +118,13 @@ def test_a_quiet_move_is_one_pick_and_place_then_home(cache: ReachCache) -> None
             lim.v_max, lim.a_max, lim.j_max), w.role
     check_reach(G.home, path, cache, LIMITS)
 
-    # With blends (the default): the pads open at home, then no stop but the grasp and
-    # the set-down; the same points and limits otherwise.
+    # With blends (the default): the pads open as the robot leaves home, then no stop but
+    # the grasp and the set-down; the same points and limits otherwise.
     blended = move_waypoints(p, G)
     assert [w.role for w in blended] == ['ready', *[w.role for w in path]]
     assert blended[0].request.position == G.home and blended[0].motion == 0
     assert (blended[0].request.gripper_action, blended[0].request.gripper_target) == (
-        GRIPPER_OPEN, m.opening)
+        GRIPPER_OPEN_PASSING, m.opening)
     assert blended[1].request.gripper_action == GRIPPER_NONE
     for a, b in zip(blended[1:], path):
         assert a.request.position == b.request.position
@@ -147,6 +150,43 @@ def test_blends_cut_a_quiet_move_by_a_fifth_and_stop_only_for_the_gripper() -> N
     # Every waypoint is still passed within its radius, the gripper at travel height or
     # on the straight lines elsewhere (trajectory.check_path did it at the loop period).
     assert check_clearance(blended, path, p.motions, G) >= board_mod.FINGER_LENGTH * 0.0
+
+
+@pytest.mark.parametrize('fen, uci', [(chess.STARTING_FEN, 'e2e4'),
+                                      ('1r5k/P7/8/8/8/8/7K/8 w - - 0 1', 'a7b8q'),
+                                      ('r3k2r/8/8/8/8/8/8/R3K2R w KQkq - 0 1', 'e1g1')])
+def test_the_pads_open_on_the_way_and_are_open_before_the_descent(fen: str, uci: str) -> None:
+    p = plan(fen, uci)
+    path = move_waypoints(p, G)
+    goal = validate_waypoints(G.home, path, LIMITS)
+    grasps = [i for i, w in enumerate(path) if w.role == 'grasp']
+    m = p.motions[0]
+    # One open while moving, at home, for the first piece: done before the approach to
+    # its grasp starts (the generator waits or stops for it otherwise) ...
+    assert goal.passing == (PassingOpen(0, m.opening, MotionLimits().open_timeout,
+                                        grasps[0]),)
+    deadline = goal.plan.segments[grasps[0]].start_s
+    times = np.arange(0.0, deadline, 1e-3)
+    r = goal.plan.sample_many(times)[0]
+    # ... and until then the gripper is at the travel height or above it (z down), where
+    # the fingertips clear every piece whatever the pads' width.
+    assert np.max(r[:, 2]) <= G.travel_z + 1e-9
+    after = goal.plan.sample_many([deadline + 0.02])[0]
+    assert after[0, 2] > G.travel_z                  # the descent starts there
+    # Grasps and set-downs still stop, with their stopping actions; no open while moving
+    # follows a grasp (the pads could be holding the piece).
+    for i, w in enumerate(path):
+        if w.role in ('grasp', 'release'):
+            assert goal.plan.segments[i].stops and w.request.gripper_action in (
+                GRIPPER_CLOSE_UNTIL_CONTACT, GRIPPER_OPEN)
+        if w.request.gripper_action == GRIPPER_OPEN_PASSING:
+            assert i < grasps[0]
+    # Without it: the pads open at home, at rest, and the plan holds 0.25 s for it.
+    home_first = move_waypoints(p, G, MotionLimits(open_on_the_way=False))
+    assert home_first[0].request.gripper_action == GRIPPER_OPEN
+    at_rest = validate_waypoints(G.home, home_first, LIMITS)
+    assert at_rest.passing == () and at_rest.plan.duration == pytest.approx(
+        goal.plan.duration + 0.25, abs=1e-9)
 
 
 def test_a_corner_beside_a_tall_piece_gets_a_small_radius_and_one_beside_pawns_a_large() -> None:
