@@ -659,7 +659,8 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     assert len(fake.gripper_commands) == count and list(seq) == [m.id for _, m in
                                                                  fake.trajectories]
 
-    # Let go at rest, then an open too wide to be done on the way: waited for at rest.
+    # Let go at rest, then an open too wide to be done on the way: waited for at rest
+    # until what is left of it fits before the descent.
     handle = graph.send(ExecutePath.Goal(waypoints=[
         waypoint(*above, action=PathWaypoint.GRIPPER_OPEN, target=0.035)]))
     assert handle is not None and graph.result(handle).result.success
@@ -672,7 +673,10 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     assert result.result.success, result.result.message
     gid = bytes(handle.goal_id.uuid).hex()
     s_traj, _ = fake.traj(f'{gid}/2')
-    assert by_seq_finger(fake, s_traj - 1) >= 0.075 - tol
+    assert by_seq_finger(fake, s_traj - 1) > 0.06           # (it started from 0.035)
+    run = [s for s in fake.samples if s[7] == f'{gid}/2' and not s[9]]
+    lower = [s for s in run if s[2][2] > 0.45 + 1e-9]
+    assert lower and min(s[4] for s in lower) >= 0.075 - tol
 
     # A gripper slower than it says: not done as the descent nears, the path stops (on the
     # travel line) and the goal aborts; no wait or close follows.

@@ -796,7 +796,11 @@ class _Execution:
             k = fl.passing.deadline
             available = run_plan.segments[k - first].start_s if k > first else 0.0
             if open_time(finger, fl.passing.target, speed) + guard > available:
-                self._finish_open(f'before the approach to waypoint {k}')
+                # Wait only until what is left of it fits before the approach.
+                self._finish_open(f'before the approach to waypoint {k}',
+                                  available - guard if k > first else None)
+                st, _ = node.latest()
+                finger = float(st.finger_position) if st is not None else finger
         for p in self.goal.passing:
             if first <= p.index < last and p.deadline is not None and p.deadline <= last:
                 available = (run_plan.segments[p.deadline - first].start_s -
@@ -809,24 +813,34 @@ class _Execution:
                         f'to waypoint {p.deadline} starts {available:.3f} s after it (nothing '
                         f'moved: make it a stopping open)')
 
-    def _finish_open(self, why: str) -> None:
-        """Wait at rest until the passing open under way is done (its time-out: abort)."""
+    def _finish_open(self, why: str, left: Optional[float] = None) -> None:
+        """Wait at rest until the passing open under way is done (its time-out: abort).
+
+        ``left``: wait only until what is left of it takes no longer than this (s, at
+        gripper_speed); the open then goes on (still under way).
+        """
         fl = self._open
         if fl is None:
             return
         node = self.node
         tol = float(node._param('finger_tolerance'))
+        speed = float(node._param('gripper_speed'))
         p = fl.passing
         what = f'the open to {p.target} m commanded at waypoint {p.index}, {why}'
+
+        def done(st: ControllerState) -> bool:
+            finger = float(st.finger_position)
+            return open_complete(fl.start_finger, p.target, finger, tol) or (
+                left is not None and open_time(finger, p.target, speed) <= left)
+
         try:
-            self._wait(lambda st: open_complete(fl.start_finger, p.target,
-                                                float(st.finger_position), tol),
-                       what=what, expected_hw=fl.timeout, hw_timeout=fl.timeout,
-                       t0_ns=fl.t0_ns)
+            st = self._wait(done, what=what, expected_hw=fl.timeout, hw_timeout=fl.timeout,
+                            t0_ns=fl.t0_ns)
         except _HardwareTimeoutError as exc:
             raise _AbortError(f'{what} did not complete within {fl.timeout} s; fingers '
                               f'stopped') from exc
-        self._open = None
+        if open_complete(fl.start_finger, p.target, float(st.finger_position), tol):
+            self._open = None
 
     # --- gripper ------------------------------------------------------------------------
     def _gripper(self, index: int, wp: Waypoint) -> None:
