@@ -699,6 +699,27 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     mine = [s[2] for s in fake.samples if s[7] in (f'{gid}/2', f'{gid}/stop')]
     assert max(r[2] for r in mine) < 0.45 + 1e-4 and mine[-1][0] <= above[0] + 1e-9
 
+    # One inside a run, too close to the approach after it to be done on the way: the run
+    # ends at rest at its waypoint, the open goes out there, the rest follows.
+    fake.finger_slowdown, fake.finger = 1.0, 0.05
+    count = len(fake.gripper_commands)
+    handle = graph.send(ExecutePath.Goal(waypoints=[
+        waypoint(0.06, 0.0, 0.45, blend=0.01, action=passing, target=0.06),
+        waypoint(0.04, 0.0, 0.45, blend=0.01),
+        waypoint(0.04, 0.0, 0.50, v=0.5, action=PathWaypoint.GRIPPER_WAIT, duration=0.05)]))
+    assert handle is not None, graph.status[-1].message
+    result = graph.result(handle)
+    assert result.result.success, result.result.message
+    gid = bytes(handle.goal_id.uuid).hex()
+    assert [m.id for _, m in fake.trajectories if m.id.startswith(gid)] == [f'{gid}/0',
+                                                                             f'{gid}/2']
+    s_open, open_cmd = fake.gripper_commands[count]
+    first = [s for s in fake.samples if s[7] == f'{gid}/0']
+    assert open_cmd.target == 0.06 and s_open >= min(s[0] for s in first if s[9])
+    lower = [s for s in fake.samples if s[7] == f'{gid}/2' and s[2][2] > 0.45 + 1e-9
+             and not s[9]]
+    assert lower and min(s[4] for s in lower) >= 0.06 - tol
+
 
 def by_seq_finger(fake: FakeController, seq: int) -> float:
     return next(s[4] for s in fake.samples if s[0] == seq)

@@ -103,6 +103,7 @@ from delta_control.generator_core import (
     open_time,
     PassingOpen,
     path_progress,
+    plan_run,
     requests_from_msgs,
     run_of,
     schedule_from,
@@ -648,19 +649,39 @@ class _Execution:
                                f'states)')
         return result
 
-    def _run(self, first: int, last: int) -> None:
-        """Move from waypoint ``first`` through the blended ones to ``last``, then act there."""
+    def _run(self, first: int, whole_last: int) -> None:
+        """Move from waypoint ``first`` through the blended ones to ``last``, then act there.
+
+        A passing open inside the run that could not be done before its deadline there
+        (`_open_split`) ends the run at its waypoint instead, at rest, and the rest of the
+        run follows from there (both planned again from the reference and checked).
+        """
         node = self.node
-        wp = self.goal.waypoints[last]
+        split = self._open_split(first, whole_last)
+        last = whole_last if split is None else split
         state = self._wait(lambda st: True, what='controller state', expected_hw=0.0)
         start = tuple(float(x) for x in state.r)
         try:
-            run_plan = run_of(self.goal, first, last, start, node.limits.default, node.params,
-                              node.point_period)
+            if split is None:
+                run_plan = run_of(self.goal, first, last, start, node.limits.default,
+                                  node.params, node.point_period)
+            else:
+                run_plan = plan_run(start, self.goal.waypoints[first:last + 1],
+                                    self.goal.plan.segments[first].start_position,
+                                    node.limits.default, node.params, node.point_period)
         except PathError as exc:
             raise _AbortError(f'cannot plan from the current reference {list(start)}: {exc}') \
                 from exc
         self._before_run(first, last, run_plan)
+        self._move(first, last, run_plan, start)
+        if split is not None:
+            self._run(split + 1, whole_last)
+
+    def _move(self, first: int, last: int, run_plan: PlannedPath,
+              start: tuple[float, ...]) -> None:
+        """Send one run's trajectory, follow it, then do its last waypoint's action."""
+        node = self.node
+        wp = self.goal.waypoints[last]
         if run_plan.segments[-1].motion_end_s == 0.0 and start == wp.position:
             # Nothing to move (an action where the reference already rests): no trajectory.
             self.waypoint = last
@@ -779,12 +800,11 @@ class _Execution:
             self._command_open(p, st)
 
     def _before_run(self, first: int, last: int, run_plan: PlannedPath) -> None:
-        """Keep the passing opens' deadlines for a run about to start.
+        """Keep the deadline of the passing open under way for a run about to start.
 
-        An open under way whose deadline is this run's start, or that would not be done
-        (at the gripper speed, less the guard) by its deadline inside the run, is waited
-        for here, at rest; an open to be commanded inside the run that could not be done
-        by its deadline there refuses the run before it moves.
+        One whose deadline is this run's start is waited for here, at rest; one that
+        would not be done (at gripper_speed, less the guard) by its deadline inside the
+        run is waited for until what is left of it fits.
         """
         node = self.node
         speed = float(node._param('gripper_speed'))
@@ -801,17 +821,29 @@ class _Execution:
                                   available - guard if k > first else None)
                 st, _ = node.latest()
                 finger = float(st.finger_position) if st is not None else finger
+
+    def _open_split(self, first: int, last: int) -> Optional[int]:
+        """Return the first passing open's waypoint in a run that it would make late, or None.
+
+        Late: not done (at gripper_speed, less the guard) by its deadline in the run. The
+        fingers start from where they are now, or from the target of an open under
+        way (done before this one is commanded: its deadline comes first).
+        """
+        node = self.node
+        speed = float(node._param('gripper_speed'))
+        guard = self._open_guard()
+        st, _ = node.latest()
+        finger = float(st.finger_position) if st is not None else 0.0
+        if self._open is not None:
+            finger = self._open.passing.target
+        segments = self.goal.plan.segments
         for p in self.goal.passing:
             if first <= p.index < last and p.deadline is not None and p.deadline <= last:
-                available = (run_plan.segments[p.deadline - first].start_s -
-                             run_plan.segments[p.index - first].motion_end_s)
-                need = open_time(finger, p.target, speed) + guard
-                if need > available:
-                    raise _AbortError(
-                        f'the open to {p.target} m while passing waypoint {p.index} needs '
-                        f'{need:.3f} s from {finger:.4g} m at {speed} m/s, and the approach '
-                        f'to waypoint {p.deadline} starts {available:.3f} s after it (nothing '
-                        f'moved: make it a stopping open)')
+                available = segments[p.deadline].start_s - segments[p.index].motion_end_s
+                if open_time(finger, p.target, speed) + guard > available:
+                    return p.index
+                finger = p.target
+        return None
 
     def _finish_open(self, why: str, left: Optional[float] = None) -> None:
         """Wait at rest until the passing open under way is done (its time-out: abort).
