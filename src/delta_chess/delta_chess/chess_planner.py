@@ -126,9 +126,9 @@ PARAMS = [
     ParamSpec('blend_radius', 0.03, 'largest blend radius at a corner of a move where no '
               'gripper action stops it (each corner gets less where the pieces need it), m; '
               '0: stop at every waypoint', 0.0, 0.1, read_only=True),
-    ParamSpec('open_on_the_way', True, "with blends, the pads open for a move's first piece "
-              'while the robot sets out from home (an open that does not stop the path, done '
-              'before the descent); false: they open at home first, the robot at rest',
+    ParamSpec('open_on_the_way', True, 'with blends, the pads open for each piece on the way '
+              "to it (from home, or the previous set-down's retreat: an open that does not stop "
+              'the path, done before the descent); false: at rest, at home or above the piece',
               read_only=True),
     ParamSpec('close_timeout', 1.0, 'a grasp not felt by both pads within this fails, s of '
               'hardware time', 0.05, 60.0, read_only=True),

@@ -24,7 +24,8 @@ corners above the pick and the place (lift to travel, travel to descent, retreat
 next travel) are blended, and the first motion's pads open as it sets out from home
 (role 'ready', GRIPPER_OPEN_PASSING: the path does not stop for it, the generator sees it
 done before the descent to the grasp) so that it stops neither at home nor above the
-piece. Each corner's radius is
+piece; a later motion's pads open on the way too, from the corner of the retreat before
+it. Each corner's radius is
 the largest that keeps the gripper and a carried piece clear of the pieces it can pass
 over (`blend_radius_at`); `check_clearance` checks the planned path against them.
 `check_reach` checks every waypoint and every straight segment with delta_control's
@@ -571,12 +572,16 @@ def _with_source(m: PieceMotion) -> tuple[tuple[str, float, float, int], ...]:
 def motion_waypoints(m: PieceMotion, index: int, geometry: BoardGeometry,
                      limits: MotionLimits, came_from: Optional[Sequence[float]] = None,
                      goes_to: Optional[Sequence[float]] = None,
-                     opened: bool = False) -> list[PlannedWaypoint]:
+                     opened: bool = False,
+                     next_opening: Optional[float] = None) -> list[PlannedWaypoint]:
     """Return the six waypoints of one motion (above, grasp, lift, carry, release, retreat).
 
     With blends (limits.blend_radius > 0), the corners get `blend_radius_at`'s radii:
-    above the pick when ``opened`` (the pads opened before, at 'ready'; coming from
-    ``came_from``), the lift and the carry, and the retreat (going to ``goes_to``).
+    above the pick when ``opened`` (the pads opened before: at 'ready', or on the way
+    from the motion before; coming from ``came_from``), the lift and the carry, and the
+    retreat (going to ``goes_to``). ``next_opening`` (m): the pads open to it for the
+    next motion as the retreat's corner is passed (GRIPPER_OPEN_PASSING); that corner's
+    radius then keeps the wider of the release and that opening clear of the pieces.
     """
     tz = geometry.travel_z
     name = piece_words(m.piece)
@@ -592,7 +597,8 @@ def motion_waypoints(m: PieceMotion, index: int, geometry: BoardGeometry,
         r_carry = blend_radius_at(m.place, back, m.standing, carried, geometry, cap)
         r_retreat = blend_radius_at(
             m.place, None if goes_to is None else _unit_xy(m.place, goes_to),
-            _with_placed(m), _footprint(m.release, None, geometry), geometry, cap)
+            _with_placed(m), _footprint(max(m.release, next_opening or 0.0), None, geometry),
+            geometry, cap)
         if opened:
             r_above = blend_radius_at(
                 m.pick, None if came_from is None else _unit_xy(m.pick, came_from),
@@ -614,8 +620,12 @@ def motion_waypoints(m: PieceMotion, index: int, geometry: BoardGeometry,
         PlannedWaypoint(_request(m.place, limits.approach, GRIPPER_OPEN, m.release,
                                  limits.open_timeout), index, 'release',
                         f'set the {name} down on {m.target} and let go'),
-        PlannedWaypoint(_request(above_place, limits.approach, blend=r_retreat), index,
-                        'retreat', f'up from {m.target}'),
+        PlannedWaypoint(
+            _request(above_place, limits.approach, blend=r_retreat) if next_opening is None
+            else _request(above_place, limits.approach, GRIPPER_OPEN_PASSING, next_opening,
+                          limits.open_timeout, blend=r_retreat), index, 'retreat',
+            f'up from {m.target}' + ('' if next_opening is None else
+                                     f', opening to {next_opening * 1e3:.1f} mm on the way')),
     ]
 
 
@@ -631,7 +641,8 @@ def move_waypoints(plan: MovePlan | Sequence[PieceMotion], geometry: BoardGeomet
     The path starts at home (where every move starts). With blends the first motion's
     pads open there ('ready': as the robot leaves, without stopping it, when
     limits.open_on_the_way) and its corner above the piece is blended; later motions
-    open above their piece (a stop in any case: the previous one ends with a set-down).
+    open as the retreat of the one before passes its corner (limits.open_on_the_way;
+    otherwise above their piece, at rest).
     """
     motions = plan.motions if isinstance(plan, MovePlan) else tuple(plan)
     out: list[PlannedWaypoint] = []
@@ -644,10 +655,15 @@ def move_waypoints(plan: MovePlan | Sequence[PieceMotion], geometry: BoardGeomet
                      m.opening, limits.open_timeout), first, 'ready',
             f'home, opening to {m.opening * 1e3:.1f} mm for the {piece_words(m.piece)}' +
             (' on the way' if limits.open_on_the_way else '')))
+    on_the_way = blends and limits.open_on_the_way
     for i in range(first, len(motions)):
-        goes_to = motions[i + 1].pick if i + 1 < len(motions) else geometry.home
-        out += motion_waypoints(motions[i], i, geometry, limits, geometry.home, goes_to,
-                                opened=blends and i == first)
+        more = i + 1 < len(motions)
+        goes_to = motions[i + 1].pick if more else geometry.home
+        came_from = geometry.home if i == first else motions[i - 1].place
+        out += motion_waypoints(motions[i], i, geometry, limits, came_from, goes_to,
+                                opened=blends and (i == first or on_the_way),
+                                next_opening=motions[i + 1].opening if on_the_way and more
+                                else None)
     out.append(home_waypoint(geometry, limits))
     return out
 
@@ -655,8 +671,9 @@ def move_waypoints(plan: MovePlan | Sequence[PieceMotion], geometry: BoardGeomet
 def _opening_for(path: Sequence[PlannedWaypoint], motion: int) -> tuple[float, float]:
     """Return (opening, time-out) of the open that prepares a motion's grasp."""
     for wp in path:
-        if wp.motion == motion and wp.role in ('ready', 'above_pick') and \
-                wp.request.gripper_action in (GRIPPER_OPEN, GRIPPER_OPEN_PASSING):
+        ours = (wp.motion == motion and wp.role in ('ready', 'above_pick')) or (
+            wp.motion == motion - 1 and wp.role == 'retreat')
+        if ours and wp.request.gripper_action in (GRIPPER_OPEN, GRIPPER_OPEN_PASSING):
             return wp.request.gripper_target, wp.request.gripper_duration
     raise ValueError(f'the path has no open before the grasp of motion {motion}')
 
@@ -809,6 +826,10 @@ def _carried_state(path: Sequence[PlannedWaypoint], i: int, motions: Sequence[Pi
     opened = any(w.motion == k and w.role == 'ready' for w in path[:i])
     if wp.role == 'grasp' or opened:
         opening = m.opening
+    elif after_release and prev is not None and \
+            prev.request.gripper_action == GRIPPER_OPEN_PASSING:
+        # Opening on the way from the release's width to this grasp's (done by the grasp).
+        opening = max(motions[prev.motion].release, m.opening)
     elif after_release:
         assert prev is not None
         opening = motions[prev.motion].release

@@ -160,33 +160,47 @@ def test_the_pads_open_on_the_way_and_are_open_before_the_descent(fen: str, uci:
     path = move_waypoints(p, G)
     goal = validate_waypoints(G.home, path, LIMITS)
     grasps = [i for i, w in enumerate(path) if w.role == 'grasp']
-    m = p.motions[0]
-    # One open while moving, at home, for the first piece: done before the approach to
-    # its grasp starts (the generator waits or stops for it otherwise) ...
-    assert goal.passing == (PassingOpen(0, m.opening, MotionLimits().open_timeout,
-                                        grasps[0]),)
+    retreats = [i for i, w in enumerate(path) if w.role == 'retreat']
+    timeout = MotionLimits().open_timeout
+    # One open while moving per motion: at home for the first, at the corner of the
+    # retreat before for the others; each done before the approach to its grasp starts
+    # (the generator waits, splits the run or stops for it otherwise) ...
+    expect = [PassingOpen(0, p.motions[0].opening, timeout, grasps[0])]
+    expect += [PassingOpen(retreats[k - 1], p.motions[k].opening, timeout, grasps[k])
+               for k in range(1, len(p.motions))]
+    assert goal.passing == tuple(expect)
     deadline = goal.plan.segments[grasps[0]].start_s
-    times = np.arange(0.0, deadline, 1e-3)
-    r = goal.plan.sample_many(times)[0]
-    # ... and until then the gripper is at the travel height or above it (z down), where
-    # the fingertips clear every piece whatever the pads' width.
+    r = goal.plan.sample_many(np.arange(0.0, deadline, 1e-3))[0]
+    # ... the first from home at the travel height or above it (z down), where the
+    # fingertips clear every piece whatever the pads' width; the descent starts there.
     assert np.max(r[:, 2]) <= G.travel_z + 1e-9
-    after = goal.plan.sample_many([deadline + 0.02])[0]
-    assert after[0, 2] > G.travel_z                  # the descent starts there
+    assert goal.plan.sample_many([deadline + 0.02])[0][0, 2] > G.travel_z
     # Grasps and set-downs still stop, with their stopping actions; no open while moving
-    # follows a grasp (the pads could be holding the piece).
+    # comes while the pads hold a piece (between a grasp and its set-down).
+    holding = False
     for i, w in enumerate(path):
         if w.role in ('grasp', 'release'):
             assert goal.plan.segments[i].stops and w.request.gripper_action in (
                 GRIPPER_CLOSE_UNTIL_CONTACT, GRIPPER_OPEN)
+        holding = w.role == 'grasp' or (holding and w.role != 'release')
         if w.request.gripper_action == GRIPPER_OPEN_PASSING:
-            assert i < grasps[0]
-    # Without it: the pads open at home, at rest, and the plan holds 0.25 s for it.
+            assert not holding and w.role in ('ready', 'retreat'), w.role
+    # Only the grasps, the set-downs, home and 'ready' (nothing to move) stop.
+    stops = {w.role for w, seg in zip(path, goal.plan.segments) if seg.stops}
+    assert stops == {'ready', 'grasp', 'release', 'home'}
+    # The pads' width while they open on the way (the wider of the two) clears the pieces.
+    assert check_clearance(goal.plan, path, p.motions, G) > 0.0
+    # A later grasp that felt nothing is tried again from above, opening as wide again.
+    again = retry_waypoints(path, grasps[-1], G, MotionLimits())
+    assert (again[0].request.gripper_action, again[0].request.gripper_target) == (
+        GRIPPER_OPEN, p.motions[-1].opening)
+    # Without it: the pads open at rest, at home and above each later piece.
     home_first = move_waypoints(p, G, MotionLimits(open_on_the_way=False))
     assert home_first[0].request.gripper_action == GRIPPER_OPEN
+    assert not any(w.request.gripper_action == GRIPPER_OPEN_PASSING for w in home_first)
     at_rest = validate_waypoints(G.home, home_first, LIMITS)
-    assert at_rest.passing == () and at_rest.plan.duration == pytest.approx(
-        goal.plan.duration + 0.25, abs=1e-9)
+    assert at_rest.passing == () and at_rest.plan.duration >= (
+        goal.plan.duration + 0.25 * len(p.motions) - 1e-9)
 
 
 def test_a_corner_beside_a_tall_piece_gets_a_small_radius_and_one_beside_pawns_a_large() -> None:
