@@ -474,10 +474,14 @@ def run_of(goal: ValidatedGoal, first: int, last: int, start: Sequence[float],
 
     Where the run was planned to start (the reference left at rest by the previous run):
     the validated plan's run (PlannedPath.run: planned and checked with the goal);
-    elsewhere it is planned again from there (plan_run). Raises PathError.
+    elsewhere it is planned again from there (plan_run). So is a part of a run (one
+    split at a blended waypoint: it starts or ends inside the validated plan's blend),
+    its last waypoint then a stop. Raises PathError.
     """
-    expected = goal.plan.segments[first].start_position
-    if max(abs(float(a) - b) for a, b in zip(start, expected)) <= 1e-12:
+    segments = goal.plan.segments
+    expected = segments[first].start_position
+    part = not segments[last].stops or (first > 0 and not segments[first - 1].stops)
+    if not part and max(abs(float(a) - b) for a, b in zip(start, expected)) <= 1e-12:
         return goal.plan.run(first, last)
     return plan_run(start, goal.waypoints[first:last + 1], expected, default_limits, params,
                     period)

@@ -103,7 +103,6 @@ from delta_control.generator_core import (
     open_time,
     PassingOpen,
     path_progress,
-    plan_run,
     requests_from_msgs,
     run_of,
     schedule_from,
@@ -662,13 +661,8 @@ class _Execution:
         state = self._wait(lambda st: True, what='controller state', expected_hw=0.0)
         start = tuple(float(x) for x in state.r)
         try:
-            if split is None:
-                run_plan = run_of(self.goal, first, last, start, node.limits.default,
-                                  node.params, node.point_period)
-            else:
-                run_plan = plan_run(start, self.goal.waypoints[first:last + 1],
-                                    self.goal.plan.segments[first].start_position,
-                                    node.limits.default, node.params, node.point_period)
+            run_plan = run_of(self.goal, first, last, start, node.limits.default, node.params,
+                              node.point_period)
         except PathError as exc:
             raise _AbortError(f'cannot plan from the current reference {list(start)}: {exc}') \
                 from exc

@@ -297,6 +297,13 @@ def test_blend_radii_pass_to_the_plan_and_runs_end_at_the_stops() -> None:
         moved = run_of(goal, first, last, np.add(seg0.start_position, 0.001), LIMITS.default,
                        PARAMS)
         assert moved.start == tuple(np.add(seg0.start_position, 0.001))
+    # A part of a run (split at a blended waypoint) is planned again, ending at rest there;
+    # so is the rest of it, from exactly where the part ended.
+    head = run_of(goal, 0, 1, goal.plan.segments[0].start_position, LIMITS.default, PARAMS)
+    assert head.segments[-1].stops and head.end == goal.waypoints[1].position
+    tail = run_of(goal, 2, 2, goal.waypoints[1].position, LIMITS.default, PARAMS)
+    assert tail.start == goal.waypoints[1].position and tail.end == goal.waypoints[2].position
+    assert tail.segments[0].start_s == 0.0 and tail.sample(0.0).rd.tolist() == [0.0] * 3
     with pytest.raises(ValueError, match='not a run'):
         goal.plan.run(0, 1)
     with pytest.raises(ValueError, match='inside a blend'):
