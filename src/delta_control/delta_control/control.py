@@ -14,7 +14,6 @@ direction of the contact force, which lowers its x impedance inside the sensor b
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import logging
 import math
@@ -25,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from delta_control import dynamics as dyn
 from delta_control import kinematics as kin
+from delta_control import rules
 from delta_control.errors import ParameterError
 from delta_control.model import DeltaParams
 
@@ -205,10 +205,10 @@ class TactileFilter:
         The correction is -k_star (f1_filtered - f2_filtered) (exact discretisation of
         ks / (s + ks) for inputs held constant over dt).
         """
-        w = 1.0 - math.exp(-self.ks * max(dt, 0.0))
-        self.f1 += w * (float(f1) - self.f1)
-        self.f2 += w * (float(f2) - self.f2)
-        return -self.k_star * (self.f1 - self.f2)
+        w = rules.low_pass_weight(self.ks, dt)
+        self.f1 = rules.lerp(self.f1, float(f1), w)
+        self.f2 = rules.lerp(self.f2, float(f2), w)
+        return rules.tactile_correction(self.k_star, self.f1, self.f2)
 
 
 def check_nonneg(value: float, name: str) -> float:
@@ -234,17 +234,15 @@ class GainRamp:
 
     def weight(self, t: float) -> float:
         """Return the ramp progress in [0, 1] at time t (s)."""
-        if self.duration <= 0.0 or t >= self.t0 + self.duration:
-            return 1.0
-        return min(1.0, max(0.0, (t - self.t0) / self.duration))
+        return rules.ramp_weight(t, self.t0, self.duration)
 
     def evaluate(self, t: float) -> tuple[FloatArray, FloatArray]:
         """Return (kp, kv) at time t (s)."""
         w = self.weight(t)
-        if w >= 1.0:
+        if w >= 1.0:        # rules.ramp_gain, without copying the targets
             return self.kp_to, self.kv_to
-        return (self.kp_from + w * (self.kp_to - self.kp_from),
-                self.kv_from + w * (self.kv_to - self.kv_from))
+        return (rules.lerp(self.kp_from, self.kp_to, w),
+                rules.lerp(self.kv_from, self.kv_to, w))
 
     def set_target(self, kp: ArrayLike, kv: ArrayLike, t: float, ramp_time: float = 0.0,
                    start: tuple[FloatArray, FloatArray] | None = None) -> None:
@@ -301,17 +299,11 @@ class GainSchedule:
 
     def evaluate_height(self, height: float) -> tuple[FloatArray, FloatArray]:
         """Return (kp, kv) (3,) at a height above the board (m)."""
-        hl = self._hlist
-        if height <= hl[0] or len(hl) == 1:
-            return self.kp[0].copy(), self.kv[0].copy()
-        if height >= hl[-1]:
-            return self.kp[-1].copy(), self.kv[-1].copy()
-        i = bisect.bisect_right(hl, height) - 1
-        s = (height - hl[i]) / (hl[i + 1] - hl[i])
-        if self.smooth:
-            s = s * s * (3.0 - 2.0 * s)
-        return (self.kp[i] + s * (self.kp[i + 1] - self.kp[i]),
-                self.kv[i] + s * (self.kv[i + 1] - self.kv[i]))
+        i, s = rules.schedule_segment(self._hlist, height, self.smooth)
+        if s == 0.0:
+            return self.kp[i].copy(), self.kv[i].copy()
+        return (rules.lerp(self.kp[i], self.kp[i + 1], s),
+                rules.lerp(self.kv[i], self.kv[i + 1], s))
 
     def evaluate(self, z3: float) -> tuple[FloatArray, FloatArray]:
         """Return (kp, kv) (3,) for the gripper height z3 (m, delta_base, z down)."""
@@ -400,8 +392,8 @@ def control_step(y: ArrayLike, ydot: ArrayLike, q_prev: ArrayLike, r: ArrayLike,
     kp_a, kv_a = np.asarray(kp, dtype=np.float64), np.asarray(kv, dtype=np.float64)
     if schedule is not None:
         kp_s, kv_s = schedule.evaluate(float(z[2]))
-        kp_a = kp_a + ramp_weight * (kp_s - kp_a)
-        kv_a = kv_a + ramp_weight * (kv_s - kv_a)
+        kp_a = rules.lerp(kp_a, kp_s, ramp_weight)
+        kv_a = rules.lerp(kv_a, kv_s, ramp_weight)
     v_cmd = task_space_law(z, zdot, r, rdot, rddot, kp_a, kv_a)
     if v_tactile is not None:
         v_cmd = v_cmd + _vec(v_tactile, 3, 'v_tactile')

@@ -15,8 +15,10 @@ stay together.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import logging
 import math
+from pathlib import Path
 from typing import Any, Callable, TYPE_CHECKING
 
 import numpy as np
@@ -25,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from delta_control import control as ctl
 from delta_control import dynamics as dyn
 from delta_control import kinematics as kin
+from delta_control import rules
 from delta_control.errors import (
     ForwardKinematicsError,
     ForwardKinematicsSingularityError,
@@ -41,6 +44,7 @@ _LOG = logging.getLogger(__name__)
 
 try:
     import numba
+    import numba.extending
 except ImportError:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
     NUMBA_VERSION: str | None = None
@@ -91,6 +95,49 @@ def _njit(fn: Callable[..., Any]) -> Callable[..., Any]:
         return fn
     return numba.njit(cache=True, fastmath=False, error_model='numpy')(fn)
 
+
+KERNEL_SOURCES = ('fast.py', 'native_loop.py', 'rules.py', 'loop.py', 'kinematics.py',
+                  'model.py')
+"""The modules whose code or constants the cached kernels of this folder compile in."""
+
+
+def drop_stale_kernels(folder: Path | None = None) -> bool:
+    """Empty this folder's numba cache if any of KERNEL_SOURCES changed since it was filled.
+
+    folder: the cache folder (default: numba's for this module). Returns True if it did.
+
+    numba keys a cached kernel on its own file only: a kernel calling a rule of
+    delta_control.rules (or a kernel of fast.py, or freezing a constant of kinematics)
+    would otherwise load its old machine code after that other file changed.
+    """
+    here = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for name in KERNEL_SOURCES:
+        digest.update((here / name).read_bytes())
+    try:
+        if folder is None:
+            from numba.core.caching import FunctionCache
+            folder = Path(FunctionCache(drop_stale_kernels)._cache_path)
+        stamp = folder / 'delta_control_sources.sha256'
+        if stamp.exists() and stamp.read_text() == digest.hexdigest():
+            return False
+        stems = tuple(name[:-3] + '.' for name in KERNEL_SOURCES)
+        for old in folder.glob('*.nb[ic]'):
+            if old.name.startswith(stems):
+                old.unlink(missing_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except (OSError, RuntimeError) as exc:     # no writable cache: numba compiles anew
+        _LOG.warning('numba cache of %s not checked: %s', here, exc)
+    return True
+
+
+if AVAILABLE:
+    drop_stale_kernels()
+    # The per-sample rules (delta_control.rules) are written once, as plain Python: the
+    # reference calls them so, and a kernel that calls one gets it compiled from that source.
+    for _rule in rules.RULES:
+        numba.extending.register_jitable(_rule)
 
 _ROT = np.ascontiguousarray(kin.ARM_ROTATIONS)
 _XI = np.array([1, 2, 4, 5, 7, 8], dtype=np.int64)
@@ -717,32 +764,16 @@ def _control_step(p: FloatArray, y: FloatArray, ydot: FloatArray, q_state: Float
         kp[r] = cmd[C_KP + r]
         kv[r] = cmd[C_KV + r]
     if cfg[G_USE_SCHED] != 0.0:
-        n = sched_h.shape[0]
-        height = cfg[G_BOARD_Z] - z[2]
-        kps = np.empty(3)
-        kvs = np.empty(3)
-        if height <= sched_h[0] or n == 1:
-            for r in range(3):
-                kps[r] = sched_kp[0, r]
-                kvs[r] = sched_kv[0, r]
-        elif height >= sched_h[n - 1]:
-            for r in range(3):
-                kps[r] = sched_kp[n - 1, r]
-                kvs[r] = sched_kv[n - 1, r]
-        else:
-            i = 0
-            while sched_h[i + 1] <= height:
-                i += 1
-            f = (height - sched_h[i]) / (sched_h[i + 1] - sched_h[i])
-            if cfg[G_SMOOTH] != 0.0:
-                f = f * f * (3.0 - 2.0 * f)
-            for r in range(3):
-                kps[r] = sched_kp[i, r] + f * (sched_kp[i + 1, r] - sched_kp[i, r])
-                kvs[r] = sched_kv[i, r] + f * (sched_kv[i + 1, r] - sched_kv[i, r])
+        i, f = rules.schedule_segment(sched_h, cfg[G_BOARD_Z] - z[2], cfg[G_SMOOTH] != 0.0)
         w = cfg[G_WEIGHT]
-        for r in range(3):
-            kp[r] = kp[r] + w * (kps[r] - kp[r])
-            kv[r] = kv[r] + w * (kvs[r] - kv[r])
+        for r in range(3):       # GainSchedule.evaluate_height, then the ramp onto it
+            if f == 0.0:
+                kps, kvs = sched_kp[i, r], sched_kv[i, r]
+            else:
+                kps = rules.lerp(sched_kp[i, r], sched_kp[i + 1, r], f)
+                kvs = rules.lerp(sched_kv[i, r], sched_kv[i + 1, r], f)
+            kp[r] = rules.lerp(kp[r], kps, w)
+            kv[r] = rules.lerp(kv[r], kvs, w)
     vcmd = np.empty(3)
     for r in range(3):
         vcmd[r] = (kp[r] * (cmd[C_R + r] - z[r]) + kv[r] * (cmd[C_RDOT + r] - zdot[r])

@@ -24,7 +24,6 @@ experiments run the very same code in-process:
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass, field
 import enum
 import math
@@ -34,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from delta_control import kinematics as kin
+from delta_control import rules
 from delta_control.control import ControllerCore, ControlStepResult, GainSchedule
 from delta_control.errors import DeltaControlError, ParameterError
 from delta_control.model import DeltaParams
@@ -44,10 +44,10 @@ FloatArray = NDArray[np.float64]
 class LoopState(enum.IntEnum):
     """Controller states; the values are delta_msgs/ControllerState.STATE_*."""
 
-    DISARMED = 0
-    ARMED = 1
-    ERROR = 2
-    ESTOP = 3
+    DISARMED = rules.DISARMED
+    ARMED = rules.ARMED
+    ERROR = rules.ERROR
+    ESTOP = rules.ESTOP
 
 
 class GainError(ValueError):
@@ -169,18 +169,15 @@ class ReferenceTrack:
         for polynomials up to degree 5, so the points may be spaced wider than the sample
         period.
         """
-        ts = self._t
         if not t_rel >= 0.0:
             raise ValueError(f'trajectory sampled at {t_rel} s, before its start (or NaN)')
-        if t_rel <= ts[0]:
-            return self.r[0], self.rd[0], self.rdd[0], len(ts) == 1, 0, 0.0
-        if t_rel >= ts[-1]:
+        where, i, s = rules.track_segment(self._t, t_rel)
+        if where < 0:
+            return self.r[0], self.rd[0], self.rdd[0], len(self._t) == 1, 0, 0.0
+        if where > 0:
             zero = np.zeros(3)
-            return self.r[-1], zero, zero, True, len(ts) - 1, 0.0
-        i = bisect.bisect_right(ts, t_rel) - 1
-        h = self._h[i]
-        s = (t_rel - ts[i]) / h
-        prv = _hermite_rows(s, h) @ self._stack[i]
+            return self.r[-1], zero, zero, True, i, 0.0
+        prv = _hermite_rows(s, self._h[i]) @ self._stack[i]
         return prv[0], prv[1], prv[2], False, i, s
 
 
@@ -222,17 +219,17 @@ def quintic_hermite(p0: FloatArray, v0: FloatArray, a0: FloatArray, p1: FloatArr
     return pva[0], pva[1], pva[2]
 
 
-OPEN_DEADBAND = 2e-4
+OPEN_DEADBAND = rules.OPEN_DEADBAND
 """An OPEN finds the fingers wider than its target by more than this (m): it closes to it."""
 
 
 class GripperMode(enum.IntEnum):
     """Finger commands; STOP, OPEN, CLOSE are delta_msgs/GripperCommand modes."""
 
-    STOP = 0
-    OPEN = 1
-    CLOSE = 2
-    NARROW = 3
+    STOP = rules.GRIP_STOP
+    OPEN = rules.GRIP_OPEN
+    CLOSE = rules.GRIP_CLOSE
+    NARROW = rules.GRIP_NARROW
     """Internal, never commanded: an OPEN to a target narrower than the fingers, closing
     to it (then STOP)."""
 
@@ -261,26 +258,14 @@ class GripperLogic:
     def velocity(self, separation: float) -> float:
         """Return the finger velocity command, m/s (positive opening).
 
-        OPEN moves the fingers to the target width: opening until the separation reaches
-        it; found wider than the target by more than OPEN_DEADBAND, closing to it (NARROW).
-        Either way it stops there (STOP latches, so it never hunts about the target).
+        The rule is rules.gripper_velocity (open to the target, close to it from wider
+        than OPEN_DEADBAND, stop there; close and keep pressing).
         """
-        if self.mode == GripperMode.CLOSE:
-            return -self.speed
-        if self.mode == GripperMode.OPEN:
-            if separation > self.target + OPEN_DEADBAND:
-                self.mode = GripperMode.NARROW
-                return -self.speed
-            if separation >= self.target:
-                self.mode = GripperMode.STOP
-                return 0.0
-            return self.speed
-        if self.mode == GripperMode.NARROW:
-            if separation <= self.target:
-                self.mode = GripperMode.STOP
-                return 0.0
-            return -self.speed
-        return 0.0
+        velocity, mode = rules.gripper_velocity(int(self.mode), self.target, self.speed,
+                                                separation)
+        if mode != self.mode:
+            self.mode = GripperMode(mode)
+        return velocity
 
 
 @dataclass
@@ -426,8 +411,7 @@ class ImpedanceLoop:
 
     # --- the sample -----------------------------------------------------------------------
     def _latch(self, message: str) -> None:
-        if self.state == LoopState.ARMED or self.state == LoopState.DISARMED:
-            self.state = LoopState.ERROR
+        self.state = LoopState(rules.latched_state(self.state))
         self.message = message
         self.track = None
 
@@ -509,9 +493,8 @@ _ZERO.setflags(write=False)
 
 
 def _lerp_row(a: FloatArray, i: int, w: float) -> FloatArray:
-    if i + 1 >= a.shape[0] or w == 0.0:
-        return np.asarray(a[i])
-    return np.asarray(a[i] + w * (a[i + 1] - a[i]))
+    j, wj = rules.profile_point(a.shape[0], i, w)
+    return np.asarray(rules.lerp(a[i], a[j], wj))
 
 
 def _fmt_gain(v: ArrayLike) -> str:

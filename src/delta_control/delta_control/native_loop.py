@@ -38,18 +38,11 @@ from typing import Any, ContextManager, Iterator, Optional
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_control import fast
+from delta_control import fast, rules
 from delta_control import loop as loop_module
 from delta_control.control import ControlStepResult
 from delta_control.hardware_bits import FLAG_REQUEST_SAFE_STATE, STATUS_ESTOP
-from delta_control.loop import (
-    GripperMode,
-    ImpedanceLoop,
-    LoopOutput,
-    LoopState,
-    OPEN_DEADBAND,
-    ReferenceTrack,
-)
+from delta_control.loop import ImpedanceLoop, LoopOutput, LoopState, ReferenceTrack
 from delta_control.model import DeltaParams
 from delta_control.rt import COMMAND_DTYPE, STATE_DTYPE
 
@@ -168,12 +161,6 @@ T_SIZE = 19
 _P_SIZE = int(DeltaParams().packed.size)
 _STATE_LEN = STATE_DTYPE.itemsize
 _COMMAND_LEN = COMMAND_DTYPE.itemsize
-_ESTOP_BIT = STATUS_ESTOP                   # HardwareState.status bit
-_SAFE_FLAG = FLAG_REQUEST_SAFE_STATE        # HardwareCommand.flags bit
-_ARMED, _ERROR, _ESTOP = int(LoopState.ARMED), int(LoopState.ERROR), int(LoopState.ESTOP)
-_G_OPEN, _G_CLOSE, _G_NARROW = (int(GripperMode.OPEN), int(GripperMode.CLOSE),
-                                  int(GripperMode.NARROW))
-_OPEN_DEADBAND = OPEN_DEADBAND
 
 
 _kernel = fast._njit
@@ -182,9 +169,7 @@ _kernel = fast._njit
 @_kernel
 def _latch(s: FloatArray, code: int, seq: float, gap: float) -> None:
     """ImpedanceLoop._latch with the message as a code (and its numbers)."""
-    st = int(s[S_STATE])
-    if st == _ARMED or st == 0:
-        s[S_STATE] = _ERROR
+    s[S_STATE] = rules.latched_state(int(s[S_STATE]))
     s[S_MSG_SERIAL] += 1.0
     s[S_MSG + M_CODE] = code
     s[S_MSG + M_SEQ] = seq
@@ -210,7 +195,7 @@ def _finish(s: FloatArray, rec: FloatArray, seq: float, t: float, safe: bool, ha
     for k in range(M_SIZE):
         rec[R_MSG + k] = s[S_MSG + k]
     flags = 0
-    if st != prev_state and (st == _ERROR or st == _ESTOP):
+    if st != prev_state and (st == rules.ERROR or st == rules.ESTOP):
         flags |= FLAG_LATCHED
     s[S_COUNT] += 1.0
     if s[S_COUNT] % s[S_DECIMATION] == 0.0:
@@ -252,7 +237,7 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             if seq > last + 1.0:
                 gap = seq - last - 1.0
                 s[S_GAP_SAMPLES] += gap
-                if gap > s[S_MAX_GAP] and int(s[S_STATE]) == _ARMED:
+                if gap > s[S_MAX_GAP] and int(s[S_STATE]) == rules.ARMED:
                     _latch(s, MSG_GAP, seq, gap)
             n = seq - last
             dt = t - s[S_LAST_T]
@@ -264,8 +249,8 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
     s[S_HAVE_SEQ] = 1.0
     s[S_LAST_SEQ] = seq
     s[S_LAST_T] = t
-    if estop and int(s[S_STATE]) != _ESTOP:
-        s[S_STATE] = _ESTOP
+    if estop and int(s[S_STATE]) != rules.ESTOP:
+        s[S_STATE] = rules.ESTOP
         s[S_MSG_SERIAL] += 1.0
         s[S_MSG + M_CODE] = MSG_HW_ESTOP
         s[S_TRACK] = 0.0
@@ -285,7 +270,7 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         r[k] = s[S_HOLD + k]
     t_rel = 0.0
     done = True
-    if s[S_TRACK] != 0.0 and int(s[S_STATE]) == _ARMED:
+    if s[S_TRACK] != 0.0 and int(s[S_STATE]) == rules.ARMED:
         if s[S_TRACK_START_SET] == 0.0:
             s[S_TRACK_START] = t
             s[S_TRACK_START_SET] = 1.0
@@ -293,30 +278,22 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         n = tt.shape[0]
         i = 0
         w = 0.0
+        where = 0
+        if t_rel >= 0.0:                            # ReferenceTrack.sample
+            where, i, w = rules.track_segment(tt, t_rel)
         if t_rel < 0.0:                             # it starts later: hold the pose
             done = False
-        elif t_rel <= tt[0]:                        # ReferenceTrack.sample
+        elif where < 0:
             for k in range(3):
                 r[k] = tr[0, k]
                 rd[k] = trd[0, k]
                 rdd[k] = trdd[0, k]
             done = n == 1
-        elif t_rel >= tt[n - 1]:
+        elif where > 0:
             for k in range(3):
                 r[k] = tr[n - 1, k]
-            i = n - 1
         else:
-            lo, hi = 0, n                           # bisect_right(tt, t_rel) - 1
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if t_rel < tt[mid]:
-                    hi = mid
-                else:
-                    lo = mid + 1
-            i = lo - 1
-            h = tt[i + 1] - tt[i]
-            w = (t_rel - tt[i]) / h
-            rows = _hermite_rows(w, h)
+            rows = _hermite_rows(w, tt[i + 1] - tt[i])
             for k in range(3):
                 a = 0.0
                 b = 0.0
@@ -330,12 +307,10 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             done = False
         if s[S_OVERRIDE] == 0.0 and s[S_TRACK_PROFILE] != 0.0 and t_rel >= 0.0:  # hold_gains
             s[S_SCHED] = 0.0
+            j, wj = rules.profile_point(n, i, w)     # loop._lerp_row
             for k in range(3):
-                if i + 1 >= n or w == 0.0:
-                    gp, gv = tkp[i, k], tkv[i, k]
-                else:
-                    gp = tkp[i, k] + w * (tkp[i + 1, k] - tkp[i, k])
-                    gv = tkv[i, k] + w * (tkv[i + 1, k] - tkv[i, k])
+                gp = rules.lerp(tkp[i, k], tkp[j, k], wj)
+                gv = rules.lerp(tkv[i, k], tkv[j, k], wj)
                 s[S_KP_FROM + k] = gp
                 s[S_KP_TO + k] = gp
                 s[S_KV_FROM + k] = gv
@@ -349,15 +324,11 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
 
     # ControllerCore.step
     dt = s[S_DT_NOMINAL] if s[S_HAVE_T_PREV] == 0.0 else t - s[S_T_PREV]
-    wf = 1.0 - math.exp(-s[S_KS] * max(dt, 0.0))
-    s[S_TAC_F] += wf * (f1 - s[S_TAC_F])
-    s[S_TAC_F + 1] += wf * (f2 - s[S_TAC_F + 1])
-    dv1 = -s[S_KSTAR] * (s[S_TAC_F] - s[S_TAC_F + 1])
-    dur = s[S_RAMP_DUR]
-    if dur <= 0.0 or t >= s[S_RAMP_T0] + dur:
-        weight = 1.0
-    else:
-        weight = min(1.0, max(0.0, (t - s[S_RAMP_T0]) / dur))
+    wf = rules.low_pass_weight(s[S_KS], dt)        # TactileFilter.update
+    s[S_TAC_F] = rules.lerp(s[S_TAC_F], f1, wf)
+    s[S_TAC_F + 1] = rules.lerp(s[S_TAC_F + 1], f2, wf)
+    dv1 = rules.tactile_correction(s[S_KSTAR], s[S_TAC_F], s[S_TAC_F + 1])
+    weight = rules.ramp_weight(t, s[S_RAMP_T0], s[S_RAMP_DUR])     # GainRamp.weight
     cmd = np.empty(fast.C_SIZE)
     for k in range(3):
         cmd[fast.C_R + k] = r[k]
@@ -369,12 +340,9 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         if s[S_SCHED] != 0.0:                       # from-gains; the kernel blends
             cmd[fast.C_KP + k] = kf
             cmd[fast.C_KV + k] = vf
-        elif weight >= 1.0:
-            cmd[fast.C_KP + k] = kt
-            cmd[fast.C_KV + k] = vt
-        else:
-            cmd[fast.C_KP + k] = kf + weight * (kt - kf)
-            cmd[fast.C_KV + k] = vf + weight * (vt - vf)
+        else:                                       # GainRamp.evaluate
+            cmd[fast.C_KP + k] = rules.ramp_gain(kf, kt, weight)
+            cmd[fast.C_KV + k] = rules.ramp_gain(vf, vt, weight)
     cmd[fast.C_VTAC] = dv1
     cfg[fast.G_USE_SCHED] = s[S_SCHED]
     cfg[fast.G_WEIGHT] = weight if s[S_SCHED] != 0.0 else 1.0
@@ -421,30 +389,13 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         _safe(s, rec)
         _finish(s, rec, seq, t, True, True, prev_state)
         return
-    if int(s[S_STATE]) != _ARMED:
+    if int(s[S_STATE]) != rules.ARMED:
         _safe(s, rec)
         _finish(s, rec, seq, t, True, True, prev_state)
         return
-    mode = int(s[S_GRIP_MODE])                      # GripperLogic.velocity
-    if mode == _G_CLOSE:
-        vel = -s[S_GRIP_SPEED]
-    elif mode == _G_OPEN:
-        if finger > s[S_GRIP_TARGET] + _OPEN_DEADBAND:
-            s[S_GRIP_MODE] = float(_G_NARROW)
-            vel = -s[S_GRIP_SPEED]
-        elif finger >= s[S_GRIP_TARGET]:
-            s[S_GRIP_MODE] = 0.0
-            vel = 0.0
-        else:
-            vel = s[S_GRIP_SPEED]
-    elif mode == _G_NARROW:
-        if finger <= s[S_GRIP_TARGET]:
-            s[S_GRIP_MODE] = 0.0
-            vel = 0.0
-        else:
-            vel = -s[S_GRIP_SPEED]
-    else:
-        vel = 0.0
+    vel, mode = rules.gripper_velocity(int(s[S_GRIP_MODE]), s[S_GRIP_TARGET],  # GripperLogic
+                                       s[S_GRIP_SPEED], finger)
+    s[S_GRIP_MODE] = mode
     for k in range(3):
         rec[R_TORQUE + k] = out[fast.O_TAU + k]
         rec[R_REF + k] = r[k]
@@ -533,7 +484,7 @@ if AVAILABLE:
             rec[R_SERVO_VEL + k] = yd[k]
         _sample(s, qprev, dgdy, p, cfg, sched_h, sched_kp, sched_kv, tt, tstack, tr, trd, trdd,
                 tkp, tkv, tks, rec, seq, t, y, yd, f64[13], f64[14], f64[11],
-                (u32[30] & _ESTOP_BIT) != 0)
+                (u32[30] & STATUS_ESTOP) != 0)
         cmd = np.zeros(_COMMAND_LEN, np.uint8)   # HardwareCommand body (52 bytes), 8-aligned
         for k in range(16):                           # seq, stamp: echoed
             cmd[k] = body[k]
@@ -542,7 +493,7 @@ if AVAILABLE:
             cf[2 + k] = rec[R_TORQUE + k]
         cf[5] = rec[R_FINGER_VEL]
         cu = cmd.view(np.uint32)
-        cu[12] = _SAFE_FLAG if rec[R_SAFE] != 0.0 else 0
+        cu[12] = FLAG_REQUEST_SAFE_STATE if rec[R_SAFE] != 0.0 else 0
         dst = numba.carray(out, (_COMMAND_LEN,))
         dst[0] = 0
         dst[1] = 1
