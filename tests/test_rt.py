@@ -85,6 +85,34 @@ def test_cdr_layouts_match_rclpy_serialization() -> None:
         assert deserialize_message(crec.tobytes(), HardwareCommand) == c
 
 
+def test_the_struct_codecs_write_the_bytes_rclpy_serializes() -> None:
+    rng = np.random.default_rng(2)
+    for seq in (0, 7, 2**64 - 1):
+        m = _state(seq, rng)
+        packed = rt.STATE_STRUCT.pack(
+            rt.CDR_LE, m.seq, m.stamp.sec, m.stamp.nanosec, *m.servo_angle, *m.servo_velocity,
+            *m.servo_torque, m.finger_position, m.finger_velocity, *m.tactile_force, m.status,
+            m.missed_commands)
+        assert packed == serialize_message(m)[:rt.STATE_STRUCT.size]
+        c = _command(seq, rng)
+        packed = rt.COMMAND_STRUCT.pack(rt.CDR_LE, c.seq, c.stamp.sec, c.stamp.nanosec,
+                                        *c.servo_torque, c.finger_velocity, c.flags)
+        assert packed == serialize_message(c)[:rt.COMMAND_STRUCT.size]
+        assert rt.SEQ_OFFSET + rt.ECHO_LEN == rt.field_offset(rt.COMMAND_DTYPE, 'servo_torque')
+
+
+def test_the_c_librarys_layout_constants_agree_and_a_disagreement_is_named() -> None:
+    rt.check_c_layout(rt.library())     # library() checks too: this names what it compares
+
+    class Skewed:
+        @staticmethod
+        def rt_cdr_layout(which: int) -> int:
+            return rt.library().rt_cdr_layout(which) + (8 if which == 1 else 0)
+
+    with pytest.raises(rt.RtError, match='echo length: C 24, Python 16'):
+        rt.check_c_layout(Skewed())
+
+
 def _endpoints(node, msg_type, topic):
     pub = node.create_publisher(msg_type, topic, topics.LOOP_QOS)
     sub = node.create_subscription(msg_type, topic, lambda _m: None, topics.LOOP_QOS,

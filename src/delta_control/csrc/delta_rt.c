@@ -41,7 +41,26 @@
 
 #define RT_ERR_LEN 1200
 #define RT_WAIT_SLICE_NS 20000000LL /* stop requests are seen within 20 ms */
+/* What this file assumes of the loop messages' CDR layout. delta_control.rt builds the
+ * layouts from one table of their fields and checks these against it when it loads this
+ * library (rt_cdr_layout): change both together. */
+#define CDR_HEADER 4 /* the encapsulation header before the body */
 #define SEQ_AT 4 /* the uint64 seq of both loop messages, after the 4-byte CDR header */
+#define ECHO_LEN 16 /* seq (u64), stamp sec (i32), nanosec (u32): the same in both */
+#define COMMAND_LEN 56 /* a HardwareCommand */
+
+/* The layout constants above, by number (0 SEQ_AT, 1 ECHO_LEN, 2 COMMAND_LEN,
+ * 3 CDR_HEADER); -1 for another. */
+long rt_cdr_layout(int which)
+{
+  switch (which) {
+    case 0: return SEQ_AT;
+    case 1: return ECHO_LEN;
+    case 2: return COMMAND_LEN;
+    case 3: return CDR_HEADER;
+    default: return -1;
+  }
+}
 
 /* A ring of (seq, CLOCK_MONOTONIC ns) pairs, drained by the owner; the oldest is dropped
  * when it is full. Its users hold their own mutex around every call. */
@@ -649,11 +668,11 @@ int rt_set_thread_fifo(int priority)
 void rt_echo_handler(void * user, const uint8_t * buf, size_t len, int64_t arrival_ns)
 {
   (void)arrival_ns;
-  uint8_t out[56] = {0x00, 0x01, 0x00, 0x00};
-  if (len < 20) {
+  uint8_t out[COMMAND_LEN] = {0x00, 0x01, 0x00, 0x00};
+  if (len < SEQ_AT + ECHO_LEN) {
     return;
   }
-  memcpy(out + 4, buf + 4, 16); /* seq (u64), stamp sec (i32), nanosec (u32) */
+  memcpy(out + SEQ_AT, buf + SEQ_AT, ECHO_LEN); /* seq (u64), stamp sec (i32), nanosec */
   char err[256];
   if (rt_publish(user, out, sizeof(out), err, sizeof(err)) != 0) {
     rcl_reset_error();

@@ -44,7 +44,14 @@ from delta_control.control import ControlStepResult
 from delta_control.hardware_bits import FLAG_REQUEST_SAFE_STATE, STATUS_ESTOP
 from delta_control.loop import ImpedanceLoop, LoopOutput, LoopState, ReferenceTrack
 from delta_control.model import DeltaParams
-from delta_control.rt import COMMAND_DTYPE, STATE_DTYPE
+from delta_control.rt import (
+    body_index,
+    CDR_HEADER,
+    CDR_LE,
+    COMMAND_DTYPE,
+    ECHO_LEN,
+    STATE_DTYPE,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -161,6 +168,22 @@ T_SIZE = 19
 _P_SIZE = int(DeltaParams().packed.size)
 _STATE_LEN = STATE_DTYPE.itemsize
 _COMMAND_LEN = COMMAND_DTYPE.itemsize
+# Where the C entry reads and writes the messages' fields: indices into views of the CDR
+# body (the bytes after the header) as uint64, int32, uint32 or float64, from rt's one
+# layout table.
+_IN_SEQ = body_index(STATE_DTYPE, 'seq', 8)
+_IN_SEC = body_index(STATE_DTYPE, 'sec', 4)
+_IN_NANOSEC = body_index(STATE_DTYPE, 'nanosec', 4)
+_IN_ANGLE = body_index(STATE_DTYPE, 'servo_angle', 8)
+_IN_VELOCITY = body_index(STATE_DTYPE, 'servo_velocity', 8)
+_IN_FINGER = body_index(STATE_DTYPE, 'finger_position', 8)
+_IN_TACTILE = body_index(STATE_DTYPE, 'tactile_force', 8)
+_IN_STATUS = body_index(STATE_DTYPE, 'status', 4)
+_OUT_TORQUE = body_index(COMMAND_DTYPE, 'servo_torque', 8)
+_OUT_FINGER = body_index(COMMAND_DTYPE, 'finger_velocity', 8)
+_OUT_FLAGS = body_index(COMMAND_DTYPE, 'flags', 4)
+_ECHO = ECHO_LEN                            # seq and stamp, copied from sample to command
+_HEADER = tuple(CDR_LE.to_bytes(CDR_HEADER, 'little'))
 
 
 _kernel = fast._njit
@@ -462,45 +485,42 @@ if AVAILABLE:
         tks = numba.carray(_as_f64_pointer(tab[T_TKS]), (n,))
         rec = numba.carray(_as_f64_pointer(tab[T_R]), (R_SIZE,))
         src = numba.carray(buf, (_STATE_LEN,))
-        body = np.empty(_STATE_LEN - 4, np.uint8)   # 8-aligned copy of the CDR body
-        for k in range(_STATE_LEN - 4):
-            body[k] = src[4 + k]
+        body = np.empty(_STATE_LEN - CDR_HEADER, np.uint8)   # 8-aligned copy of the body
+        for k in range(_STATE_LEN - CDR_HEADER):
+            body[k] = src[CDR_HEADER + k]
         u64 = body.view(np.uint64)
         i32 = body.view(np.int32)
         u32 = body.view(np.uint32)
         f64 = body.view(np.float64)
-        sec = i32[2]
-        nanosec = u32[3]
-        # Body offsets (rt.STATE_DTYPE less the 4-byte header): angle 16, velocity 40,
-        # finger position 88, tactile 104, status 120.
-        y = f64[2:5].copy()
-        yd = f64[5:8].copy()
-        seq = float(u64[0])
+        sec = i32[_IN_SEC]
+        nanosec = u32[_IN_NANOSEC]
+        y = f64[_IN_ANGLE:_IN_ANGLE + 3].copy()
+        yd = f64[_IN_VELOCITY:_IN_VELOCITY + 3].copy()
+        seq = float(u64[_IN_SEQ])
         t = float(sec) + 1e-9 * float(nanosec)
+        finger = f64[_IN_FINGER]
         rec[R_SEC] = sec
         rec[R_NANOSEC] = nanosec
-        rec[R_FINGER_POS] = f64[11]
+        rec[R_FINGER_POS] = finger
         for k in range(3):
             rec[R_SERVO_VEL + k] = yd[k]
         _sample(s, qprev, dgdy, p, cfg, sched_h, sched_kp, sched_kv, tt, tstack, tr, trd, trdd,
-                tkp, tkv, tks, rec, seq, t, y, yd, f64[13], f64[14], f64[11],
-                (u32[30] & STATUS_ESTOP) != 0)
-        cmd = np.zeros(_COMMAND_LEN, np.uint8)   # HardwareCommand body (52 bytes), 8-aligned
-        for k in range(16):                           # seq, stamp: echoed
+                tkp, tkv, tks, rec, seq, t, y, yd, f64[_IN_TACTILE], f64[_IN_TACTILE + 1],
+                finger, (u32[_IN_STATUS] & STATUS_ESTOP) != 0)
+        cmd = np.zeros(_COMMAND_LEN, np.uint8)   # HardwareCommand body, 8-aligned
+        for k in range(_ECHO):                        # seq, stamp: echoed
             cmd[k] = body[k]
         cf = cmd.view(np.float64)
         for k in range(3):
-            cf[2 + k] = rec[R_TORQUE + k]
-        cf[5] = rec[R_FINGER_VEL]
+            cf[_OUT_TORQUE + k] = rec[R_TORQUE + k]
+        cf[_OUT_FINGER] = rec[R_FINGER_VEL]
         cu = cmd.view(np.uint32)
-        cu[12] = FLAG_REQUEST_SAFE_STATE if rec[R_SAFE] != 0.0 else 0
+        cu[_OUT_FLAGS] = FLAG_REQUEST_SAFE_STATE if rec[R_SAFE] != 0.0 else 0
         dst = numba.carray(out, (_COMMAND_LEN,))
-        dst[0] = 0
-        dst[1] = 1
-        dst[2] = 0
-        dst[3] = 0
-        for k in range(_COMMAND_LEN - 4):
-            dst[4 + k] = cmd[k]
+        for k in range(CDR_HEADER):
+            dst[k] = _HEADER[k]
+        for k in range(_COMMAND_LEN - CDR_HEADER):
+            dst[CDR_HEADER + k] = cmd[k]
         return _COMMAND_LEN
 
 

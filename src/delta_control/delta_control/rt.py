@@ -8,8 +8,11 @@ timing"). The C library waits, takes and publishes serialized messages through r
 very subscriptions and publishers rclpy created, so topics, types and QoS do not change.
 
 The two loop messages are fixed-size, so their CDR (XCDR1, little endian, 4-byte
-encapsulation header) is a fixed byte layout: STATE_DTYPE and COMMAND_DTYPE describe it
-as numpy structured types, and the tests check them against rclpy's serialization.
+encapsulation header) is a fixed byte layout, built from one table of their fields
+(STATE_FIELDS, COMMAND_FIELDS): STATE_DTYPE and COMMAND_DTYPE as numpy structured types,
+STATE_STRUCT and COMMAND_STRUCT as struct formats, body_index for the compiled loop. The
+tests check them against rclpy's serialization; the C library's own constants are checked
+against them when it is loaded (check_c_layout).
 """
 
 from __future__ import annotations
@@ -25,46 +28,108 @@ from typing import Any, Optional
 
 import numpy as np
 
-#: CDR of delta_msgs/HardwareState (132 bytes).
-STATE_DTYPE = np.dtype({
-    'names': ['encapsulation', 'seq', 'sec', 'nanosec', 'servo_angle', 'servo_velocity',
-              'servo_torque', 'finger_position', 'finger_velocity', 'tactile_force', 'status',
-              'missed_commands'],
-    'formats': ['<u4', '<u8', '<i4', '<u4', ('<f8', 3), ('<f8', 3), ('<f8', 3), '<f8', '<f8',
-                ('<f8', 2), '<u4', '<u4'],
-    'offsets': [0, 4, 12, 16, 20, 44, 68, 92, 100, 108, 124, 128],
-    'itemsize': 132})
+CDR_HEADER = 4
+"""Bytes of the encapsulation header before a message's body."""
 
-#: CDR of delta_msgs/HardwareCommand (56 bytes).
-COMMAND_DTYPE = np.dtype({
-    'names': ['encapsulation', 'seq', 'sec', 'nanosec', 'servo_torque', 'finger_velocity',
-              'flags'],
-    'formats': ['<u4', '<u8', '<i4', '<u4', ('<f8', 3), '<f8', '<u4'],
-    'offsets': [0, 4, 12, 16, 20, 44, 52],
-    'itemsize': 56})
+#: The one definition of the two loop messages' fields, in the order of their .msg files:
+#: (name, struct code, count). Their CDR layouts (STATE_DTYPE, STATE_STRUCT, COMMAND_DTYPE,
+#: COMMAND_STRUCT, the offsets the compiled loop reads, the C library's) are built from it.
+STATE_FIELDS: tuple[tuple[str, str, int], ...] = (
+    ('seq', 'Q', 1), ('sec', 'i', 1), ('nanosec', 'I', 1), ('servo_angle', 'd', 3),
+    ('servo_velocity', 'd', 3), ('servo_torque', 'd', 3), ('finger_position', 'd', 1),
+    ('finger_velocity', 'd', 1), ('tactile_force', 'd', 2), ('status', 'I', 1),
+    ('missed_commands', 'I', 1))
+COMMAND_FIELDS: tuple[tuple[str, str, int], ...] = (
+    ('seq', 'Q', 1), ('sec', 'i', 1), ('nanosec', 'I', 1), ('servo_torque', 'd', 3),
+    ('finger_velocity', 'd', 1), ('flags', 'I', 1))
 
-#: STATE_DTYPE as a struct format (the same bytes; cheaper per call than numpy fields):
+_NUMPY = {'Q': '<u8', 'i': '<i4', 'I': '<u4', 'd': '<f8'}
+
+
+def cdr_layout(fields: tuple[tuple[str, str, int], ...]) -> tuple[np.dtype, struct.Struct]:
+    """Return (numpy dtype, struct) of a fixed-size message's XCDR1 little-endian bytes.
+
+    The 4-byte encapsulation header comes first (field 'encapsulation'); each primitive is
+    aligned to its size, counted from the start of the body; the size is a whole number
+    of 4 bytes, as rmw pads it.
+    """
+    names, offsets, codes = ['encapsulation'], [0], ['I']
+    formats: list[Any] = ['<u4']
+    at = 0
+    for name, code, count in fields:
+        size = struct.calcsize('<' + code)
+        pad = -at % size
+        at += pad
+        codes.append('x' * pad + (f'{count}{code}' if count > 1 else code))
+        names.append(name)
+        formats.append(_NUMPY[code] if count == 1 else (_NUMPY[code], count))
+        offsets.append(CDR_HEADER + at)
+        at += size * count
+    codes.append('x' * (-at % 4))
+    itemsize = CDR_HEADER + at + (-at % 4)
+    dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                      'itemsize': itemsize})
+    packer = struct.Struct('<' + ''.join(codes))
+    if packer.size != itemsize:
+        raise AssertionError(f'struct of {packer.size} bytes for a dtype of {itemsize}')
+    return dtype, packer
+
+
+def field_offset(dtype: np.dtype, name: str) -> int:
+    """Return the byte offset of field `name` of a message's layout (KeyError naming it)."""
+    fields = dtype.fields
+    if fields is None or name not in fields:
+        raise KeyError(f'{name} is not a field of {dtype}')
+    return int(fields[name][1])
+
+
+def body_index(dtype: np.dtype, name: str, size: int) -> int:
+    """Return field `name`'s offset in the body (after the header) in units of size bytes."""
+    offset = field_offset(dtype, name) - CDR_HEADER
+    if offset % size:
+        raise ValueError(f'{name} at body byte {offset} is not {size}-aligned')
+    return int(offset // size)
+
+
+#: CDR of delta_msgs/HardwareState (132 bytes), a numpy structured type.
+#: STATE_STRUCT: the same bytes as a struct format (cheaper per call than numpy fields):
 #: header, seq, sec, nanosec, angle[3], velocity[3], torque[3], finger position and
 #: velocity, tactile[2], status, missed commands.
-STATE_STRUCT = struct.Struct('<IQiI3d3d3ddd2dII')
+STATE_DTYPE, STATE_STRUCT = cdr_layout(STATE_FIELDS)
 
-#: COMMAND_DTYPE as a struct format: header, seq, sec, nanosec, torque[3], finger
-#: velocity, flags.
-COMMAND_STRUCT = struct.Struct('<IQiI3ddI')
+#: CDR of delta_msgs/HardwareCommand (56 bytes). COMMAND_STRUCT: header, seq, sec,
+#: nanosec, torque[3], finger velocity, flags.
+COMMAND_DTYPE, COMMAND_STRUCT = cdr_layout(COMMAND_FIELDS)
 
 #: The encapsulation header of little-endian plain CDR (0x00 0x01 0x00 0x00).
 CDR_LE = 0x00000100
 
 #: Byte offset of the uint64 seq in both messages (after the 4-byte header).
-SEQ_OFFSET = 4
+SEQ_OFFSET = field_offset(STATE_DTYPE, 'seq')
+
+#: Bytes of seq and stamp at SEQ_OFFSET, the same in both messages: a command echoes them.
+ECHO_LEN = field_offset(COMMAND_DTYPE, 'servo_torque') - SEQ_OFFSET
+
+for _name in ('seq', 'sec', 'nanosec'):
+    assert field_offset(STATE_DTYPE, _name) == field_offset(COMMAND_DTYPE, _name), _name
 
 
 class RtError(RuntimeError):
     """The C path failed (the message names the rcl call and rcl's error string)."""
 
 
-assert STATE_STRUCT.size == STATE_DTYPE.itemsize
-assert COMMAND_STRUCT.size == COMMAND_DTYPE.itemsize
+C_LAYOUT = {'seq offset': (0, SEQ_OFFSET), 'echo length': (1, ECHO_LEN),
+            'command length': (2, COMMAND_DTYPE.itemsize), 'header': (3, CDR_HEADER)}
+"""What delta_rt.c assumes of the layouts: rt_cdr_layout(which) must return the number."""
+
+
+def check_c_layout(lib: Any) -> None:
+    """Raise RtError unless the C library's CDR constants agree with STATE/COMMAND_FIELDS."""
+    wrong = [f'{name}: C {lib.rt_cdr_layout(which)}, Python {value}'
+             for name, (which, value) in C_LAYOUT.items() if lib.rt_cdr_layout(which) != value]
+    if wrong:
+        raise RtError("csrc/delta_rt.c disagrees with delta_control.rt on the loop messages' "
+                      'layout (' + '; '.join(wrong) + '): change both, then rebuild')
 
 
 def record(dtype: np.dtype) -> np.ndarray:
@@ -142,6 +207,7 @@ def library() -> ctypes.CDLL:
         'rt_clock_error': (None, [vp, ctypes.c_char_p, sz]),
         'rt_clock_stop': (None, [vp]),
         'rt_clock_destroy': (None, [vp]),
+        'rt_cdr_layout': (ctypes.c_long, [ctypes.c_int]),
         'rt_stall_probe': (None, [ctypes.c_double, vp, sz, vp, ctypes.POINTER(i64),
                                   ctypes.POINTER(i64)]),
     }
@@ -149,6 +215,7 @@ def library() -> ctypes.CDLL:
         fn = getattr(lib, name)
         fn.restype = res
         fn.argtypes = args
+    check_c_layout(lib)
     _LIB = lib
     return lib
 
