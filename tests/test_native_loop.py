@@ -11,6 +11,7 @@ contacts are those of a real run.
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 from typing import Any, Callable, Optional
 
@@ -20,8 +21,20 @@ import pytest
 from delta_control import kinematics as kin
 from delta_control import rt
 from delta_control import trajectory as tr
-from delta_control.control import ControllerCore, gravity_compensation
-from delta_control.loop import GainError, ImpedanceLoop, LoopConfig, LoopState, ReferenceTrack
+from delta_control.control import (
+    ControllerCore,
+    ControlStepResult,
+    GainSchedule,
+    gravity_compensation,
+)
+from delta_control.loop import (
+    GainError,
+    ImpedanceLoop,
+    LoopConfig,
+    LoopRecord,
+    LoopState,
+    ReferenceTrack,
+)
 from delta_control.model import DeltaParams
 
 native_loop = pytest.importorskip('delta_control.native_loop')
@@ -52,6 +65,7 @@ class Twin:
 
     def command(self, name: str, *args: Any) -> Any:
         """Apply a command to both: the same result, or the same error."""
+        self.assert_same_record(f'before {name}')
         results = []
         for loop in (self.ref, self.nat):
             try:
@@ -66,8 +80,29 @@ class Twin:
         a = self.ref.on_sample(seq, t, y, ydot, f1, f2, finger, estop)
         b = self.nat.on_sample(seq, t, y, ydot, f1, f2, finger, estop)
         assert_same(a, b, f'sample {self.samples} (seq {seq})')
+        if self.samples % 100 == 0:
+            self.assert_same_record(f'after sample {self.samples}')
         self.samples += 1
         return a
+
+    def assert_same_record(self, where: str) -> None:
+        """Both loops hold the same state between samples: every field of a LoopRecord."""
+        a, b = self.ref.record(), self.nat.snapshot().record()
+        for f in dataclasses.fields(LoopRecord):
+            va, vb = getattr(a, f.name), getattr(b, f.name)
+            at = f'{where}: LoopRecord.{f.name}'
+            assert (va is None) == (vb is None), (at, va, vb)
+            if va is None or isinstance(va, (ReferenceTrack, GainSchedule)):
+                continue            # objects of their own: compared by what they do
+            if isinstance(va, ControlStepResult):
+                for name in ('tau', 'q', 'kp', 'kv', 'z', 'v_cmd'):
+                    np.testing.assert_allclose(getattr(vb, name), getattr(va, name), rtol=1e-12,
+                                               atol=1e-9, err_msg=f'{at}.{name}')
+                assert va.iterations == vb.iterations, at
+            elif isinstance(va, (np.ndarray, tuple)):
+                np.testing.assert_allclose(vb, va, rtol=1e-12, atol=1e-9, err_msg=at)
+            else:
+                assert va == vb, (at, va, vb)
 
 
 def assert_same(a: Any, b: Any, where: str) -> None:

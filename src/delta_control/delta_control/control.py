@@ -556,3 +556,15 @@ class ControllerCore:
     def dgdy_prev(self) -> FloatArray | None:
         """dg/dy of the latest sample (the next tangent predictor)."""
         return self._dgdy_prev
+
+    @property
+    def t_prev(self) -> float | None:
+        """Time of the latest sample (s); None before the first since reset()."""
+        return self._t_prev
+
+    def restore(self, q_prev: FloatArray, dgdy_prev: FloatArray | None,
+                t_prev: float | None) -> None:
+        """Continue from a saved sample: its configuration, dg/dy and time (loop.LoopRecord)."""
+        self._q_prev = q_prev
+        self._dgdy_prev = dgdy_prev
+        self._t_prev = t_prev

@@ -299,6 +299,50 @@ class LoopOutput:
     message: str
 
 
+@dataclass
+class LoopRecord:
+    """Everything one sample of ImpedanceLoop.on_sample reads and may change.
+
+    The state of the loop and of its ControllerCore between two samples, as plain values:
+    ImpedanceLoop.record() takes it and ImpedanceLoop.restore() puts it back. The compiled
+    loop (native_loop.NativeLoop) keeps the same state in arrays between commands and
+    converts through this record, so a field added here fails there until it is handled.
+    """
+
+    state: LoopState
+    message: str
+    last_seq: Optional[int]
+    gap_samples: int
+    last_t: float
+    hold: FloatArray
+    """The pose held without a reference, m."""
+    filtered: tuple[float, float]
+    """The filtered finger forces of the latest sample that computed a torque, N."""
+    override_profile: bool
+    """A gain command since the trajectory was set: its gain profile is not followed."""
+    track: Optional[ReferenceTrack]
+    track_start: Optional[float]
+    """The track's hardware start time, s (set by its first sample if it had none)."""
+    gripper_mode: GripperMode
+    gripper_target: float
+    gripper_speed: float
+    q_prev: FloatArray
+    """Configuration of the latest good sample (9,), rad: the warm start and the pose."""
+    dgdy_prev: Optional[FloatArray]
+    t_prev: Optional[float]
+    tactile: tuple[float, float]
+    """TactileFilter state f1, f2, N."""
+    k_star: float
+    kp_from: FloatArray
+    kv_from: FloatArray
+    kp_to: FloatArray
+    kv_to: FloatArray
+    ramp_t0: float
+    ramp_duration: float
+    schedule: Optional[GainSchedule]
+    last: Optional[ControlStepResult]
+
+
 class ImpedanceLoop:
     """One command per hardware sample (module docstring); time comes from the stamps."""
 
@@ -323,6 +367,44 @@ class ImpedanceLoop:
     def position(self) -> FloatArray:
         """Return the gripper's position z of the last sample (forward kinematics), m."""
         return kin.end_effector_position(self._q, self.params)
+
+    # --- the state between samples (LoopRecord) ------------------------------------------
+    def record(self) -> LoopRecord:
+        """Return the state the next sample starts from (arrays shared, not copied)."""
+        core, g, ramp = self.core, self.gripper, self.core.ramp
+        return LoopRecord(
+            state=self.state, message=self.message, last_seq=self.last_seq,
+            gap_samples=self.gap_samples, last_t=self.last_t, hold=self.hold,
+            filtered=self._filtered, override_profile=self._override_profile,
+            track=self.track, track_start=None if self.track is None else self.track.start,
+            gripper_mode=g.mode, gripper_target=g.target, gripper_speed=g.speed,
+            q_prev=core.q_prev, dgdy_prev=core.dgdy_prev, t_prev=core.t_prev,
+            tactile=(core.tactile.f1, core.tactile.f2), k_star=core.tactile.k_star,
+            kp_from=ramp.kp_from, kv_from=ramp.kv_from, kp_to=ramp.kp_to, kv_to=ramp.kv_to,
+            ramp_t0=ramp.t0, ramp_duration=ramp.duration, schedule=core.schedule,
+            last=core.last)
+
+    def restore(self, rec: LoopRecord) -> None:
+        """Continue from a LoopRecord (the arrays are taken, not copied)."""
+        core, g, ramp = self.core, self.gripper, self.core.ramp
+        self.state, self.message = LoopState(rec.state), rec.message
+        self.last_seq, self.gap_samples, self.last_t = rec.last_seq, rec.gap_samples, rec.last_t
+        self.hold, self._filtered = rec.hold, rec.filtered
+        self._override_profile = rec.override_profile
+        self.track = rec.track
+        if rec.track is not None:
+            rec.track.start = rec.track_start
+        g.mode, g.target, g.speed = GripperMode(rec.gripper_mode), rec.gripper_target, \
+            rec.gripper_speed
+        self._q = rec.q_prev.copy()
+        core.restore(rec.q_prev, rec.dgdy_prev, rec.t_prev)
+        core.tactile.f1, core.tactile.f2 = rec.tactile
+        core.tactile.k_star = rec.k_star
+        ramp.kp_from, ramp.kv_from, ramp.kp_to, ramp.kv_to = (rec.kp_from, rec.kv_from,
+                                                              rec.kp_to, rec.kv_to)
+        ramp.t0, ramp.duration = rec.ramp_t0, rec.ramp_duration
+        core.schedule = rec.schedule
+        core.last = rec.last
 
     # --- operator -------------------------------------------------------------------------
     def arm(self) -> tuple[bool, str]:

@@ -7,12 +7,14 @@ module is its per-sample half, :meth:`ImpedanceLoop.on_sample`, with
 numba kernel (``_sample``) over the loop's state held in numpy arrays:
 
 * :class:`NativeLoop` wraps an ImpedanceLoop. A command copies the state from the arrays
-  into the ImpedanceLoop (``_pull``), runs the ImpedanceLoop's own method (so validation,
-  messages and semantics are that code's) and copies the state back (``_push``), all under
-  the lock the sample shares. ``NativeLoop.on_sample`` runs the kernel and returns the
-  same LoopOutput as ImpedanceLoop.on_sample (tests/test_native_loop.py checks them equal
-  over scenarios: moving reference, gain profile, ramps, schedule, tactile loop, gripper,
-  gaps, non-finite input, forward-kinematics failure, e-stop).
+  into the ImpedanceLoop (``_pull``: a :class:`delta_control.loop.LoopRecord` given to
+  ImpedanceLoop.restore), runs the ImpedanceLoop's own method (so validation, messages and
+  semantics are that code's) and copies the state back (``_push``, from
+  ImpedanceLoop.record), all under the lock the sample shares. ``NativeLoop.on_sample``
+  runs the kernel and returns the same LoopOutput as ImpedanceLoop.on_sample
+  (tests/test_native_loop.py checks them equal over scenarios: moving reference, gain
+  profile, ramps, schedule, tactile loop, gripper, gaps, non-finite input,
+  forward-kinematics failure, e-stop).
 * ``step_address()`` is a C function (a numba ``cfunc``) that decodes a
   delta_msgs/HardwareState CDR message, runs the kernel and encodes the
   delta_msgs/HardwareCommand CDR that answers it, touching no Python object: the C
@@ -42,7 +44,14 @@ from delta_control import fast, rules
 from delta_control import loop as loop_module
 from delta_control.control import ControlStepResult
 from delta_control.hardware_bits import FLAG_REQUEST_SAFE_STATE, STATUS_ESTOP
-from delta_control.loop import ImpedanceLoop, LoopOutput, LoopState, ReferenceTrack
+from delta_control.loop import (
+    GripperMode,
+    ImpedanceLoop,
+    LoopOutput,
+    LoopRecord,
+    LoopState,
+    ReferenceTrack,
+)
 from delta_control.model import DeltaParams
 from delta_control.rt import (
     body_index,
@@ -81,8 +90,8 @@ S_LAST_T = _S.add()
 S_MAX_GAP = _S.add()        # LoopConfig.max_gap_samples
 S_PERIOD = _S.add()         # LoopConfig.sample_period
 S_HOLD = _S.add(3)
-S_FILT = _S.add(2)          # ImpedanceLoop._filtered
-S_OVERRIDE = _S.add()       # ImpedanceLoop._override_profile
+S_FILT = _S.add(2)          # LoopRecord.filtered
+S_OVERRIDE = _S.add()       # LoopRecord.override_profile
 S_TRACK = _S.add()          # a track is active
 S_TRACK_START_SET = _S.add()
 S_TRACK_START = _S.add()
@@ -670,44 +679,41 @@ class NativeLoop:
         self.table[T_N] = n
 
     def _push(self) -> None:
-        """Copy the ImpedanceLoop (and its core) into the arrays."""
-        lp, core, s = self.loop, self.loop.core, self.s
-        s[S_STATE] = int(lp.state)
-        s[S_HAVE_SEQ] = 0.0 if lp.last_seq is None else 1.0
-        s[S_LAST_SEQ] = 0.0 if lp.last_seq is None else float(lp.last_seq)
-        s[S_GAP_SAMPLES] = lp.gap_samples
-        s[S_LAST_T] = lp.last_t
-        s[S_HOLD:S_HOLD + 3] = lp.hold
-        s[S_FILT:S_FILT + 2] = lp._filtered
-        s[S_OVERRIDE] = 1.0 if lp._override_profile else 0.0
-        if lp.track is not self._track_obj:
-            self._set_track_arrays(lp.track)
-        s[S_TRACK] = 0.0 if lp.track is None else 1.0
-        start = None if lp.track is None else lp.track.start
-        s[S_TRACK_START_SET] = 0.0 if start is None else 1.0
-        s[S_TRACK_START] = 0.0 if start is None else float(start)
-        g = lp.gripper
-        s[S_GRIP_MODE], s[S_GRIP_TARGET], s[S_GRIP_SPEED] = int(g.mode), g.target, g.speed
-        # One copy of the configuration: ImpedanceLoop._q and core.last.q equal q_prev.
-        self._qprev[:] = core.q_prev
-        dg = core.dgdy_prev
-        s[S_HAVE_DGDY] = 0.0 if dg is None else 1.0
-        if dg is not None:
-            self._dgdy[:] = dg
-        s[S_HAVE_T_PREV] = 0.0 if core._t_prev is None else 1.0
-        s[S_T_PREV] = 0.0 if core._t_prev is None else float(core._t_prev)
-        s[S_TAC_F], s[S_TAC_F + 1] = core.tactile.f1, core.tactile.f2
-        s[S_KSTAR] = core.tactile.k_star
-        ramp = core.ramp
-        s[S_KP_FROM:S_KP_FROM + 3] = ramp.kp_from
-        s[S_KV_FROM:S_KV_FROM + 3] = ramp.kv_from
-        s[S_KP_TO:S_KP_TO + 3] = ramp.kp_to
-        s[S_KV_TO:S_KV_TO + 3] = ramp.kv_to
-        s[S_RAMP_T0], s[S_RAMP_DUR] = ramp.t0, ramp.duration
-        if core.schedule is not self._sched_obj:
-            self._set_schedule_arrays(core.schedule)
-        s[S_SCHED] = 0.0 if core.schedule is None else 1.0
-        last = core.last
+        """Copy the ImpedanceLoop's state (its LoopRecord) into the arrays."""
+        rec, s = self.loop.record(), self.s
+        s[S_STATE] = int(rec.state)
+        s[S_HAVE_SEQ] = 0.0 if rec.last_seq is None else 1.0
+        s[S_LAST_SEQ] = 0.0 if rec.last_seq is None else float(rec.last_seq)
+        s[S_GAP_SAMPLES] = rec.gap_samples
+        s[S_LAST_T] = rec.last_t
+        s[S_HOLD:S_HOLD + 3] = rec.hold
+        s[S_FILT:S_FILT + 2] = rec.filtered
+        s[S_OVERRIDE] = 1.0 if rec.override_profile else 0.0
+        if rec.track is not self._track_obj:
+            self._set_track_arrays(rec.track)
+        s[S_TRACK] = 0.0 if rec.track is None else 1.0
+        s[S_TRACK_START_SET] = 0.0 if rec.track_start is None else 1.0
+        s[S_TRACK_START] = 0.0 if rec.track_start is None else float(rec.track_start)
+        s[S_GRIP_MODE] = int(rec.gripper_mode)
+        s[S_GRIP_TARGET], s[S_GRIP_SPEED] = rec.gripper_target, rec.gripper_speed
+        # One copy of the configuration: ImpedanceLoop's pose and core.last.q equal q_prev.
+        self._qprev[:] = rec.q_prev
+        s[S_HAVE_DGDY] = 0.0 if rec.dgdy_prev is None else 1.0
+        if rec.dgdy_prev is not None:
+            self._dgdy[:] = rec.dgdy_prev
+        s[S_HAVE_T_PREV] = 0.0 if rec.t_prev is None else 1.0
+        s[S_T_PREV] = 0.0 if rec.t_prev is None else float(rec.t_prev)
+        s[S_TAC_F:S_TAC_F + 2] = rec.tactile
+        s[S_KSTAR] = rec.k_star
+        s[S_KP_FROM:S_KP_FROM + 3] = rec.kp_from
+        s[S_KV_FROM:S_KV_FROM + 3] = rec.kv_from
+        s[S_KP_TO:S_KP_TO + 3] = rec.kp_to
+        s[S_KV_TO:S_KV_TO + 3] = rec.kv_to
+        s[S_RAMP_T0], s[S_RAMP_DUR] = rec.ramp_t0, rec.ramp_duration
+        if rec.schedule is not self._sched_obj:
+            self._set_schedule_arrays(rec.schedule)
+        s[S_SCHED] = 0.0 if rec.schedule is None else 1.0
+        last = rec.last
         s[S_HAVE_LAST] = 0.0 if last is None else 1.0
         if last is not None:
             o = s[S_LAST_OUT:S_LAST_OUT + fast.O_SIZE]
@@ -719,42 +725,33 @@ class NativeLoop:
                           (fast.O_KV, last.kv)):
                 o[at:at + 3] = v
             s[S_LAST_ITER] = last.iterations
-        self._text = lp.message
+        self._text = rec.message
         self._seen_serial = s[S_MSG_SERIAL]
 
     def _pull(self) -> None:
-        """Copy the arrays into the ImpedanceLoop (and its core) before a command."""
-        lp, core, s = self.loop, self.loop.core, self.s
-        lp.state = LoopState(int(s[S_STATE]))
-        lp.message = self.message
-        lp.last_seq = int(s[S_LAST_SEQ]) if s[S_HAVE_SEQ] else None
-        lp.gap_samples = int(s[S_GAP_SAMPLES])
-        lp.last_t = float(s[S_LAST_T])
-        lp.hold = s[S_HOLD:S_HOLD + 3].copy()
-        lp._q = self._qprev.copy()
-        lp._filtered = (float(s[S_FILT]), float(s[S_FILT + 1]))
-        lp._override_profile = bool(s[S_OVERRIDE])
-        if s[S_TRACK] == 0.0:
-            lp.track = None
+        """Bring the ImpedanceLoop up to date from the arrays (a LoopRecord) before a command."""
+        s, track = self.s, self._track_obj if self.s[S_TRACK] != 0.0 else None
+        if s[S_TRACK_START_SET]:
+            start: Optional[float] = float(s[S_TRACK_START])
         else:
-            lp.track = self._track_obj
-            if lp.track is not None and s[S_TRACK_START_SET]:
-                lp.track.start = float(s[S_TRACK_START])
-        lp.gripper.mode = type(lp.gripper.mode)(int(s[S_GRIP_MODE]))
-        core._q_prev = self._qprev.copy()
-        core._dgdy_prev = self._dgdy.copy() if s[S_HAVE_DGDY] else None
-        core._t_prev = float(s[S_T_PREV]) if s[S_HAVE_T_PREV] else None
-        core.tactile.f1, core.tactile.f2 = float(s[S_TAC_F]), float(s[S_TAC_F + 1])
-        core.tactile.k_star = float(s[S_KSTAR])
-        ramp = core.ramp
-        ramp.kp_from = s[S_KP_FROM:S_KP_FROM + 3].copy()
-        ramp.kv_from = s[S_KV_FROM:S_KV_FROM + 3].copy()
-        ramp.kp_to = s[S_KP_TO:S_KP_TO + 3].copy()
-        ramp.kv_to = s[S_KV_TO:S_KV_TO + 3].copy()
-        ramp.t0, ramp.duration = float(s[S_RAMP_T0]), float(s[S_RAMP_DUR])
-        if s[S_SCHED] == 0.0:
-            core.schedule = None
-        core.last = self._last_result() if s[S_HAVE_LAST] else None
+            start = None if track is None else track.start
+        self.loop.restore(LoopRecord(
+            state=LoopState(int(s[S_STATE])), message=self.message,
+            last_seq=int(s[S_LAST_SEQ]) if s[S_HAVE_SEQ] else None,
+            gap_samples=int(s[S_GAP_SAMPLES]), last_t=float(s[S_LAST_T]),
+            hold=s[S_HOLD:S_HOLD + 3].copy(), filtered=(float(s[S_FILT]), float(s[S_FILT + 1])),
+            override_profile=bool(s[S_OVERRIDE]), track=track, track_start=start,
+            gripper_mode=GripperMode(int(s[S_GRIP_MODE])),
+            gripper_target=float(s[S_GRIP_TARGET]), gripper_speed=float(s[S_GRIP_SPEED]),
+            q_prev=self._qprev.copy(),
+            dgdy_prev=self._dgdy.copy() if s[S_HAVE_DGDY] else None,
+            t_prev=float(s[S_T_PREV]) if s[S_HAVE_T_PREV] else None,
+            tactile=(float(s[S_TAC_F]), float(s[S_TAC_F + 1])), k_star=float(s[S_KSTAR]),
+            kp_from=s[S_KP_FROM:S_KP_FROM + 3].copy(), kv_from=s[S_KV_FROM:S_KV_FROM + 3].copy(),
+            kp_to=s[S_KP_TO:S_KP_TO + 3].copy(), kv_to=s[S_KV_TO:S_KV_TO + 3].copy(),
+            ramp_t0=float(s[S_RAMP_T0]), ramp_duration=float(s[S_RAMP_DUR]),
+            schedule=self._sched_obj if s[S_SCHED] != 0.0 else None,
+            last=self._last_result() if s[S_HAVE_LAST] else None))
 
     def _last_result(self) -> ControlStepResult:
         s = self.s
