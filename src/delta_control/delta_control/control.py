@@ -144,10 +144,9 @@ def higher_order_terms(q: ArrayLike, ydot: ArrayLike, params: DeltaParams,
 def task_space_law(z: ArrayLike, zdot: ArrayLike, r: ArrayLike, rdot: ArrayLike,
                    rddot: ArrayLike, kp: ArrayLike, kv: ArrayLike) -> FloatArray:
     """Return v = kp (r - z) + kv (r_dot - z_dot) + r_ddot (3,), m/s^2 (eq. 21, task space)."""
-    return np.asarray(
-        np.asarray(kp) * (np.asarray(r) - np.asarray(z))
-        + np.asarray(kv) * (np.asarray(rdot) - np.asarray(zdot)) + np.asarray(rddot),
-        dtype=np.float64)
+    return np.asarray(rules.task_space_acceleration(
+        np.asarray(kp), np.asarray(r), np.asarray(z), np.asarray(kv), np.asarray(rdot),
+        np.asarray(zdot), np.asarray(rddot)), dtype=np.float64)
 
 
 def feedback_linearizing_torque(q: ArrayLike, ydot: ArrayLike, v_cmd: ArrayLike,

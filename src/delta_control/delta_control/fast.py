@@ -776,8 +776,8 @@ def _control_step(p: FloatArray, y: FloatArray, ydot: FloatArray, q_state: Float
             kv[r] = rules.lerp(kv[r], kvs, w)
     vcmd = np.empty(3)
     for r in range(3):
-        vcmd[r] = (kp[r] * (cmd[C_R + r] - z[r]) + kv[r] * (cmd[C_RDOT + r] - zdot[r])
-                   + cmd[C_RDDOT + r])
+        vcmd[r] = rules.task_space_acceleration(kp[r], cmd[C_R + r], z[r], kv[r],
+                                                cmd[C_RDOT + r], zdot[r], cmd[C_RDDOT + r])
         vcmd[r] += cmd[C_VTAC + r]
     tau_u = np.empty(3)
     _tau_u(p, s, c, dgdy, tau_u)

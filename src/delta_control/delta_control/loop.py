@@ -503,21 +503,20 @@ class ImpedanceLoop:
         """Compute the command answering sample seq taken at hardware time t (s)."""
         last = self.last_seq
         if last is not None:
-            if seq < last:
+            dt, period = t - self.last_t, self.config.sample_period
+            back, lost, gap_latches, jumped = rules.sequence_check(
+                last, seq, dt, self.state == LoopState.ARMED, self.config.max_gap_samples,
+                period)
+            if back:
                 self._latch(f'hardware sequence went back from {last} to {seq} (restarted, '
                             'or samples replayed)')
-            elif seq > last:    # (the same sample offered again checks nothing)
-                if seq > last + 1:
-                    gap = seq - last - 1
-                    self.gap_samples += gap
-                    if gap > self.config.max_gap_samples and self.state == LoopState.ARMED:
-                        self._latch(f'{gap} samples lost before seq {seq}')
+            self.gap_samples += lost
+            if gap_latches:
+                self._latch(f'{lost} samples lost before seq {seq}')
+            if jumped:
                 n = seq - last
-                dt = t - self.last_t
-                period = self.config.sample_period
-                if not abs(dt - n * period) <= self.config.max_gap_samples * period:
-                    self._latch(f'hardware stamp jumped by {dt * 1e3:.3f} ms over {n} '
-                                f'samples at seq {seq} (expected {n * period * 1e3:.3f} ms)')
+                self._latch(f'hardware stamp jumped by {dt * 1e3:.3f} ms over {n} '
+                            f'samples at seq {seq} (expected {n * period * 1e3:.3f} ms)')
         self.last_seq = seq
         self.last_t = t
         if hardware_estop and self.state != LoopState.ESTOP:

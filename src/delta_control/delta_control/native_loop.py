@@ -261,23 +261,20 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             estop: bool) -> None:
     """ImpedanceLoop.on_sample (with ControllerCore.step): the command for one sample."""
     prev_state = int(s[S_STATE])
-    if s[S_HAVE_SEQ] != 0.0:
+    if s[S_HAVE_SEQ] != 0.0:                     # ImpedanceLoop.on_sample's checks
         last = s[S_LAST_SEQ]
-        if seq < last:
+        dt, period = t - s[S_LAST_T], s[S_PERIOD]
+        back, lost, gap_latches, jumped = rules.sequence_check(
+            last, seq, dt, int(s[S_STATE]) == rules.ARMED, s[S_MAX_GAP], period)
+        if back:
             _latch(s, MSG_SEQ_BACK, seq, last)
-        elif seq > last:
-            if seq > last + 1.0:
-                gap = seq - last - 1.0
-                s[S_GAP_SAMPLES] += gap
-                if gap > s[S_MAX_GAP] and int(s[S_STATE]) == rules.ARMED:
-                    _latch(s, MSG_GAP, seq, gap)
-            n = seq - last
-            dt = t - s[S_LAST_T]
-            period = s[S_PERIOD]
-            if not abs(dt - n * period) <= s[S_MAX_GAP] * period:
-                _latch(s, MSG_STAMP_JUMP, seq, n)
-                s[S_MSG + M_DIAG] = dt
-                s[S_MSG + M_DIAG + 1] = period
+        s[S_GAP_SAMPLES] += lost
+        if gap_latches:
+            _latch(s, MSG_GAP, seq, lost)
+        if jumped:
+            _latch(s, MSG_STAMP_JUMP, seq, seq - last)
+            s[S_MSG + M_DIAG] = dt
+            s[S_MSG + M_DIAG + 1] = period
     s[S_HAVE_SEQ] = 1.0
     s[S_LAST_SEQ] = seq
     s[S_LAST_T] = t

@@ -77,6 +77,16 @@ def lerp(a: Any, b: Any, w: float) -> Any:
 
 
 @rule
+def task_space_acceleration(kp: Any, r: Any, z: Any, kv: Any, rdot: Any, zdot: Any,
+                            rddot: Any) -> Any:
+    """Return v = kp (r - z) + kv (r_dot - z_dot) + r_ddot, m/s^2 (eq. 21, task space).
+
+    Floats (one axis, the kernels) or numpy arrays (the three axes, the reference).
+    """
+    return kp * (r - z) + kv * (rdot - zdot) + rddot
+
+
+@rule
 def low_pass_weight(ks: float, dt: float) -> float:
     """Return the step weight of ks / (s + ks) over dt s for an input held (exact, dt < 0: 0)."""
     return 1.0 - math.exp(-ks * max(dt, 0.0))
@@ -174,6 +184,29 @@ def gripper_velocity(mode: int, target: float, speed: float,
             return 0.0, GRIP_STOP
         return -speed, mode
     return 0.0, mode
+
+
+@rule
+def sequence_check(last: Any, seq: Any, dt: float, armed: bool, max_gap: Any,
+                   period: float) -> tuple[bool, Any, bool, bool]:
+    """Check a sample's sequence number and stamp against the previous sample's.
+
+    last, seq: the previous and this sample's sequence numbers; dt: their stamps' difference
+    (s); armed: the loop drives; max_gap: LoopConfig.max_gap_samples; period: the nominal
+    sample period (s). Returns (went_back, lost, gap_latches, stamp_jumped): the sequence
+    went back (the hardware restarted, or samples are replayed); the samples lost between
+    the two; more than max_gap of them lost while armed; the stamps differ from the
+    samples' worth of periods by more than max_gap periods. The same sample offered again
+    checks nothing.
+    """
+    if seq < last:
+        return True, 0 * seq, False, False
+    if seq == last:
+        return False, 0 * seq, False, False
+    lost = seq - last - 1
+    n = seq - last
+    jumped = not abs(dt - n * period) <= max_gap * period
+    return False, lost, armed and lost > max_gap, jumped
 
 
 @rule

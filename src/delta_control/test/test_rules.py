@@ -74,6 +74,23 @@ def test_a_fault_latches_an_error_but_never_clears_an_estop() -> None:
     assert rules.latched_state(rules.ERROR) == rules.ERROR
 
 
+def test_the_sequence_check_names_a_restart_a_gap_and_a_stamp_jump() -> None:
+    period = 1.0 / 1100.0
+    check = rules.sequence_check
+    assert check(10, 11, period, True, 10, period) == (False, 0, False, False)
+    assert check(10, 10, 0.0, True, 10, period) == (False, 0, False, False)
+    assert check(10, 3, period, True, 10, period) == (True, 0, False, False)
+    assert check(10, 22, 12 * period, True, 10, period) == (False, 11, True, False)
+    assert check(10, 22, 12 * period, False, 10, period) == (False, 11, False, False)
+    assert check(10, 11, 12 * period, False, 10, period) == (False, 0, False, True)
+    assert check(10, 11, math.nan, False, 10, period)[3]
+
+
+def test_the_task_space_law_is_eq_21() -> None:
+    assert rules.task_space_acceleration(400.0, 0.1, 0.09, 40.0, 0.0, 0.5, 2.0) == \
+        pytest.approx(400.0 * 0.01 - 40.0 * 0.5 + 2.0)
+
+
 @pytest.mark.skipif(not fast.AVAILABLE, reason='numba is not importable')
 def test_the_compiled_rules_give_the_python_rules_numbers_bit_for_bit() -> None:
     import numba
@@ -84,7 +101,10 @@ def test_the_compiled_rules_give_the_python_rules_numbers_bit_for_bit() -> None:
                 rules.profile_point(len(t), 1, w), rules.lerp(a, b, w),
                 rules.low_pass_weight(a, w), rules.tactile_correction(w, a, b),
                 rules.ramp_weight(x, a, b), rules.ramp_gain(a, b, w),
-                rules.gripper_velocity(mode, target, speed, sep), rules.latched_state(state))
+                rules.gripper_velocity(mode, target, speed, sep), rules.latched_state(state),
+                rules.task_space_acceleration(a, b, w, x, sep, a, b),
+                rules.sequence_check(10.0, 10.0 + float(state) - 1.0, w * 0.01, mode > 1,
+                                     2.0, 1e-3))
 
     rng = np.random.default_rng(5)
     h = np.array([0.01, 0.02, 0.05, 0.08])
@@ -100,7 +120,9 @@ def test_the_compiled_rules_give_the_python_rules_numbers_bit_for_bit() -> None:
                 rules.lerp(a, b, w), rules.low_pass_weight(a, w),
                 rules.tactile_correction(w, a, b), rules.ramp_weight(x, a, b),
                 rules.ramp_gain(a, b, w), rules.gripper_velocity(mode, 0.03, 0.01, sep),
-                rules.latched_state(state))
+                rules.latched_state(state), rules.task_space_acceleration(a, b, w, x, sep, a, b),
+                rules.sequence_check(10.0, 10.0 + float(state) - 1.0, w * 0.01, mode > 1,
+                                     2.0, 1e-3))
         assert got == want
 
 
