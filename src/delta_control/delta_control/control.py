@@ -204,10 +204,9 @@ class TactileFilter:
         The correction is -k_star (f1_filtered - f2_filtered) (exact discretisation of
         ks / (s + ks) for inputs held constant over dt).
         """
-        w = rules.low_pass_weight(self.ks, dt)
-        self.f1 = rules.lerp(self.f1, float(f1), w)
-        self.f2 = rules.lerp(self.f2, float(f2), w)
-        return rules.tactile_correction(self.k_star, self.f1, self.f2)
+        self.f1, self.f2, dv1 = rules.tactile_step(self.f1, self.f2, float(f1), float(f2),
+                                                   self.ks, self.k_star, dt)
+        return dv1
 
 
 def check_nonneg(value: float, name: str) -> float:

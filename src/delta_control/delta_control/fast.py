@@ -14,6 +14,7 @@ stay together.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import hashlib
 import logging
@@ -138,6 +139,14 @@ if AVAILABLE:
     # reference calls them so, and a kernel that calls one gets it compiled from that source.
     for _rule in rules.RULES:
         numba.extending.register_jitable(_rule)
+    # The rules call the standard library's bisect (fast in Python); kernels get its twin.
+    numba.extending.register_jitable(rules.bisect_right)
+
+    @numba.extending.overload(bisect.bisect_right)
+    def _bisect_right(a: Any, x: Any) -> Callable[..., int]:
+        def impl(a: Any, x: Any) -> int:
+            return int(rules.bisect_right(a, x))
+        return impl
 
 _ROT = np.ascontiguousarray(kin.ARM_ROTATIONS)
 _XI = np.array([1, 2, 4, 5, 7, 8], dtype=np.int64)

@@ -353,10 +353,8 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
 
     # ControllerCore.step
     dt = s[S_DT_NOMINAL] if s[S_HAVE_T_PREV] == 0.0 else t - s[S_T_PREV]
-    wf = rules.low_pass_weight(s[S_KS], dt)        # TactileFilter.update
-    s[S_TAC_F] = rules.lerp(s[S_TAC_F], f1, wf)
-    s[S_TAC_F + 1] = rules.lerp(s[S_TAC_F + 1], f2, wf)
-    dv1 = rules.tactile_correction(s[S_KSTAR], s[S_TAC_F], s[S_TAC_F + 1])
+    s[S_TAC_F], s[S_TAC_F + 1], dv1 = rules.tactile_step(     # TactileFilter.update
+        s[S_TAC_F], s[S_TAC_F + 1], f1, f2, s[S_KS], s[S_KSTAR], dt)
     weight = rules.ramp_weight(t, s[S_RAMP_T0], s[S_RAMP_DUR])     # GainRamp.weight
     cmd = np.empty(fast.C_SIZE)
     for k in range(3):

@@ -14,6 +14,7 @@ No state: a function returns what it changes.
 
 from __future__ import annotations
 
+import bisect
 import math
 from typing import Any, Callable, Protocol, TypeVar
 
@@ -54,9 +55,12 @@ OPEN_DEADBAND = 2e-4
 """An OPEN finds the fingers wider than its target by more than this (m): it closes to it."""
 
 
-@rule
 def bisect_right(a: Sorted, x: float) -> int:
-    """Return the insertion point of x after any equal entries of the sorted a (bisect)."""
+    """Return the insertion point of x after any equal entries of the sorted a.
+
+    The compiled twin of the standard library's bisect.bisect_right, which the rules call:
+    delta_control.fast makes numba compile this one where a kernel calls bisect_right.
+    """
     lo, hi = 0, len(a)
     while lo < hi:
         mid = (lo + hi) // 2
@@ -84,6 +88,20 @@ def task_space_acceleration(kp: Any, r: Any, z: Any, kv: Any, rdot: Any, zdot: A
     Floats (one axis, the kernels) or numpy arrays (the three axes, the reference).
     """
     return kp * (r - z) + kv * (rdot - zdot) + rddot
+
+
+@rule
+def tactile_step(f1: float, f2: float, f1_new: float, f2_new: float, ks: float,
+                 k_star: float, dt: float) -> tuple[float, float, float]:
+    """Filter one sample of the finger forces held for dt s; return (f1, f2, v1 term).
+
+    f1, f2: the filtered forces so far (N); f1_new, f2_new: this sample's. The v1 term is
+    tactile_correction of the new filtered forces (section 3).
+    """
+    w = low_pass_weight(ks, dt)
+    f1 = lerp(f1, f1_new, w)
+    f2 = lerp(f2, f2_new, w)
+    return f1, f2, tactile_correction(k_star, f1, f2)
 
 
 @rule
@@ -127,7 +145,7 @@ def schedule_segment(heights: Sorted, height: float,
         return 0, 0.0
     if height >= heights[n - 1]:
         return n - 1, 0.0
-    i = bisect_right(heights, height) - 1
+    i = bisect.bisect_right(heights, height) - 1
     s = (height - heights[i]) / (heights[i + 1] - heights[i])
     if smooth:
         s = s * s * (3.0 - 2.0 * s)
@@ -146,7 +164,7 @@ def track_segment(times: Sorted, t_rel: float) -> tuple[int, int, float]:
         return -1, 0, 0.0
     if t_rel >= times[n - 1]:
         return 1, n - 1, 0.0
-    i = bisect_right(times, t_rel) - 1
+    i = bisect.bisect_right(times, t_rel) - 1
     return 0, i, (t_rel - times[i]) / (times[i + 1] - times[i])
 
 

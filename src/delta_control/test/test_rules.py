@@ -54,6 +54,8 @@ def test_the_tactile_filter_step_is_the_exact_first_order_hold() -> None:
     assert w == pytest.approx(1.0 - math.exp(-0.1))
     assert rules.low_pass_weight(100.0, -1.0) == 0.0
     assert rules.tactile_correction(2.0, 3.0, 1.0) == -4.0
+    f1, f2, dv1 = rules.tactile_step(1.0, 0.0, 3.0, 0.0, 100.0, 2.0, 1e-3)
+    assert f1 == pytest.approx(1.0 + 2.0 * w) and f2 == 0.0 and dv1 == pytest.approx(-2.0 * f1)
 
 
 def test_the_gripper_opens_to_its_target_closes_to_a_narrower_one_and_latches_stop() -> None:
@@ -99,7 +101,7 @@ def test_the_compiled_rules_give_the_python_rules_numbers_bit_for_bit() -> None:
     def compiled(h, t, x, a, b, w, mode, target, speed, sep, state):
         return (rules.schedule_segment(h, x, True), rules.track_segment(t, x),
                 rules.profile_point(len(t), 1, w), rules.lerp(a, b, w),
-                rules.low_pass_weight(a, w), rules.tactile_correction(w, a, b),
+                rules.low_pass_weight(a, w), rules.tactile_step(a, b, x, w, 100.0, a, w),
                 rules.ramp_weight(x, a, b), rules.ramp_gain(a, b, w),
                 rules.gripper_velocity(mode, target, speed, sep), rules.latched_state(state),
                 rules.task_space_acceleration(a, b, w, x, sep, a, b),
@@ -118,7 +120,7 @@ def test_the_compiled_rules_give_the_python_rules_numbers_bit_for_bit() -> None:
         want = (rules.schedule_segment(h.tolist(), x, True),
                 rules.track_segment(t.tolist(), x), rules.profile_point(len(t), 1, w),
                 rules.lerp(a, b, w), rules.low_pass_weight(a, w),
-                rules.tactile_correction(w, a, b), rules.ramp_weight(x, a, b),
+                rules.tactile_step(a, b, x, w, 100.0, a, w), rules.ramp_weight(x, a, b),
                 rules.ramp_gain(a, b, w), rules.gripper_velocity(mode, 0.03, 0.01, sep),
                 rules.latched_state(state), rules.task_space_acceleration(a, b, w, x, sep, a, b),
                 rules.sequence_check(10.0, 10.0 + float(state) - 1.0, w * 0.01, mode > 1,
