@@ -95,25 +95,15 @@ def tactile_step(f1: float, f2: float, f1_new: float, f2_new: float, ks: float,
                  k_star: float, dt: float) -> tuple[float, float, float]:
     """Filter one sample of the finger forces held for dt s; return (f1, f2, v1 term).
 
-    f1, f2: the filtered forces so far (N); f1_new, f2_new: this sample's. The v1 term is
-    tactile_correction of the new filtered forces (section 3).
+    f1, f2: the filtered forces so far (N); f1_new, f2_new: this sample's. The filter is
+    the exact discretisation of ks / (s + ks) for inputs held over dt (dt < 0 counts as
+    0); the v1 term (section 3) is -k_star (f1 - f2) of the new filtered forces, m/s^2.
+    Written out rather than composed of lerp: one call per sample on the Python path.
     """
-    w = low_pass_weight(ks, dt)
-    f1 = lerp(f1, f1_new, w)
-    f2 = lerp(f2, f2_new, w)
-    return f1, f2, tactile_correction(k_star, f1, f2)
-
-
-@rule
-def low_pass_weight(ks: float, dt: float) -> float:
-    """Return the step weight of ks / (s + ks) over dt s for an input held (exact, dt < 0: 0)."""
-    return 1.0 - math.exp(-ks * max(dt, 0.0))
-
-
-@rule
-def tactile_correction(k_star: float, f1: float, f2: float) -> float:
-    """Return the tactile term added to v1, -k_star (f1 - f2), of the filtered forces."""
-    return -k_star * (f1 - f2)
+    w = 1.0 - math.exp(-ks * max(dt, 0.0))
+    f1 = f1 + w * (f1_new - f1)
+    f2 = f2 + w * (f2_new - f2)
+    return f1, f2, -k_star * (f1 - f2)
 
 
 @rule

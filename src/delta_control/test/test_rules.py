@@ -50,12 +50,12 @@ def test_the_ramp_reaches_its_target_and_stays() -> None:
 
 
 def test_the_tactile_filter_step_is_the_exact_first_order_hold() -> None:
-    w = rules.low_pass_weight(100.0, 1e-3)
-    assert w == pytest.approx(1.0 - math.exp(-0.1))
-    assert rules.low_pass_weight(100.0, -1.0) == 0.0
-    assert rules.tactile_correction(2.0, 3.0, 1.0) == -4.0
+    w = 1.0 - math.exp(-0.1)          # ks dt = 100 rad/s * 1 ms
     f1, f2, dv1 = rules.tactile_step(1.0, 0.0, 3.0, 0.0, 100.0, 2.0, 1e-3)
     assert f1 == pytest.approx(1.0 + 2.0 * w) and f2 == 0.0 and dv1 == pytest.approx(-2.0 * f1)
+    assert rules.tactile_step(1.0, 0.5, 3.0, 0.0, 100.0, 2.0, -1.0) == (1.0, 0.5, -1.0)
+    # Held long enough, the filtered forces reach the inputs: v1 = -k_star (f1 - f2).
+    assert rules.tactile_step(0.0, 0.0, 3.0, 1.0, 100.0, 2.0, 10.0) == (3.0, 1.0, -4.0)
 
 
 def test_the_gripper_opens_to_its_target_closes_to_a_narrower_one_and_latches_stop() -> None:
@@ -101,7 +101,7 @@ def test_the_compiled_rules_give_the_python_rules_numbers_bit_for_bit() -> None:
     def compiled(h, t, x, a, b, w, mode, target, speed, sep, state):
         return (rules.schedule_segment(h, x, True), rules.track_segment(t, x),
                 rules.profile_point(len(t), 1, w), rules.lerp(a, b, w),
-                rules.low_pass_weight(a, w), rules.tactile_step(a, b, x, w, 100.0, a, w),
+                rules.tactile_step(a, b, x, w, 100.0, a, w),
                 rules.ramp_weight(x, a, b), rules.ramp_gain(a, b, w),
                 rules.gripper_velocity(mode, target, speed, sep), rules.latched_state(state),
                 rules.task_space_acceleration(a, b, w, x, sep, a, b),
@@ -119,8 +119,8 @@ def test_the_compiled_rules_give_the_python_rules_numbers_bit_for_bit() -> None:
         got = compiled(h, t, *args)
         want = (rules.schedule_segment(h.tolist(), x, True),
                 rules.track_segment(t.tolist(), x), rules.profile_point(len(t), 1, w),
-                rules.lerp(a, b, w), rules.low_pass_weight(a, w),
-                rules.tactile_step(a, b, x, w, 100.0, a, w), rules.ramp_weight(x, a, b),
+                rules.lerp(a, b, w), rules.tactile_step(a, b, x, w, 100.0, a, w),
+                rules.ramp_weight(x, a, b),
                 rules.ramp_gain(a, b, w), rules.gripper_velocity(mode, 0.03, 0.01, sep),
                 rules.latched_state(state), rules.task_space_acceleration(a, b, w, x, sep, a, b),
                 rules.sequence_check(10.0, 10.0 + float(state) - 1.0, w * 0.01, mode > 1,
