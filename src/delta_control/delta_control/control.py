@@ -26,6 +26,7 @@ from delta_control import dynamics as dyn
 from delta_control import kinematics as kin
 from delta_control import rules
 from delta_control.errors import ParameterError
+from delta_control.kinematics import as_vector as _vec
 from delta_control.model import DeltaParams
 
 FloatArray = NDArray[np.float64]
@@ -52,14 +53,6 @@ CONTROL_FK_MAX_ITER = 10
 """Newton iteration cap used by the controller."""
 
 _LOG = logging.getLogger(__name__)
-
-
-def _vec(value: ArrayLike, size: int, name: str) -> FloatArray:
-    """Convert to a float vector of the given size, or raise ValueError naming it."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (size,):
-        raise ValueError(f'{name} must have shape ({size},), got {arr.shape}')
-    return arr
 
 
 def as_gains(value: ArrayLike, name: str) -> FloatArray:

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from delta_control.errors import ConstraintViolationError, SingularityError
+from delta_control.kinematics import as_vector as _vec
 from delta_control.kinematics import constraint, constraint_jacobian, hdot_v, rcond_1
 from delta_control.model import DeltaParams
 
@@ -27,14 +28,6 @@ DAE_RCOND_MIN = 1e-8
 _B = np.zeros((9, 3))
 _B[0, 0] = _B[3, 1] = _B[6, 2] = 1.0
 _B.setflags(write=False)
-
-
-def _vec(value: ArrayLike, size: int, name: str) -> FloatArray:
-    """Convert to a float vector of the given size, or raise ValueError naming it."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (size,):
-        raise ValueError(f'{name} must have shape ({size},), got {arr.shape}')
-    return arr
 
 
 def mass_matrix_arm(q_arm: ArrayLike, params: DeltaParams) -> FloatArray:

@@ -51,8 +51,11 @@ ASSEMBLY_SIGN = -1.0
 """Sign of det[R1 d1, R2 d2, R3 d3] (distal rod directions) in the working assembly mode."""
 
 
-def _as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
-    """Convert to a float vector of the given size, or raise ValueError naming it."""
+def as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
+    """Convert to a float vector of the given size, or raise ValueError naming it.
+
+    The one argument check of the math modules (kinematics, dynamics, control).
+    """
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (size,):
         raise ValueError(f'{name} must have shape ({size},), got {arr.shape}')
@@ -110,13 +113,13 @@ def psi_bias(q_arm: ArrayLike, v_arm: ArrayLike, params: DeltaParams) -> FloatAr
 
 def arm_positions(q: ArrayLike, params: DeltaParams) -> FloatArray:
     """Return (3, 3) rows psi_1, psi_2 = R2 psi(q2), psi_3 = R3 psi(q3) in delta_base."""
-    qa = _as_vector(q, 9, 'q')
+    qa = as_vector(q, 9, 'q')
     return np.stack([ARM_ROTATIONS[i] @ psi(qa[3 * i:3 * i + 3], params) for i in range(3)])
 
 
 def end_effector_position(q: ArrayLike, params: DeltaParams) -> FloatArray:
     """Return z = psi(q1) (3,), gripper centre in delta_base, z down (paper eq. 1)."""
-    qa = _as_vector(q, 9, 'q')
+    qa = as_vector(q, 9, 'q')
     return psi(qa[0:3], params)
 
 
@@ -128,7 +131,7 @@ def constraint(q: ArrayLike, params: DeltaParams) -> FloatArray:
 
 def constraint_jacobian(q: ArrayLike, params: DeltaParams) -> FloatArray:
     """Return H(q) = dh/dq (6, 9), the Jacobian of paper eq. 3."""
-    qa = _as_vector(q, 9, 'q')
+    qa = as_vector(q, 9, 'q')
     j1 = psi_jacobian(qa[0:3], params)
     j2 = R2 @ psi_jacobian(qa[3:6], params)
     j3 = R3 @ psi_jacobian(qa[6:9], params)
@@ -142,8 +145,8 @@ def constraint_jacobian(q: ArrayLike, params: DeltaParams) -> FloatArray:
 
 def hdot_v(q: ArrayLike, v: ArrayLike, params: DeltaParams) -> FloatArray:
     """Return dH/dt v (6,), the velocity-product term of the constraint acceleration."""
-    qa = _as_vector(q, 9, 'q')
-    va = _as_vector(v, 9, 'v')
+    qa = as_vector(q, 9, 'q')
+    va = as_vector(v, 9, 'v')
     b1 = psi_bias(qa[0:3], va[0:3], params)
     b2 = R2 @ psi_bias(qa[3:6], va[3:6], params)
     b3 = R3 @ psi_bias(qa[6:9], va[6:9], params)
@@ -152,7 +155,7 @@ def hdot_v(q: ArrayLike, v: ArrayLike, params: DeltaParams) -> FloatArray:
 
 def virtual_jacobian(q: ArrayLike, params: DeltaParams) -> FloatArray:
     """Return the 3x9 virtual Jacobian J_v (paper eq. 9); tau_v = J_v^T f (eq. 10)."""
-    qa = _as_vector(q, 9, 'q')
+    qa = as_vector(q, 9, 'q')
     return np.hstack([ARM_ROTATIONS[i] @ psi_jacobian(qa[3 * i:3 * i + 3], params)
                       for i in range(3)]) / 3.0
 
@@ -232,7 +235,7 @@ def control_jacobian(q: ArrayLike, params: DeltaParams,
     Computed as J_c = J_psi(q1) T_1, with T_1 the arm-1 rows of the velocity map: the
     derivative of z = psi(q1) along the constraint manifold.
     """
-    qa = _as_vector(q, 9, 'q')
+    qa = as_vector(q, 9, 'q')
     t = velocity_map(qa, params, dgdy)
     result: FloatArray = psi_jacobian(qa[0:3], params) @ t[0:3, :]
     return result
@@ -241,16 +244,16 @@ def control_jacobian(q: ArrayLike, params: DeltaParams,
 def tangent_predictor(q_prev: ArrayLike, y: ArrayLike, params: DeltaParams,
                       dgdy: FloatArray | None = None) -> FloatArray:
     """Return the predicted x (6,) for new servo angles y: x_prev + dg/dy (y - y_prev)."""
-    qa = _as_vector(q_prev, 9, 'q_prev')
+    qa = as_vector(q_prev, 9, 'q_prev')
     g = implicit_jacobian(qa, params) if dgdy is None else dgdy
     x_prev, y_prev = split_xy(qa)
-    result = np.asarray(x_prev + g @ (_as_vector(y, 3, 'y') - y_prev), dtype=np.float64)
+    result = np.asarray(x_prev + g @ (as_vector(y, 3, 'y') - y_prev), dtype=np.float64)
     return result
 
 
 def assembly_determinant(q: ArrayLike) -> float:
     """Return det[R1 d1, R2 d2, R3 d3] of the unit distal rod directions d_i."""
-    qa = _as_vector(q, 9, 'q')
+    qa = as_vector(q, 9, 'q')
     cols = []
     for i in range(3):
         s2, c2 = math.sin(qa[3 * i + 1]), math.cos(qa[3 * i + 1])
@@ -287,7 +290,7 @@ def forward_kinematics(y: ArrayLike, params: DeltaParams, x0: ArrayLike | None =
         ForwardKinematicsSingularityError: dh/dx ill-conditioned (type-2 singularity).
 
     """
-    ya = _as_vector(y, 3, 'y')
+    ya = as_vector(y, 3, 'y')
     if x0 is None:
         x = _home_x(params)
     else:
@@ -599,7 +602,7 @@ def inverse_kinematics(p: ArrayLike, params: DeltaParams) -> FloatArray:
 
     Raises UnreachableError naming the point and the failed condition.
     """
-    pa = _as_vector(p, 3, 'p')
+    pa = as_vector(p, 3, 'p')
     fails = np.zeros((1, _IK_END), dtype=bool)
     values = np.full((1, _IK_END), np.nan)
     with np.errstate(all='ignore'):
@@ -618,7 +621,7 @@ def check_reachable(p: ArrayLike, params: DeltaParams,
     One point through reachability; SingularityError only in its rcond_min <
     FK_RCOND_MIN corner (Reachability.error).
     """
-    pa = _as_vector(p, 3, 'p')
+    pa = as_vector(p, 3, 'p')
     result = reachability(pa[None, :], params, margins)
     if result.failure[0] >= 0:
         raise result.error(0)
@@ -648,8 +651,8 @@ def check_segment_reachable(p0: ArrayLike, p1: ArrayLike, params: DeltaParams,
     call of reachability; the error names the first failing sample and its fraction
     along the segment.
     """
-    a = _as_vector(p0, 3, 'p0')
-    b = _as_vector(p1, 3, 'p1')
+    a = as_vector(p0, 3, 'p0')
+    b = as_vector(p1, 3, 'p1')
     if not max_step > 0.0:
         raise ValueError(f'max_step must be > 0, got {max_step}')
     for name, end in (('p0', a), ('p1', b)):
