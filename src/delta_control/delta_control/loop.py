@@ -24,7 +24,6 @@ experiments run the very same code in-process:
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass, field
 import enum
 import math
@@ -34,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from delta_control import kinematics as kin
+from delta_control import rules
 from delta_control.control import ControllerCore, ControlStepResult, GainSchedule
 from delta_control.errors import DeltaControlError, ParameterError
 from delta_control.model import DeltaParams
@@ -44,10 +44,10 @@ FloatArray = NDArray[np.float64]
 class LoopState(enum.IntEnum):
     """Controller states; the values are delta_msgs/ControllerState.STATE_*."""
 
-    DISARMED = 0
-    ARMED = 1
-    ERROR = 2
-    ESTOP = 3
+    DISARMED = rules.DISARMED
+    ARMED = rules.ARMED
+    ERROR = rules.ERROR
+    ESTOP = rules.ESTOP
 
 
 class GainError(ValueError):
@@ -169,18 +169,15 @@ class ReferenceTrack:
         for polynomials up to degree 5, so the points may be spaced wider than the sample
         period.
         """
-        ts = self._t
         if not t_rel >= 0.0:
             raise ValueError(f'trajectory sampled at {t_rel} s, before its start (or NaN)')
-        if t_rel <= ts[0]:
-            return self.r[0], self.rd[0], self.rdd[0], len(ts) == 1, 0, 0.0
-        if t_rel >= ts[-1]:
+        where, i, s = rules.track_segment(self._t, t_rel)
+        if where < 0:
+            return self.r[0], self.rd[0], self.rdd[0], len(self._t) == 1, 0, 0.0
+        if where > 0:
             zero = np.zeros(3)
-            return self.r[-1], zero, zero, True, len(ts) - 1, 0.0
-        i = bisect.bisect_right(ts, t_rel) - 1
-        h = self._h[i]
-        s = (t_rel - ts[i]) / h
-        prv = _hermite_rows(s, h) @ self._stack[i]
+            return self.r[-1], zero, zero, True, i, 0.0
+        prv = _hermite_rows(s, self._h[i]) @ self._stack[i]
         return prv[0], prv[1], prv[2], False, i, s
 
 
@@ -222,17 +219,17 @@ def quintic_hermite(p0: FloatArray, v0: FloatArray, a0: FloatArray, p1: FloatArr
     return pva[0], pva[1], pva[2]
 
 
-OPEN_DEADBAND = 2e-4
+OPEN_DEADBAND = rules.OPEN_DEADBAND
 """An OPEN finds the fingers wider than its target by more than this (m): it closes to it."""
 
 
 class GripperMode(enum.IntEnum):
     """Finger commands; STOP, OPEN, CLOSE are delta_msgs/GripperCommand modes."""
 
-    STOP = 0
-    OPEN = 1
-    CLOSE = 2
-    NARROW = 3
+    STOP = rules.GRIP_STOP
+    OPEN = rules.GRIP_OPEN
+    CLOSE = rules.GRIP_CLOSE
+    NARROW = rules.GRIP_NARROW
     """Internal, never commanded: an OPEN to a target narrower than the fingers, closing
     to it (then STOP)."""
 
@@ -261,26 +258,14 @@ class GripperLogic:
     def velocity(self, separation: float) -> float:
         """Return the finger velocity command, m/s (positive opening).
 
-        OPEN moves the fingers to the target width: opening until the separation reaches
-        it; found wider than the target by more than OPEN_DEADBAND, closing to it (NARROW).
-        Either way it stops there (STOP latches, so it never hunts about the target).
+        The rule is rules.gripper_velocity (open to the target, close to it from wider
+        than OPEN_DEADBAND, stop there; close and keep pressing).
         """
-        if self.mode == GripperMode.CLOSE:
-            return -self.speed
-        if self.mode == GripperMode.OPEN:
-            if separation > self.target + OPEN_DEADBAND:
-                self.mode = GripperMode.NARROW
-                return -self.speed
-            if separation >= self.target:
-                self.mode = GripperMode.STOP
-                return 0.0
-            return self.speed
-        if self.mode == GripperMode.NARROW:
-            if separation <= self.target:
-                self.mode = GripperMode.STOP
-                return 0.0
-            return -self.speed
-        return 0.0
+        velocity, mode = rules.gripper_velocity(int(self.mode), self.target, self.speed,
+                                                separation)
+        if mode != self.mode:
+            self.mode = GripperMode(mode)
+        return velocity
 
 
 @dataclass
@@ -314,6 +299,50 @@ class LoopOutput:
     message: str
 
 
+@dataclass
+class LoopRecord:
+    """Everything one sample of ImpedanceLoop.on_sample reads and may change.
+
+    The state of the loop and of its ControllerCore between two samples, as plain values:
+    ImpedanceLoop.record() takes it and ImpedanceLoop.restore() puts it back. The compiled
+    loop (native_loop.NativeLoop) keeps the same state in arrays between commands and
+    converts through this record, so a field added here fails there until it is handled.
+    """
+
+    state: LoopState
+    message: str
+    last_seq: Optional[int]
+    gap_samples: int
+    last_t: float
+    hold: FloatArray
+    """The pose held without a reference, m."""
+    filtered: tuple[float, float]
+    """The filtered finger forces of the latest sample that computed a torque, N."""
+    override_profile: bool
+    """A gain command since the trajectory was set: its gain profile is not followed."""
+    track: Optional[ReferenceTrack]
+    track_start: Optional[float]
+    """The track's hardware start time, s (set by its first sample if it had none)."""
+    gripper_mode: GripperMode
+    gripper_target: float
+    gripper_speed: float
+    q_prev: FloatArray
+    """Configuration of the latest good sample (9,), rad: the warm start and the pose."""
+    dgdy_prev: Optional[FloatArray]
+    t_prev: Optional[float]
+    tactile: tuple[float, float]
+    """TactileFilter state f1, f2, N."""
+    k_star: float
+    kp_from: FloatArray
+    kv_from: FloatArray
+    kp_to: FloatArray
+    kv_to: FloatArray
+    ramp_t0: float
+    ramp_duration: float
+    schedule: Optional[GainSchedule]
+    last: Optional[ControlStepResult]
+
+
 class ImpedanceLoop:
     """One command per hardware sample (module docstring); time comes from the stamps."""
 
@@ -338,6 +367,44 @@ class ImpedanceLoop:
     def position(self) -> FloatArray:
         """Return the gripper's position z of the last sample (forward kinematics), m."""
         return kin.end_effector_position(self._q, self.params)
+
+    # --- the state between samples (LoopRecord) ------------------------------------------
+    def record(self) -> LoopRecord:
+        """Return the state the next sample starts from (arrays shared, not copied)."""
+        core, g, ramp = self.core, self.gripper, self.core.ramp
+        return LoopRecord(
+            state=self.state, message=self.message, last_seq=self.last_seq,
+            gap_samples=self.gap_samples, last_t=self.last_t, hold=self.hold,
+            filtered=self._filtered, override_profile=self._override_profile,
+            track=self.track, track_start=None if self.track is None else self.track.start,
+            gripper_mode=g.mode, gripper_target=g.target, gripper_speed=g.speed,
+            q_prev=core.q_prev, dgdy_prev=core.dgdy_prev, t_prev=core.t_prev,
+            tactile=(core.tactile.f1, core.tactile.f2), k_star=core.tactile.k_star,
+            kp_from=ramp.kp_from, kv_from=ramp.kv_from, kp_to=ramp.kp_to, kv_to=ramp.kv_to,
+            ramp_t0=ramp.t0, ramp_duration=ramp.duration, schedule=core.schedule,
+            last=core.last)
+
+    def restore(self, rec: LoopRecord) -> None:
+        """Continue from a LoopRecord (the arrays are taken, not copied)."""
+        core, g, ramp = self.core, self.gripper, self.core.ramp
+        self.state, self.message = LoopState(rec.state), rec.message
+        self.last_seq, self.gap_samples, self.last_t = rec.last_seq, rec.gap_samples, rec.last_t
+        self.hold, self._filtered = rec.hold, rec.filtered
+        self._override_profile = rec.override_profile
+        self.track = rec.track
+        if rec.track is not None:
+            rec.track.start = rec.track_start
+        g.mode, g.target, g.speed = GripperMode(rec.gripper_mode), rec.gripper_target, \
+            rec.gripper_speed
+        self._q = rec.q_prev.copy()
+        core.restore(rec.q_prev, rec.dgdy_prev, rec.t_prev)
+        core.tactile.f1, core.tactile.f2 = rec.tactile
+        core.tactile.k_star = rec.k_star
+        ramp.kp_from, ramp.kv_from, ramp.kp_to, ramp.kv_to = (rec.kp_from, rec.kv_from,
+                                                              rec.kp_to, rec.kv_to)
+        ramp.t0, ramp.duration = rec.ramp_t0, rec.ramp_duration
+        core.schedule = rec.schedule
+        core.last = rec.last
 
     # --- operator -------------------------------------------------------------------------
     def arm(self) -> tuple[bool, str]:
@@ -426,8 +493,7 @@ class ImpedanceLoop:
 
     # --- the sample -----------------------------------------------------------------------
     def _latch(self, message: str) -> None:
-        if self.state == LoopState.ARMED or self.state == LoopState.DISARMED:
-            self.state = LoopState.ERROR
+        self.state = LoopState(rules.latched_state(self.state))
         self.message = message
         self.track = None
 
@@ -437,21 +503,20 @@ class ImpedanceLoop:
         """Compute the command answering sample seq taken at hardware time t (s)."""
         last = self.last_seq
         if last is not None:
-            if seq < last:
+            dt, period = t - self.last_t, self.config.sample_period
+            back, lost, gap_latches, jumped = rules.sequence_check(
+                last, seq, dt, self.state == LoopState.ARMED, self.config.max_gap_samples,
+                period)
+            if back:
                 self._latch(f'hardware sequence went back from {last} to {seq} (restarted, '
                             'or samples replayed)')
-            elif seq > last:    # (the same sample offered again checks nothing)
-                if seq > last + 1:
-                    gap = seq - last - 1
-                    self.gap_samples += gap
-                    if gap > self.config.max_gap_samples and self.state == LoopState.ARMED:
-                        self._latch(f'{gap} samples lost before seq {seq}')
+            self.gap_samples += lost
+            if gap_latches:
+                self._latch(f'{lost} samples lost before seq {seq}')
+            if jumped:
                 n = seq - last
-                dt = t - self.last_t
-                period = self.config.sample_period
-                if not abs(dt - n * period) <= self.config.max_gap_samples * period:
-                    self._latch(f'hardware stamp jumped by {dt * 1e3:.3f} ms over {n} '
-                                f'samples at seq {seq} (expected {n * period * 1e3:.3f} ms)')
+                self._latch(f'hardware stamp jumped by {dt * 1e3:.3f} ms over {n} '
+                            f'samples at seq {seq} (expected {n * period * 1e3:.3f} ms)')
         self.last_seq = seq
         self.last_t = t
         if hardware_estop and self.state != LoopState.ESTOP:
@@ -509,9 +574,8 @@ _ZERO.setflags(write=False)
 
 
 def _lerp_row(a: FloatArray, i: int, w: float) -> FloatArray:
-    if i + 1 >= a.shape[0] or w == 0.0:
-        return np.asarray(a[i])
-    return np.asarray(a[i] + w * (a[i + 1] - a[i]))
+    j, wj = rules.profile_point(a.shape[0], i, w)
+    return np.asarray(rules.lerp(a[i], a[j], wj))
 
 
 def _fmt_gain(v: ArrayLike) -> str:

@@ -7,12 +7,14 @@ module is its per-sample half, :meth:`ImpedanceLoop.on_sample`, with
 numba kernel (``_sample``) over the loop's state held in numpy arrays:
 
 * :class:`NativeLoop` wraps an ImpedanceLoop. A command copies the state from the arrays
-  into the ImpedanceLoop (``_pull``), runs the ImpedanceLoop's own method (so validation,
-  messages and semantics are that code's) and copies the state back (``_push``), all under
-  the lock the sample shares. ``NativeLoop.on_sample`` runs the kernel and returns the
-  same LoopOutput as ImpedanceLoop.on_sample (tests/test_native_loop.py checks them equal
-  over scenarios: moving reference, gain profile, ramps, schedule, tactile loop, gripper,
-  gaps, non-finite input, forward-kinematics failure, e-stop).
+  into the ImpedanceLoop (``_pull``: a :class:`delta_control.loop.LoopRecord` given to
+  ImpedanceLoop.restore), runs the ImpedanceLoop's own method (so validation, messages and
+  semantics are that code's) and copies the state back (``_push``, from
+  ImpedanceLoop.record), all under the lock the sample shares. ``NativeLoop.on_sample``
+  runs the kernel and returns the same LoopOutput as ImpedanceLoop.on_sample
+  (tests/test_native_loop.py checks them equal over scenarios: moving reference, gain
+  profile, ramps, schedule, tactile loop, gripper, gaps, non-finite input,
+  forward-kinematics failure, e-stop).
 * ``step_address()`` is a C function (a numba ``cfunc``) that decodes a
   delta_msgs/HardwareState CDR message, runs the kernel and encodes the
   delta_msgs/HardwareCommand CDR that answers it, touching no Python object: the C
@@ -38,7 +40,7 @@ from typing import Any, ContextManager, Iterator, Optional
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_control import fast
+from delta_control import fast, rules
 from delta_control import loop as loop_module
 from delta_control.control import ControlStepResult
 from delta_control.hardware_bits import FLAG_REQUEST_SAFE_STATE, STATUS_ESTOP
@@ -46,12 +48,19 @@ from delta_control.loop import (
     GripperMode,
     ImpedanceLoop,
     LoopOutput,
+    LoopRecord,
     LoopState,
-    OPEN_DEADBAND,
     ReferenceTrack,
 )
 from delta_control.model import DeltaParams
-from delta_control.rt import COMMAND_DTYPE, STATE_DTYPE
+from delta_control.rt import (
+    body_index,
+    CDR_HEADER,
+    CDR_LE,
+    COMMAND_DTYPE,
+    ECHO_LEN,
+    STATE_DTYPE,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -81,8 +90,8 @@ S_LAST_T = _S.add()
 S_MAX_GAP = _S.add()        # LoopConfig.max_gap_samples
 S_PERIOD = _S.add()         # LoopConfig.sample_period
 S_HOLD = _S.add(3)
-S_FILT = _S.add(2)          # ImpedanceLoop._filtered
-S_OVERRIDE = _S.add()       # ImpedanceLoop._override_profile
+S_FILT = _S.add(2)          # LoopRecord.filtered
+S_OVERRIDE = _S.add()       # LoopRecord.override_profile
 S_TRACK = _S.add()          # a track is active
 S_TRACK_START_SET = _S.add()
 S_TRACK_START = _S.add()
@@ -168,12 +177,22 @@ T_SIZE = 19
 _P_SIZE = int(DeltaParams().packed.size)
 _STATE_LEN = STATE_DTYPE.itemsize
 _COMMAND_LEN = COMMAND_DTYPE.itemsize
-_ESTOP_BIT = STATUS_ESTOP                   # HardwareState.status bit
-_SAFE_FLAG = FLAG_REQUEST_SAFE_STATE        # HardwareCommand.flags bit
-_ARMED, _ERROR, _ESTOP = int(LoopState.ARMED), int(LoopState.ERROR), int(LoopState.ESTOP)
-_G_OPEN, _G_CLOSE, _G_NARROW = (int(GripperMode.OPEN), int(GripperMode.CLOSE),
-                                  int(GripperMode.NARROW))
-_OPEN_DEADBAND = OPEN_DEADBAND
+# Where the C entry reads and writes the messages' fields: indices into views of the CDR
+# body (the bytes after the header) as uint64, int32, uint32 or float64, from rt's one
+# layout table.
+_IN_SEQ = body_index(STATE_DTYPE, 'seq', 8)
+_IN_SEC = body_index(STATE_DTYPE, 'sec', 4)
+_IN_NANOSEC = body_index(STATE_DTYPE, 'nanosec', 4)
+_IN_ANGLE = body_index(STATE_DTYPE, 'servo_angle', 8)
+_IN_VELOCITY = body_index(STATE_DTYPE, 'servo_velocity', 8)
+_IN_FINGER = body_index(STATE_DTYPE, 'finger_position', 8)
+_IN_TACTILE = body_index(STATE_DTYPE, 'tactile_force', 8)
+_IN_STATUS = body_index(STATE_DTYPE, 'status', 4)
+_OUT_TORQUE = body_index(COMMAND_DTYPE, 'servo_torque', 8)
+_OUT_FINGER = body_index(COMMAND_DTYPE, 'finger_velocity', 8)
+_OUT_FLAGS = body_index(COMMAND_DTYPE, 'flags', 4)
+_ECHO = ECHO_LEN                            # seq and stamp, copied from sample to command
+_HEADER = tuple(CDR_LE.to_bytes(CDR_HEADER, 'little'))
 
 
 _kernel = fast._njit
@@ -182,9 +201,7 @@ _kernel = fast._njit
 @_kernel
 def _latch(s: FloatArray, code: int, seq: float, gap: float) -> None:
     """ImpedanceLoop._latch with the message as a code (and its numbers)."""
-    st = int(s[S_STATE])
-    if st == _ARMED or st == 0:
-        s[S_STATE] = _ERROR
+    s[S_STATE] = rules.latched_state(int(s[S_STATE]))
     s[S_MSG_SERIAL] += 1.0
     s[S_MSG + M_CODE] = code
     s[S_MSG + M_SEQ] = seq
@@ -210,7 +227,7 @@ def _finish(s: FloatArray, rec: FloatArray, seq: float, t: float, safe: bool, ha
     for k in range(M_SIZE):
         rec[R_MSG + k] = s[S_MSG + k]
     flags = 0
-    if st != prev_state and (st == _ERROR or st == _ESTOP):
+    if st != prev_state and (st == rules.ERROR or st == rules.ESTOP):
         flags |= FLAG_LATCHED
     s[S_COUNT] += 1.0
     if s[S_COUNT] % s[S_DECIMATION] == 0.0:
@@ -244,28 +261,25 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             estop: bool) -> None:
     """ImpedanceLoop.on_sample (with ControllerCore.step): the command for one sample."""
     prev_state = int(s[S_STATE])
-    if s[S_HAVE_SEQ] != 0.0:
+    if s[S_HAVE_SEQ] != 0.0:                     # ImpedanceLoop.on_sample's checks
         last = s[S_LAST_SEQ]
-        if seq < last:
+        dt, period = t - s[S_LAST_T], s[S_PERIOD]
+        back, lost, gap_latches, jumped = rules.sequence_check(
+            last, seq, dt, int(s[S_STATE]) == rules.ARMED, s[S_MAX_GAP], period)
+        if back:
             _latch(s, MSG_SEQ_BACK, seq, last)
-        elif seq > last:
-            if seq > last + 1.0:
-                gap = seq - last - 1.0
-                s[S_GAP_SAMPLES] += gap
-                if gap > s[S_MAX_GAP] and int(s[S_STATE]) == _ARMED:
-                    _latch(s, MSG_GAP, seq, gap)
-            n = seq - last
-            dt = t - s[S_LAST_T]
-            period = s[S_PERIOD]
-            if not abs(dt - n * period) <= s[S_MAX_GAP] * period:
-                _latch(s, MSG_STAMP_JUMP, seq, n)
-                s[S_MSG + M_DIAG] = dt
-                s[S_MSG + M_DIAG + 1] = period
+        s[S_GAP_SAMPLES] += lost
+        if gap_latches:
+            _latch(s, MSG_GAP, seq, lost)
+        if jumped:
+            _latch(s, MSG_STAMP_JUMP, seq, seq - last)
+            s[S_MSG + M_DIAG] = dt
+            s[S_MSG + M_DIAG + 1] = period
     s[S_HAVE_SEQ] = 1.0
     s[S_LAST_SEQ] = seq
     s[S_LAST_T] = t
-    if estop and int(s[S_STATE]) != _ESTOP:
-        s[S_STATE] = _ESTOP
+    if estop and int(s[S_STATE]) != rules.ESTOP:
+        s[S_STATE] = rules.ESTOP
         s[S_MSG_SERIAL] += 1.0
         s[S_MSG + M_CODE] = MSG_HW_ESTOP
         s[S_TRACK] = 0.0
@@ -285,7 +299,7 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         r[k] = s[S_HOLD + k]
     t_rel = 0.0
     done = True
-    if s[S_TRACK] != 0.0 and int(s[S_STATE]) == _ARMED:
+    if s[S_TRACK] != 0.0 and int(s[S_STATE]) == rules.ARMED:
         if s[S_TRACK_START_SET] == 0.0:
             s[S_TRACK_START] = t
             s[S_TRACK_START_SET] = 1.0
@@ -293,30 +307,22 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         n = tt.shape[0]
         i = 0
         w = 0.0
+        where = 0
+        if t_rel >= 0.0:                            # ReferenceTrack.sample
+            where, i, w = rules.track_segment(tt, t_rel)
         if t_rel < 0.0:                             # it starts later: hold the pose
             done = False
-        elif t_rel <= tt[0]:                        # ReferenceTrack.sample
+        elif where < 0:
             for k in range(3):
                 r[k] = tr[0, k]
                 rd[k] = trd[0, k]
                 rdd[k] = trdd[0, k]
             done = n == 1
-        elif t_rel >= tt[n - 1]:
+        elif where > 0:
             for k in range(3):
                 r[k] = tr[n - 1, k]
-            i = n - 1
         else:
-            lo, hi = 0, n                           # bisect_right(tt, t_rel) - 1
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if t_rel < tt[mid]:
-                    hi = mid
-                else:
-                    lo = mid + 1
-            i = lo - 1
-            h = tt[i + 1] - tt[i]
-            w = (t_rel - tt[i]) / h
-            rows = _hermite_rows(w, h)
+            rows = _hermite_rows(w, tt[i + 1] - tt[i])
             for k in range(3):
                 a = 0.0
                 b = 0.0
@@ -330,12 +336,10 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
             done = False
         if s[S_OVERRIDE] == 0.0 and s[S_TRACK_PROFILE] != 0.0 and t_rel >= 0.0:  # hold_gains
             s[S_SCHED] = 0.0
+            j, wj = rules.profile_point(n, i, w)     # loop._lerp_row
             for k in range(3):
-                if i + 1 >= n or w == 0.0:
-                    gp, gv = tkp[i, k], tkv[i, k]
-                else:
-                    gp = tkp[i, k] + w * (tkp[i + 1, k] - tkp[i, k])
-                    gv = tkv[i, k] + w * (tkv[i + 1, k] - tkv[i, k])
+                gp = rules.lerp(tkp[i, k], tkp[j, k], wj)
+                gv = rules.lerp(tkv[i, k], tkv[j, k], wj)
                 s[S_KP_FROM + k] = gp
                 s[S_KP_TO + k] = gp
                 s[S_KV_FROM + k] = gv
@@ -349,15 +353,9 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
 
     # ControllerCore.step
     dt = s[S_DT_NOMINAL] if s[S_HAVE_T_PREV] == 0.0 else t - s[S_T_PREV]
-    wf = 1.0 - math.exp(-s[S_KS] * max(dt, 0.0))
-    s[S_TAC_F] += wf * (f1 - s[S_TAC_F])
-    s[S_TAC_F + 1] += wf * (f2 - s[S_TAC_F + 1])
-    dv1 = -s[S_KSTAR] * (s[S_TAC_F] - s[S_TAC_F + 1])
-    dur = s[S_RAMP_DUR]
-    if dur <= 0.0 or t >= s[S_RAMP_T0] + dur:
-        weight = 1.0
-    else:
-        weight = min(1.0, max(0.0, (t - s[S_RAMP_T0]) / dur))
+    s[S_TAC_F], s[S_TAC_F + 1], dv1 = rules.tactile_step(     # TactileFilter.update
+        s[S_TAC_F], s[S_TAC_F + 1], f1, f2, s[S_KS], s[S_KSTAR], dt)
+    weight = rules.ramp_weight(t, s[S_RAMP_T0], s[S_RAMP_DUR])     # GainRamp.weight
     cmd = np.empty(fast.C_SIZE)
     for k in range(3):
         cmd[fast.C_R + k] = r[k]
@@ -369,12 +367,9 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         if s[S_SCHED] != 0.0:                       # from-gains; the kernel blends
             cmd[fast.C_KP + k] = kf
             cmd[fast.C_KV + k] = vf
-        elif weight >= 1.0:
-            cmd[fast.C_KP + k] = kt
-            cmd[fast.C_KV + k] = vt
-        else:
-            cmd[fast.C_KP + k] = kf + weight * (kt - kf)
-            cmd[fast.C_KV + k] = vf + weight * (vt - vf)
+        else:                                       # GainRamp.evaluate
+            cmd[fast.C_KP + k] = rules.ramp_gain(kf, kt, weight)
+            cmd[fast.C_KV + k] = rules.ramp_gain(vf, vt, weight)
     cmd[fast.C_VTAC] = dv1
     cfg[fast.G_USE_SCHED] = s[S_SCHED]
     cfg[fast.G_WEIGHT] = weight if s[S_SCHED] != 0.0 else 1.0
@@ -421,30 +416,13 @@ def _sample(s: FloatArray, qprev: FloatArray, dgdy: FloatArray, p: FloatArray, c
         _safe(s, rec)
         _finish(s, rec, seq, t, True, True, prev_state)
         return
-    if int(s[S_STATE]) != _ARMED:
+    if int(s[S_STATE]) != rules.ARMED:
         _safe(s, rec)
         _finish(s, rec, seq, t, True, True, prev_state)
         return
-    mode = int(s[S_GRIP_MODE])                      # GripperLogic.velocity
-    if mode == _G_CLOSE:
-        vel = -s[S_GRIP_SPEED]
-    elif mode == _G_OPEN:
-        if finger > s[S_GRIP_TARGET] + _OPEN_DEADBAND:
-            s[S_GRIP_MODE] = float(_G_NARROW)
-            vel = -s[S_GRIP_SPEED]
-        elif finger >= s[S_GRIP_TARGET]:
-            s[S_GRIP_MODE] = 0.0
-            vel = 0.0
-        else:
-            vel = s[S_GRIP_SPEED]
-    elif mode == _G_NARROW:
-        if finger <= s[S_GRIP_TARGET]:
-            s[S_GRIP_MODE] = 0.0
-            vel = 0.0
-        else:
-            vel = -s[S_GRIP_SPEED]
-    else:
-        vel = 0.0
+    vel, mode = rules.gripper_velocity(int(s[S_GRIP_MODE]), s[S_GRIP_TARGET],  # GripperLogic
+                                       s[S_GRIP_SPEED], finger)
+    s[S_GRIP_MODE] = mode
     for k in range(3):
         rec[R_TORQUE + k] = out[fast.O_TAU + k]
         rec[R_REF + k] = r[k]
@@ -511,45 +489,42 @@ if AVAILABLE:
         tks = numba.carray(_as_f64_pointer(tab[T_TKS]), (n,))
         rec = numba.carray(_as_f64_pointer(tab[T_R]), (R_SIZE,))
         src = numba.carray(buf, (_STATE_LEN,))
-        body = np.empty(_STATE_LEN - 4, np.uint8)   # 8-aligned copy of the CDR body
-        for k in range(_STATE_LEN - 4):
-            body[k] = src[4 + k]
+        body = np.empty(_STATE_LEN - CDR_HEADER, np.uint8)   # 8-aligned copy of the body
+        for k in range(_STATE_LEN - CDR_HEADER):
+            body[k] = src[CDR_HEADER + k]
         u64 = body.view(np.uint64)
         i32 = body.view(np.int32)
         u32 = body.view(np.uint32)
         f64 = body.view(np.float64)
-        sec = i32[2]
-        nanosec = u32[3]
-        # Body offsets (rt.STATE_DTYPE less the 4-byte header): angle 16, velocity 40,
-        # finger position 88, tactile 104, status 120.
-        y = f64[2:5].copy()
-        yd = f64[5:8].copy()
-        seq = float(u64[0])
+        sec = i32[_IN_SEC]
+        nanosec = u32[_IN_NANOSEC]
+        y = f64[_IN_ANGLE:_IN_ANGLE + 3].copy()
+        yd = f64[_IN_VELOCITY:_IN_VELOCITY + 3].copy()
+        seq = float(u64[_IN_SEQ])
         t = float(sec) + 1e-9 * float(nanosec)
+        finger = f64[_IN_FINGER]
         rec[R_SEC] = sec
         rec[R_NANOSEC] = nanosec
-        rec[R_FINGER_POS] = f64[11]
+        rec[R_FINGER_POS] = finger
         for k in range(3):
             rec[R_SERVO_VEL + k] = yd[k]
         _sample(s, qprev, dgdy, p, cfg, sched_h, sched_kp, sched_kv, tt, tstack, tr, trd, trdd,
-                tkp, tkv, tks, rec, seq, t, y, yd, f64[13], f64[14], f64[11],
-                (u32[30] & _ESTOP_BIT) != 0)
-        cmd = np.zeros(_COMMAND_LEN, np.uint8)   # HardwareCommand body (52 bytes), 8-aligned
-        for k in range(16):                           # seq, stamp: echoed
+                tkp, tkv, tks, rec, seq, t, y, yd, f64[_IN_TACTILE], f64[_IN_TACTILE + 1],
+                finger, (u32[_IN_STATUS] & STATUS_ESTOP) != 0)
+        cmd = np.zeros(_COMMAND_LEN, np.uint8)   # HardwareCommand body, 8-aligned
+        for k in range(_ECHO):                        # seq, stamp: echoed
             cmd[k] = body[k]
         cf = cmd.view(np.float64)
         for k in range(3):
-            cf[2 + k] = rec[R_TORQUE + k]
-        cf[5] = rec[R_FINGER_VEL]
+            cf[_OUT_TORQUE + k] = rec[R_TORQUE + k]
+        cf[_OUT_FINGER] = rec[R_FINGER_VEL]
         cu = cmd.view(np.uint32)
-        cu[12] = _SAFE_FLAG if rec[R_SAFE] != 0.0 else 0
+        cu[_OUT_FLAGS] = FLAG_REQUEST_SAFE_STATE if rec[R_SAFE] != 0.0 else 0
         dst = numba.carray(out, (_COMMAND_LEN,))
-        dst[0] = 0
-        dst[1] = 1
-        dst[2] = 0
-        dst[3] = 0
-        for k in range(_COMMAND_LEN - 4):
-            dst[4 + k] = cmd[k]
+        for k in range(CDR_HEADER):
+            dst[k] = _HEADER[k]
+        for k in range(_COMMAND_LEN - CDR_HEADER):
+            dst[CDR_HEADER + k] = cmd[k]
         return _COMMAND_LEN
 
 
@@ -699,44 +674,41 @@ class NativeLoop:
         self.table[T_N] = n
 
     def _push(self) -> None:
-        """Copy the ImpedanceLoop (and its core) into the arrays."""
-        lp, core, s = self.loop, self.loop.core, self.s
-        s[S_STATE] = int(lp.state)
-        s[S_HAVE_SEQ] = 0.0 if lp.last_seq is None else 1.0
-        s[S_LAST_SEQ] = 0.0 if lp.last_seq is None else float(lp.last_seq)
-        s[S_GAP_SAMPLES] = lp.gap_samples
-        s[S_LAST_T] = lp.last_t
-        s[S_HOLD:S_HOLD + 3] = lp.hold
-        s[S_FILT:S_FILT + 2] = lp._filtered
-        s[S_OVERRIDE] = 1.0 if lp._override_profile else 0.0
-        if lp.track is not self._track_obj:
-            self._set_track_arrays(lp.track)
-        s[S_TRACK] = 0.0 if lp.track is None else 1.0
-        start = None if lp.track is None else lp.track.start
-        s[S_TRACK_START_SET] = 0.0 if start is None else 1.0
-        s[S_TRACK_START] = 0.0 if start is None else float(start)
-        g = lp.gripper
-        s[S_GRIP_MODE], s[S_GRIP_TARGET], s[S_GRIP_SPEED] = int(g.mode), g.target, g.speed
-        # One copy of the configuration: ImpedanceLoop._q and core.last.q equal q_prev.
-        self._qprev[:] = core.q_prev
-        dg = core.dgdy_prev
-        s[S_HAVE_DGDY] = 0.0 if dg is None else 1.0
-        if dg is not None:
-            self._dgdy[:] = dg
-        s[S_HAVE_T_PREV] = 0.0 if core._t_prev is None else 1.0
-        s[S_T_PREV] = 0.0 if core._t_prev is None else float(core._t_prev)
-        s[S_TAC_F], s[S_TAC_F + 1] = core.tactile.f1, core.tactile.f2
-        s[S_KSTAR] = core.tactile.k_star
-        ramp = core.ramp
-        s[S_KP_FROM:S_KP_FROM + 3] = ramp.kp_from
-        s[S_KV_FROM:S_KV_FROM + 3] = ramp.kv_from
-        s[S_KP_TO:S_KP_TO + 3] = ramp.kp_to
-        s[S_KV_TO:S_KV_TO + 3] = ramp.kv_to
-        s[S_RAMP_T0], s[S_RAMP_DUR] = ramp.t0, ramp.duration
-        if core.schedule is not self._sched_obj:
-            self._set_schedule_arrays(core.schedule)
-        s[S_SCHED] = 0.0 if core.schedule is None else 1.0
-        last = core.last
+        """Copy the ImpedanceLoop's state (its LoopRecord) into the arrays."""
+        rec, s = self.loop.record(), self.s
+        s[S_STATE] = int(rec.state)
+        s[S_HAVE_SEQ] = 0.0 if rec.last_seq is None else 1.0
+        s[S_LAST_SEQ] = 0.0 if rec.last_seq is None else float(rec.last_seq)
+        s[S_GAP_SAMPLES] = rec.gap_samples
+        s[S_LAST_T] = rec.last_t
+        s[S_HOLD:S_HOLD + 3] = rec.hold
+        s[S_FILT:S_FILT + 2] = rec.filtered
+        s[S_OVERRIDE] = 1.0 if rec.override_profile else 0.0
+        if rec.track is not self._track_obj:
+            self._set_track_arrays(rec.track)
+        s[S_TRACK] = 0.0 if rec.track is None else 1.0
+        s[S_TRACK_START_SET] = 0.0 if rec.track_start is None else 1.0
+        s[S_TRACK_START] = 0.0 if rec.track_start is None else float(rec.track_start)
+        s[S_GRIP_MODE] = int(rec.gripper_mode)
+        s[S_GRIP_TARGET], s[S_GRIP_SPEED] = rec.gripper_target, rec.gripper_speed
+        # One copy of the configuration: ImpedanceLoop's pose and core.last.q equal q_prev.
+        self._qprev[:] = rec.q_prev
+        s[S_HAVE_DGDY] = 0.0 if rec.dgdy_prev is None else 1.0
+        if rec.dgdy_prev is not None:
+            self._dgdy[:] = rec.dgdy_prev
+        s[S_HAVE_T_PREV] = 0.0 if rec.t_prev is None else 1.0
+        s[S_T_PREV] = 0.0 if rec.t_prev is None else float(rec.t_prev)
+        s[S_TAC_F:S_TAC_F + 2] = rec.tactile
+        s[S_KSTAR] = rec.k_star
+        s[S_KP_FROM:S_KP_FROM + 3] = rec.kp_from
+        s[S_KV_FROM:S_KV_FROM + 3] = rec.kv_from
+        s[S_KP_TO:S_KP_TO + 3] = rec.kp_to
+        s[S_KV_TO:S_KV_TO + 3] = rec.kv_to
+        s[S_RAMP_T0], s[S_RAMP_DUR] = rec.ramp_t0, rec.ramp_duration
+        if rec.schedule is not self._sched_obj:
+            self._set_schedule_arrays(rec.schedule)
+        s[S_SCHED] = 0.0 if rec.schedule is None else 1.0
+        last = rec.last
         s[S_HAVE_LAST] = 0.0 if last is None else 1.0
         if last is not None:
             o = s[S_LAST_OUT:S_LAST_OUT + fast.O_SIZE]
@@ -748,42 +720,33 @@ class NativeLoop:
                           (fast.O_KV, last.kv)):
                 o[at:at + 3] = v
             s[S_LAST_ITER] = last.iterations
-        self._text = lp.message
+        self._text = rec.message
         self._seen_serial = s[S_MSG_SERIAL]
 
     def _pull(self) -> None:
-        """Copy the arrays into the ImpedanceLoop (and its core) before a command."""
-        lp, core, s = self.loop, self.loop.core, self.s
-        lp.state = LoopState(int(s[S_STATE]))
-        lp.message = self.message
-        lp.last_seq = int(s[S_LAST_SEQ]) if s[S_HAVE_SEQ] else None
-        lp.gap_samples = int(s[S_GAP_SAMPLES])
-        lp.last_t = float(s[S_LAST_T])
-        lp.hold = s[S_HOLD:S_HOLD + 3].copy()
-        lp._q = self._qprev.copy()
-        lp._filtered = (float(s[S_FILT]), float(s[S_FILT + 1]))
-        lp._override_profile = bool(s[S_OVERRIDE])
-        if s[S_TRACK] == 0.0:
-            lp.track = None
+        """Bring the ImpedanceLoop up to date from the arrays (a LoopRecord) before a command."""
+        s, track = self.s, self._track_obj if self.s[S_TRACK] != 0.0 else None
+        if s[S_TRACK_START_SET]:
+            start: Optional[float] = float(s[S_TRACK_START])
         else:
-            lp.track = self._track_obj
-            if lp.track is not None and s[S_TRACK_START_SET]:
-                lp.track.start = float(s[S_TRACK_START])
-        lp.gripper.mode = type(lp.gripper.mode)(int(s[S_GRIP_MODE]))
-        core._q_prev = self._qprev.copy()
-        core._dgdy_prev = self._dgdy.copy() if s[S_HAVE_DGDY] else None
-        core._t_prev = float(s[S_T_PREV]) if s[S_HAVE_T_PREV] else None
-        core.tactile.f1, core.tactile.f2 = float(s[S_TAC_F]), float(s[S_TAC_F + 1])
-        core.tactile.k_star = float(s[S_KSTAR])
-        ramp = core.ramp
-        ramp.kp_from = s[S_KP_FROM:S_KP_FROM + 3].copy()
-        ramp.kv_from = s[S_KV_FROM:S_KV_FROM + 3].copy()
-        ramp.kp_to = s[S_KP_TO:S_KP_TO + 3].copy()
-        ramp.kv_to = s[S_KV_TO:S_KV_TO + 3].copy()
-        ramp.t0, ramp.duration = float(s[S_RAMP_T0]), float(s[S_RAMP_DUR])
-        if s[S_SCHED] == 0.0:
-            core.schedule = None
-        core.last = self._last_result() if s[S_HAVE_LAST] else None
+            start = None if track is None else track.start
+        self.loop.restore(LoopRecord(
+            state=LoopState(int(s[S_STATE])), message=self.message,
+            last_seq=int(s[S_LAST_SEQ]) if s[S_HAVE_SEQ] else None,
+            gap_samples=int(s[S_GAP_SAMPLES]), last_t=float(s[S_LAST_T]),
+            hold=s[S_HOLD:S_HOLD + 3].copy(), filtered=(float(s[S_FILT]), float(s[S_FILT + 1])),
+            override_profile=bool(s[S_OVERRIDE]), track=track, track_start=start,
+            gripper_mode=GripperMode(int(s[S_GRIP_MODE])),
+            gripper_target=float(s[S_GRIP_TARGET]), gripper_speed=float(s[S_GRIP_SPEED]),
+            q_prev=self._qprev.copy(),
+            dgdy_prev=self._dgdy.copy() if s[S_HAVE_DGDY] else None,
+            t_prev=float(s[S_T_PREV]) if s[S_HAVE_T_PREV] else None,
+            tactile=(float(s[S_TAC_F]), float(s[S_TAC_F + 1])), k_star=float(s[S_KSTAR]),
+            kp_from=s[S_KP_FROM:S_KP_FROM + 3].copy(), kv_from=s[S_KV_FROM:S_KV_FROM + 3].copy(),
+            kp_to=s[S_KP_TO:S_KP_TO + 3].copy(), kv_to=s[S_KV_TO:S_KV_TO + 3].copy(),
+            ramp_t0=float(s[S_RAMP_T0]), ramp_duration=float(s[S_RAMP_DUR]),
+            schedule=self._sched_obj if s[S_SCHED] != 0.0 else None,
+            last=self._last_result() if s[S_HAVE_LAST] else None))
 
     def _last_result(self) -> ControlStepResult:
         s = self.s
