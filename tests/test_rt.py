@@ -191,6 +191,18 @@ def test_thread_mode_keeps_the_newest_and_logs_every_arrival(ros_node) -> None:
         assert np.all(np.diff(times) >= 0) and times[-1] == arrival
         assert ch.drain()[0].size == 0      # drained
         assert ch.log_dropped == 0
+        # A limit (what a clock sets at each tick): a later seq is dropped and counted.
+        ch.set_seq_limit(6)
+        for n, seq in enumerate((7, 2**64 - 1), 1):   # one at a time: the QoS keeps one
+            pub.publish(_command(seq, rng))
+            deadline = time.monotonic() + 2.0
+            while ch.ahead < n and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert ch.ahead == n, f'{seq} was not dropped'
+        assert ch.latest()[1] == 5 and int(ch.view[0]['seq']) == 5
+        pub.publish(_command(6, rng))
+        assert ch.wait_seq(6, 2.0)
+        assert ch.drain()[0].tolist() == [6]
     finally:
         ch.close()
     assert ch._handle is None
@@ -394,9 +406,22 @@ def test_lockstep_clock_ticks_on_the_command_echoing_the_last_sample(ros_node) -
         assert clock.wait_tick(0.1) is None
         cpub.publish(_command(29, rng))
         assert clock.wait_tick(2.0)[0] == 30
+        # A forged seq from the future arriving after the real answer and before the tick
+        # neither becomes the newest nor holds the tick back: it is dropped and counted.
+        cpub.publish(_command(30, rng))
+        assert commands.wait_seq(30, 2.0)
+        cpub.publish(_command(2**64 - 1, rng))
+        deadline = time.monotonic() + 2.0
+        while commands.ahead < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert commands.ahead == 1 and int(commands.latest()[1]) > 0
+        assert clock.submit(_sample(31))
+        tick = clock.wait_tick(0.2)                    # at once, not after wait_s
+        assert tick is not None and tick[0] == 31
+        assert int(clock.command[0]['seq']) == 30      # the real answer was latched
         assert clock.counts()['lockstep_timeouts'] == 1
-        assert clock.drain()[0].tolist() == list(range(31))     # each published once
-        _assert_seen_in_order(_observed(seen, 30), 0, 30)
+        assert clock.drain()[0].tolist() == list(range(32))     # each published once
+        _assert_seen_in_order(_observed(seen, 31), 0, 31)
     finally:
         clock.close()
         seen.close()

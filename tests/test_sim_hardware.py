@@ -201,12 +201,13 @@ def test_a_forged_command_with_the_largest_seq_is_ignored_and_the_arm_keeps_hold
     assert last.status & HardwareState.STATUS_ARMED
     assert not last.status & (HardwareState.STATUS_STALE | HardwareState.STATUS_SAFE_STATE)
     sim.stop()
-    # A lockstep tick goes out only on the exact echo of the last sample: the forged seq
-    # did not tick the clock ahead of the holder (which would count misses), and a forged
-    # command overtaken by the real answer before the tick never reached the board (the
-    # board's own rule is tested in test_safety), so at most 5 were counted.
+    # A lockstep tick goes out only on the exact echo of the last sample, and a command
+    # echoing a sample not yet published is dropped as it arrives: the forged seq neither
+    # ticked the clock ahead nor stood in for the holder's answer at a tick (each of which
+    # counts a miss: seen in 2 of 8 runs before the drop), and each forged command that
+    # arrived was counted (the board's own rule is tested in test_safety).
     import re
     found = re.search(r'missed commands (\d+), commands ignored \(echoing no recent sample\) '
                       r'(\d+)', sim.output())
     assert found, sim.output()[-800:]
-    assert int(found.group(1)) == 0 and int(found.group(2)) <= 5, sim.output()[-800:]
+    assert int(found.group(1)) == 0 and 1 <= int(found.group(2)) <= 5, sim.output()[-800:]

@@ -142,6 +142,12 @@ typedef struct rt_channel
   size_t capacity;
   int64_t latest_arrival_ns;
   uint64_t latest_seq;
+  /* The newest seq an honest message may carry (the sample last published by a clock);
+   * a message beyond it (2^64 - 1 from a forger) is counted in `ahead` and neither becomes
+   * the newest nor wakes anyone: it could otherwise stand in for the real answer that a
+   * tick latches or a lockstep waits for. UINT64_MAX: no limit (set by the clock). */
+  uint64_t seq_limit;
+  uint64_t ahead;
   uint64_t count;
   uint64_t oversize;
   rt_log log; /* arrivals (seq, ns) */
@@ -209,6 +215,7 @@ rt_channel * rt_channel_create(
     return NULL;
   }
   ch->latest = calloc(capacity, 1);
+  ch->seq_limit = UINT64_MAX;
   int logged = log_init(&ch->log, log_slots);
   pthread_mutex_init(&ch->mutex, NULL);
   pthread_cond_init(&ch->cond, NULL);
@@ -328,12 +335,18 @@ static void wait_cond(rt_channel * ch, int64_t left_ns)
   timed_wait(&ch->cond, &ch->mutex, left_ns);
 }
 
-/* Keep the message just taken (ch->msg) as the newest, log its arrival, wake waiters. */
-static void stash(rt_channel * ch, int64_t now)
+/* Keep the message just taken (ch->msg) as the newest, log its arrival, wake waiters;
+ * 0 if it was dropped for a seq beyond the limit, else 1. */
+static int stash(rt_channel * ch, int64_t now)
 {
   size_t len = ch->msg.buffer_length;
   uint64_t seq = read_seq(ch, ch->msg.buffer, len);
   pthread_mutex_lock(&ch->mutex);
+  if (seq > ch->seq_limit) {
+    ch->ahead++;
+    pthread_mutex_unlock(&ch->mutex);
+    return 0;
+  }
   if (len <= ch->capacity) {
     memcpy(ch->latest, ch->msg.buffer, len);
     ch->latest_len = len;
@@ -351,6 +364,7 @@ static void stash(rt_channel * ch, int64_t now)
     ch->relay(ch->relay_clock);
   }
   pthread_mutex_unlock(&ch->relay_lock);
+  return 1;
 }
 
 static void * channel_thread(void * arg)
@@ -420,8 +434,7 @@ static void on_new_message(const void * user_data, size_t number_of_events)
       return;
     }
     int64_t now = rt_now_ns();
-    stash(ch, now);
-    if (ch->handler != NULL && ch->msg.buffer_length <= ch->capacity) {
+    if (stash(ch, now) && ch->handler != NULL && ch->msg.buffer_length <= ch->capacity) {
       ch->handler(ch->handler_user, ch->msg.buffer, ch->msg.buffer_length, now);
     }
   }
@@ -569,6 +582,23 @@ uint64_t rt_channel_log_dropped(rt_channel * ch)
   uint64_t d = ch->log.dropped;
   pthread_mutex_unlock(&ch->mutex);
   return d;
+}
+
+/* Set the newest seq a message may carry to become the newest (see seq_limit). */
+void rt_channel_set_seq_limit(rt_channel * ch, uint64_t limit)
+{
+  pthread_mutex_lock(&ch->mutex);
+  ch->seq_limit = limit;
+  pthread_mutex_unlock(&ch->mutex);
+}
+
+/* Messages dropped for a seq beyond the limit. */
+uint64_t rt_channel_ahead(rt_channel * ch)
+{
+  pthread_mutex_lock(&ch->mutex);
+  uint64_t n = ch->ahead;
+  pthread_mutex_unlock(&ch->mutex);
+  return n;
 }
 
 /* Wait until the newest message has seq == want (1), or timeout / thread end (0). A later
@@ -1024,6 +1054,7 @@ static void lockstep_relay(void * arg)
  */
 static void clock_tick(rt_clock * c, int64_t late_ns)
 {
+  uint64_t seq = sample_seq(c);
   if (c->channel != NULL) {
     rt_channel * ch = c->channel;
     pthread_mutex_lock(&ch->mutex);
@@ -1031,9 +1062,9 @@ static void clock_tick(rt_clock * c, int64_t late_ns)
     memcpy(c->command, ch->latest, len);
     c->command_len = len;
     c->command_count = ch->count;
+    ch->seq_limit = seq; /* from now on an answer may echo this sample, none beyond */
     pthread_mutex_unlock(&ch->mutex);
   }
-  uint64_t seq = sample_seq(c);
   size_t len = c->sample_len;
   int64_t now = rt_now_ns();
   c->ticks++;

@@ -184,6 +184,8 @@ def library() -> ctypes.CDLL:
         'rt_channel_drain': (sz, [vp, vp, vp, sz]),
         'rt_channel_log_dropped': (u64, [vp]),
         'rt_channel_wait_seq': (ctypes.c_int, [vp, u64, i64]),
+        'rt_channel_set_seq_limit': (None, [vp, u64]),
+        'rt_channel_ahead': (u64, [vp]),
         'rt_channel_listen': (ctypes.c_int, [vp, vp, vp]),
         'rt_channel_listen_errors': (u64, [vp]),
         'rt_channel_next_listened': (ctypes.c_long, [vp, vp, sz, i64, ctypes.POINTER(i64),
@@ -373,6 +375,18 @@ class Channel:
     def log_dropped(self) -> int:
         """Arrivals the log overwrote before a drain."""
         return int(self._lib.rt_channel_log_dropped(self._h()))
+
+    def set_seq_limit(self, limit: int) -> None:
+        """Let no message with seq beyond `limit` become the newest (the sample published).
+
+        A clock sets it at each tick itself; a Python clock sets it before each publish.
+        """
+        self._lib.rt_channel_set_seq_limit(self._h(), int(limit))
+
+    @property
+    def ahead(self) -> int:
+        """Messages dropped for a seq beyond the limit (echoing no sample published)."""
+        return int(self._lib.rt_channel_ahead(self._h()))
 
     def wait_seq(self, want: int, timeout_s: float) -> bool:
         """Wait (GIL released) until the newest message has seq == want (C thread mode).

@@ -248,6 +248,7 @@ class CommandInput:
         self.malformed = 0
         self.take_errors = 0
         """rcl take errors of the listener (each lost one command; counted at close)."""
+        self._ahead = 0
         self._in_malformed = False
 
     @property
@@ -260,9 +261,26 @@ class CommandInput:
         try:
             self._count = self.channel.latest()[1]
             self.take_errors = self.channel.listen_errors
+            self._ahead = self.channel.ahead
         except rt.RtError:
             pass
         self.channel.close()
+
+    @property
+    def ahead(self) -> int:
+        """Commands dropped for echoing a sample not yet published (all after close).
+
+        2**64 - 1 from a forger: such a command never stands in for the real answer.
+        """
+        try:
+            self._ahead = self.channel.ahead
+        except (rt.RtError, AttributeError, ValueError):
+            pass
+        return self._ahead
+
+    def limit(self, seq: int) -> None:
+        """Sample `seq` goes out next: no command echoing a later one becomes the newest."""
+        self.channel.set_seq_limit(seq)
 
     def newest(self) -> Optional[plant.Command]:
         """Return the newest command if one arrived since the last call, else None."""
@@ -506,6 +524,7 @@ class SimHardware(Node):
                 if command is not None:
                     self.board.submit(command)
             sample = self._pending
+            commands.limit(sample.seq)
             interface.pack_state(self._state_buf, sample)
             self.timing.published(sample.seq, time.monotonic_ns())
             self._state_out.publish(self._state_rec)
@@ -742,7 +761,7 @@ class SimHardware(Node):
         summary['clock_priority'] = self.clock_priority
         summary['command_take_errors'] = self.commands.take_errors
         summary['commands_received'] = self.commands.received
-        summary['commands_ignored'] = self.board.safety.ignored
+        summary['commands_ignored'] = self.board.safety.ignored + self.commands.ahead
         summary['command_streams_lost'] = self.board.safety.lost_streams
         summary['brake_engagements'] = self.board.brake_engagements
         summary['command_path_failed'] = self.commands.failed
@@ -817,7 +836,7 @@ def _stop(node: SimHardware, signals: StopSignals) -> int:
     # After a signal the context is gone (no /rosout): print, do not log.
     print(f'sim_hardware: stopped at seq {node.board.seq}, t = {node.board.t:.3f} s, missed '
           f'commands {node.board.missed_commands}, commands ignored (echoing no recent '
-          f'sample) {node.board.safety.ignored}, command streams lost '
+          f'sample) {node.board.safety.ignored + node.commands.ahead}, command streams lost '
           f'{node.board.safety.lost_streams}, brake engagements {node.board.brake_engagements}, '
           f'overruns {node.overruns}', file=sys.stderr, flush=True)
     return 1 if node.clock_error is not None else 0
