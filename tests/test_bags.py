@@ -75,9 +75,9 @@ def loop(rclpy_context: None, tmp_path_factory: pytest.TempPathFactory) -> Itera
     import rclpy
     from rclpy.node import Node
 
-    from delta_control import topics
     from delta_msgs.msg import ControllerState
     from delta_msgs.srv import SetMode
+    from delta_runtime import topics
 
     launch = Launcher(tmp_path_factory.mktemp('loop'), node_environment(DOMAIN_ID))
     node = Node('test_bags_loop')

@@ -64,8 +64,8 @@ class Camera:
         from sensor_msgs.msg import CameraInfo, Image
         from std_msgs.msg import String
 
-        from delta_control import topics
         from delta_msgs.msg import BoardObservation
+        from delta_runtime import topics
 
         self.node = node
         self.rendered = rendered
@@ -188,9 +188,9 @@ def test_the_simulated_chess_world_seen_by_sim_camera(launcher, ros_node) -> Non
     from std_msgs.msg import String
 
     from delta_chess.board import BoardGeometry
-    from delta_control import topics
     from delta_msgs.msg import BoardObservation
     from delta_msgs.srv import SetObject
+    from delta_runtime import topics
 
     g = BoardGeometry()
     seen: list[Any] = []

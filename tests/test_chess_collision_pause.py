@@ -14,9 +14,9 @@ def test_a_collision_report_pauses_the_game_with_its_reason(launcher: Any, ros_n
                                                            tmp_path: Path) -> None:
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from delta_control import topics
     from delta_msgs.msg import ChessStatus
     from delta_msgs.srv import ChessNewGame
+    from delta_runtime import topics
 
     # The planner needs a UCI engine to start; the robot's moves come from the script.
     fake = Path(__file__).resolve().parents[1] / 'src/delta_chess/test/fake_uci.py'

@@ -49,8 +49,8 @@ class Chess:
     """The test process's view of the chess topics and the world."""
 
     def __init__(self, node: Any) -> None:
-        from delta_control import topics
         from delta_msgs.msg import ChessMove, ChessStatus, ControllerState, WorldState
+        from delta_runtime import topics
 
         self.node = node
         self.status: list[Any] = []

@@ -20,8 +20,8 @@ class Worlds:
     """The world/state messages received by the test node."""
 
     def __init__(self, node: Any) -> None:
-        from delta_control import topics
         from delta_msgs.msg import WorldState
+        from delta_runtime import topics
 
         self.msgs: list[Any] = []
         node.create_subscription(WorldState, STATE, self.msgs.append, topics.STATUS_QOS)

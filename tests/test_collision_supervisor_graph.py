@@ -46,9 +46,9 @@ def test_supervisor_stays_quiet_holding_and_catches_a_finger(launcher: Any,
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from delta_bringup.ops import OperatorNode
-    from delta_control import topics
     from delta_msgs.msg import ControllerState, TaskTrajectory
     from delta_msgs.srv import SetHumanFinger
+    from delta_runtime import topics
 
     delta = shutil.which('delta')
     sim = launcher.spawn([delta, 'run', 'delta_hw', 'sim_hardware', '--ros-args', '-p',

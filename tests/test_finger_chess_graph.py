@@ -30,8 +30,8 @@ def test_a_pawn_set_down_on_a_finger_pauses_the_game_with_the_collision(
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from delta_bringup.graph import chess_graph
-    from delta_control import topics
     from delta_msgs.srv import SetHumanFinger
+    from delta_runtime import topics
 
     specs = chess_graph('lockstep', {'move_source': 'world', 'robot_script': 'e2e4',
                                      'autostart': False, 'pgn_file': str(tmp_path / 'g.pgn')},

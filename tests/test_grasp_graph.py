@@ -47,8 +47,8 @@ def test_grasp_through_the_graph_moves_the_block_as_in_process(launcher, delta_n
                                                                tolerance_mm) -> None:
     from delta_bringup.experiments import grasp
     from delta_bringup.ops import OperatorNode
-    from delta_control import topics
     from delta_msgs.msg import GripperCommand, ImpedanceGains, WorldState
+    from delta_runtime import topics
 
     settings = dataclasses.replace(grasp.GraspSettings(), k_star=k_star)
     start = settings.start_position

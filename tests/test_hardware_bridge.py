@@ -75,8 +75,8 @@ class LoopController:
     """
 
     def __init__(self, node: Any, n: int = N_SAMPLES) -> None:
-        from delta_control import topics
         from delta_msgs.msg import HardwareCommand, HardwareState
+        from delta_runtime import topics
 
         self.node = node
         self.n = n
@@ -453,7 +453,7 @@ def test_malformed_and_replayed_packets_are_counted_and_change_nothing(
         launcher: Launcher, ros_node: Any) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from delta_control import topics
+    from delta_runtime import topics
 
     ref = reference_run(launcher, ros_node)
     emu, port = start_emulator(launcher)
@@ -545,8 +545,8 @@ class GravityAnswers:
     """Answers every sample with gravity compensation; keeps (seq, status) in arrival order."""
 
     def __init__(self, node: Any) -> None:
-        from delta_control import topics
         from delta_msgs.msg import HardwareCommand, HardwareState
+        from delta_runtime import topics
 
         self.node = node
         self.seen: list[tuple[int, int]] = []

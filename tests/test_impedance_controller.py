@@ -64,8 +64,8 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
     from rcl_interfaces.srv import SetParameters
 
     from delta_bringup.ops import OperatorNode
-    from delta_control import topics
     from delta_msgs.msg import ControllerState, ImpedanceGains, TaskTrajectory
+    from delta_runtime import topics
 
     sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
         '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'arm_on_start:=true',
@@ -184,8 +184,8 @@ def test_gain_parameters_take_effect_through_the_gains_checks_and_ramp(launcher,
     from rcl_interfaces.srv import GetParameters, SetParameters
 
     from delta_bringup.ops import OperatorNode
-    from delta_control import topics
     from delta_msgs.msg import ControllerState, GainSchedule, ImpedanceGains
+    from delta_runtime import topics
 
     sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
         '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'arm_on_start:=true',
@@ -299,8 +299,8 @@ def test_a_restarted_hardware_latches_the_controller_and_nothing_drives_again(
         launcher, delta_node) -> None:
     """No unexpected start: the hardware's seq going back latches the armed controller."""
     from delta_bringup.ops import OperatorNode
-    from delta_control import topics
     from delta_msgs.msg import ControllerState, HardwareState
+    from delta_runtime import topics
 
     def sim() -> Any:
         return launcher.run('delta_hw', 'sim_hardware', ros_args=[

@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 
 from delta_control import kinematics as kin
-from delta_control import rt
 from delta_control import trajectory as tr
 from delta_control.control import (
     ControllerCore,
@@ -36,6 +35,7 @@ from delta_control.loop import (
     ReferenceTrack,
 )
 from delta_control.model import DeltaParams
+from delta_runtime import rt
 
 native_loop = pytest.importorskip('delta_control.native_loop')
 if not native_loop.AVAILABLE:

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.ros
 PRELUDE = """
 import sys, time
 from rclpy.node import Node
-from delta_control.node_main import run_node
+from delta_runtime.node_main import run_node
 
 class Small(Node):
     def __init__(self):

@@ -1,4 +1,4 @@
-"""delta_control.ros_params on a node of the test process: sizes, ranges, the node's check.
+"""delta_runtime.ros_params on a node of the test process: sizes, ranges, the node's check.
 
 Set requests arrive from the parameter service with arrays as array.array (not list):
 the range of each element and the size must be checked for those too.
@@ -24,7 +24,7 @@ def node(rclpy_context: None):
 
 
 def _specs():
-    from delta_control.ros_params import ParamSpec
+    from delta_runtime.ros_params import ParamSpec
 
     return [ParamSpec('position', [0.0, 0.0, 0.45], 'a point, m', -1.0, 1.0, size=3),
             ParamSpec('weights', [1.0, 2.0], 'any number of weights', 0.0, 10.0),
@@ -38,7 +38,7 @@ def _set(node, name, value):
 
 
 def test_an_array_of_the_wrong_size_is_refused_with_the_reason(node) -> None:
-    from delta_control.ros_params import declare
+    from delta_runtime.ros_params import declare
 
     declare(node, _specs())
     for value in ([1.0], array.array('d', [0.1, 0.2, 0.3, 0.4])):
@@ -52,7 +52,7 @@ def test_an_array_of_the_wrong_size_is_refused_with_the_reason(node) -> None:
 
 
 def test_each_element_is_range_checked_also_as_the_service_delivers_it(node) -> None:
-    from delta_control.ros_params import declare
+    from delta_runtime.ros_params import declare
 
     declare(node, _specs())
     result = _set(node, 'position', array.array('d', [0.0, 2.5, 0.4]))
@@ -62,7 +62,7 @@ def test_each_element_is_range_checked_also_as_the_service_delivers_it(node) -> 
 
 
 def test_the_descriptor_says_the_size_and_the_element_range(node) -> None:
-    from delta_control.ros_params import declare
+    from delta_runtime.ros_params import declare
 
     declare(node, _specs())
     desc = node.describe_parameter('position')
@@ -72,7 +72,7 @@ def test_the_descriptor_says_the_size_and_the_element_range(node) -> None:
 def test_the_nodes_own_check_runs_after_the_schema_and_can_refuse(node) -> None:
     from rcl_interfaces.msg import SetParametersResult
 
-    from delta_control.ros_params import declare
+    from delta_runtime.ros_params import declare
 
     seen = []
 
@@ -96,7 +96,7 @@ def test_a_wrong_size_at_declaration_is_an_error_naming_it(rclpy_context: None) 
     import rclpy.node
     from rclpy.parameter import Parameter
 
-    from delta_control.ros_params import declare
+    from delta_runtime.ros_params import declare
 
     overrides = [Parameter('position', value=[0.0, 0.45])]
     bad = rclpy.node.Node(f'test_ros_params_{next(_names)}', parameter_overrides=overrides)

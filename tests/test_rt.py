@@ -1,4 +1,4 @@
-"""delta_control.rt: the C take/publish path and its CDR layouts, against rclpy itself."""
+"""delta_runtime.rt: the C take/publish path and its CDR layouts, against rclpy itself."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ rclpy = pytest.importorskip('rclpy')
 
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
-from delta_control import rt, topics  # noqa: E402
-from delta_control.hot_path import OutsideExecutor  # noqa: E402
 from delta_msgs.msg import HardwareCommand, HardwareState  # noqa: E402
+from delta_runtime import rt, topics  # noqa: E402
+from delta_runtime.hot_path import OutsideExecutor  # noqa: E402
 
 
 def _state(seq: int, rng: np.random.Generator) -> HardwareState:

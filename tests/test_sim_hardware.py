@@ -160,8 +160,8 @@ def test_a_silent_controller_gives_the_stale_safe_state(launcher, ros_node) -> N
 def test_a_forged_command_with_the_largest_seq_is_ignored_and_the_arm_keeps_holding(
         launcher, ros_node) -> None:
     """HardwareCommand seq 2**64 - 1 echoes no sample: counted, and the path stays open."""
-    from delta_control import topics
     from delta_msgs.msg import HardwareCommand
+    from delta_runtime import topics
 
     holder = launcher.script(NODES_DIR / 'gravity_holder.py')
     launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])

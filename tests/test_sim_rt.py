@@ -1,4 +1,4 @@
-"""sim_hardware's command path in C (delta_control.rt): codecs, timing, failure, the graph.
+"""sim_hardware's command path in C (delta_runtime.rt): codecs, timing, failure, the graph.
 
 The graph tests answer hardware/state from a small rclpy node of this process (its own
 executor thread) and check, in lockstep and in realtime, that the commands reach the board
@@ -20,11 +20,11 @@ from harness import installed_executable
 import numpy as np
 import pytest
 
-from delta_control import rt
 from delta_control.model import DeltaParams
 from delta_hw import interface, plant
 from delta_hw.sim_hardware import CommandInput, LoopTiming
 from delta_msgs.msg import HardwareCommand, HardwareState
+from delta_runtime import rt
 
 P = DeltaParams()
 PEAK = P.tau_peak
@@ -97,7 +97,7 @@ def test_loop_timing_pairs_arrivals_with_publish_times_first_answer_only() -> No
 
 
 class FakeChannel:
-    """A delta_control.rt.Channel stand-in: commands in `latest`, a thread that can die."""
+    """A delta_runtime.rt.Channel stand-in: commands in `latest`, a thread that can die."""
 
     def __init__(self) -> None:
         self.view = rt.record(rt.COMMAND_DTYPE)
@@ -235,8 +235,8 @@ class Responder:
         from rclpy.node import Node
 
         from delta_control import kinematics as kin
-        from delta_control import topics
         from delta_control.control import gravity_compensation
+        from delta_runtime import topics
 
         self.kin, self.gravity = kin, gravity_compensation
         self.node = Node('sim_rt_responder', namespace=topics.NAMESPACE)

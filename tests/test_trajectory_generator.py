@@ -48,8 +48,8 @@ class FakeController:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
 
-        from delta_control import topics
         from delta_msgs.msg import ControllerState, GripperCommand, TaskTrajectory
+        from delta_runtime import topics
 
         self.cs = ControllerState
         self.gc = GripperCommand
@@ -171,8 +171,8 @@ class Graph:
         from rclpy.action import ActionClient
         from std_srvs.srv import Trigger
 
-        from delta_control import topics
         from delta_msgs.action import ExecutePath
+        from delta_runtime import topics
 
         self.node = ros_node
         self.fake = FakeController(**fake)

@@ -92,10 +92,10 @@ def test_sim_camera_renders_the_published_world_and_takes_its_parameters(
         launcher: Any, ros_node: Any) -> None:
     from sensor_msgs.msg import JointState
 
-    from delta_control import topics
     from delta_control.kinematics import inverse_kinematics
     from delta_control.model import DeltaParams
     from delta_msgs.msg import WorldObject, WorldState
+    from delta_runtime import topics
     from delta_vision import render as vr
     from delta_vision import sim_camera_core as core
 

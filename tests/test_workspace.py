@@ -68,8 +68,8 @@ def test_hardware_state_crosses_processes_intact(launcher, ros_node) -> None:
     sys.path.insert(0, str(NODES_DIR))
     from publish_hardware_state import reference_state
 
-    from delta_control import topics
     from delta_msgs.msg import HardwareState
+    from delta_runtime import topics
 
     pub = launcher.script(NODES_DIR / 'publish_hardware_state.py')
     received: list = []

@@ -10,6 +10,7 @@
   <depend>rclpy</depend>
   <depend>delta_msgs</depend>
   <depend>delta_control</depend>
+  <depend>delta_runtime</depend>
   <exec_depend>delta_chess</exec_depend>
   <depend>delta_hw</depend>
   <exec_depend>delta_vision</exec_depend>

@@ -9,6 +9,7 @@
 
   <depend>rclpy</depend>
   <depend>delta_control</depend>
+  <depend>delta_runtime</depend>
   <depend>delta_msgs</depend>
   <depend>builtin_interfaces</depend>
   <depend>diagnostic_msgs</depend>

@@ -7,8 +7,8 @@
   <maintainer email="maintainers@soft-touch-delta.org">Soft-touch delta maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <build_depend>rcl</build_depend>
   <depend>rclpy</depend>
+  <depend>delta_runtime</depend>
   <depend>delta_msgs</depend>
   <depend>sensor_msgs</depend>
   <depend>geometry_msgs</depend>

@@ -10,6 +10,7 @@
   <depend>rclpy</depend>
   <depend>delta_msgs</depend>
   <depend>delta_control</depend>
+  <depend>delta_runtime</depend>
   <depend>builtin_interfaces</depend>
   <depend>std_srvs</depend>
   <depend>diagnostic_msgs</depend>

@@ -13,6 +13,7 @@
   <depend>std_msgs</depend>
   <exec_depend>delta_chess</exec_depend>
   <exec_depend>delta_control</exec_depend>
+  <exec_depend>delta_runtime</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-chess-pip</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -16,10 +16,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from delta_control import kinematics as kin
-from delta_control import topics
 from delta_control.control import gravity_compensation
 from delta_control.model import DeltaParams
 from delta_msgs.msg import HardwareCommand, HardwareState
+from delta_runtime import topics
 
 PERIOD = 1000
 SILENT = 100

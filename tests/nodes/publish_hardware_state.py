@@ -6,8 +6,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from delta_control import topics
 from delta_msgs.msg import HardwareState
+from delta_runtime import topics
 
 
 def reference_state(seq: int) -> HardwareState:

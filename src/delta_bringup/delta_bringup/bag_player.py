@@ -30,9 +30,9 @@ from rclpy.utilities import remove_ros_args
 
 from delta_bringup import bagfile, live_guard
 from delta_bringup.bagfile import BagError, BagReader, TypeNotInstalledError, UnknownTopicError
-from delta_control import topics as graph
-from delta_control.node_main import run_node
-from delta_control.shutdown import StopFlag, StopSignals
+from delta_runtime import topics as graph
+from delta_runtime.node_main import run_node
+from delta_runtime.shutdown import StopFlag, StopSignals
 
 #: Longest single sleep while waiting for a message's time, s (keeps SIGINT responsive).
 MAX_SLEEP_S = 0.05

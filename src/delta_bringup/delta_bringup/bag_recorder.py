@@ -47,10 +47,10 @@ from rclpy.utilities import remove_ros_args
 
 from delta_bringup import bagfile
 from delta_bringup.bagfile import BagError, BagWriteError, QosOffer, SeqTracker
-from delta_control import topics as graph
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
-from delta_control.shutdown import StopSignals
+from delta_runtime import topics as graph
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
+from delta_runtime.shutdown import StopSignals
 
 PARAMS = [
     ParamSpec('output', '', 'MCAP file to write (default: delta_<date-time>.mcap in the '

@@ -51,9 +51,9 @@ def play(out: Path, name: str, planner: dict[str, object], opponent: dict[str, o
 
     from delta_bringup.graph import chess_graph, Graph
     from delta_bringup.ops import OperatorNode
-    from delta_control import topics
     from delta_msgs.msg import ChessMove, ChessStatus, ControllerState
     from delta_msgs.srv import ChessNewGame
+    from delta_runtime import topics
 
     extra = {'sim_hardware': {'lockstep_timeout': 0.2, 'piece_offset_seed': 1},
              **(extra or {})}

@@ -200,7 +200,7 @@ def run(out_dir: Path, realtime_s: float = 60.0, lockstep_s: float = 15.0,
     seconds = float(os.environ.get('DELTA_BENCH_REALTIME_S', realtime_s))
     work = Path(tempfile.mkdtemp(prefix='bench_loop_', dir=out_dir))
     result: dict[str, Any] = {'machine_before': machine_load()}
-    from delta_control import rt as rt_lib
+    from delta_runtime import rt as rt_lib
     result['machine_stalls'] = rt_lib.stall_probe(floor_s)
     result['transport_floor'] = {path: transport_floor(path, floor_s, work)
                                  for path in FLOOR_PATHS}

@@ -72,8 +72,8 @@ class ChessClient:
 
     def status(self, timeout: float) -> Any:
         """Return the latest /chess/status (transient local: the planner's last one)."""
-        from delta_control import topics
         from delta_msgs.msg import ChessStatus
+        from delta_runtime import topics
 
         got: list[Any] = []
         self.node.create_subscription(ChessStatus, f'{self.ns}/status', got.append,
@@ -151,8 +151,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 
 def _watch(client: ChessClient, timeout: float) -> int:
-    from delta_control import topics
     from delta_msgs.msg import ChessStatus
+    from delta_runtime import topics
 
     last = ['']
 

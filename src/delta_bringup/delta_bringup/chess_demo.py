@@ -109,7 +109,6 @@ class DemoView:
         import rclpy
         from rclpy.node import Node
 
-        from delta_control import topics
         from delta_msgs.msg import (
             BoardObservation,
             ChessMove,
@@ -117,6 +116,7 @@ class DemoView:
             ControllerState,
             WorldState,
         )
+        from delta_runtime import topics
 
         self.rclpy = rclpy
         rclpy.init()

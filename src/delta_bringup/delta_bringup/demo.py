@@ -81,9 +81,9 @@ class DemoClient:
         from rclpy.action import ActionClient
         from rclpy.node import Node
 
-        from delta_control import topics
         from delta_msgs.action import ExecutePath
         from delta_msgs.msg import ControllerState, WorldState
+        from delta_runtime import topics
 
         self.rclpy = rclpy
         rclpy.init()

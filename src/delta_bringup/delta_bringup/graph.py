@@ -230,9 +230,9 @@ def run_until_interrupted(graph: Graph) -> int:
 
     Like ros2 launch: a Ctrl-C (which the terminal also sends to every node, all in this
     process group) is followed by a SIGINT to each node by PID; signals arriving while
-    the nodes stop are absorbed (delta_control.shutdown.StopSignals).
+    the nodes stop are absorbed (delta_runtime.shutdown.StopSignals).
     """
-    from delta_control.shutdown import StopSignals
+    from delta_runtime.shutdown import StopSignals
 
     stop = StopSignals().install()
     code = 0

@@ -12,9 +12,9 @@ from typing import Optional
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 
-from delta_control import topics
-from delta_control.node_main import run_node
 from delta_msgs.msg import HardwareState
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
 
 _FLAGS = [(HardwareState.STATUS_ARMED, 'armed'), (HardwareState.STATUS_ESTOP, 'estop'),
           (HardwareState.STATUS_SAFE_STATE, 'safe'), (HardwareState.STATUS_FAULT, 'fault'),

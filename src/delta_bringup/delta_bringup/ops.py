@@ -70,8 +70,8 @@ class OperatorNode:
         """Publish ImpedanceGains and wait for the controller's verdict on gains/status."""
         from diagnostic_msgs.msg import DiagnosticStatus
 
-        from delta_control import topics
         from delta_msgs.msg import ImpedanceGains
+        from delta_runtime import topics
 
         verdicts: list[Any] = []
         self.node.create_subscription(DiagnosticStatus, topics.GAINS_STATUS, verdicts.append,
@@ -98,8 +98,8 @@ class OperatorNode:
 
         Raise TimeoutError naming the service when it is missing or does not answer.
         """
-        from delta_control import topics
         from delta_msgs.srv import SetHumanFinger
+        from delta_runtime import topics
 
         client = self.node.create_client(
             SetHumanFinger, f'{self._namespace}/{topics.WORLD_SET_HUMAN_FINGER}')
@@ -239,9 +239,9 @@ def cmd_move(argv: Sequence[str]) -> int:
     args = parser.parse_args(argv)
     from rclpy.action import ActionClient
 
-    from delta_control import topics
     from delta_msgs.action import ExecutePath
     from delta_msgs.msg import PathWaypoint
+    from delta_runtime import topics
 
     waypoint = PathWaypoint(max_velocity=args.velocity)
     waypoint.position.x, waypoint.position.y, waypoint.position.z = args.x, args.y, args.z

@@ -1,6 +1,6 @@
 """The nodes' parameter tables, generated from their declarations (docs/parameters.md).
 
-Every node declares its parameters from one list of `ParamSpec` (delta_control.ros_params):
+Every node declares its parameters from one list of `ParamSpec` (delta_runtime.ros_params):
 name, default, description, range, array size, read-only, choices. This writes them as one
 Markdown table per node, so the page cannot disagree with the code; a test holds the
 committed page to this output.

@@ -5,7 +5,7 @@ two processes, no physics and no control law, so its on-time fraction is what th
 path itself allows on this machine. The clock side paces and publishes from Python and
 stamps each answer's arrival in C; `--path` picks how both sides take and answer:
 
-- `rt`: delta_control.rt, the echo in a Python thread waiting in an rcl wait set, the
+- `rt`: delta_runtime.rt, the echo in a Python thread waiting in an rcl wait set, the
   clock's arrivals taken by a C thread of its own (one wake-up more on each side; what
   the controller's hot_path:=rt and sim_hardware's command_reader:=thread did, options
   since removed: docs/performance.md);
@@ -15,8 +15,8 @@ stamps each answer's arrival in C; `--path` picks how both sides take and answer
   impedance_controller's hot_path:=reference);
 - `rt_c`: the echo answered in C in that thread, no Python at all: the middleware alone;
 - `c_clock`: that echo, and the clock side paced and published by a C thread too
-  (delta_control.rt.Clock, as sim_hardware's clock:=c): no Python on either side;
-- `rclpy`: rclpy's take/publish (delta_control.hot_path) on both sides (the controller's
+  (delta_runtime.rt.Clock, as sim_hardware's clock:=c): no Python on either side;
+- `rclpy`: rclpy's take/publish (delta_runtime.hot_path) on both sides (the controller's
   removed hot_path:=rclpy);
 - `udp`: the same bytes over a plain loopback UDP socket, without DDS (what the machine
   allows below the middleware).
@@ -51,7 +51,7 @@ TOPIC_COMMAND = 'pingpong/command'
 def _udp_echo(seconds: float) -> None:
     import socket
 
-    from delta_control import rt
+    from delta_runtime import rt
 
     out = rt.record(rt.COMMAND_DTYPE)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
@@ -70,7 +70,7 @@ def _udp_echo(seconds: float) -> None:
 def _udp_clock(seconds: float, warmup: float) -> dict[str, Any]:
     import socket
 
-    from delta_control import rt
+    from delta_runtime import rt
 
     n = int(round(seconds / PERIOD))
     published = np.zeros(n, dtype=np.int64)
@@ -147,9 +147,9 @@ def _summary(path: str, published: np.ndarray, answered: np.ndarray) -> dict[str
 
 
 def _echo(node: Any, path: str, seconds: float) -> None:
-    from delta_control import rt, topics
-    from delta_control.hot_path import HotSubscription, OutsideExecutor
     from delta_msgs.msg import HardwareCommand, HardwareState
+    from delta_runtime import rt, topics
+    from delta_runtime.hot_path import HotSubscription, OutsideExecutor
 
     pub = node.create_publisher(HardwareCommand, TOPIC_COMMAND, topics.LOOP_QOS)
     end = time.monotonic() + seconds
@@ -218,9 +218,9 @@ def _echo(node: Any, path: str, seconds: float) -> None:
 
 def _c_clock(node: Any, seconds: float, warmup: float, priority: int) -> dict[str, Any]:
     """Run the clock side in C: rt.Clock ticking on its own (auto_seq), arrivals taken in C."""
-    from delta_control import rt, topics
-    from delta_control.hot_path import OutsideExecutor
     from delta_msgs.msg import HardwareCommand, HardwareState
+    from delta_runtime import rt, topics
+    from delta_runtime.hot_path import OutsideExecutor
 
     n = int(round(seconds / PERIOD))
     skip = int(round(warmup / PERIOD))
@@ -257,9 +257,9 @@ def _c_clock(node: Any, seconds: float, warmup: float, priority: int) -> dict[st
 
 def _clock(node: Any, path: str, seconds: float, warmup: float,
            priority: int = 0) -> dict[str, Any]:
-    from delta_control import rt, topics
-    from delta_control.hot_path import HotSubscription, OutsideExecutor
     from delta_msgs.msg import HardwareCommand, HardwareState
+    from delta_runtime import rt, topics
+    from delta_runtime.hot_path import HotSubscription, OutsideExecutor
 
     if path == 'c_clock':
         return _c_clock(node, seconds, warmup, priority)
@@ -339,7 +339,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     rclpy.init()
     executor = SingleThreadedExecutor()
     if args.loop_topics:
-        from delta_control import topics
+        from delta_runtime import topics
 
         global TOPIC_STATE, TOPIC_COMMAND
         TOPIC_STATE, TOPIC_COMMAND = topics.HARDWARE_STATE, topics.HARDWARE_COMMAND

@@ -31,7 +31,7 @@ import sys
 import time
 from typing import IO, Optional, Sequence
 
-from delta_control.shutdown import StopSignals
+from delta_runtime.shutdown import StopSignals
 
 MAX_DATAGRAM = 4096
 TO_SERVER, TO_CLIENT = 'to_server', 'to_client'

@@ -64,7 +64,7 @@ def description(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
 
 def test_the_launch_file_starts_the_graph_of_delta_launch(description, monkeypatch) -> None:
     from delta_bringup import graph
-    from delta_control import topics
+    from delta_runtime import topics
 
     config = f'{SHARE}/config/sim.yaml'
     monkeypatch.setattr(graph, 'sim_params_file', lambda: config)

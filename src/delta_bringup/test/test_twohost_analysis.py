@@ -12,7 +12,7 @@ import pytest
 from delta_bringup import netns, twohost, udp_proxy
 from delta_control import kinematics
 from delta_control.model import DeltaParams
-from delta_control.shutdown import StopSignals
+from delta_runtime.shutdown import StopSignals
 
 ACTIVE = twohost.ARMED | 1024
 STALE = twohost.ARMED | twohost.SAFE_STATE | twohost.COMMAND_STALE | twohost.COMMAND_MISSED

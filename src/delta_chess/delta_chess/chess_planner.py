@@ -46,10 +46,7 @@ from delta_chess.session import (
     SessionConfig,
     StatusView,
 )
-from delta_control import topics
 from delta_control.generator_core import goal_key_of, GoalLimits
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
 from delta_control.trajectory import SegmentLimits
 from delta_control.trajectory_generator import PARAMS as GENERATOR_PARAMS
 from delta_msgs.action import ExecutePath
@@ -62,6 +59,9 @@ from delta_msgs.msg import (
     WorldState,
 )
 from delta_msgs.srv import ChessNewGame, ChessTypedMove
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
 
 PARAMS = [
     ParamSpec('autostart', True, 'set up a game at start (otherwise wait for new_game)',

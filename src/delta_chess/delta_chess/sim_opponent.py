@@ -34,11 +34,11 @@ from delta_chess.engine import EngineError, EngineSettings, EngineSupervisor
 from delta_chess.hand import hand_ops, HandError, WorldOp
 from delta_chess.reading import COLOR_BLACK, COLOR_WHITE, pieces_from_world
 from delta_chess.script import Script, ScriptError
-from delta_control import topics
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
 from delta_msgs.msg import ChessStatus, WorldObject, WorldState
 from delta_msgs.srv import ChessTypedMove, SetObject
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
 
 PARAMS = [
     ParamSpec('color', 'black', 'the side it plays', read_only=True,

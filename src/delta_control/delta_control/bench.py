@@ -237,8 +237,8 @@ def _sample_answer(p: DeltaParams, ys: FloatArray, yds: FloatArray, r: FloatArra
     """
     import ctypes
 
-    from delta_control import rt
     from delta_control.loop import ImpedanceLoop, LoopConfig, ReferenceTrack
+    from delta_runtime import rt
 
     if not fast.AVAILABLE:
         return {'error': 'numba is not importable'}

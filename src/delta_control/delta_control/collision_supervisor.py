@@ -21,13 +21,11 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from rclpy.node import Node
 
-from delta_control import fast, topics
+from delta_control import fast
 from delta_control import kinematics as kin
 from delta_control.collision import CollisionSupervisor, SupervisorConfig
 from delta_control.errors import DeltaControlError
 from delta_control.model import DeltaParams
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
 from delta_msgs.msg import (
     GripperCommand,
     HardwareState,
@@ -35,6 +33,9 @@ from delta_msgs.msg import (
     TaskTrajectory,
     TrajectoryPoint,
 )
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
 
 _D = SupervisorConfig()
 

@@ -15,7 +15,7 @@ topics with the same types and QoS as any rclpy node; parameter hot_path says by
   publishes controller/state and joint_states from the records the loop queues; commands
   (gains, trajectories, arming) run ImpedanceLoop's own code under the loop's lock;
 * ``reference``: ImpedanceLoop itself, in Python, in that thread (through
-  delta_control.rt): the readable specification, run by the graph tests beside the
+  delta_runtime.rt): the readable specification, run by the graph tests beside the
   compiled loop, the benchmark's baseline, and the path of ``backend:=reference``.
 
 The paths measured slower and removed (rcl's wait set in a thread of ours, rclpy's own
@@ -35,10 +35,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from delta_control import rt, topics
 from delta_control.control import ControllerCore
 from delta_control.generator_core import MAX_ACCELERATION, MAX_VELOCITY
-from delta_control.hot_path import OutsideExecutor
 from delta_control.kinematics import end_effector_position
 from delta_control.loop import (
     GainBounds,
@@ -50,8 +48,6 @@ from delta_control.loop import (
     validate_gains,
 )
 from delta_control.model import DeltaParams
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
 from delta_control.track_check import (
     check_shape,
     check_start_against,
@@ -68,6 +64,10 @@ from delta_msgs.msg import (
     TaskTrajectory,
 )
 from delta_msgs.srv import SetMode
+from delta_runtime import rt, topics
+from delta_runtime.hot_path import OutsideExecutor
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
 
 if TYPE_CHECKING:
     from delta_control.native_loop import NativeLoop
@@ -153,7 +153,7 @@ class Sample:
 
 
 class ReferenceHotPath:
-    """hot_path reference: C takes and publishes through delta_control.rt; Python computes.
+    """hot_path reference: C takes and publishes through delta_runtime.rt; Python computes.
 
     rcl's on-new-message callback, in the middleware's receive thread, copies each
     hardware/state's CDR, which is decoded into a Sample for the callback (which fills

@@ -53,7 +53,7 @@ from delta_control.loop import (
     ReferenceTrack,
 )
 from delta_control.model import DeltaParams
-from delta_control.rt import (
+from delta_runtime.rt import (
     body_index,
     CDR_HEADER,
     CDR_LE,
@@ -569,7 +569,7 @@ class NativeLoop:
 
     Commands have ImpedanceLoop's signatures, results and errors. `lock` is held around
     every command (and the C side holds it around every sample): a threading.Lock by
-    default, or the C listener's (delta_control.rt.NativeListener).
+    default, or the C listener's (delta_runtime.rt.NativeListener).
     """
 
     def __init__(self, loop: ImpedanceLoop, state_decimation: int = 1,

@@ -87,7 +87,6 @@ from rclpy.task import Future
 from std_srvs.srv import Trigger
 
 from delta_control import kinematics as kin
-from delta_control import topics
 from delta_control.control import GainSchedule
 from delta_control.errors import ParameterError, UnreachableError
 from delta_control.generator_core import (
@@ -115,9 +114,6 @@ from delta_control.generator_core import (
     WaypointRequest,
 )
 from delta_control.model import DeltaParams
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
-from delta_control.shutdown import StopSignals
 from delta_control.trajectory import (
     GripperCommand as PlanGripperCommand,
 )
@@ -135,6 +131,10 @@ from delta_msgs.msg import (
     TaskTrajectory,
     TrajectoryPoint,
 )
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
+from delta_runtime.shutdown import StopSignals
 
 # The ROS-free logic (goal validation, segment plans, point arrays, stop, progress,
 # statistics) is delta_control.generator_core; here: message conversion and ROS plumbing.

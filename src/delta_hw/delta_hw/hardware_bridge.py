@@ -5,11 +5,11 @@ interface.create_hardware_endpoints), so a controller cannot tell the two apart:
 
 * a receive thread blocks on the UDP socket (``recv_timeout``), and publishes every
   accepted STATE packet on hardware/state at once, from a preallocated message (the
-  mapping is bridge_core.StateMapper) written as CDR through rcl (delta_control.rt).
+  mapping is bridge_core.StateMapper) written as CDR through rcl (delta_runtime.rt).
   Malformed, duplicate, out-of-order and other-session datagrams are dropped and counted
   by the protocol's SequenceFilter;
 * every HardwareCommand is taken in the middleware's receive thread as it is delivered
-  (rcl's on-new-message callback, delta_control.rt, as sim_hardware takes them), passes
+  (rcl's on-new-message callback, delta_runtime.rt, as sim_hardware takes them), passes
   bridge_core.CommandGate (it must answer a state received, be newer than the last one
   sent and not stale; torques clamped to the servo peak; a non-finite value becomes a
   zero command with REQUEST_SAFE_STATE) and goes out as a COMMAND packet (taking them on
@@ -40,11 +40,7 @@ import numpy as np
 import rclpy
 from rclpy.node import Node
 
-from delta_control import rt, topics
 from delta_control.model import DeltaParams
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
-from delta_control.shutdown import StopSignals
 from delta_hw import bridge_core, interface
 from delta_hw.link_security import load_or_create_key, resolve_key_path
 from delta_hw.protocol import (
@@ -56,6 +52,10 @@ from delta_hw.protocol import (
     TactileCalibration,
 )
 from delta_msgs.msg import HardwareState
+from delta_runtime import rt, topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
+from delta_runtime.shutdown import StopSignals
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
 

@@ -3,7 +3,7 @@
 Both nodes build their endpoints here, so their topic names, types and QoS are the same
 by construction; a graph test checks it from outside too.
 
-The two loop messages also have fixed CDR layouts (delta_control.rt.STATE_DTYPE and
+The two loop messages also have fixed CDR layouts (delta_runtime.rt.STATE_DTYPE and
 COMMAND_DTYPE): :func:`pack_state` and :func:`command_from_cdr` convert a board sample and
 a command to and from those bytes directly, for a node whose loop goes through rcl in C
 (sim_hardware), with the same values as :func:`fill_state` and :func:`to_command`.
@@ -16,11 +16,11 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 
-from delta_control import rt, topics
-from delta_control.hot_path import OutsideExecutor
 from delta_hw import plant
 from delta_msgs.msg import HardwareCommand, HardwareState
 from delta_msgs.srv import SetMode
+from delta_runtime import rt, topics
+from delta_runtime.hot_path import OutsideExecutor
 
 
 def create_hardware_endpoints(
@@ -30,7 +30,7 @@ def create_hardware_endpoints(
 
     Return the state publisher and the command subscription. Nobody in Python serves the
     subscription: it is created in a callback group the executor never runs, and the
-    caller takes its messages through delta_control.rt.Channel. The endpoints (names,
+    caller takes its messages through delta_runtime.rt.Channel. The endpoints (names,
     types, QoS) are those of any rclpy node's.
     """
     state_pub = node.create_publisher(HardwareState, topics.HARDWARE_STATE, topics.LOOP_QOS)
@@ -87,12 +87,12 @@ def to_command(msg: HardwareCommand) -> 'plant.Command':
                          float(msg.finger_velocity), int(msg.flags))
 
 
-#: delta_msgs/HardwareState as CDR (delta_control.rt.STATE_DTYPE): header, seq, stamp,
+#: delta_msgs/HardwareState as CDR (delta_runtime.rt.STATE_DTYPE): header, seq, stamp,
 #: angle[3], velocity[3], torque[3], finger position and velocity, tactile[2], status,
 #: missed commands.
 STATE_CDR = rt.STATE_STRUCT
 
-#: delta_msgs/HardwareCommand as CDR (delta_control.rt.COMMAND_DTYPE): the first two
+#: delta_msgs/HardwareCommand as CDR (delta_runtime.rt.COMMAND_DTYPE): the first two
 #: bytes of the encapsulation header (0x00 0x01: little-endian plain CDR), seq, (stamp
 #: skipped), torque[3], finger velocity, flags.
 COMMAND_CDR = struct.Struct('<H2xQ8x3ddI')

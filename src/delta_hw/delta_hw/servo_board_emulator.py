@@ -43,7 +43,6 @@ import time
 from typing import Any, Callable, Optional, Sequence
 
 from delta_control.model import DeltaParams
-from delta_control.shutdown import StopFlag, StopSignals
 from delta_hw import plant
 from delta_hw import world as world_mod
 from delta_hw.link_security import (
@@ -68,6 +67,7 @@ from delta_hw.protocol import (
     StatePacket,
     TactileCalibration,
 )
+from delta_runtime.shutdown import StopFlag, StopSignals
 
 FAULT_SIMULATION_STOPPED = 1
 """`fault_code` while the simulated robot is stopped in a latched fault (see the log)."""

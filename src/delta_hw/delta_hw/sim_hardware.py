@@ -12,7 +12,7 @@ sample of delay, as on the robot). Two modes, each a dedicated thread (``sim_clo
   as a miss at the next decision), hands it to the board and ticks again. A lockstep run
   is deterministic and as fast as the machine allows.
 
-hardware/command is taken in C (delta_control.rt.Channel): rcl's on-new-message callback
+hardware/command is taken in C (delta_runtime.rt.Channel): rcl's on-new-message callback
 takes each command in the middleware's receive thread as it is delivered and stamps it
 with CLOCK_MONOTONIC; no Python runs per command. The clock
 reads the newest (decoded to exactly the plant.Command that interface.to_command builds,
@@ -24,7 +24,7 @@ more: the board's watchdog then gives the stale safe state, as for a silent cont
 ``clock_priority`` > 0 runs the clock threads (Python's and C's) under SCHED_FIFO.
 
 ``clock:=c`` (the default, the production path) moves the ticking and the publish into C
-(delta_control.rt.Clock): at each tick it latches the newest command and publishes the
+(delta_runtime.rt.Clock): at each tick it latches the newest command and publishes the
 sample handed over before (realtime: a C thread sleeping to each deadline,
 clock_nanosleep on absolute time; lockstep: as soon as the command echoing the last
 sample has arrived, from the thread that takes it, without waking any Python), and the
@@ -56,15 +56,15 @@ import rclpy
 from rclpy.executors import Executor
 from rclpy.node import Node
 
-from delta_control import rt, topics
 from delta_control.model import DeltaParams
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
-from delta_control.shutdown import StopSignals
 from delta_hw import chess_set, interface, plant
 from delta_hw import world as world_mod
 from delta_msgs.msg import WorldObject, WorldState
 from delta_msgs.srv import SetHumanFinger, SetObject
+from delta_runtime import rt, topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
+from delta_runtime.shutdown import StopSignals
 
 SURFACE_Z_MIN = 0.3
 """Lowest surface_z (m) other than 0 (the world's own)."""
@@ -226,7 +226,7 @@ class LoopTiming:
 
 
 class CommandInput:
-    """hardware/command as the C thread of a delta_control.rt.Channel takes it.
+    """hardware/command as the C thread of a delta_runtime.rt.Channel takes it.
 
     The clock asks for the newest command (:meth:`newest`, decoded only when one arrived
     since the last call) and, in lockstep, waits for one (:meth:`wait`). If the C thread

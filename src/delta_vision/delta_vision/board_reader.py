@@ -30,10 +30,10 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 
-from delta_control import topics
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
 from delta_msgs.msg import BoardObservation
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
 from delta_vision import image_codec
 from delta_vision.calibration import BoardCalibration, detect_markers, MarkerLayout, refine_corners
 from delta_vision.errors import BoardNotFoundError, VisionError

@@ -22,9 +22,9 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
-from delta_control import topics
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
 from delta_vision import realsense_core as rsc
 from delta_vision.sim_camera import COLOR_IMAGE, COLOR_INFO, DEPTH_IMAGE, DEPTH_INFO
 

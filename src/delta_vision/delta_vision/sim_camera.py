@@ -35,10 +35,10 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 
 from delta_chess.board import BoardGeometry
-from delta_control import topics
-from delta_control.node_main import run_node
-from delta_control.ros_params import declare, ParamSpec
 from delta_msgs.msg import WorldState
+from delta_runtime import topics
+from delta_runtime.node_main import run_node
+from delta_runtime.ros_params import declare, ParamSpec
 from delta_vision import render as vr
 from delta_vision import sim_camera_core as core
 

@@ -13,7 +13,7 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from delta_control.shutdown import STOP_TIMEOUT_S, StopSignals
+from delta_runtime.shutdown import STOP_TIMEOUT_S, StopSignals
 
 SHUTDOWN_GRACE_S = 0.5
 """How long an error raised by spin may wait for a signal's shutdown to show, s."""

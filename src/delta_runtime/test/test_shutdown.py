@@ -1,4 +1,4 @@
-"""delta_control.shutdown: the first signal requests the stop, later ones are absorbed."""
+"""delta_runtime.shutdown: the first signal requests the stop, later ones are absorbed."""
 
 import os
 import signal
@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from delta_control.shutdown import EXIT_STOP_TIMEOUT, StopSignals
+from delta_runtime.shutdown import EXIT_STOP_TIMEOUT, StopSignals
 
 
 @pytest.fixture
@@ -80,7 +80,7 @@ def _python(code: str, timeout: float = 20.0) -> subprocess.CompletedProcess:
 
 def test_a_stop_that_outlives_its_bound_ends_the_process_saying_so() -> None:
     result = _python('import time\n'
-                     'from delta_control.shutdown import StopSignals\n'
+                     'from delta_runtime.shutdown import StopSignals\n'
                      'StopSignals().bound("hung_node", 0.2)\n'
                      'time.sleep(30)\n')
     assert result.returncode == EXIT_STOP_TIMEOUT, result
@@ -88,7 +88,7 @@ def test_a_stop_that_outlives_its_bound_ends_the_process_saying_so() -> None:
 
 
 def test_a_process_that_ends_in_time_is_not_held_up_by_the_bound() -> None:
-    result = _python('from delta_control.shutdown import StopSignals\n'
+    result = _python('from delta_runtime.shutdown import StopSignals\n'
                      'StopSignals().bound("quick_node", 30.0)\n')
     assert result.returncode == 0 and result.stderr == '', result
 
@@ -96,7 +96,7 @@ def test_a_process_that_ends_in_time_is_not_held_up_by_the_bound() -> None:
 def _exit_under_sigterm_storm(ignore: bool) -> int:
     """Start a process that installs StopSignals and exits; SIGTERM it all through its exit."""
     code = ('import time\n'
-            'from delta_control.shutdown import StopSignals\n'
+            'from delta_runtime.shutdown import StopSignals\n'
             'stop = StopSignals().install()\n'
             + ('stop.ignore()\n' if ignore else '') +
             'print("ready", flush=True)\n'

@@ -15,7 +15,7 @@
  *     with CLOCK_MONOTONIC, keeps the newest and a log of (seq, arrival) for timing, and
  *     wakes anyone in rt_channel_wait_seq(). No Python runs on that thread.
  *
- * Loaded with ctypes (no CPython API): see delta_control/rt.py.
+ * Loaded with ctypes (no CPython API): see delta_runtime/rt.py.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -41,7 +41,7 @@
 
 #define RT_ERR_LEN 1200
 #define RT_WAIT_SLICE_NS 20000000LL /* stop requests are seen within 20 ms */
-/* What this file assumes of the loop messages' CDR layout. delta_control.rt builds the
+/* What this file assumes of the loop messages' CDR layout. delta_runtime.rt builds the
  * layouts from one table of their fields and checks these against it when it loads this
  * library (rt_cdr_layout): change both together. */
 #define CDR_HEADER 4 /* the encapsulation header before the body */

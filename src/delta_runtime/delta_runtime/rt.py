@@ -128,7 +128,7 @@ def check_c_layout(lib: Any) -> None:
     wrong = [f'{name}: C {lib.rt_cdr_layout(which)}, Python {value}'
              for name, (which, value) in C_LAYOUT.items() if lib.rt_cdr_layout(which) != value]
     if wrong:
-        raise RtError("csrc/delta_rt.c disagrees with delta_control.rt on the loop messages' "
+        raise RtError("csrc/delta_rt.c disagrees with delta_runtime.rt on the loop messages' "
                       'layout (' + '; '.join(wrong) + '): change both, then rebuild')
 
 
@@ -143,7 +143,7 @@ _LIB: Optional[ctypes.CDLL] = None
 
 
 def _find_library() -> Path:
-    """Return the built library: beside this module, else in an installed delta_control.
+    """Return the built library: beside this module, else in an installed delta_runtime.
 
     The second case is a source checkout on sys.path (the tests import src/) with the
     workspace built by colcon into an install prefix on AMENT_PREFIX_PATH.
@@ -153,13 +153,13 @@ def _find_library() -> Path:
     pyver = f'python{sys.version_info.major}.{sys.version_info.minor}'
     for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
         if prefix:
-            folders.append(Path(prefix) / 'lib' / pyver / 'site-packages' / 'delta_control')
+            folders.append(Path(prefix) / 'lib' / pyver / 'site-packages' / 'delta_runtime')
     for folder in folders:
         for name in names:
             if (folder / name).exists():
                 return folder / name
     raise RtError(f'the C library {names[0]} is neither beside {__file__} nor in an '
-                  'installed delta_control on AMENT_PREFIX_PATH: build the workspace '
+                  'installed delta_runtime on AMENT_PREFIX_PATH: build the workspace '
                   '(make setup)')
 
 

@@ -7,7 +7,7 @@ got to (joining a thread, destroying a publisher): a traceback and exit code -2.
 handlers here raise nothing once the process runs, and take no lock: a handler runs
 between two bytecodes of the main thread, which may hold any lock then (a
 threading.Event.set() from a handler can deadlock on the Event's own lock). ROS-free: the
-servo-board emulator uses it as it is, delta_control.node_main.run_node for every node.
+servo-board emulator uses it as it is, delta_runtime.node_main.run_node for every node.
 """
 
 import os
