@@ -100,10 +100,26 @@ def _njit(fn: Callable[..., Any]) -> Callable[..., Any]:
 KERNEL_SOURCES = ('fast.py', 'native_loop.py', 'rules.py', 'loop.py', 'kinematics.py',
                   'model.py')
 """The modules whose code or constants the cached kernels of this folder compile in."""
+OTHER_KERNEL_SOURCES = ('delta_runtime.rt',)
+"""Modules of other packages whose constants the kernels compile in (the loop messages'
+CDR layout that native_loop's kernels index)."""
+
+
+def _source_files() -> list[Path]:
+    """Return the files of KERNEL_SOURCES and OTHER_KERNEL_SOURCES."""
+    import importlib.util
+
+    here = Path(__file__).resolve().parent
+    files = [here / name for name in KERNEL_SOURCES]
+    for module in OTHER_KERNEL_SOURCES:
+        spec = importlib.util.find_spec(module)
+        if spec is not None and spec.origin:
+            files.append(Path(spec.origin))
+    return files
 
 
 def drop_stale_kernels(folder: Path | None = None) -> bool:
-    """Empty this folder's numba cache if any of KERNEL_SOURCES changed since it was filled.
+    """Empty this folder's numba cache if a kernel source changed since it was filled.
 
     folder: the cache folder (default: numba's for this module). Returns True if it did.
 
@@ -113,8 +129,8 @@ def drop_stale_kernels(folder: Path | None = None) -> bool:
     """
     here = Path(__file__).resolve().parent
     digest = hashlib.sha256()
-    for name in KERNEL_SOURCES:
-        digest.update((here / name).read_bytes())
+    for path in _source_files():
+        digest.update(path.read_bytes())
     try:
         if folder is None:
             from numba.core.caching import FunctionCache

@@ -140,3 +140,9 @@ def test_a_change_to_a_kernel_source_empties_the_cached_kernels_of_the_folder(tm
     stale[0].write_bytes(b'x')      # compiled from the sources as they are now: kept
     assert not fast.drop_stale_kernels(tmp_path)
     assert stale[0].exists()
+
+
+def test_the_cached_kernels_depend_on_the_loop_messages_layout_too() -> None:
+    names = [p.name for p in fast._source_files()]
+    assert 'rules.py' in names and 'native_loop.py' in names
+    assert 'rt.py' in names           # delta_runtime.rt: the CDR layout the kernels index
