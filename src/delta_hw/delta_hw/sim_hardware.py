@@ -274,7 +274,7 @@ class CommandInput:
         """
         try:
             self._ahead = self.channel.ahead
-        except (rt.RtError, AttributeError, ValueError):
+        except rt.RtError:                # closed: the count taken at close
             pass
         return self._ahead
 
