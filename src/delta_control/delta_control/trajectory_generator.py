@@ -27,12 +27,15 @@ only once it is done.
 
 Trajectory points are spaced ``point_period`` = 1/1100 s, the hardware sample period,
 on a grid from the trajectory start. The controller starts a trajectory (start = 0) at
-the stamp of a sample, so its later samples fall on the points and its linear
-interpolation reproduces the plan up to the nanosecond rounding of the stamps. Off the
-grid (stamp jitter, a board with a different period) linear interpolation errs by at
-most h^2/8 max|r''| = 1.0 um in r and h^2/8 max|r'''| = 21 um/s in r' for h = 1/1100 s,
-a = 10 m/s^2, j = 200 m/s^3 (2 ms spacing: 5 um, 100 um/s); a point costs 80 bytes (144
-with gains), so a 0.5 s move is about 45-80 kB.
+the stamp of a sample, so its later samples fall on the points. Between points it uses
+the quintic Hermite interpolant of (r, r', r'') at both ends (loop.ReferenceTrack), which
+is exact wherever the plan is one polynomial of degree <= 5 (a ruckig profile is cubic
+between its switching times); an interval holding a switch where one axis's jerk jumps
+by dj errs by at most dj h^3/768 in r, 0.00474 dj h^2 in r' and dj h/16 in r''. With
+dj = 2 j = 400 m/s^3 and h = 1/1100 s: 0.39 nm, 1.6 um/s and 23 mm/s^2 (2 ms: 4.2 nm,
+7.6 um/s, 50 mm/s^2), so off the grid (stamp jitter, a board with another period) the
+reference is still the plan. A point costs 80 bytes (144 with gains), so a 0.5 s move
+is about 45-80 kB.
 
 Rejected goals: rclpy's goal callback can only accept or reject, so a rejected goal
 never gets a result. Every goal is validated in the goal callback (controller ARMED and

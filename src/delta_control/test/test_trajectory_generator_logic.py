@@ -42,7 +42,7 @@ from delta_control.generator_core import (
     validate_goal,
     WaypointRequest,
 )
-from delta_control.loop import OPEN_DEADBAND
+from delta_control.loop import OPEN_DEADBAND, ReferenceTrack
 from delta_control.model import DeltaParams
 from delta_control.trajectory import (
     GainProfile,
@@ -420,21 +420,34 @@ def test_segment_arrays_end_with_the_motion_not_with_the_gripper_actions_nominal
     assert np.array_equal(arr.r[-1], [0.0, 0.0, 0.5]) and np.all(arr.rd[-1] == 0.0)
 
 
-@pytest.mark.parametrize('period, bound_um', [(PERIOD, 1.0331), (0.002, 5.0)])
-def test_linear_interpolation_error_of_the_point_spacing(period: float,
-                                                          bound_um: float) -> None:
-    """Between points linear interpolation errs by at most h^2/8 max|r''| (module doc)."""
-    assert bound_um * 1e-6 == pytest.approx(period ** 2 / 8.0 * 10.0, rel=1e-3)
-    bound_um *= 1.0 + 1e-6
-    limits = SegmentLimits(1.0, 10.0, 200.0)
-    path = plan_path(START, [Waypoint((0.15, 0.0, 0.45), limits)], limits)
+# The quintic Hermite interpolant's worst error over one interval [0, h] holding a jump dj
+# of the third derivative (a ruckig switching time), as multiples of dj h^3, dj h^2, dj h
+# (scanned numerically over the switch's place and the sample's; 1/768 and 1/16 exactly).
+HERMITE_SWITCH_ERROR = (1.0 / 768.0, 0.004736, 1.0 / 16.0)
+
+
+@pytest.mark.parametrize('period', [PERIOD, 0.002])
+def test_the_controllers_interpolation_between_points_is_the_plan(period: float) -> None:
+    """Between points the reference errs by at most the module doc's dj h^n bounds."""
+    assert HERMITE_SWITCH_ERROR[0] * 400.0 * PERIOD ** 3 == pytest.approx(0.39e-9, rel=0.01)
+    limits = SegmentLimits(0.83, 7.3, 173.0)  # switching times off any grid
+    path = plan_path(START, [Waypoint((0.1371, 0.0213, 0.47), limits)], limits)
     arr = segment_arrays(path, period, 100000)
-    mid = 0.5 * (arr.t[:-1] + arr.t[1:])
-    exact, _, _, _ = path.sample_many(mid)
-    linear = np.column_stack([np.interp(mid, arr.t, arr.r[:, k]) for k in range(3)])
-    err = float(np.max(np.abs(linear - exact)))
-    assert err <= bound_um * 1e-6
-    assert err > 0.5 * bound_um * 1e-6  # the bound is tight: a = 10 m/s^2 is reached
+    track = ReferenceTrack(arr.t, arr.r, arr.rd, arr.rdd)
+    times = np.linspace(0.0, float(arr.t[-1]), 8001)
+    exact = path.sample_many(times)[:3]
+    err = np.zeros(3)
+    for k, t in enumerate(times):
+        got = track.sample(float(t))[:3]
+        for n in range(3):
+            err[n] = max(err[n], float(np.max(np.abs(got[n] - exact[n][k]))))
+    dj = 2.0 * 173.0  # a jerk bound per axis: a switch jumps by at most twice it
+    bound = np.array([c * dj * period ** (3 - n) for n, c in enumerate(HERMITE_SWITCH_ERROR)])
+    assert np.all(err <= bound * (1.0 + 1e-6)), (err, bound)
+    # Not exact either (so the check can fail): the switches do cost something, and a
+    # linear interpolation's h^2/8 max|r''| would be over 1000 times the r bound.
+    assert np.all(err > 0.05 * bound), (err, bound)
+    assert period ** 2 / 8.0 * 7.3 > 1000.0 * bound[0]
 
 
 # --- gains --------------------------------------------------------------------------------
