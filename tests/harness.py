@@ -1,5 +1,6 @@
 """Start graph nodes as separate processes, wait for their topics, stop them by PID."""
 
+import configparser
 from dataclasses import dataclass, field
 import os
 from pathlib import Path
@@ -77,6 +78,19 @@ def installed_executable(package: str, executable: str) -> Path:
     from delta_bringup.executables import find_executable
 
     return find_executable(package, executable)
+
+
+def declared_executables(package: str) -> dict[str, str]:
+    """Read the console_scripts of src/<package>/setup.cfg: {executable: 'module:function'}."""
+    setup_cfg = Path(__file__).resolve().parents[1] / 'src' / package / 'setup.cfg'
+    config = configparser.ConfigParser(interpolation=None)
+    if not config.read(setup_cfg):
+        raise AssertionError(f'{setup_cfg} is missing')
+    lines = config.get('options.entry_points', 'console_scripts', fallback='').splitlines()
+    scripts = dict(line.replace(' ', '').split('=', 1) for line in lines if line.strip())
+    if not scripts:
+        raise AssertionError(f'{package}/setup.cfg declares no console_scripts')
+    return scripts
 
 
 @dataclass

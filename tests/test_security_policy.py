@@ -16,6 +16,7 @@ from pathlib import Path
 import subprocess
 import sys
 
+from harness import declared_executables
 import pytest
 
 from delta_bringup import security
@@ -159,11 +160,10 @@ def test_every_node_executable_is_checked_against_the_policy() -> None:
     dumped = {module.rsplit('.', 1)[1] for module in
               __import__('re').findall(r"\('(delta_\w+\.\w+)', '\w+'\)", text)}
     executables = set()
-    for setup in (ROOT / 'src').glob('delta_*/setup.py'):
-        for line in setup.read_text().splitlines():
-            line = line.strip().strip("',")
-            if ' = delta_' in line and line.endswith(':main'):
-                executables.add(line.split(' = ')[0])
+    for setup_cfg in (ROOT / 'src').glob('delta_*/setup.cfg'):
+        package = setup_cfg.parent.name
+        if package != 'delta_runtime':  # the shared plumbing installs no executable
+            executables.update(declared_executables(package))
     assert len(executables) >= 14, executables
     forgotten = executables - dumped - set(NOT_DUMPED)
     assert not forgotten, f'add these to tests/nodes/dump_endpoints.py NODES: {forgotten}'

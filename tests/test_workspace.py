@@ -1,6 +1,5 @@
 """The workspace foundation: installed executables, `delta run`, messages across processes."""
 
-import ast
 import os
 from pathlib import Path
 import re
@@ -9,21 +8,12 @@ import subprocess
 import sys
 
 from conftest import NODES_DIR
-from harness import spin_until
+from harness import declared_executables, spin_until
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 WS = ROOT / 'ros2_ws'
 PY_PACKAGES = ['delta_control', 'delta_hw', 'delta_chess', 'delta_vision', 'delta_bringup']
-
-
-def declared_executables(package: str) -> list[str]:
-    """Read the console_scripts names declared in a package's setup.py."""
-    tree = ast.parse((ROOT / 'src' / package / 'setup.py').read_text())
-    for node in ast.walk(tree):
-        if isinstance(node, ast.AnnAssign) and getattr(node.target, 'id', '') == 'console_scripts':
-            return [ast.literal_eval(e).split('=')[0].strip() for e in node.value.elts]
-    raise AssertionError(f'{package}/setup.py declares no console_scripts list')
 
 
 @pytest.mark.parametrize('package', PY_PACKAGES)

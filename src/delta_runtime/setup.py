@@ -1,16 +1,15 @@
 """Install delta_runtime (ament_python): the ROS plumbing every node of the project shares.
 
-It also builds csrc/delta_rt.c, the loop's DDS path in C (see delta_runtime/rt.py), as a
-plain shared library loaded with ctypes, against the rcl headers and libraries of the ROS 2
-prefix this build runs in (the venv of ros2_ws/setup.sh, or /opt/ros/jazzy).
+setup.cfg declares its metadata, modules and data files. This file adds what setup.cfg cannot
+declare: the C extension csrc/delta_rt.c, the loop's DDS path in C (see delta_runtime/rt.py),
+built as a plain shared library loaded with ctypes, against the rcl headers and libraries of
+the ROS 2 prefix this build runs in (the venv of ros2_ws/setup.sh, or /opt/ros/jazzy).
 """
 
 import os
 import sys
 
-from setuptools import Extension, find_packages, setup
-
-package_name = 'delta_runtime'
+from setuptools import Extension, setup
 
 
 def _ros_prefix() -> str:
@@ -38,23 +37,4 @@ def _rt_extension() -> Extension:
         extra_compile_args=['-O2', '-Wall', '-Wextra', '-std=c11'])
 
 
-setup(
-    name=package_name,
-    version='0.1.0',
-    packages=find_packages(exclude=['test']),
-    ext_modules=[_rt_extension()],
-    data_files=[
-        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
-    ],
-    install_requires=['setuptools'],
-    zip_safe=False,
-    maintainer='Soft-touch delta maintainers',
-    maintainer_email='maintainers@soft-touch-delta.org',
-    description=(
-        'The ROS plumbing shared by the delta robot nodes: QoS profiles and topic names, '
-        'parameter declarations, the one main() of a node, shutdown on signals, the hot-path '
-        "listener, and the loop's DDS path in C with the CDR layouts of its messages."
-    ),
-    license='Apache-2.0',
-)
+setup(ext_modules=[_rt_extension()])
