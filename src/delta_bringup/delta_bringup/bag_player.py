@@ -25,7 +25,7 @@ import time
 from typing import Any, Optional, Sequence
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.utilities import remove_ros_args
 
 from delta_bringup import bagfile, live_guard
@@ -58,12 +58,8 @@ def publisher_qos(qos_yaml: str, depth: int, reliable: bool = False) -> QoSProfi
         reliability, durability = bagfile.RELIABLE, bagfile.VOLATILE
     if reliable:
         reliability = bagfile.RELIABLE
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=(ReliabilityPolicy.RELIABLE if reliability == bagfile.RELIABLE
-                     else ReliabilityPolicy.BEST_EFFORT),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if durability == bagfile.TRANSIENT_LOCAL
-                    else DurabilityPolicy.VOLATILE))
+    return graph.qos(depth, reliability == bagfile.RELIABLE,
+                     durability == bagfile.TRANSIENT_LOCAL)
 
 
 NAME_GRACE_S = 2.0

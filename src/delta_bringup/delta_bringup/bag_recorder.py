@@ -42,7 +42,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.utilities import remove_ros_args
 
 from delta_bringup import bagfile
@@ -118,12 +118,8 @@ def offer_of(info: Any) -> QosOffer:
 def subscription_qos(offers: Sequence[QosOffer], depth: int) -> QoSProfile:
     """Return the QoS that matches every offer, with a KEEP_LAST history of depth."""
     reliability, durability = bagfile.adapt_to_offers(offers)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=(ReliabilityPolicy.RELIABLE if reliability == bagfile.RELIABLE
-                     else ReliabilityPolicy.BEST_EFFORT),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if durability == bagfile.TRANSIENT_LOCAL
-                    else DurabilityPolicy.VOLATILE))
+    return graph.qos(depth, reliability == bagfile.RELIABLE,
+                     durability == bagfile.TRANSIENT_LOCAL)
 
 
 class _Recorded:

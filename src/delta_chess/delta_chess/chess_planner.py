@@ -24,7 +24,7 @@ import os
 from pathlib import Path
 import threading
 import time
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 from rclpy.action import ActionClient
 from rclpy.node import Node
@@ -455,23 +455,20 @@ class ChessPlanner(Node):
         return res
 
     def _srv_press(self, req: Trigger.Request, res: Trigger.Response) -> Any:
-        try:
-            res.success, res.message = self.session.press(self.now())
-        except GameError as exc:
-            res.success, res.message = False, str(exc)
-        self._after_request(res.message)
-        return res
+        return self._trigger(res, lambda: self.session.press(self.now()))
 
     def _srv_resign(self, req: Trigger.Request, res: Trigger.Response) -> Any:
-        try:
-            res.success, res.message = self.session.resign(self.now())
-        except GameError as exc:
-            res.success, res.message = False, str(exc)
-        self._after_request(res.message)
-        return res
+        return self._trigger(res, lambda: self.session.resign(self.now()))
 
     def _srv_resume(self, req: Trigger.Request, res: Trigger.Response) -> Any:
-        res.success, res.message = self.session.resume()
+        return self._trigger(res, self.session.resume)
+
+    def _trigger(self, res: Trigger.Response, action: Callable[[], tuple[bool, str]]) -> Any:
+        """Answer a Trigger with the session's (success, message); a refusal is its error."""
+        try:
+            res.success, res.message = action()
+        except GameError as exc:
+            res.success, res.message = False, str(exc)
         self._after_request(res.message)
         return res
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Iterable
+import dataclasses
+import math
+from typing import Any, Iterable, Sequence
 
 
 def _fmt_vec(values: Iterable[float]) -> str:
@@ -23,6 +25,31 @@ class ParameterError(DeltaControlError, ValueError):
         self.value = value
         self.reason = reason
         super().__init__(f'invalid parameter {field}={value!r}: {reason}')
+
+
+def check_fields(obj: Any, positive: Sequence[str], non_negative: Sequence[str],
+                 error: type[ParameterError] = ParameterError, floats_only: bool = False) -> None:
+    """Coerce the fields of a frozen parameter dataclass to float and check them.
+
+    Every field (with floats_only, only those annotated float) must be a finite real
+    number; those named in positive must be > 0, in non_negative >= 0. A broken rule
+    raises ``error(field, value, reason)``.
+    """
+    for f in dataclasses.fields(obj):
+        if floats_only and f.type not in ('float', float):
+            continue
+        value = getattr(obj, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise error(f.name, value, 'must be a real number')
+        if not math.isfinite(value):
+            raise error(f.name, value, 'must be finite')
+        object.__setattr__(obj, f.name, float(value))
+    for name in positive:
+        if getattr(obj, name) <= 0.0:
+            raise error(name, getattr(obj, name), 'must be > 0')
+    for name in non_negative:
+        if getattr(obj, name) < 0.0:
+            raise error(name, getattr(obj, name), 'must be >= 0')
 
 
 class KinematicsError(DeltaControlError):

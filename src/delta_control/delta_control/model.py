@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -11,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 import yaml
 
-from delta_control.errors import ParameterError
+from delta_control.errors import check_fields, ParameterError
 
 # Layout of DeltaParams.packed (used by the numba backend; derived terms at the end).
 P_L0, P_L1, P_L2, P_L3, P_L4 = 0, 1, 2, 3, 4
@@ -80,19 +79,7 @@ class DeltaParams:
 
     def __post_init__(self) -> None:
         """Validate every field and cache the packed array for the fast backend."""
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f.name, value, 'must be a real number')
-            if not math.isfinite(value):
-                raise ParameterError(f.name, value, 'must be finite')
-            object.__setattr__(self, f.name, float(value))
-        for name in _POSITIVE:
-            if getattr(self, name) <= 0.0:
-                raise ParameterError(name, getattr(self, name), 'must be > 0')
-        for name in _NON_NEGATIVE:
-            if getattr(self, name) < 0.0:
-                raise ParameterError(name, getattr(self, name), 'must be >= 0')
+        check_fields(self, _POSITIVE, _NON_NEGATIVE)
         if self.a1 <= 0.0:
             raise ParameterError(
                 'a1', self.a1, 's^2 + a1 s + a0 must be Hurwitz, which needs a1 > 0')

@@ -130,13 +130,7 @@ def transient_speed_limit(position: Sequence[float], direction: Sequence[float],
                           params: DeltaParams | None = None,
                           payload: float = 0.0) -> TransientLimit:
     """Return v_max = F_max / sqrt(mu k) for a hit along direction at position."""
-    if not (math.isfinite(force_max) and force_max > 0.0):
-        raise ParameterError('force_max', force_max, 'must be finite and > 0')
-    m_r = effective_mass(position, direction, params, payload)
-    mu = reduced_mass(region.mass, m_r)
-    u = _unit(direction)
-    return TransientLimit(force_max / math.sqrt(mu * region.stiffness), float(force_max), m_r,
-                          mu, region, (float(u[0]), float(u[1]), float(u[2])))
+    return _speed_limit(position, direction, force_max, region, params, payload, False)
 
 
 def clamped_speed_limit(position: Sequence[float], direction: Sequence[float],
@@ -144,12 +138,20 @@ def clamped_speed_limit(position: Sequence[float], direction: Sequence[float],
                         params: DeltaParams | None = None,
                         payload: float = 0.0) -> TransientLimit:
     """Return v_max = F_max / sqrt(m_R k) for a region that cannot recoil (mu = m_R)."""
+    return _speed_limit(position, direction, force_max, region, params, payload, True)
+
+
+def _speed_limit(position: Sequence[float], direction: Sequence[float], force_max: float,
+                 region: BodyRegion, params: DeltaParams | None, payload: float,
+                 clamped: bool) -> TransientLimit:
+    """Return v_max = F_max / sqrt(mu k); mu = m_R when clamped, else reduced with the region's."""
     if not (math.isfinite(force_max) and force_max > 0.0):
         raise ParameterError('force_max', force_max, 'must be finite and > 0')
     m_r = effective_mass(position, direction, params, payload)
+    mu = m_r if clamped else reduced_mass(region.mass, m_r)
     u = _unit(direction)
-    return TransientLimit(force_max / math.sqrt(m_r * region.stiffness), float(force_max), m_r,
-                          m_r, region, (float(u[0]), float(u[1]), float(u[2])))
+    return TransientLimit(force_max / math.sqrt(mu * region.stiffness), float(force_max), m_r,
+                          mu, region, (float(u[0]), float(u[1]), float(u[2])))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Final
 
 from delta_hw import plant
 from delta_hw.protocol import (
@@ -77,6 +77,16 @@ _REQ_ESTOP = int(CommandFlag.ESTOP)
 _RESET = int(CommandFlag.RESET)
 _REQUEST_SAFE_STATE = int(CommandFlag.REQUEST_SAFE_STATE)
 
+_NOW_STATUS: Final = ((_ARMED, plant.STATUS_ARMED), (_ESTOP, plant.STATUS_ESTOP),
+                      (_FAULT, plant.STATUS_FAULT), (_SIMULATED, plant.STATUS_SIMULATED),
+                      (_BRAKES, plant.STATUS_BRAKED))
+"""StateFlag bits of the newest STATE and the HardwareState.STATUS_* bit each sets."""
+_INTERVAL_STATUS: Final = ((_SAFE_STATE, plant.STATUS_SAFE_STATE),
+                           (_TORQUE_CLAMPED, plant.STATUS_CLAMPED),
+                           (_COMMAND_STALE, plant.STATUS_STALE),
+                           (_COMMAND_INVALID, plant.STATUS_BAD_COMMAND))
+"""StateFlag bits of the decision governing the interval and the STATUS_* bit each sets."""
+
 
 def status_bits(now_flags: int, interval_flags: int) -> int:
     """Return HardwareState.STATUS_* bits from the StateFlag bits of two STATE packets.
@@ -90,24 +100,12 @@ def status_bits(now_flags: int, interval_flags: int) -> int:
     now_flags = int(now_flags)
     interval_flags = int(interval_flags)
     bits = 0
-    if now_flags & _ARMED:
-        bits |= plant.STATUS_ARMED
-    if now_flags & _ESTOP:
-        bits |= plant.STATUS_ESTOP
-    if now_flags & _FAULT:
-        bits |= plant.STATUS_FAULT
-    if now_flags & _SIMULATED:
-        bits |= plant.STATUS_SIMULATED
-    if now_flags & _BRAKES:
-        bits |= plant.STATUS_BRAKED
-    if interval_flags & _SAFE_STATE:
-        bits |= plant.STATUS_SAFE_STATE
-    if interval_flags & _TORQUE_CLAMPED:
-        bits |= plant.STATUS_CLAMPED
-    if interval_flags & _COMMAND_STALE:
-        bits |= plant.STATUS_STALE
-    if interval_flags & _COMMAND_INVALID:
-        bits |= plant.STATUS_BAD_COMMAND
+    for flag, status in _NOW_STATUS:
+        if now_flags & flag:
+            bits |= status
+    for flag, status in _INTERVAL_STATUS:
+        if interval_flags & flag:
+            bits |= status
     return bits
 
 

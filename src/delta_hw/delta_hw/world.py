@@ -148,6 +148,8 @@ import time
 import types
 from typing import Final, Iterator, Mapping, NoReturn, Sequence, TYPE_CHECKING, Union
 
+from delta_control.errors import check_fields, ParameterError
+
 if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
@@ -179,15 +181,8 @@ class WorldError(Exception):
     """Base class of every error raised by the simulated world."""
 
 
-class WorldParameterError(WorldError, ValueError):
+class WorldParameterError(WorldError, ParameterError):
     """A world, gripper, tactile or object parameter is invalid (the message names it)."""
-
-    def __init__(self, field: str, value: object, reason: str) -> None:
-        """Record the offending field, its value and the rule it breaks."""
-        self.field = field
-        self.value = value
-        self.reason = reason
-        super().__init__(f'invalid parameter {field}={value!r}: {reason}')
 
 
 class WorldInputError(WorldError, ValueError):
@@ -270,21 +265,7 @@ def _finite_vector(name: str, value: object, sizes: tuple[int, ...]) -> tuple[fl
 
 def _check_fields(obj: object, positive: Sequence[str], non_negative: Sequence[str]) -> None:
     """Coerce the float fields of a parameter dataclass and check finiteness and signs."""
-    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
-        value = getattr(obj, f.name)
-        if f.type not in ('float', float):
-            continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise WorldParameterError(f.name, value, 'must be a real number')
-        if not math.isfinite(value):
-            raise WorldParameterError(f.name, value, 'must be finite')
-        object.__setattr__(obj, f.name, float(value))
-    for name in positive:
-        if getattr(obj, name) <= 0.0:
-            raise WorldParameterError(name, getattr(obj, name), 'must be > 0')
-    for name in non_negative:
-        if getattr(obj, name) < 0.0:
-            raise WorldParameterError(name, getattr(obj, name), 'must be >= 0')
+    check_fields(obj, positive, non_negative, WorldParameterError, floats_only=True)
 
 
 @dataclasses.dataclass(frozen=True)

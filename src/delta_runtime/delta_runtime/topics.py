@@ -24,29 +24,28 @@ JOINT_STATES = 'joint_states'
 EXECUTE_PATH = 'execute_path'
 HOME = 'home'
 
+
+def qos(depth: int, reliable: bool, latched: bool = False) -> QoSProfile:
+    """Return a KEEP_LAST profile of depth: reliable or best effort, latched or volatile."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
 #: The 1.1 kHz loop (hardware/state, hardware/command): newest sample only, never queue.
 #: A late sample is worthless to a controller; best effort avoids retransmission stalls.
-LOOP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+LOOP_QOS = qos(1, reliable=False)
 
 #: Diagnostics at the loop rate (controller/state): lossy is fine, a few may queue.
-DIAGNOSTIC_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=5,
-    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTIC_QOS = qos(5, reliable=False)
 
 #: Commands that must not be lost (gains, trajectories): reliable but volatile, so a
 #: controller that starts later never executes an old motion.
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=5,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = qos(5, reliable=True)
 
 #: Configuration that a late joiner needs (gain_schedule): reliable and latched.
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_QOS = qos(1, reliable=True, latched=True)
 
 #: Status and slow state (world/state, gains/status, joint_states): reliable, a short queue.
-STATUS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+STATUS_QOS = qos(10, reliable=True)

@@ -15,7 +15,8 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+import time
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -63,3 +64,22 @@ def write_summary(out_dir: Path, name: str, summary: dict[str, Any]) -> Path:
     path = out_dir / f'{name}.json'
     path.write_text(json.dumps(jsonable(summary), indent=2) + '\n')
     return path
+
+
+def finish(name: str, summary: dict[str, Any], wall0: float, out_dir: Optional[Path],
+           draw: Callable[[Any, Path], Sequence[Path]]) -> dict[str, Any]:
+    """End an experiment: its wall time, and with out_dir its figures and <name>.json.
+
+    draw(plots, out_dir) draws the figures with the :mod:`.plots` module (imported only here, so a
+    run without out_dir needs no matplotlib) and returns the files it wrote.
+    """
+    summary['wall_s'] = time.perf_counter() - wall0
+    if out_dir is not None:
+        from delta_bringup.experiments import plots
+
+        files = [Path(f) for f in draw(plots, out_dir)]
+        summary['files'] = [str(f) for f in files]
+        path = write_summary(out_dir, name, summary)
+        print(f'wrote {path} and ' + ', '.join(f.name for f in files))
+    print(f'{name}: {summary["wall_s"]:.1f} s wall')
+    return summary

@@ -48,7 +48,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_bringup.experiments import DEFAULT_PARAMS, SAMPLE_PERIOD, write_summary
+from delta_bringup.experiments import DEFAULT_PARAMS, finish, SAMPLE_PERIOD
 from delta_control import kinematics as kin
 from delta_control.control import ControllerCore, gravity_compensation, task_space_inertia
 from delta_control.loop import ImpedanceLoop, LoopConfig
@@ -365,13 +365,5 @@ def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
                      f' 20 log10(1 + k* m_x) = {s["rise_db_predicted_1_plus_kstar_mx"]:.2f} dB'
                      f' (paper: about {PAPER_RISE_DB:g} dB)')
         print(line)
-    summary['wall_s'] = time.perf_counter() - wall0
-    if out_dir is not None:
-        from delta_bringup.experiments import plots
-
-        png = plots.admittance_bode(result, out_dir / 'admittance_fig5.png')
-        summary['files'] = [str(png)]
-        path = write_summary(out_dir, 'admittance', summary)
-        print(f'wrote {path} and {png}')
-    print(f'admittance: {summary["wall_s"]:.1f} s wall')
-    return summary
+    return finish('admittance', summary, wall0, out_dir,
+                  lambda plots, out: [plots.admittance_bode(result, out / 'admittance_fig5.png')])

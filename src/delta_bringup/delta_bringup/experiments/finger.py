@@ -39,7 +39,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_bringup.experiments import DEFAULT_PARAMS, SAMPLE_PERIOD, write_summary
+from delta_bringup.experiments import DEFAULT_PARAMS, finish, SAMPLE_PERIOD
 from delta_bringup.experiments import trajectories as traj
 from delta_chess.motions import CHESS_APPROACH_LIMITS, CHESS_TRAVEL_LIMITS
 from delta_control import kinematics as kin
@@ -500,16 +500,10 @@ def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
     print(f'  false alarms over normal moves: {alarms["false_alarms"]} of {len(alarms["runs"])} '
           f'runs (largest observed force {alarms["largest_force_away_n"]:.2f} N away from the '
           f'board, {alarms["largest_force_zone_n"]:.2f} N in the contact zone)')
-    summary['wall_s'] = time.perf_counter() - wall0
-    if out_dir is not None:
-        from delta_bringup.experiments import plots
 
-        png = plots.finger_forces(rows, CLAMPED_TARGET_N, TRANSIENT_TARGET_N,
-                                  out_dir / 'finger_forces.png')
-        summary['files'] = [str(png)]
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / 'finger.md').write_text(table + '\n')
-        path = write_summary(out_dir, 'finger', summary)
-        print(f'wrote {path}, {out_dir / "finger.md"} and {png}')
-    print(f'finger: {summary["wall_s"]:.1f} s wall')
-    return summary
+    def draw(plots: Any, out: Path) -> list[Path]:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'finger.md').write_text(table + '\n')
+        return [plots.finger_forces(rows, CLAMPED_TARGET_N, TRANSIENT_TARGET_N,
+                                    out / 'finger_forces.png'), out / 'finger.md']
+    return finish('finger', summary, wall0, out_dir, draw)

@@ -83,7 +83,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_bringup.experiments import admittance, DEFAULT_PARAMS, SAMPLE_PERIOD, write_summary
+from delta_bringup.experiments import admittance, DEFAULT_PARAMS, finish, SAMPLE_PERIOD
 from delta_control.control import ControllerCore
 from delta_control.loop import GripperMode, ImpedanceLoop, LoopConfig, LoopOutput
 from delta_control.model import DeltaParams
@@ -301,26 +301,18 @@ def simulate_grasp(settings: GraspSettings,
                     end.held, time.perf_counter() - wall0, end.carried)
 
 
-def sweep(base: GraspSettings, deltas_m: Sequence[float],
+def sweep(base: GraspSettings, field: str, values: Sequence[float],
           k_stars: Sequence[float]) -> list[dict[str, Any]]:
-    """Return one summary row per (delta, k*) (final and peak block displacement)."""
-    rows = []
-    for delta in deltas_m:
-        for k in k_stars:
-            run = simulate_grasp(dataclasses.replace(base, delta_m=float(delta),
-                                                     k_star=float(k)))
-            rows.append(_row(run))
-    return rows
+    """Return one summary row per (value of the settings' ``field``, k*).
 
-
-def speed_sweep(base: GraspSettings, speeds: Sequence[float],
-                k_stars: Sequence[float]) -> list[dict[str, Any]]:
-    """Return one summary row per (closing speed, k*)."""
+    The rows hold the final and peak block displacement (``_row``); field is e.g.
+    ``delta_m`` (the commanded squeeze) or ``closing_speed``.
+    """
     rows = []
-    for speed in speeds:
+    for value in values:
         for k in k_stars:
-            run = simulate_grasp(dataclasses.replace(base, closing_speed=float(speed),
-                                                     k_star=float(k)))
+            changes: dict[str, Any] = {field: float(value), 'k_star': float(k)}
+            run = simulate_grasp(dataclasses.replace(base, **changes))
             rows.append(_row(run))
     return rows
 
@@ -402,29 +394,28 @@ def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
                   f'{s["block_slide_toward_centre_mm"]:.2f} mm')
         deltas = [0.0, 0.002, 0.004, 0.006, 0.008, 0.010, 0.012]
         k_stars = [0.0, 1.0, 2.0, 3.0, 4.0]
-        summary['sweep_delta'] = sweep(base, deltas, k_stars)
+        summary['sweep_delta'] = sweep(base, 'delta_m', deltas, k_stars)
         print('block displacement (mm) vs delta and k*:')
         print(format_table(summary['sweep_delta'], 'delta_mm', 'delta (mm)'))
         speeds = [0.01, 0.02, 0.03, 0.04, 0.05]
-        summary['sweep_speed'] = speed_sweep(base, speeds, [0.0, 2.0])
+        summary['sweep_speed'] = sweep(base, 'closing_speed', speeds, [0.0, 2.0])
         print('block displacement (mm) vs closing speed (delta = 10 mm):')
         print(format_table(summary['sweep_speed'], 'closing_speed_mm_s', 'speed (mm/s)'))
-    summary['wall_s'] = time.perf_counter() - wall0
-    if out_dir is not None:
-        from delta_bringup.experiments import plots
+    return finish('grasp', summary, wall0, out_dir,
+                  lambda plots, out: _figures(plots, out, runs, summary))
 
-        files = [plots.grasp_time_histories(runs, PAPER, out_dir / 'grasp_fig6.png'),
-                 plots.grasp_top_view(runs, out_dir / 'grasp_fig7.png'),
-                 plots.grasp_contact_force(runs, out_dir / 'grasp_contact_force.png')]
-        if 'sweep_delta' in summary:
-            files.append(plots.grasp_sweep(summary['sweep_delta'], 'delta_mm',
-                                           'block offset delta (mm)', PAPER,
-                                           out_dir / 'grasp_sweep_delta.png'))
-            files.append(plots.grasp_sweep(summary['sweep_speed'], 'closing_speed_mm_s',
-                                           'finger closing speed (separation rate, mm/s)',
-                                           PAPER, out_dir / 'grasp_sweep_speed.png'))
-        summary['files'] = [str(f) for f in files]
-        path = write_summary(out_dir, 'grasp', summary)
-        print(f'wrote {path} and {len(files)} figures')
-    print(f'grasp: {summary["wall_s"]:.1f} s wall')
-    return summary
+
+def _figures(plots: Any, out: Path, runs: dict[float, GraspRun],
+             summary: dict[str, Any]) -> list[Path]:
+    """Draw the grasp figures (Figs. 6 and 7, the contact force, the sweeps if run)."""
+    files = [plots.grasp_time_histories(runs, PAPER, out / 'grasp_fig6.png'),
+             plots.grasp_top_view(runs, out / 'grasp_fig7.png'),
+             plots.grasp_contact_force(runs, out / 'grasp_contact_force.png')]
+    if 'sweep_delta' in summary:
+        files.append(plots.grasp_sweep(summary['sweep_delta'], 'delta_mm',
+                                       'block offset delta (mm)', PAPER,
+                                       out / 'grasp_sweep_delta.png'))
+        files.append(plots.grasp_sweep(summary['sweep_speed'], 'closing_speed_mm_s',
+                                       'finger closing speed (separation rate, mm/s)',
+                                       PAPER, out / 'grasp_sweep_speed.png'))
+    return files

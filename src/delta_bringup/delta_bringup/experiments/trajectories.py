@@ -30,7 +30,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from delta_bringup.experiments import DEFAULT_PARAMS, SAMPLE_PERIOD, write_summary
+from delta_bringup.experiments import DEFAULT_PARAMS, finish, SAMPLE_PERIOD
 from delta_control import kinematics as kin
 from delta_control import trajectory as tr
 from delta_control.control import ControllerCore
@@ -295,13 +295,5 @@ def run(out_dir: Optional[Path], quick: bool = False) -> dict[str, Any]:
     for p in result.placements:
         err = 'moved again' if p['error_mm'] is None else f'{p["error_mm"]:.2f} mm'
         print(f'  {p["move"]}: {p["piece"]} placed, error {err}')
-    summary['wall_s'] = time.perf_counter() - wall0
-    if out_dir is not None:
-        from delta_bringup.experiments import plots
-
-        png = plots.trajectories(result, out_dir / 'trajectories_fig9.png')
-        summary['files'] = [str(png)]
-        path = write_summary(out_dir, 'trajectories', summary)
-        print(f'wrote {path} and {png}')
-    print(f'trajectories: {summary["wall_s"]:.1f} s wall')
-    return summary
+    return finish('trajectories', summary, wall0, out_dir,
+                  lambda plots, out: [plots.trajectories(result, out / 'trajectories_fig9.png')])
