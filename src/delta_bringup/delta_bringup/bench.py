@@ -40,6 +40,12 @@ def _protocol(out: Path) -> dict[str, Any]:
     return dict(result)
 
 
+def _world(out: Path) -> dict[str, Any]:
+    from delta_hw import world_bench
+
+    return world_bench.run()
+
+
 def _link_flood(out: Path) -> dict[str, Any]:
     from delta_hw import flood_bench
 
@@ -86,6 +92,7 @@ BENCHMARKS: list[tuple[str, Callable[[Path], dict]]] = [
     ('control_step', _control_step),
     ('reach', _reach),
     ('protocol', _protocol),
+    ('world', _world),
     ('link_flood', _link_flood),
     ('loop_timing', _loop_timing),
     ('render', _render),

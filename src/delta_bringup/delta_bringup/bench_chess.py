@@ -312,20 +312,17 @@ def run(out: Path, engine_plies: int = 40) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {'machine_before': machine_load()}
     plies = len(SPECIAL_MOVES_GAME.split())
+    script_planner = {'move_source': 'world', 'robot_script': SPECIAL_MOVES_GAME,
+                      'autostart': False, 'base_time': 3600.0}
+    script_opponent = {'script': SPECIAL_MOVES_GAME, 'engine_path': '',
+                       'large_offset_probability': 0.0, 'move_delay': 0.2, 'seed': 3}
     scripted = play(out, 'scripted',
-                    {'move_source': 'world', 'robot_script': SPECIAL_MOVES_GAME,
-                     'autostart': False, 'base_time': 3600.0,
-                     'pgn_file': str(out / 'bench_scripted.pgn')},
-                    {'script': SPECIAL_MOVES_GAME, 'engine_path': '',
-                     'large_offset_probability': 0.0, 'move_delay': 0.2, 'seed': 3},
-                    plies, 900.0)
+                    {**script_planner, 'pgn_file': str(out / 'bench_scripted.pgn')},
+                    script_opponent, plies, 900.0)
     rest = play(out, 'scripted_rest',
-                {'move_source': 'world', 'robot_script': SPECIAL_MOVES_GAME,
-                 'autostart': False, 'base_time': 3600.0, 'blend_radius': 0.0,
+                {**script_planner, 'blend_radius': 0.0,
                  'pgn_file': str(out / 'bench_scripted_rest.pgn')},
-                {'script': SPECIAL_MOVES_GAME, 'engine_path': '',
-                 'large_offset_probability': 0.0, 'move_delay': 0.2, 'seed': 3},
-                plies, 900.0)
+                script_opponent, plies, 900.0)
     engine = play(out, 'engine',
                   {'move_source': 'world', 'autostart': False,
                    'pgn_file': str(out / 'bench_engine.pgn')},

@@ -313,20 +313,23 @@ def run_game(view: DemoView, graph: Any, s: DemoSettings, t_start: float,
         if st.state in ('over', 'stopped') and len(records) >= st.ply:
             summary['end'] = st.reason
             return
-        if st.state == 'paused':
-            paused_since = paused_since or now
-            if now - paused_since > s.pause_timeout:
-                raise RuntimeError(f'the game paused for more than {s.pause_timeout:.0f} s: '
-                                   f'{st.reason}')
-        else:
-            paused_since = None
-        if st.state == 'reading':
-            reading_since = reading_since or now
-            if now - reading_since > s.reading_timeout:
-                raise RuntimeError(f"the opponent's move was not read in "
-                                   f'{s.reading_timeout:.0f} s: {st.reason}')
-        else:
-            reading_since = None
+        paused_since = _overdue(st.state == 'paused', paused_since, now, s.pause_timeout,
+                                f'the game paused for more than {s.pause_timeout:.0f} s: '
+                                f'{st.reason}')
+        reading_since = _overdue(st.state == 'reading', reading_since, now, s.reading_timeout,
+                                 f"the opponent's move was not read in "
+                                 f'{s.reading_timeout:.0f} s: {st.reason}')
+
+
+def _overdue(active: bool, since: Optional[float], now: float, limit: float,
+             message: str) -> Optional[float]:
+    """Return when a state began (None when not in it); RuntimeError(message) past limit s."""
+    if not active:
+        return None
+    since = since or now
+    if now - since > limit:
+        raise RuntimeError(message)
+    return since
 
 
 def final_check(view: DemoView) -> dict[str, Any]:

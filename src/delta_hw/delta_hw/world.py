@@ -144,7 +144,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
-import time
 import types
 from typing import Final, Iterator, Mapping, NoReturn, Sequence, TYPE_CHECKING, Union
 
@@ -162,7 +161,7 @@ __all__ = [
     'HumanFingerParams', 'HumanFingerState', 'JENGA_BLOCK', 'ObjectSpec', 'ObjectState',
     'PIECE_TYPES', 'PlacementError', 'TactileParams', 'TactileSensor', 'UnknownObjectError',
     'World', 'WorldError', 'WorldInputError', 'WorldOutput', 'WorldParameterError',
-    'WorldParams', 'WorldState', 'benchmark_step_us',
+    'WorldParams', 'WorldState',
 ]
 
 BOX: Final = 'box'
@@ -1969,44 +1968,6 @@ class World:
 
 
 # --------------------------------------------------------------------------- benchmark
-
-
-def benchmark_step_us(n_objects: int = 32, steps: int = 4000, grasping: bool = True,
-                      dt: float = 0.00044) -> float:
-    """Return the mean cost of one `World.step` in microseconds on this machine.
-
-    n_objects pieces (rooks and pawns) stand on a 35 mm grid as in the chess start position
-    (ranks 1, 2, 7, 8). With grasping the gripper stands at grasp height over piece 8 (a
-    pawn; the last piece if fewer) and closes on it: the piece and its neighbours are near,
-    3 substeps per 0.44 ms step. Otherwise it hovers with the fingertips 100 mm above the
-    board, so nothing is near.
-    """
-    world = World()
-    zs = world.params.surface_z
-    square = 0.035
-    ranks = (0, 1, 6, 7)
-    names = []
-    for i in range(n_objects):
-        file, rank = i % 8, ranks[(i // 8) % 4]
-        kind = 'pawn' if rank in (1, 6) else 'rook'
-        name = f'piece{i}'
-        world.add_object(name, CHESS_PIECES[kind],
-                         ((file - 3.5) * square, (rank - 3.5) * square + (i // 32) * 0.3))
-        names.append(name)
-    if grasping and names:
-        target = world.object_state(names[min(8, len(names) - 1)]).position
-        p = (target[0], target[1], zs - 0.002 - world.params.gripper.finger_length)
-        cmd = -0.01
-    else:
-        p = (0.0, 0.0, zs - 0.1 - world.params.gripper.finger_length)
-        cmd = 0.0
-    pd = (0.0, 0.0, 0.0)
-    for _ in range(200):
-        world.step(dt, p, pd, cmd)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        world.step(dt, p, pd, cmd)
-    return (time.perf_counter() - t0) / steps * 1e6
 
 
 WORLD_KINDS: Final = ('none', 'table', 'jenga', 'chess')
