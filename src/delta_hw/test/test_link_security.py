@@ -4,14 +4,14 @@ Each test asserts what the robot (the emulator's simulated board) did: the intru
 torques never applied, the legitimate client's e-stop still latched, and the counters.
 """
 
-import contextlib
 import os
 from pathlib import Path
 import socket
 import threading
 import time
-from typing import Any, Iterator
+from typing import Any, ContextManager
 
+from emulator_rig import drive, fake_server, handshake_and_arm, HOST, KEY, serving, TAU_G
 import pytest
 
 from delta_hw import link_security, plant
@@ -27,16 +27,8 @@ from delta_hw.protocol import (
     StateFlag,
     StatePacket,
 )
-from delta_hw.servo_board_emulator import (
-    EmulatorConfig,
-    server_info,
-    ServoBoardEmulator,
-    sim_config,
-)
+from delta_hw.servo_board_emulator import EmulatorConfig, ServoBoardEmulator
 
-HOST = '127.0.0.1'
-KEY = bytes(range(7, 39))
-TAU_G = (-1.1001022, -1.1001022, -1.1001022)
 ZERO = (0.0, 0.0, 0.0)
 
 
@@ -103,39 +95,15 @@ def test_allow_list_entries() -> None:
 # --------------------------------------------------------------------------- the robot
 
 
-@contextlib.contextmanager
-def served(**endpoint: Any) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int]]]:
+def served(**endpoint: Any) -> ContextManager[tuple[ServoBoardEmulator, tuple[str, int]]]:
     """Run a lockstep emulator (reference dynamics) in a thread on a free loopback port."""
-    board = plant.SimulatedServoBoard(config=sim_config(), backend='reference')
-    cfg = EmulatorConfig(mode='lockstep', lockstep_timeout=2.0)
-    server = ServerEndpoint(HOST, 0, key=KEY, info=server_info(board, cfg), session=0x5EC,
-                            **endpoint)
-    emu = ServoBoardEmulator(server, board, cfg, log=lambda line: None)
-    stop = threading.Event()
-    thread = threading.Thread(target=emu.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
-        yield emu, server.address
-    finally:
-        stop.set()
-        thread.join(timeout=3.0)
-        server.close()
-    assert not thread.is_alive()
-
-
-def next_state(client: ClientEndpoint) -> StatePacket:
-    state = client.receive_state(2.0)
-    assert state is not None, 'no state within 2 s'
-    return state
+    return serving(EmulatorConfig(mode='lockstep', lockstep_timeout=2.0), session=0x5EC,
+                   join_timeout=3.0, **endpoint)
 
 
 def arm_then_estop(client: ClientEndpoint) -> StatePacket:
     """Arm, drive gravity compensation, then e-stop; return the first e-stopped state."""
-    client.handshake(timeout=2.0)
-    state = next_state(client)
-    for flags in (0, CommandFlag.ARM, CommandFlag.ARM, CommandFlag.ARM | CommandFlag.ESTOP):
-        client.send_command(command_for(state, TAU_G, 0.0, flags))
-        state = next_state(client)
+    state = drive(client, handshake_and_arm(client), (CommandFlag.ARM | CommandFlag.ESTOP,))
     assert state.flags & StateFlag.ESTOP and state.applied_torques == ZERO
     return state
 
@@ -164,8 +132,7 @@ def test_a_second_client_cannot_take_over_a_live_session() -> None:
                 forged = p.encode_command(command_for(
                     state, (7.2, 7.2, 7.2), 0.0, CommandFlag.RESET | CommandFlag.ARM))
                 raw.sendto(bytes(forged) + link_security.tag(KEY, forged), addr)
-                client.send_command(command_for(state, TAU_G, 0.0, CommandFlag.ARM))
-                state = next_state(client)
+                state = drive(client, state, (CommandFlag.ARM,))
                 states.append(state)
         thread.join()
         assert refused and 'no servo-board server answered' in str(refused[0])
@@ -180,9 +147,7 @@ def test_a_second_client_cannot_take_over_a_live_session() -> None:
         assert states[-1].flags & StateFlag.BRAKES_ENGAGED
         assert emu.board.mode is plant.Mode.ESTOP
         # And the operator's own reset and arm still work.
-        for flags in (CommandFlag.RESET, 0, CommandFlag.ARM, CommandFlag.ARM):
-            client.send_command(command_for(state, TAU_G, 0.0, flags))
-            state = next_state(client)
+        state = drive(client, state, (CommandFlag.RESET, 0, CommandFlag.ARM, CommandFlag.ARM))
         assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
 
 
@@ -290,24 +255,16 @@ def test_a_client_with_another_key_gets_no_session() -> None:
 
 def test_a_server_with_another_key_is_not_believed() -> None:
     """The client checks the server too: a hello-ack tagged with another key is dropped."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake:
-        fake.bind((HOST, 0))
-        fake.settimeout(2.0)
+    def reply(data: bytes) -> bytes:
+        hello = p.decode_hello(data[:p.HELLO_SIZE])
+        ack = p.encode_hello_ack(p.HelloAckPacket(hello.seq, 9, 0, 880_000, 1, 7.2, 0.05, 3,
+                                                  'fake'))
+        return bytes(ack) + link_security.tag(bytes(32), ack)
 
-        def answer() -> None:
-            data, where = fake.recvfrom(p.MAX_DATAGRAM)
-            hello = p.decode_hello(data[:p.HELLO_SIZE])
-            ack = p.encode_hello_ack(p.HelloAckPacket(hello.seq, 9, 0, 880_000, 1, 7.2,
-                                                      0.05, 3, 'fake'))
-            fake.sendto(bytes(ack) + link_security.tag(bytes(32), ack), where)
-
-        thread = threading.Thread(target=answer)
-        thread.start()
-        with ClientEndpoint(*fake.getsockname(), key=KEY) as client:
-            with pytest.raises(ConnectionError, match='another key'):
-                client.handshake(timeout=0.5)
-            assert client.stats.malformed == {'forged': 1} and client.session_key is None
-        thread.join()
+    with fake_server(reply) as addr, ClientEndpoint(*addr, key=KEY) as client:
+        with pytest.raises(ConnectionError, match='another key'):
+            client.handshake(timeout=0.5)
+        assert client.stats.malformed == {'forged': 1} and client.session_key is None
 
 
 # --------------------------------------------------------------------------- flood budget

@@ -1,15 +1,17 @@
 """Tests of the ROS-free servo-board UDP protocol (codecs, sequencing, safety, loopback)."""
 
 import ast
+import contextlib
 import math
 from pathlib import Path
 import socket
 import struct
 import threading
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 import zlib
 
+from emulator_rig import fake_server, HOST, KEY
 import pytest
 
 from delta_hw import endpoints, link_security, packets, supervisor
@@ -31,9 +33,6 @@ from delta_hw.protocol import (
 )
 from delta_hw.safety import Mode
 
-HOST = '127.0.0.1'
-KEY = bytes(range(100, 132))
-"""The link's shared key in these tests."""
 SESSION = 0x0BADCAFE
 V = p.PROTOCOL_VERSION
 OTHER = V + 1
@@ -750,6 +749,17 @@ def serve_until_peer(server: ServerEndpoint, limit_s: float = 3.0) -> threading.
     return thread
 
 
+@contextlib.contextmanager
+def connected(**server_options: Any) -> Iterator[tuple[ServerEndpoint, ClientEndpoint]]:
+    """Yield a server (the test key, SESSION) and a client that completed its handshake."""
+    with ServerEndpoint(HOST, 0, key=KEY, session=SESSION, **server_options) as server:
+        thread = serve_until_peer(server)
+        with ClientEndpoint(*server.address, key=KEY) as client:
+            client.handshake(timeout=2.0)
+            thread.join(3.0)
+            yield server, client
+
+
 def test_loopback_hello_states_and_commands() -> None:
     """Hello, then five state/command round trips between two sockets of this process."""
     info = ServerInfo(name='test-server', max_command_age=4)
@@ -786,27 +796,23 @@ def test_loopback_hello_states_and_commands() -> None:
 
 def test_loopback_duplicates_reordering_and_latest() -> None:
     """Over the wire: duplicates and late states are dropped; latest drains the queue."""
-    with ServerEndpoint(HOST, 0, key=KEY, session=SESSION) as server:
-        thread = serve_until_peer(server)
-        with ClientEndpoint(*server.address, key=KEY) as client:
-            client.handshake(timeout=2.0)
-            thread.join(3.0)
-            for seq in (0, 1, 1, 4, 2, 5):
-                server.send_state(make_state(seq=seq))
-            got = [client.receive_state(timeout=1.0) for _ in range(4)]
-            assert [s.seq for s in got if s is not None] == [0, 1, 4, 5]
-            s = client.stats
-            assert (s.duplicate, s.out_of_order, s.gap_samples) == (1, 1, 2)
-            for seq in (6, 7, 8):
-                server.send_state(make_state(seq=seq))
-            deadline = time.monotonic() + 1.0
-            last = None
-            while client.stats.received < 9 and time.monotonic() < deadline:
-                latest = client.receive_latest_state()
-                if latest is not None:
-                    last = latest
-            assert last is not None and last.seq == 8
-            assert client.receive_state(timeout=0.0) is None
+    with connected() as (server, client):
+        for seq in (0, 1, 1, 4, 2, 5):
+            server.send_state(make_state(seq=seq))
+        got = [client.receive_state(timeout=1.0) for _ in range(4)]
+        assert [s.seq for s in got if s is not None] == [0, 1, 4, 5]
+        s = client.stats
+        assert (s.duplicate, s.out_of_order, s.gap_samples) == (1, 1, 2)
+        for seq in (6, 7, 8):
+            server.send_state(make_state(seq=seq))
+        deadline = time.monotonic() + 1.0
+        last = None
+        while client.stats.received < 9 and time.monotonic() < deadline:
+            latest = client.receive_latest_state()
+            if latest is not None:
+                last = latest
+        assert last is not None and last.seq == 8
+        assert client.receive_state(timeout=0.0) is None
 
 
 def test_loopback_server_counts_malformed_foreign_and_old_session() -> None:
@@ -843,40 +849,31 @@ def test_loopback_server_counts_malformed_foreign_and_old_session() -> None:
 
 def test_loopback_server_passes_non_finite_commands_to_safety() -> None:
     """A NaN command is delivered by the server endpoint, for the supervisor's safe state."""
-    with ServerEndpoint(HOST, 0, key=KEY, session=SESSION) as server:
-        thread = serve_until_peer(server)
-        with ClientEndpoint(*server.address, key=KEY) as client:
-            client.handshake(timeout=2.0)
-            thread.join(3.0)
-            assert server.send_state(make_state(seq=0))
-            client.send_command(CommandPacket(0, SESSION, 0, (math.nan, 0.0, 0.0), 0.0))
-            got = server.receive_command(timeout=1.0)
-            assert got is not None and math.isnan(got.servo_torques[0])
+    with connected() as (server, client):
+        assert server.send_state(make_state(seq=0))
+        client.send_command(CommandPacket(0, SESSION, 0, (math.nan, 0.0, 0.0), 0.0))
+        got = server.receive_command(timeout=1.0)
+        assert got is not None and math.isnan(got.servo_torques[0])
 
 
 @pytest.mark.parametrize('forged', [2**64 - 1, 8, 1])
 def test_loopback_server_drops_a_command_echoing_no_recent_state(forged: int) -> None:
     """A seq above the newest state sent (2**64 - 1) or too old is counted; none blocks."""
-    info = ServerInfo(max_command_age=3)
-    with ServerEndpoint(HOST, 0, key=KEY, info=info, session=SESSION) as server:
-        thread = serve_until_peer(server)
-        with ClientEndpoint(*server.address, key=KEY) as client:
-            client.handshake(timeout=2.0)
-            thread.join(3.0)
-            for k in range(8):
+    with connected(info=ServerInfo(max_command_age=3)) as (server, client):
+        for k in range(8):
+            assert server.send_state(make_state(seq=k))
+        client.send_command(CommandPacket(forged, SESSION, 0, (7.2, 7.2, 7.2), 0.0))
+        assert server.receive_command(timeout=0.2) is None
+        assert server.stats.not_recent == 1 and server.stats.accepted == 0
+        for k in range(7, 12):                  # the path stays open
+            if k > 7:
                 assert server.send_state(make_state(seq=k))
-            client.send_command(CommandPacket(forged, SESSION, 0, (7.2, 7.2, 7.2), 0.0))
-            assert server.receive_command(timeout=0.2) is None
-            assert server.stats.not_recent == 1 and server.stats.accepted == 0
-            for k in range(7, 12):                  # the path stays open
-                if k > 7:
-                    assert server.send_state(make_state(seq=k))
-                client.send_command(CommandPacket(k, SESSION, 0, (0.1 * k, 0.0, 0.0), 0.0))
-                got = server.receive_command(timeout=1.0)
-                assert got is not None and got.seq == k
-            s = server.stats
-            assert (s.accepted, s.not_recent, s.out_of_order) == (5, 1, 0)
-            assert s.received == s.accepted + s.duplicate + s.out_of_order + s.not_recent
+            client.send_command(CommandPacket(k, SESSION, 0, (0.1 * k, 0.0, 0.0), 0.0))
+            got = server.receive_command(timeout=1.0)
+            assert got is not None and got.seq == k
+        s = server.stats
+        assert (s.accepted, s.not_recent, s.out_of_order) == (5, 1, 0)
+        assert s.received == s.accepted + s.duplicate + s.out_of_order + s.not_recent
 
 
 def test_client_startup_fails_naming_host_and_port() -> None:
@@ -894,23 +891,15 @@ def test_client_startup_fails_naming_host_and_port() -> None:
 
 def test_client_reports_server_version_mismatch() -> None:
     """A server of another protocol version is reported as such, not as a timeout."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake:
-        fake.bind((HOST, 0))
-        fake.settimeout(2.0)
+    def reply(data: bytes) -> bytes:
+        ack = p.encode_hello_ack(make_ack(seq=p.decode_hello(data[:p.HELLO_SIZE]).seq))
+        struct.pack_into('<H', ack, 4, OTHER)
+        return bytes(reseal(ack))
 
-        def answer() -> None:
-            data, addr = fake.recvfrom(p.MAX_DATAGRAM)
-            ack = p.encode_hello_ack(make_ack(seq=p.decode_hello(data[:p.HELLO_SIZE]).seq))
-            struct.pack_into('<H', ack, 4, OTHER)
-            fake.sendto(bytes(reseal(ack)), addr)
-
-        thread = threading.Thread(target=answer, daemon=True)
-        thread.start()
-        with ClientEndpoint(*fake.getsockname(), key=KEY) as client:
-            with pytest.raises(ConnectionError, match=f'speaks protocol version {OTHER}, '
-                                                      f'this client speaks {V}'):
-                client.handshake(timeout=2.0)
-        thread.join(3.0)
+    with fake_server(reply) as addr, ClientEndpoint(*addr, key=KEY) as client:
+        with pytest.raises(ConnectionError, match=f'speaks protocol version {OTHER}, '
+                                                  f'this client speaks {V}'):
+            client.handshake(timeout=2.0)
 
 
 def test_server_answers_other_version_hello_without_adopting_peer() -> None:

@@ -11,12 +11,11 @@ the limits, safe-state requests, e-stop, a refused arm, reset, re-arm, disarm) i
   over the board's own safety), against the simulated board, robot state included.
 """
 
-import contextlib
 import dataclasses
 import math
-import threading
-from typing import Iterator, Optional
+from typing import Optional
 
+from emulator_rig import KEY, serving, TAU_G
 import numpy as np
 import pytest
 
@@ -29,23 +28,13 @@ from delta_hw.protocol import (
     DriveDecision,
     DriveSupervisor,
     NO_COMMAND,
-    ServerEndpoint,
     StateFlag,
     StatePacket,
 )
 from delta_hw.safety import Mode, ServoSafety
-from delta_hw.servo_board_emulator import (
-    EmulatorConfig,
-    server_info,
-    ServoBoardEmulator,
-    sim_config,
-)
+from delta_hw.servo_board_emulator import EmulatorConfig, sim_config
 
-HOST = '127.0.0.1'
-KEY = bytes(range(100, 132))
-"""The link's shared key in these tests."""
 AGE = 3
-TAU_G = (-1.1001022, -1.1001022, -1.1001022)  # about gravity compensation at the start pose
 NAN = math.nan
 
 
@@ -191,27 +180,10 @@ def test_the_board_and_the_protocol_server_decide_the_same_bit_for_bit() -> None
 # --------------------------------------------------------------------------- over UDP
 
 
-@contextlib.contextmanager
-def lockstep_emulator(timeout: float) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int]]]:
-    board = sim_board()
-    cfg = EmulatorConfig(mode='lockstep', lockstep_timeout=timeout)
-    endpoint = ServerEndpoint(HOST, 0, key=KEY, info=server_info(board, cfg), session=0x5AFE)
-    emu = ServoBoardEmulator(endpoint, board, cfg, log=lambda line: None)
-    stop = threading.Event()
-    thread = threading.Thread(target=emu.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
-        yield emu, endpoint.address
-    finally:
-        stop.set()
-        thread.join(timeout=2.0)
-        endpoint.close()
-    assert not thread.is_alive(), 'the emulator loop did not stop within 2 s'
-
-
 def test_the_emulator_over_udp_is_the_simulated_board_for_the_script() -> None:
     """Same robot state and bits, sample by sample, including the safe and held phases."""
-    with lockstep_emulator(timeout=0.25) as (emu, addr), \
+    config = EmulatorConfig(mode='lockstep', lockstep_timeout=0.25)
+    with serving(config, session=0x5AFE, sim=sim_config(AGE)) as (emu, addr), \
             ClientEndpoint(*addr, key=KEY, client_name='script') as client:
         ack = client.handshake(timeout=2.0)
         assert ack.max_command_age == AGE and ack.finger_speed_limit == 0.05

@@ -1,6 +1,5 @@
 """The servo-board emulator: the protocol's server in front of the simulated robot (no ROS)."""
 
-import contextlib
 import math
 import os
 from pathlib import Path
@@ -9,10 +8,10 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
-from typing import Any, Iterator
+from typing import Any, ContextManager, Optional
 
+from emulator_rig import ARM_EDGE, drive, handshake_and_arm, KEY, next_state, serving, TAU_G
 import pytest
 
 from delta_hw import link_security, plant
@@ -23,21 +22,14 @@ from delta_hw.protocol import (
     encode_hello,
     HelloPacket,
     NO_COMMAND,
-    ServerEndpoint,
     StateFlag,
     StatePacket,
 )
 from delta_hw.servo_board_emulator import (
     EmulatorConfig,
-    server_info,
     ServoBoardEmulator,
     sim_config,
 )
-
-HOST = '127.0.0.1'
-KEY = bytes(range(100, 132))
-"""The link's shared key in these tests."""
-TAU_G = (-1.1001022, -1.1001022, -1.1001022)  # about gravity compensation at the start pose
 
 
 def torque(k: int) -> tuple[float, float, float]:
@@ -49,34 +41,14 @@ def torque(k: int) -> tuple[float, float, float]:
     return (t[0], t[1], t[2])
 
 
-@contextlib.contextmanager
-def emulator(**config: Any) -> Iterator[tuple[ServoBoardEmulator, tuple[str, int]]]:
+def emulator(sim: Optional[plant.SimConfig] = None, **config: Any
+             ) -> ContextManager[tuple[ServoBoardEmulator, tuple[str, int]]]:
     """Run an emulator (reference dynamics) in a thread on a free loopback port.
 
     Its board has the protocol's limits (`sim_config`: watchdog N = 3, 0.05 m/s), as the
-    emulator process by default.
+    emulator process by default, unless `sim` says otherwise.
     """
-    sim = config.pop('sim', sim_config())
-    board = plant.SimulatedServoBoard(config=sim, backend='reference')
-    cfg = EmulatorConfig(**config)
-    endpoint = ServerEndpoint(HOST, 0, key=KEY, info=server_info(board, cfg), session=0x5EED)
-    emu = ServoBoardEmulator(endpoint, board, cfg, log=lambda line: None)
-    stop = threading.Event()
-    thread = threading.Thread(target=emu.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
-        yield emu, endpoint.address
-    finally:
-        stop.set()
-        thread.join(timeout=2.0)
-        endpoint.close()
-    assert not thread.is_alive(), 'the emulator loop did not stop within 2 s'
-
-
-def next_state(client: ClientEndpoint, timeout: float = 2.0) -> StatePacket:
-    state = client.receive_state(timeout)
-    assert state is not None, f'no state within {timeout} s'
-    return state
+    return serving(EmulatorConfig(**config), session=0x5EED, sim=sim)
 
 
 def test_lockstep_emulator_is_the_simulated_board_with_one_sample_of_delay() -> None:
@@ -166,11 +138,7 @@ def test_lockstep_timeout_counts_a_miss_and_three_give_the_safe_state() -> None:
     # Answers must come within the timeout, unanswered states cost one timeout each.
     with emulator(mode='lockstep', lockstep_timeout=0.25) as (emu, addr), \
             ClientEndpoint(*addr, key=KEY) as client:
-        client.handshake(timeout=2.0)
-        state = next_state(client)
-        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
-            client.send_command(command_for(state, TAU_G, 0.0, flags))
-            state = next_state(client)
+        state = handshake_and_arm(client)
         assert state.seq == 3 and state.flags & StateFlag.ARMED
         # No answer to 3: interrupt 4 comes after the timeout, with a miss, still armed.
         state = next_state(client)
@@ -242,11 +210,7 @@ def test_a_new_session_ends_disarmed_and_a_kept_arm_level_does_not_rearm() -> No
     """No unexpected start: a client reconnecting with ARM still set stays disarmed."""
     with emulator(mode='lockstep', lockstep_timeout=0.05) as (emu, addr), \
             ClientEndpoint(*addr, key=KEY) as client:
-        client.handshake(timeout=2.0)
-        state = next_state(client)
-        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
-            client.send_command(command_for(state, TAU_G, 0.0, flags))
-            state = next_state(client)
+        state = handshake_and_arm(client)
         assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
         # A new handshake (a reconnect, or this client after a server restart) keeping ARM.
         client.handshake(timeout=2.0)
@@ -263,10 +227,7 @@ def test_a_new_session_ends_disarmed_and_a_kept_arm_level_does_not_rearm() -> No
         assert all(s.applied_torques == (0.0, 0.0, 0.0) for s in kept)
         assert emu.board.mode is plant.Mode.DISARMED
         # Only an arm request (ARM cleared, then set) drives again.
-        for flags in (0, CommandFlag.ARM, CommandFlag.ARM):
-            state = next_state(client)
-            client.send_command(command_for(state, TAU_G, 0.0, flags))
-        state = next_state(client)
+        state = drive(client, next_state(client), ARM_EDGE)
         assert state.flags & StateFlag.ARMED and state.applied_torques == TAU_G
 
 
