@@ -30,6 +30,11 @@ def after_move(fen: str, uci: str) -> str:
     return b.fen()
 
 
+def scenes(fen: str, uci: str) -> tuple[render.Scene, render.Scene]:
+    """Return the scenes of the position `fen` and of the position after the move `uci`."""
+    return render.Scene.from_board(fen), render.Scene.from_board(after_move(fen, uci))
+
+
 def webcam(width: int = 640, height: int = 480, height_m: float = 0.38, turn_deg: float = 20.0,
            tilt_deg: float = 3.0) -> render.CameraModel:
     """Return a webcam almost straight above the board's centre, turned about its axis."""
@@ -71,10 +76,13 @@ def expect_move(readings: Sequence[MoveReading], uci: str) -> None:
         assert (r.status, r.move) == ('ok', uci), f'{mode}: {r.status} {r.move}: {r.reason}'
 
 
-def expect_status(readings: Sequence[MoveReading], statuses: Sequence[str]) -> None:
-    for r, mode in zip(readings, ('with before', 'after only')):
+def expect_status(readings: Sequence[MoveReading], statuses: Sequence[str],
+                  after_only: Sequence[str] | None = None) -> None:
+    """Assert no move was read, each status in `statuses` (`after_only` for the second)."""
+    allowed = (statuses, statuses if after_only is None else after_only)
+    for r, mode, ok in zip(readings, ('with before', 'after only'), allowed):
         assert r.move is None, f'{mode}: read a move {r.move} ({r.reason})'
-        assert r.status in statuses, f'{mode}: {r.status}: {r.reason}'
+        assert r.status in ok, f'{mode}: {r.status}: {r.reason}'
 
 
 def knock(scene: render.Scene, square: str, towards: str) -> render.Scene:
@@ -117,8 +125,7 @@ def test_a_dark_piece_knocked_onto_a_dark_square_is_not_a_move() -> None:
 
 def test_the_robot_arm_over_the_board_is_occluded() -> None:
     fen = ITALIAN
-    scene = render.Scene.from_board(fen)
-    moved = render.Scene.from_board(after_move(fen, 'g8f6'))
+    scene, moved = scenes(fen, 'g8f6')
     g = scene.geometry
     x, y = g.square_xy('e5')
     arm = moved.with_robot_at((x, y, 0.44))
@@ -128,25 +135,22 @@ def test_the_robot_arm_over_the_board_is_occluded() -> None:
 
 def test_a_hand_over_the_board_is_occluded() -> None:
     fen = ITALIAN
-    scene = render.Scene.from_board(fen)
-    moved = render.Scene.from_board(after_move(fen, 'd7d6'))
+    scene, moved = scenes(fen, 'd7d6')
     g = scene.geometry
     x, y = g.square_xy('d6')
     # the renderer's hand: palm, fingers and forearm reaching in over d6, 5 cm up
     hand = dataclasses.replace(moved, hands=(render.Hand(x, y, g.surface_z - 0.05,
                                                          heading=-math.pi / 2),))
     before, after, corners = shoot(scene, hand)
-    with_before, after_only = read(before, after, corners, fen)
-    expect_status([with_before], ('occluded',))
     # From the one image a hand may not be told from an odd board: no move is read, but it
     # may be called ambiguous or illegal rather than occluded.
-    expect_status([after_only], ('occluded', 'ambiguous', 'illegal'))
+    expect_status(read(before, after, corners, fen), ('occluded',),
+                  after_only=('occluded', 'ambiguous', 'illegal'))
 
 
 def test_a_flat_skin_coloured_shape_over_the_board_is_occluded() -> None:
     fen = ITALIAN
-    scene = render.Scene.from_board(fen)
-    moved = render.Scene.from_board(after_move(fen, 'd7d6'))
+    scene, moved = scenes(fen, 'd7d6')
     before, after, corners = shoot(scene, moved)
     cal = BoardCalibration.from_corners(corners, (640, 480))
     hand = after.copy()
@@ -160,9 +164,8 @@ def test_a_flat_skin_coloured_shape_over_the_board_is_occluded() -> None:
         cv2.fillConvexPoly(hand, np.round(finger).astype(np.int32), (105, 135, 190),
                            cv2.LINE_AA)
     hand = cv2.GaussianBlur(hand, (0, 0), 1.0)
-    with_before, after_only = read(before, hand, corners, fen)
-    expect_status([with_before], ('occluded',))
-    expect_status([after_only], ('occluded', 'ambiguous', 'illegal'))
+    expect_status(read(before, hand, corners, fen), ('occluded',),
+                  after_only=('occluded', 'ambiguous', 'illegal'))
 
 
 def test_an_illegal_move_is_illegal() -> None:
