@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes
 import threading
 import time
+from typing import TypeVar
 
 from harness import spin_until
 import numpy as np
@@ -18,12 +19,19 @@ from delta_msgs.msg import HardwareCommand, HardwareState  # noqa: E402
 from delta_runtime import rt, topics  # noqa: E402
 from delta_runtime.hot_path import OutsideExecutor  # noqa: E402
 
+Message = TypeVar('Message', HardwareState, HardwareCommand)
+
+
+def _stamped(msg: Message, seq: int, rng: np.random.Generator) -> Message:
+    """Set the header both loop messages have, seq and a random stamp; return the message."""
+    msg.seq = seq
+    msg.stamp.sec = int(rng.integers(0, 2**31 - 1))
+    msg.stamp.nanosec = int(rng.integers(0, 10**9))
+    return msg
+
 
 def _state(seq: int, rng: np.random.Generator) -> HardwareState:
-    m = HardwareState()
-    m.seq = seq
-    m.stamp.sec = int(rng.integers(0, 2**31 - 1))
-    m.stamp.nanosec = int(rng.integers(0, 10**9))
+    m = _stamped(HardwareState(), seq, rng)
     m.servo_angle = rng.normal(size=3).tolist()
     m.servo_velocity = rng.normal(size=3).tolist()
     m.servo_torque = rng.normal(size=3).tolist()
@@ -36,10 +44,7 @@ def _state(seq: int, rng: np.random.Generator) -> HardwareState:
 
 
 def _command(seq: int, rng: np.random.Generator) -> HardwareCommand:
-    c = HardwareCommand()
-    c.seq = seq
-    c.stamp.sec = int(rng.integers(0, 2**31 - 1))
-    c.stamp.nanosec = int(rng.integers(0, 10**9))
+    c = _stamped(HardwareCommand(), seq, rng)
     c.servo_torque = rng.normal(size=3).tolist()
     c.finger_velocity = float(rng.normal())
     c.flags = int(rng.integers(0, 2))
