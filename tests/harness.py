@@ -1,5 +1,6 @@
 """Start graph nodes as separate processes, wait for their topics, stop them by PID."""
 
+import contextlib
 from dataclasses import dataclass, field
 import os
 from pathlib import Path
@@ -7,7 +8,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Iterator, Optional, Sequence
 
 STOP_GRACE_S = 2.0
 
@@ -153,6 +154,17 @@ class Launcher:
     def stop_all(self) -> None:
         for proc in reversed(self.processes):
             proc.stop()
+
+
+@contextlib.contextmanager
+def reaped(popen: subprocess.Popen) -> Iterator[subprocess.Popen]:
+    """Yield popen; at the end kill it if it is still running and collect it (its pipes too)."""
+    try:
+        yield popen
+    finally:
+        if popen.poll() is None:
+            popen.kill()
+            popen.communicate()
 
 
 def test_environment(domain_id: int) -> dict[str, str]:

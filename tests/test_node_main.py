@@ -7,6 +7,7 @@ import sys
 import textwrap
 import time
 
+from harness import reaped
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -97,24 +98,19 @@ def test_an_unexpected_error_of_the_spin_is_not_hidden() -> None:
 
 
 def test_a_signal_during_the_start_up_abandons_it() -> None:
-    proc = _start("""
+    with reaped(_start("""
         def slow():
             node = Small()
             say('building')
             time.sleep(60)          # a numba kernel loading, a handshake
             return node
         sys.exit(run_node(slow, spin=lambda node, executor, signals: say('spun')))
-    """)
-    try:
+    """)) as proc:
         assert proc.stdout.readline() == 'building\n'
         proc.send_signal(signal.SIGINT)
         time.sleep(0.005)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0 and 'spun' not in out and 'Traceback' not in err, (
         proc.returncode, out, err)
 
@@ -123,18 +119,13 @@ def test_a_signal_during_the_start_up_abandons_it() -> None:
 def test_the_spin_ends_at_the_signal_and_the_stop_hook_sees_why(delay_ms: int) -> None:
     # Right after the start: rclpy wakes the executor before it shuts the context down, and
     # an executor that woke in between once waited for good (1 stop in 20 or so).
-    proc = _start("""
+    with reaped(_start("""
         def stop(node, signals):
             say(f'stopped by {signals.reason}')
         sys.exit(run_node(Small, start=lambda node: say('spinning'), stop=stop))
-    """)
-    try:
+    """)) as proc:
         assert proc.stdout.readline() == 'spinning\n'
         time.sleep(delay_ms * 1e-3)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0 and out == 'stopped by SIGTERM\n', (proc.returncode, out, err)

@@ -21,6 +21,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterator
 
+from harness import reaped
 import pytest
 
 from delta_bringup import netns, twohost
@@ -135,7 +136,7 @@ def test_sigterm_stops_delta_twohost_and_removes_its_namespaces(tmp_path: Path) 
     proc = subprocess.Popen(['delta', 'twohost', 'link_cut_50ms', '--out', str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     prefix = f'{netns.PREFIX}{proc.pid}n'
-    try:
+    with reaped(proc):
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and not (tmp_path / 'link_cut_50ms').is_dir():
             time.sleep(0.1)
@@ -143,10 +144,6 @@ def test_sigterm_stops_delta_twohost_and_removes_its_namespaces(tmp_path: Path) 
         assert any(n.startswith(prefix) for n in netns.list_namespaces())
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=60.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 130, out
     assert 'stopped (SIGTERM); namespaces removed' in out
     assert [n for n in netns.list_namespaces() if n.startswith(prefix)] == []
