@@ -43,9 +43,6 @@ def ros_node(rclpy_context: None, request: pytest.FixtureRequest) -> Iterator[ob
 @pytest.fixture
 def launcher(tmp_path: Path) -> Iterator[Launcher]:
     """Start node processes; every one is stopped by PID at teardown (SIGINT, SIGKILL)."""
-    launch = Launcher(tmp_path, test_environment(DOMAIN_ID))
-    try:
+    with Launcher(tmp_path, test_environment(DOMAIN_ID)) as launch:
         yield launch
-    finally:
-        launch.stop_all()
 

@@ -155,6 +155,13 @@ class Launcher:
         for proc in reversed(self.processes):
             proc.stop()
 
+    def __enter__(self) -> 'Launcher':
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Stop every node started (SIGINT, then SIGKILL), also when the block failed."""
+        self.stop_all()
+
 
 @contextlib.contextmanager
 def reaped(popen: subprocess.Popen) -> Iterator[subprocess.Popen]:

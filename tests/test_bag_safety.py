@@ -173,11 +173,8 @@ def test_play_into_another_namespace_or_domain_plays(sim: Launcher, bag: Path,
     live.spin(0.5)
     assert live.counts == {t: 0 for t in live.counts}
     # Another domain: nobody there, it plays everything.
-    other = Launcher(sim.log_dir, node_environment(EMPTY_DOMAIN))
-    try:
+    with Launcher(sim.log_dir, node_environment(EMPTY_DOMAIN)) as other:
         player = play(other, bag, '--discovery-wait', '1', name='bag_play_domain')
-    finally:
-        other.stop_all()
     assert player.popen.returncode == 0, player.output()
     assert f'published {5 * N_EACH} messages' in player.output()
 
@@ -191,11 +188,8 @@ def test_play_of_other_topics_only_is_not_refused(sim: Launcher, bag: Path) -> N
 @pytest.fixture
 def fake_domain(tmp_path: Path) -> Iterator[Launcher]:
     """Start nodes in FAKE_DOMAIN (no simulator there); stop them all at the end."""
-    launch = Launcher(tmp_path, node_environment(FAKE_DOMAIN))
-    try:
+    with Launcher(tmp_path, node_environment(FAKE_DOMAIN)) as launch:
         yield launch
-    finally:
-        launch.stop_all()
 
 
 def test_play_refuses_any_hardware_state_publisher_and_a_hardware_bridge(
@@ -228,11 +222,8 @@ LIMIT_SHIM = ('import os, resource, signal, sys; '
 
 
 def test_recorder_under_a_file_size_limit_ends_a_complete_bag(tmp_path: Path) -> None:
-    launcher = Launcher(tmp_path, node_environment(RECORD_DOMAIN))
-    try:
+    with Launcher(tmp_path, node_environment(RECORD_DOMAIN)) as launcher:
         check_recorder_under_a_limit(launcher, tmp_path)
-    finally:
-        launcher.stop_all()
 
 
 def check_recorder_under_a_limit(launcher: Launcher, tmp_path: Path) -> None:
