@@ -151,6 +151,19 @@ class Launcher:
             return all(t in names and node.count_publishers(t) > 0 for t in topics)
         self.wait_for(present, timeout, f'topics {list(topics)}', watch or self.processes)
 
+    def wait_for_graph(self, node: Any, timeout: float, what: str,
+                       watch: Sequence[NodeProcess], received: Sequence[Sequence[Any]] = (),
+                       publishers: Sequence[Any] = (), clients: Sequence[Any] = ()) -> None:
+        """Spin `node` until the graph is up, as wait_for: fail naming `what` and the dead.
+
+        Up: each list in `received` (filled by a subscription of `node`) holds a message,
+        each publisher has a subscriber and each service client its server.
+        """
+        self.wait_for(lambda: spin_until(node, lambda: all(received), 0.2)
+                      and all(p.get_subscription_count() > 0 for p in publishers)
+                      and all(c.wait_for_service(timeout_sec=0.0) for c in clients),
+                      timeout, what, watch)
+
     def stop_all(self) -> None:
         for proc in reversed(self.processes):
             proc.stop()

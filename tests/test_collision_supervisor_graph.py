@@ -69,11 +69,10 @@ def test_supervisor_stays_quiet_holding_and_catches_a_finger(launcher: Any,
     traj_pub = ros_node.create_publisher(TaskTrajectory, '/delta/' + topics.TRAJECTORY,
                                          topics.COMMAND_QOS)
     finger = ros_node.create_client(SetHumanFinger, '/delta/world/set_human_finger')
-    launcher.wait_for(lambda: spin_until(ros_node, lambda: bool(states) and bool(status), 0.2)
-                      and traj_pub.get_subscription_count() > 0
-                      and finger.wait_for_service(timeout_sec=0.1), 90.0,
-                      'controller/state, collision/status, trajectory, set_human_finger',
-                      [sim, ctl, sup])
+    launcher.wait_for_graph(ros_node, 90.0,
+                            'controller/state, collision/status, trajectory, set_human_finger',
+                            [sim, ctl, sup], received=[states, status], publishers=[traj_pub],
+                            clients=[finger])
     ok, message = OperatorNode('/delta', node=ros_node).set_mode('controller', 1, 10.0)
     assert ok, message
     assert spin_until(ros_node, lambda: states[-1].state == ControllerState.STATE_ARMED, 10.0)

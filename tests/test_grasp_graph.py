@@ -65,10 +65,8 @@ def test_grasp_through_the_graph_moves_the_block_as_in_process(launcher, delta_n
                                           topics.COMMAND_QOS)
     grip_pub = delta_node.create_publisher(GripperCommand, topics.GRIPPER_COMMAND,
                                          topics.COMMAND_QOS)
-    launcher.wait_for(lambda: spin_until(delta_node, lambda: bool(worlds), 0.2)
-                      and gains_pub.get_subscription_count() > 0
-                      and grip_pub.get_subscription_count() > 0, 60.0,
-                      'world/state and the controller', [sim, ctl])
+    launcher.wait_for_graph(delta_node, 60.0, 'world/state and the controller', [sim, ctl],
+                            received=[worlds], publishers=[gains_pub, grip_pub])
     # The brakes hold the arms while disarmed; let them settle as the in-process run does.
     assert spin_until(delta_node, lambda: _stamp(worlds[-1]) >= settings.brake_settle_s, 60.0)
     block_start = _block(worlds[-1]).position

@@ -9,9 +9,9 @@ gains it had. Run once per hot path (listener, rt, rclpy): all three must behave
 """
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
-from harness import spin_until
+from harness import Launcher, NodeProcess, spin_until
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -56,6 +56,59 @@ def _raw(points: list[Any], times: list[float], name: str) -> Any:
     return msg
 
 
+class Loop(NamedTuple):
+    """The processes of a test and what the test process sees of them."""
+
+    sim: NodeProcess
+    ctl: NodeProcess
+    states: list[Any]
+    """controller/state, as received."""
+    status: list[Any]
+    """gains/status, as received."""
+    gains_pub: Any
+    """A publisher on the gains topic."""
+
+
+def _received(node: Any, msg_type: Any, topic: str, qos: Any) -> list[Any]:
+    """Return a list that a new subscription of `node` to `topic` fills as messages come."""
+    messages: list[Any] = []
+    node.create_subscription(msg_type, topic, messages.append, qos)
+    return messages
+
+
+def _start_loop(launcher: Launcher, node: Any, *ctl_params: str) -> Loop:
+    """Start sim_hardware (lockstep, no world, armed on start) and impedance_controller.
+
+    ctl_params: the controller's parameters (`name:=value`) besides state_decimation:=11.
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from delta_msgs.msg import ControllerState, ImpedanceGains
+    from delta_runtime import topics
+
+    sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
+        '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'arm_on_start:=true',
+        '-p', 'lockstep_timeout:=0.5'])
+    ros_args = ['-p', 'state_decimation:=11']
+    for param in ctl_params:
+        ros_args += ['-p', param]
+    ctl = launcher.run('delta_control', 'impedance_controller', ros_args=ros_args)
+    states = _received(node, ControllerState, topics.CONTROLLER_STATE, topics.DIAGNOSTIC_QOS)
+    status = _received(node, DiagnosticStatus, topics.GAINS_STATUS, topics.STATUS_QOS)
+    gains_pub = node.create_publisher(ImpedanceGains, topics.GAINS, topics.COMMAND_QOS)
+    return Loop(sim, ctl, states, status, gains_pub)
+
+
+def _arm_controller(node: Any, states: list[Any]) -> None:
+    """Arm the controller (its set_mode service) and wait until controller/state says so."""
+    from delta_bringup.ops import OperatorNode
+    from delta_msgs.msg import ControllerState
+
+    ok, message = OperatorNode(node=node).set_mode('controller', 1, 10.0)
+    assert ok, message
+    assert spin_until(node, lambda: states[-1].state == ControllerState.STATE_ARMED, 10.0)
+
+
 @pytest.mark.parametrize('hot_path', ['native', 'reference'])
 def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
         launcher, delta_node, hot_path: str) -> None:
@@ -63,32 +116,16 @@ def test_bad_commands_are_refused_with_the_reason_and_the_loop_runs_on(
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    from delta_bringup.ops import OperatorNode
     from delta_msgs.msg import ControllerState, ImpedanceGains, TaskTrajectory
     from delta_runtime import topics
 
-    sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
-        '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'arm_on_start:=true',
-        '-p', 'lockstep_timeout:=0.5'])
-    ctl = launcher.run('delta_control', 'impedance_controller', ros_args=[
-        '-p', f'hot_path:={hot_path}', '-p', 'state_decimation:=11'])
-    states: list[Any] = []
-    status: list[Any] = []
-    delta_node.create_subscription(ControllerState, topics.CONTROLLER_STATE, states.append,
-                                   topics.DIAGNOSTIC_QOS)
-    delta_node.create_subscription(DiagnosticStatus, topics.GAINS_STATUS, status.append,
-                                   topics.STATUS_QOS)
-    gains_pub = delta_node.create_publisher(ImpedanceGains, topics.GAINS, topics.COMMAND_QOS)
+    sim, ctl, states, status, gains_pub = _start_loop(launcher, delta_node,
+                                                      f'hot_path:={hot_path}')
     traj_pub = delta_node.create_publisher(TaskTrajectory, topics.TRAJECTORY,
                                            topics.COMMAND_QOS)
-    launcher.wait_for(lambda: spin_until(delta_node, lambda: bool(states), 0.2)
-                      and gains_pub.get_subscription_count() > 0
-                      and traj_pub.get_subscription_count() > 0, 90.0,
-                      'controller/state and the command subscriptions', [sim, ctl])
-    ok, message = OperatorNode(node=delta_node).set_mode('controller', 1, 10.0)
-    assert ok, message
-    assert spin_until(delta_node,
-                      lambda: states[-1].state == ControllerState.STATE_ARMED, 10.0)
+    launcher.wait_for_graph(delta_node, 90.0, 'controller/state and the command subscriptions',
+                            [sim, ctl], received=[states], publishers=[gains_pub, traj_pub])
+    _arm_controller(delta_node, states)
 
     def answer_to(publish: Any, what: str) -> Any:
         before = len(status)
@@ -183,34 +220,19 @@ def test_gain_parameters_take_effect_through_the_gains_checks_and_ramp(launcher,
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import GetParameters, SetParameters
 
-    from delta_bringup.ops import OperatorNode
-    from delta_msgs.msg import ControllerState, GainSchedule, ImpedanceGains
+    from delta_msgs.msg import GainSchedule, ImpedanceGains
     from delta_runtime import topics
 
-    sim = launcher.run('delta_hw', 'sim_hardware', ros_args=[
-        '-p', 'mode:=lockstep', '-p', 'world:=none', '-p', 'arm_on_start:=true',
-        '-p', 'lockstep_timeout:=0.5'])
-    ctl = launcher.run('delta_control', 'impedance_controller', ros_args=[
-        '-p', 'state_decimation:=11', '-p', 'gain_ramp_time:=0.5'])
-    states: list[Any] = []
-    status: list[Any] = []
-    delta_node.create_subscription(ControllerState, topics.CONTROLLER_STATE, states.append,
-                                   topics.DIAGNOSTIC_QOS)
-    delta_node.create_subscription(DiagnosticStatus, topics.GAINS_STATUS, status.append,
-                                   topics.STATUS_QOS)
-    gains_pub = delta_node.create_publisher(ImpedanceGains, topics.GAINS, topics.COMMAND_QOS)
+    sim, ctl, states, status, gains_pub = _start_loop(launcher, delta_node,
+                                                      'gain_ramp_time:=0.5')
     schedule_pub = delta_node.create_publisher(GainSchedule, topics.GAIN_SCHEDULE,
                                                topics.LATCHED_QOS)
     setter = delta_node.create_client(SetParameters, 'impedance_controller/set_parameters')
     getter = delta_node.create_client(GetParameters, 'impedance_controller/get_parameters')
-    launcher.wait_for(lambda: spin_until(delta_node, lambda: bool(states), 0.2)
-                      and gains_pub.get_subscription_count() > 0
-                      and setter.wait_for_service(timeout_sec=0.0)
-                      and getter.wait_for_service(timeout_sec=0.0), 90.0,
-                      'controller/state, gains and the parameter services', [sim, ctl])
-    ok, message = OperatorNode(node=delta_node).set_mode('controller', 1, 10.0)
-    assert ok, message
-    assert spin_until(delta_node, lambda: states[-1].state == ControllerState.STATE_ARMED, 10.0)
+    launcher.wait_for_graph(delta_node, 90.0, 'controller/state, gains and the parameter services',
+                            [sim, ctl], received=[states], publishers=[gains_pub],
+                            clients=[setter, getter])
+    _arm_controller(delta_node, states)
 
     def call(client: Any, request: Any) -> Any:
         future = client.call_async(request)
@@ -309,14 +331,10 @@ def test_a_restarted_hardware_latches_the_controller_and_nothing_drives_again(
     hw = sim()
     ctl = launcher.run('delta_control', 'impedance_controller', ros_args=[
         '-p', 'state_decimation:=11'])
-    states: list[Any] = []
-    samples: list[Any] = []
-    delta_node.create_subscription(ControllerState, topics.CONTROLLER_STATE, states.append,
-                                   topics.DIAGNOSTIC_QOS)
-    delta_node.create_subscription(HardwareState, topics.HARDWARE_STATE, samples.append,
-                                   topics.LOOP_QOS)
-    launcher.wait_for(lambda: spin_until(delta_node, lambda: bool(states), 0.2), 90.0,
-                      'controller/state', [hw, ctl])
+    states = _received(delta_node, ControllerState, topics.CONTROLLER_STATE,
+                       topics.DIAGNOSTIC_QOS)
+    samples = _received(delta_node, HardwareState, topics.HARDWARE_STATE, topics.LOOP_QOS)
+    launcher.wait_for_graph(delta_node, 90.0, 'controller/state', [hw, ctl], received=[states])
     ops = OperatorNode(node=delta_node)
     for target in ('controller', 'hardware'):               # `delta arm`'s order
         ok, message = ops.set_mode(target, 1, 10.0)
