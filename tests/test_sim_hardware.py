@@ -1,7 +1,9 @@
 """sim_hardware through DDS: gravity hold in lockstep, safe state, bad and stale commands."""
 
+from typing import Any, Sequence
+
 from conftest import NODES_DIR
-from harness import spin_until
+from harness import Launcher, NodeProcess, spin_until
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -48,6 +50,28 @@ def start_sim(launcher, **params):
     return launcher.run('delta_hw', 'sim_hardware', ros_args=args)
 
 
+def start_held(launcher: Launcher, node: Any, holder_args: Sequence[str] = (),
+               **sim_params: Any) -> tuple[NodeProcess, NodeProcess, Samples]:
+    """Start gravity_holder (its fault phases: holder_args), then sim_hardware in lockstep.
+
+    sim_params: sim_hardware's parameters besides mode:=lockstep and world:=none. Returns
+    the holder, the simulator and the samples `node` receives, once hardware/state is up.
+    """
+    holder = launcher.script(NODES_DIR / 'gravity_holder.py', *holder_args)
+    launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
+    sim = start_sim(launcher, mode='lockstep', world='none', **sim_params)
+    samples = Samples(node)
+    launcher.wait_for_topics(node, ['/delta/hardware/state'], watch=[sim, holder])
+    return holder, sim, samples
+
+
+def arm(node: Any, samples: Samples, timeout: float) -> None:
+    """Arm the hardware (set_mode) and wait until its newest sample says armed."""
+    set_mode(node, SetMode.Request.ARM)
+    assert spin_until(node, lambda: samples.by_seq[samples.last].status
+                      & HardwareState.STATUS_ARMED, timeout)
+
+
 def gripper_z(msg: HardwareState, x0=None) -> np.ndarray:
     q, _ = kin.forward_kinematics(np.asarray(msg.servo_angle), P, x0)
     return kin.end_effector_position(q, P)
@@ -55,11 +79,7 @@ def gripper_z(msg: HardwareState, x0=None) -> np.ndarray:
 
 def test_gravity_compensation_alone_holds_within_0_1_mm_for_10_s_in_lockstep(
         launcher, ros_node) -> None:
-    holder = launcher.script(NODES_DIR / 'gravity_holder.py')
-    launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
-    sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=1.0)
-    samples = Samples(ros_node)
-    launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim, holder])
+    holder, sim, samples = start_held(launcher, ros_node, lockstep_timeout=1.0)
     # In lockstep the clock runs at speed only while the holder answers every sample (it
     # would wait lockstep_timeout = 1 s per sample otherwise): 300 samples in time say so.
     assert spin_until(ros_node, lambda: samples.last > 300, 60.0), (
@@ -111,13 +131,8 @@ def first_after(samples: Samples, phase: int, margin: int = 20) -> int:
 def test_nan_and_over_limit_commands_give_safe_state_or_clamp_at_the_next_sample(
         launcher, ros_node) -> None:
     nan_phase, over_phase = 500, 800         # the holder faults every 1000 samples
-    holder = launcher.script(NODES_DIR / 'gravity_holder.py', str(nan_phase),
-                             str(over_phase))
-    launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
-    sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=1.0,
-                    arm_on_start=True)
-    samples = Samples(ros_node)
-    launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim, holder])
+    _, sim, samples = start_held(launcher, ros_node, (str(nan_phase), str(over_phase)),
+                                 lockstep_timeout=1.0, arm_on_start=True)
     assert spin_until(ros_node, lambda: len(samples.by_seq) > 10, 60.0), sim.output()
     nan_at, over_at = first_after(samples, nan_phase), first_after(samples, over_phase)
     assert spin_until(ros_node, lambda: samples.last > max(nan_at, over_at) + 10, 120.0), (
@@ -136,18 +151,12 @@ def test_nan_and_over_limit_commands_give_safe_state_or_clamp_at_the_next_sample
 
 def test_a_silent_controller_gives_the_stale_safe_state(launcher, ros_node) -> None:
     silent_phase = 300                       # 100 unanswered samples every 1000
-    holder = launcher.script(NODES_DIR / 'gravity_holder.py', '-1', '-1', str(silent_phase))
-    launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
-    sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=0.02,
-                    stale_samples=5)
-    samples = Samples(ros_node)
-    launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim, holder])
+    _, sim, samples = start_held(launcher, ros_node, ('-1', '-1', str(silent_phase)),
+                                 lockstep_timeout=0.02, stale_samples=5)
     assert spin_until(ros_node, lambda: len(samples.by_seq) > 10, 60.0), sim.output()
     # Armed once the holder answers (armed before, the silence until it is discovered
     # would be a lost command stream: the drives would disarm).
-    set_mode(ros_node, SetMode.Request.ARM)
-    assert spin_until(ros_node, lambda: samples.by_seq[samples.last].status
-                      & HardwareState.STATUS_ARMED, 20.0)
+    arm(ros_node, samples, 20.0)
     silent_from = first_after(samples, silent_phase, margin=samples.last - min(samples.by_seq))
     assert spin_until(ros_node, lambda: samples.last > silent_from + 50, 120.0), sim.output()
     stale = [k for k in range(silent_from, silent_from + 50)
@@ -163,16 +172,10 @@ def test_a_forged_command_with_the_largest_seq_is_ignored_and_the_arm_keeps_hold
     from delta_msgs.msg import HardwareCommand
     from delta_runtime import topics
 
-    holder = launcher.script(NODES_DIR / 'gravity_holder.py')
-    launcher.wait_for(lambda: 'ready' in holder.output(), 20.0, 'gravity_holder', [holder])
     # 5 s: a loaded machine once stalled the holder past 1 s, a miss no forgery caused.
-    sim = start_sim(launcher, mode='lockstep', world='none', lockstep_timeout=5.0)
-    samples = Samples(ros_node)
-    launcher.wait_for_topics(ros_node, ['/delta/hardware/state'], watch=[sim, holder])
+    _, sim, samples = start_held(launcher, ros_node, lockstep_timeout=5.0)
     assert spin_until(ros_node, lambda: samples.last > 300, 60.0), sim.output()
-    set_mode(ros_node, SetMode.Request.ARM)
-    assert spin_until(ros_node, lambda: samples.by_seq[samples.last].status
-                      & HardwareState.STATUS_ARMED, 10.0)
+    arm(ros_node, samples, 10.0)
     forger = ros_node.create_publisher(HardwareCommand, '/delta/hardware/command',
                                        topics.LOOP_QOS)
     assert spin_until(ros_node, lambda: forger.get_subscription_count() > 0, 10.0)
