@@ -11,8 +11,6 @@ first one after its own subscription has matched, however long discovery took. P
 import sys
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from delta_control import kinematics as kin
@@ -20,14 +18,14 @@ from delta_control.control import gravity_compensation
 from delta_control.model import DeltaParams
 from delta_msgs.msg import HardwareCommand, HardwareState
 from delta_runtime import topics
+from delta_runtime.node_main import run_node
 
 PERIOD = 1000
 SILENT = 100
 
 
-def main() -> None:
-    nan_at, over_at, silent_from = (int(a) for a in (sys.argv[1:4] + ['-1'] * 3)[:3])
-    rclpy.init()
+def holder(nan_at: int, over_at: int, silent_from: int) -> Node:
+    """Return the node answering each hardware sample (phases as in the usage above)."""
     node = Node('gravity_holder', namespace=topics.NAMESPACE)
     params = DeltaParams()
     q_prev = [kin.inverse_kinematics(kin.HOME_POSITION, params)]
@@ -52,15 +50,14 @@ def main() -> None:
         pub.publish(cmd)
 
     node.create_subscription(HardwareState, topics.HARDWARE_STATE, on_state, topics.LOOP_QOS)
-    print('ready', flush=True)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return node
+
+
+def main() -> int:
+    nan_at, over_at, silent_from = (int(a) for a in (sys.argv[1:4] + ['-1'] * 3)[:3])
+    return run_node(lambda: holder(nan_at, over_at, silent_from),
+                    start=lambda node: print('ready', flush=True))
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

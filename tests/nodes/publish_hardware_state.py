@@ -2,12 +2,11 @@
 
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from delta_msgs.msg import HardwareState
 from delta_runtime import topics
+from delta_runtime.node_main import run_node
 
 
 def reference_state(seq: int) -> HardwareState:
@@ -27,8 +26,8 @@ def reference_state(seq: int) -> HardwareState:
     return m
 
 
-def main() -> None:
-    rclpy.init(args=sys.argv)
+def publisher() -> Node:
+    """Return the node publishing reference_state(0), (1), ... every 5 ms."""
     node = Node('hardware_state_publisher', namespace=topics.NAMESPACE)
     pub = node.create_publisher(HardwareState, topics.HARDWARE_STATE, topics.LOOP_QOS)
     count = [0]
@@ -38,14 +37,8 @@ def main() -> None:
         count[0] += 1
 
     node.create_timer(0.005, tick)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return node
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(run_node(publisher, sys.argv))
