@@ -233,6 +233,12 @@ class Graph:
             return None
         return handle
 
+    def run(self, goal: Any) -> tuple[Any, Any]:
+        """Send a goal that must be accepted; return its handle and its result."""
+        handle = self.send(goal)
+        assert handle is not None, self.status[-1].message
+        return handle, self.result(handle)
+
     def result(self, handle: Any, timeout: float = 20.0) -> Any:
         future = handle.get_result_async()
         assert spin_until(self.node, future.done, timeout), (
@@ -319,9 +325,7 @@ def test_three_waypoint_goal_runs_straight_segments_within_limits(graph: Graph) 
         waypoint(*targets[2], gains=soft)])
     wall0 = time.monotonic()
     sent_seq = graph.fake.seq
-    handle = graph.send(goal)
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
+    handle, result = graph.run(goal)
     wall = time.monotonic() - wall0
     assert result.result.success, result.result.message
     assert result.status == 4  # GoalStatus.STATUS_SUCCEEDED
@@ -400,9 +404,7 @@ def test_blended_waypoints_run_as_one_trajectory_until_a_gripper_action_stops_it
                  blend=0.01),
         waypoint(0.06, 0.02, 0.42, v=0.5, a=10.0, j=300.0, blend=0.02),
         waypoint(-0.03, 0.05, 0.42)])
-    handle = graph.send(goal)
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
+    handle, result = graph.run(goal)
     assert result.result.success, result.result.message
     goal_id = bytes(handle.goal_id.uuid).hex()
     fake = graph.fake
@@ -562,9 +564,7 @@ def test_gripper_open_close_until_contact_and_wait(graph: Graph) -> None:
         waypoint(0.0, 0.0, 0.50, action=PathWaypoint.GRIPPER_CLOSE_UNTIL_CONTACT),
         waypoint(0.0, 0.0, 0.50, action=PathWaypoint.GRIPPER_WAIT, duration=0.2),
         waypoint(0.0, 0.0, 0.45, v=0.25, a=4.0, j=100.0)])
-    handle = graph.send(goal)
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
+    handle, result = graph.run(goal)
     assert result.result.success, result.result.message
     gid = bytes(handle.goal_id.uuid).hex()
     seq = {m.id: s for s, m in fake.trajectories}
@@ -590,12 +590,10 @@ def test_gripper_open_close_until_contact_and_wait(graph: Graph) -> None:
 
     # Without an object the close times out and the goal aborts, fingers stopped.
     fake.object_width = None
-    handle = graph.send(ExecutePath.Goal(waypoints=[
+    _, result = graph.run(ExecutePath.Goal(waypoints=[
         waypoint(0.0, 0.0, 0.45, action=PathWaypoint.GRIPPER_OPEN, target=0.05),
         waypoint(0.0, 0.0, 0.45, action=PathWaypoint.GRIPPER_CLOSE_UNTIL_CONTACT,
                  duration=0.3)]))
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
     assert result.status == 6  # GoalStatus.STATUS_ABORTED
     message = result.result.message
     assert not result.result.success
@@ -620,13 +618,11 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     passing, tol = PathWaypoint.GRIPPER_OPEN_PASSING, 2e-4
     above, down = (0.12, 0.0, 0.45), (0.12, 0.0, 0.50)
     assert fake.finger == 0.04 and fake.object_width == 0.03
-    handle = graph.send(ExecutePath.Goal(waypoints=[
+    handle, result = graph.run(ExecutePath.Goal(waypoints=[
         waypoint(*START, action=passing, target=0.045),
         waypoint(*above, blend=0.02),
         waypoint(*down, v=0.5, action=PathWaypoint.GRIPPER_CLOSE_UNTIL_CONTACT),
         waypoint(*above)]))
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
     assert result.result.success, result.result.message
     gid = bytes(handle.goal_id.uuid).hex()
     seq = {m.id: s for s, m in fake.trajectories}
@@ -650,10 +646,8 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     # The pads hold the object (both forces up): an open while passing is refused then,
     # and nothing moves.
     count = len(fake.gripper_commands)
-    handle = graph.send(ExecutePath.Goal(waypoints=[
+    _, result = graph.run(ExecutePath.Goal(waypoints=[
         waypoint(*above, action=passing, target=0.05), waypoint(*START)]))
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
     assert not result.result.success and 'feel contact' in result.result.message, \
         result.result.message
     assert len(fake.gripper_commands) == count and list(seq) == [m.id for _, m in
@@ -664,12 +658,10 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     handle = graph.send(ExecutePath.Goal(waypoints=[
         waypoint(*above, action=PathWaypoint.GRIPPER_OPEN, target=0.035)]))
     assert handle is not None and graph.result(handle).result.success
-    handle = graph.send(ExecutePath.Goal(waypoints=[
+    handle, result = graph.run(ExecutePath.Goal(waypoints=[
         waypoint(*above, action=passing, target=0.075),
         waypoint(*START, blend=0.02),
         waypoint(0.0, 0.0, 0.50, v=0.5, action=PathWaypoint.GRIPPER_WAIT, duration=0.05)]))
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
     assert result.result.success, result.result.message
     gid = bytes(handle.goal_id.uuid).hex()
     s_traj, _ = fake.traj(f'{gid}/2')
@@ -682,12 +674,10 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     # travel line) and the goal aborts; no wait or close follows.
     fake.finger_slowdown = 0.2               # 4 mm: 0.1 s as commanded, 0.5 s as it goes
     count = len(fake.gripper_commands)
-    handle = graph.send(ExecutePath.Goal(waypoints=[
+    handle, result = graph.run(ExecutePath.Goal(waypoints=[
         waypoint(*START, action=passing, target=0.079),
         waypoint(*above, blend=0.02),
         waypoint(*down, v=0.5, action=PathWaypoint.GRIPPER_WAIT, duration=0.05)]))
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
     message = result.result.message
     assert result.status == 6 and 'was not done' in message and 'stopped at' in message, \
         message
@@ -703,12 +693,10 @@ def test_an_open_while_passing_goes_on_and_is_done_before_the_descent(graph: Gra
     # ends at rest at its waypoint, the open goes out there, the rest follows.
     fake.finger_slowdown, fake.finger = 1.0, 0.05
     count = len(fake.gripper_commands)
-    handle = graph.send(ExecutePath.Goal(waypoints=[
+    handle, result = graph.run(ExecutePath.Goal(waypoints=[
         waypoint(0.06, 0.0, 0.45, blend=0.01, action=passing, target=0.06),
         waypoint(0.04, 0.0, 0.45, blend=0.01),
         waypoint(0.04, 0.0, 0.50, v=0.5, action=PathWaypoint.GRIPPER_WAIT, duration=0.05)]))
-    assert handle is not None, graph.status[-1].message
-    result = graph.result(handle)
     assert result.result.success, result.result.message
     gid = bytes(handle.goal_id.uuid).hex()
     assert [m.id for _, m in fake.trajectories if m.id.startswith(gid)] == [f'{gid}/0',
