@@ -1,6 +1,7 @@
 """Start graph nodes as separate processes, wait for their topics, stop them by PID."""
 
 import configparser
+import contextlib
 from dataclasses import dataclass, field
 import os
 from pathlib import Path
@@ -8,7 +9,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Iterator, Optional, Sequence
 
 STOP_GRACE_S = 2.0
 
@@ -164,9 +165,40 @@ class Launcher:
             return all(t in names and node.count_publishers(t) > 0 for t in topics)
         self.wait_for(present, timeout, f'topics {list(topics)}', watch or self.processes)
 
+    def wait_for_graph(self, node: Any, timeout: float, what: str,
+                       watch: Sequence[NodeProcess], received: Sequence[Sequence[Any]] = (),
+                       publishers: Sequence[Any] = (), clients: Sequence[Any] = ()) -> None:
+        """Spin `node` until the graph is up, as wait_for: fail naming `what` and the dead.
+
+        Up: each list in `received` (filled by a subscription of `node`) holds a message,
+        each publisher has a subscriber and each service client its server.
+        """
+        self.wait_for(lambda: spin_until(node, lambda: all(received), 0.2)
+                      and all(p.get_subscription_count() > 0 for p in publishers)
+                      and all(c.wait_for_service(timeout_sec=0.0) for c in clients),
+                      timeout, what, watch)
+
     def stop_all(self) -> None:
         for proc in reversed(self.processes):
             proc.stop()
+
+    def __enter__(self) -> 'Launcher':
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Stop every node started (SIGINT, then SIGKILL), also when the block failed."""
+        self.stop_all()
+
+
+@contextlib.contextmanager
+def reaped(popen: subprocess.Popen) -> Iterator[subprocess.Popen]:
+    """Yield popen; at the end kill it if it is still running and collect it (its pipes too)."""
+    try:
+        yield popen
+    finally:
+        if popen.poll() is None:
+            popen.kill()
+            popen.communicate()
 
 
 def test_environment(domain_id: int) -> dict[str, str]:
