@@ -1,4 +1,8 @@
-"""Tests of the ROS-free trajectory layer: geometry, continuity, limits, timing, errors."""
+"""Tests of the ROS-free trajectory layer: geometry, continuity, limits, timing, errors.
+
+One module though over 800 lines: it tests one module (delta_control.trajectory), section by
+section in that module's order, with the shared paths and limits at the top.
+"""
 
 from __future__ import annotations
 

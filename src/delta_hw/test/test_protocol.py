@@ -1,4 +1,8 @@
-"""Tests of the ROS-free servo-board UDP protocol (codecs, sequencing, safety, loopback)."""
+"""Tests of the ROS-free servo-board UDP protocol (codecs, sequencing, safety, loopback).
+
+One module though over 800 lines: the protocol's packets, supervisor and endpoints are
+tested together, since most tests run a client and a server endpoint against each other.
+"""
 
 import ast
 import contextlib

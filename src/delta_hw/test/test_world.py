@@ -1,4 +1,8 @@
-"""Tests of the ROS-free simulated world: finger drive, tactile pads, friction, contacts."""
+"""Tests of the ROS-free simulated world: finger drive, tactile pads, friction, contacts.
+
+One module though over 800 lines: it tests one class (delta_hw.world.World) phase by
+phase; the person's finger, the chess set and the golden scenario have modules of their own.
+"""
 
 import dataclasses
 import math

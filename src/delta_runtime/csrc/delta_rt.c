@@ -16,6 +16,10 @@
  *     wakes anyone in rt_channel_wait_seq(). No Python runs on that thread.
  *
  * Loaded with ctypes (no CPython API): see delta_runtime/rt.py.
+ *
+ * One file though over 800 lines: it is one shared library loaded by ctypes, and the
+ * channel, the clock and the loop's C entry share its static state and its CDR offsets
+ * (checked against delta_runtime.rt's field tables when the library is loaded).
  */
 #define _GNU_SOURCE
 #include <errno.h>
