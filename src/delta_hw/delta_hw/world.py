@@ -602,7 +602,7 @@ class WorldOutput:
 class TactileSensor:
     """Two pads: first-order low-pass (ks), Gaussian noise, A/D quantisation, clip >= 0."""
 
-    __slots__ = ('params', 'filtered', '_rng', '_h', '_a', '_lsb', '_inv_lsb', '_max')
+    __slots__ = ('params', 'filtered', '_rng', '_h', '_a', '_lsb', '_inv_lsb', '_max', '_std')
 
     def __init__(self, params: TactileParams | None = None) -> None:
         self.params = params if params is not None else TactileParams()
@@ -614,6 +614,7 @@ class TactileSensor:
         self._lsb = self.params.lsb
         self._inv_lsb = 1.0 / self._lsb
         self._max = self.params.max_count
+        self._std = self.params.noise_std
 
     def filter(self, f1: float, f2: float, h: float) -> None:
         """Advance the low-pass by h s with the true pad forces held (exact discretisation)."""
@@ -627,22 +628,22 @@ class TactileSensor:
 
     def sample(self) -> tuple[tuple[float, float], tuple[int, int]]:
         """Return the readings (N) and counts: filtered + noise, quantised to the A/D."""
-        std = self.params.noise_std
+        std = self._std
         y0, y1 = self.filtered
         if std > 0.0:
             gauss = self._rng.gauss
             y0 += gauss(0.0, std)
             y1 += gauss(0.0, std)
-        c0 = self._count(y0)
-        c1 = self._count(y1)
+        # Quantise to the nearest count in [0, max_count] (inline: it runs every step).
+        inv = self._inv_lsb
+        top = self._max
+        c0 = int(y0 * inv + 0.5) if y0 > 0.0 else 0
+        if c0 > top:
+            c0 = top
+        c1 = int(y1 * inv + 0.5) if y1 > 0.0 else 0
+        if c1 > top:
+            c1 = top
         return (c0 * self._lsb, c1 * self._lsb), (c0, c1)
-
-    def _count(self, force: float) -> int:
-        """Quantise one force to the nearest count in [0, max_count]."""
-        if force <= 0.0:
-            return 0
-        c = int(force * self._inv_lsb + 0.5)
-        return c if c < self._max else self._max
 
     def reset(self) -> None:
         """Zero the filter and restart the noise sequence from the seed."""
@@ -1006,6 +1007,10 @@ class _Contacts:
     def __init__(self) -> None:
         self.f1x = self.f2x = self.gx = self.gy = self.gz = self.t1 = self.t2 = 0.0
         self.touch1 = self.touch2 = self.surface = self.palm = False
+
+
+_NO_CONTACT: Final = _Contacts()
+"""The sums of a step in which nothing touched (never written to)."""
 
 
 class World:
@@ -1377,42 +1382,52 @@ class World:
             self._decay_h = h
             self._decay = math.exp(-self._kv4 * h / self._m4)
 
-        acc = _Contacts()
         s = self._s
         sd = self._sd
         sensor = self.tactile
         imp_x = imp_y = imp_z = 0.0
         pad1 = pad2 = 0.0
         human_peak = 0.0
-        for i in range(n):
-            t = i * h
-            gx = px + vx * t
-            gy = py + vy * t
-            gz = pz + vz * t
-            boxes = self._boxes(gx, gy, gz, s)
-            part_vx = (vx - 0.5 * sd, vx + 0.5 * sd, vx)
-            acc.f1x = acc.f2x = 0.0
-            acc.gx = acc.gy = acc.gz = 0.0
-            acc.t1 = acc.t2 = 0.0
-            self._tips_on_surface(acc, boxes[0][5], part_vx, vy, vz)
-            for b in active:
-                if b.carried:
-                    self._carried_contacts(acc, b, boxes, gx, gy, gz, sd, vx, vy, vz)
-                else:
-                    self._free_contacts(acc, b, boxes, part_vx, vy, vz, gz, h)
-            if human:
-                assert hf is not None
-                hforce = self._human_substep(acc, hf, boxes, part_vx, vy, vz, gx, gy, gz,
-                                             self._time + t + h, h)
-                if hforce > human_peak:
-                    human_peak = hforce
-            s, sd = self._drive(s, sd, cmd, acc.f1x, acc.f2x, h)
-            sensor.filter(acc.t1, acc.t2, h)
-            imp_x += acc.gx
-            imp_y += acc.gy
-            imp_z += acc.gz
-            pad1 += acc.t1
-            pad2 += acc.t2
+        zs = self._zs
+        if not (active or human) and max(pz, ez) + self._tip <= zs:
+            # Nothing within reach and the fingertips above the board all step: no contact
+            # force anywhere, so only the fingers' drive and the pads' filter run.
+            acc = _NO_CONTACT
+            for _ in range(n):
+                s, sd = self._drive(s, sd, cmd, 0.0, 0.0, h)
+                sensor.filter(0.0, 0.0, h)
+        else:
+            acc = _Contacts()
+            for i in range(n):
+                t = i * h
+                gx = px + vx * t
+                gy = py + vy * t
+                gz = pz + vz * t
+                boxes = self._boxes(gx, gy, gz, s)
+                part_vx = (vx - 0.5 * sd, vx + 0.5 * sd, vx)
+                acc.f1x = acc.f2x = 0.0
+                acc.gx = acc.gy = acc.gz = 0.0
+                acc.t1 = acc.t2 = 0.0
+                if boxes[0][5] > zs:
+                    self._tips_on_surface(acc, boxes[0][5], part_vx, vy, vz)
+                for b in active:
+                    if b.carried:
+                        self._carried_contacts(acc, b, boxes, gx, gy, gz, sd, vx, vy, vz)
+                    else:
+                        self._free_contacts(acc, b, boxes, part_vx, vy, vz, gz, h)
+                if human:
+                    assert hf is not None
+                    hforce = self._human_substep(acc, hf, boxes, part_vx, vy, vz, gx, gy, gz,
+                                                 self._time + t + h, h)
+                    if hforce > human_peak:
+                        human_peak = hforce
+                s, sd = self._drive(s, sd, cmd, acc.f1x, acc.f2x, h)
+                sensor.filter(acc.t1, acc.t2, h)
+                imp_x += acc.gx
+                imp_y += acc.gy
+                imp_z += acc.gz
+                pad1 += acc.t1
+                pad2 += acc.t2
 
         self._s = s
         self._sd = sd
@@ -1428,7 +1443,8 @@ class World:
         return WorldOutput(
             (imp_x * inv, imp_y * inv, imp_z * inv), s, sd, (f1, f2), counts,
             (pad1 * inv, pad2 * inv), (acc.touch1, acc.touch2), acc.surface, acc.palm, held,
-            tuple(b.name for b in self._carried), self._carried_mass, clamped, n, human_peak)
+            tuple([b.name for b in self._carried]) if self._carried else (), self._carried_mass,
+            clamped, n, human_peak)
 
     def _step_input(self, dt: float, p: Vector, pd: Vector, finger_velocity_command: float
                     ) -> tuple[float, float, float, float, float, float, float, float, bool]:
