@@ -86,7 +86,7 @@ def graph_specs(s: DemoSettings, out: Path) -> list[Any]:
     }
     opponent: Optional[dict[str, object]] = None if s.self_play else {
         'color': 'black', 'skill_level': s.opponent_skill, 'seed': s.seed,
-        'script': s.script, 'large_offset': HAND_LARGE_OFFSET}
+        'script': s.script, 'large_offset': HAND_LARGE_OFFSET, 'wait_for_reader': True}
     specs = chess_graph(s.mode, planner, opponent, {
         'sim_hardware': {'lockstep_timeout': 0.2, 'piece_offset_seed': s.seed,
                          'stats_file': str(out / 'sim_timing.json')}}, s.supervisor)

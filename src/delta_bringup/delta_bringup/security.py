@@ -150,7 +150,8 @@ ENCLAVES: tuple[Enclave, ...] = (
                            COLLISION_STATUS),
                 reply=CHESS_SERVICES, call=(EXECUTE_PATH,)),)),
     Enclave('/chess/opponent', 'the simulated opponent (it moves pieces in the simulation)', (
-        Profile('/chess', 'sim_opponent', subscribe=('/chess/status', WORLD_STATE),
+        Profile('/chess', 'sim_opponent',
+                subscribe=('/chess/status', '/chess/observed', WORLD_STATE),
                 reply=(CHESS_HAND,), request=('/chess/press', WORLD_SET_OBJECT)),)),
     Enclave('/delta/vision', 'the cameras and the board reader', (
         Profile(D, 'sim_camera', publish=CAMERA, subscribe=(WORLD_STATE, JOINT_STATES)),

@@ -188,6 +188,7 @@
             <topic>/rosout</topic>
           </topics>
           <topics subscribe="ALLOW">
+            <topic>/chess/observed</topic>
             <topic>/chess/status</topic>
             <topic>/delta/world/state</topic>
           </topics>

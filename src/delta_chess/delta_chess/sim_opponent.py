@@ -8,6 +8,9 @@ moves king and rook, en passant takes the pawn beside, a promotion takes the paw
 places a new piece; each piece put down within `piece_offset` of its square's centre, or
 with probability `large_offset_probability` up to `large_offset`), then presses the clock
 (/chess/press). It never tells the planner its move: the planner reads it off the board.
+With `wait_for_reader` it first waits until the board reader (/chess/observed) has read the
+position of its turn unchanged, so that its move is read against the image before it
+however far the camera lags the world (a lockstep run's pace depends on the machine).
 
 A person can play through it: with no script and no engine (``engine_path:=''``) it waits
 for moves on its service /chess/hand (delta_msgs/srv/ChessTypedMove: UCI or SAN, checked
@@ -34,7 +37,7 @@ from delta_chess.engine import EngineError, EngineSettings, EngineSupervisor
 from delta_chess.hand import hand_ops, HandError, WorldOp
 from delta_chess.reading import COLOR_BLACK, COLOR_WHITE, pieces_from_world
 from delta_chess.script import Script, ScriptError
-from delta_msgs.msg import ChessStatus, WorldObject, WorldState
+from delta_msgs.msg import BoardObservation, ChessStatus, WorldObject, WorldState
 from delta_msgs.srv import ChessTypedMove, SetObject
 from delta_runtime import topics
 from delta_runtime.node_main import run_node
@@ -55,6 +58,14 @@ PARAMS = [
               'move, s of simulated time: a quick person. The camera needs about 0.5 s to show '
               "the position after the robot's move, which the board reader compares against",
               0.0, 600.0, read_only=True),
+    ParamSpec('wait_for_reader', False, 'before move_delay, wait until the board reader has '
+              'read the position of its turn unchanged (/chess/observed no_change), as a '
+              'person waits for the arm to leave the board: a graph whose camera lags the '
+              'world by more than move_delay then still reads every move against the image '
+              'before it', read_only=True),
+    ParamSpec('reader_wait_limit', 10.0, 'with wait_for_reader, the longest wait for that '
+              'reading, s of simulated time (then it moves anyway, with a warning)', 0.0, 600.0,
+              read_only=True),
     ParamSpec('piece_offset', 0.003, 'a piece is put down within this of its square centre, m',
               0.0, 0.013, read_only=True),
     ParamSpec('large_offset', 0.008, 'a careless put-down: up to this far, m', 0.0, 0.013,
@@ -100,6 +111,8 @@ class SimOpponent(Node):
         self._status: Optional[ChessStatus] = None
         self._world: Optional[WorldState] = None
         self._acted_fen = ''
+        self._read_unchanged = ''
+        """The newest position the board reader read unchanged (wait_for_reader)."""
         self._script_index = 0
         self._placed = 0
         self._stop = threading.Event()
@@ -108,6 +121,8 @@ class SimOpponent(Node):
         self.create_subscription(ChessStatus, f'{cns}/status', self._on_status,
                                  topics.LATCHED_QOS)
         self.create_subscription(WorldState, f'{ns}/{topics.WORLD_STATE}', self._on_world,
+                                 topics.STATUS_QOS)
+        self.create_subscription(BoardObservation, f'{cns}/observed', self._on_observed,
                                  topics.STATUS_QOS)
         self._set_object = self.create_client(SetObject, f'{ns}/{topics.WORLD_SET_OBJECT}')
         self._press = self.create_client(Trigger, f'{cns}/press')
@@ -125,6 +140,10 @@ class SimOpponent(Node):
 
     def _on_world(self, msg: WorldState) -> None:
         self._world = msg
+
+    def _on_observed(self, msg: BoardObservation) -> None:
+        if msg.status == 'no_change':
+            self._read_unchanged = msg.fen_before
 
     def _srv_hand(self, req: ChessTypedMove.Request, res: ChessTypedMove.Response) -> Any:
         st = self._status
@@ -187,6 +206,8 @@ class SimOpponent(Node):
         if move is None:
             self._acted_fen = st.fen
             return
+        if self.p['wait_for_reader'] and not self._wait_reader(st.fen):
+            return
         world = self._wait_world_after(self._seconds(self._world.stamp) + self.p['move_delay'])
         if world is None:
             return
@@ -225,6 +246,22 @@ class SimOpponent(Node):
     @staticmethod
     def _seconds(stamp: Any) -> float:
         return int(stamp.sec) + 1e-9 * int(stamp.nanosec)
+
+    def _wait_reader(self, fen: str) -> bool:
+        """Wait until the reader has read `fen` unchanged; False if asked to stop first."""
+        assert self._world is not None
+        limit = self._seconds(self._world.stamp) + self.p['reader_wait_limit']
+        while not self._stop.is_set():
+            if self._read_unchanged == fen:
+                return True
+            w = self._world
+            if self._seconds(w.stamp) >= limit:
+                self.get_logger().warning(
+                    f"the board reader has not read the position unchanged in "
+                    f"{self.p['reader_wait_limit']:g} s: moving anyway ({fen})")
+                return True
+            time.sleep(0.02)
+        return False
 
     def _wait_world_after(self, t: float) -> Optional[WorldState]:
         while not self._stop.is_set():
