@@ -468,13 +468,19 @@ int rt_channel_listen(
   return 0;
 }
 
+/* One of the channel's counters, read under its lock. */
+static uint64_t locked_count(rt_channel * ch, const uint64_t * counter)
+{
+  pthread_mutex_lock(&ch->mutex);
+  uint64_t n = *counter;
+  pthread_mutex_unlock(&ch->mutex);
+  return n;
+}
+
 /* rcl errors seen by the listener since the start (the message was dropped). */
 uint64_t rt_channel_listen_errors(rt_channel * ch)
 {
-  pthread_mutex_lock(&ch->mutex);
-  uint64_t n = ch->listen_errors;
-  pthread_mutex_unlock(&ch->mutex);
-  return n;
+  return locked_count(ch, &ch->listen_errors);
 }
 
 /*
@@ -582,10 +588,7 @@ size_t rt_channel_drain(rt_channel * ch, uint64_t * seqs, int64_t * arrivals, si
 
 uint64_t rt_channel_log_dropped(rt_channel * ch)
 {
-  pthread_mutex_lock(&ch->mutex);
-  uint64_t d = ch->log.dropped;
-  pthread_mutex_unlock(&ch->mutex);
-  return d;
+  return locked_count(ch, &ch->log.dropped);
 }
 
 /* Set the newest seq a message may carry to become the newest (see seq_limit). */
@@ -599,10 +602,7 @@ void rt_channel_set_seq_limit(rt_channel * ch, uint64_t limit)
 /* Messages dropped for a seq beyond the limit. */
 uint64_t rt_channel_ahead(rt_channel * ch)
 {
-  pthread_mutex_lock(&ch->mutex);
-  uint64_t n = ch->ahead;
-  pthread_mutex_unlock(&ch->mutex);
-  return n;
+  return locked_count(ch, &ch->ahead);
 }
 
 /* Wait until the newest message has seq == want (1), or timeout / thread end (0). A later
