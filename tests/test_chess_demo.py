@@ -48,6 +48,9 @@ def test_a_short_game_is_played_read_by_the_camera_recorded_and_plotted(tmp_path
     # Every opponent move came from the camera (move_source vision) and the robot's moves
     # are timed per kind; its placements were measured.
     assert summary['move_source'] == 'vision' and summary['observations'] > 0
+    # sim_opponent waits for the reader to have read its turn's position (wait_for_reader):
+    # every opponent move is read against the image before it, none from one image.
+    assert summary['single_image_observations'] == 0, summary['vision_abstentions']
     assert summary['human_present'] is False        # no person at a simulated board
     kinds = summary['robot_time_per_kind']
     assert {'quiet', 'castling', 'capture'} <= set(kinds)

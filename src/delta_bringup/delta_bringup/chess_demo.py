@@ -129,6 +129,8 @@ class DemoView:
         self.observations: dict[str, int] = {}
         """Non-ok statuses of the board reader's observations, counted by 'status: reason'."""
         self.observed = 0
+        self.single_image = 0
+        """Observations of a move read with no before image (the opponent beat the camera)."""
         self.collision: Optional[Any] = None
         """The last collision/status (collision_supervisor), None without one."""
         n = self.node
@@ -164,6 +166,8 @@ class DemoView:
 
     def _on_observed(self, msg: Any) -> None:
         self.observed += 1
+        if 'single image' in msg.reason or 'without a before image' in msg.reason:
+            self.single_image += 1
         if msg.status not in ('ok', 'no_change'):
             # counted by status and reason, its numbers left out ('changed by # grey levels')
             key = f'{msg.status}: ' + re.sub(r'(?<![a-h])\d+(\.\d+)?', '#', msg.reason)[:120]
@@ -526,6 +530,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if view is not None:
             summary['vision_abstentions'] = view.observations
             summary['observations'] = view.observed
+            summary['single_image_observations'] = view.single_image
             if view.collision is not None:
                 c = view.collision
                 summary['collision'] = {'level': int.from_bytes(c.level, 'little')

@@ -18,7 +18,8 @@ from delta_hw.world import CHESS_PIECES, World
 
 DT = 0.00044
 """Step of the robot's integrator (s): World.step's dt in sim_hardware."""
-CASES = (('32 pieces, the gripper 100 mm above the board', 32, False),
+CASES = (('no pieces (the table world), the gripper 100 mm above the board', 0, False),
+         ('32 pieces, the gripper 100 mm above the board', 32, False),
          ('32 pieces, closing on a pawn', 32, True),
          ('4 pieces, closing on a pawn', 4, True))
 """(label, pieces, grasping) of each case."""
